@@ -1,0 +1,36 @@
+"""mlvjax: a differentiable, batched simulator of multilink nonholonomic wheeled vehicles.
+
+A Chaplygin sleigh with a rotor (angular momentum k(t)) tows N trailer platforms; the motion
+reduces to an ODE in (v1, omega, phi_1..phi_N) (Artemova & Bizyaev, eq_dvdw, eq_dphi).
+Importing mlvjax turns on float64 in JAX and asks for one JAX CPU device per core.
+"""
+
+from . import _config  # noqa: F401  (must come first: float64, CPU devices)
+from . import asymptotics, dynamics, forms, geometry
+from ._config import set_cpu_devices
+from .dynamics import (
+    B_inverse,
+    B_matrix,
+    Phi_functions,
+    energy,
+    kinematics_rates,
+    phi_from_theta,
+    reduced_vector_field,
+    theta_from_phi,
+    theta_vector_field,
+)
+from .geometry import centres_of_mass, hinges, normals, tangents, wheel_points
+from .rotor import AbstractRotor, FourierRotor, FunctionRotor, PiecewiseLinearRotor, ZeroRotor
+from .simulate import RESULT_NAMES, Solution, SolveFailedWarning, simulate
+from .vehicle import ReducedVehicle, Vehicle
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AbstractRotor", "B_inverse", "B_matrix", "FourierRotor", "FunctionRotor",
+    "PiecewiseLinearRotor", "Phi_functions", "RESULT_NAMES", "ReducedVehicle", "Solution",
+    "SolveFailedWarning", "Vehicle", "ZeroRotor", "asymptotics", "centres_of_mass",
+    "dynamics", "energy", "forms", "geometry", "hinges", "kinematics_rates", "normals",
+    "phi_from_theta", "reduced_vector_field", "set_cpu_devices", "simulate", "tangents",
+    "theta_from_phi", "theta_vector_field", "wheel_points",
+]

@@ -1,0 +1,57 @@
+"""Leading batch axes on parameter Modules (vehicles and rotors).
+
+A batchable Module declares, in the class variable ``_event_ndim``, how many trailing axes
+each array field has for a single instance (0 for a scalar such as ``m0``, 1 for a
+per-trailer array such as ``c``). Any further leading axes are batch axes. Modules without
+``_event_ndim`` (for example a rotor built from a Python function) are never batched.
+"""
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def batch_shape(module: Any) -> tuple[int, ...]:
+    """The broadcast of the leading (batch) axes of every field of ``module``."""
+    event_ndim = getattr(type(module), "_event_ndim", None)
+    if event_ndim is None:
+        return ()
+    shapes = []
+    for name, nd in event_ndim.items():
+        shape = jnp.shape(getattr(module, name))
+        shapes.append(shape[: len(shape) - nd])
+    try:
+        return tuple(np.broadcast_shapes(*shapes))
+    except ValueError:
+        listing = ", ".join(
+            f"{n} {jnp.shape(getattr(module, n))}" for n in event_ndim
+        )
+        raise ValueError(
+            f"{type(module).__name__}: the batch axes of its fields do not broadcast ({listing})"
+        ) from None
+
+
+def broadcast_batch(module: Any, shape: tuple[int, ...]) -> Any:
+    """``module`` with every field broadcast to batch shape ``shape`` (plus its event axes)."""
+    event_ndim = getattr(type(module), "_event_ndim", None)
+    if event_ndim is None:
+        raise ValueError(f"{type(module).__name__} cannot be batched")
+    names = list(event_ndim)
+    leaves = []
+    for name in names:
+        x = jnp.asarray(getattr(module, name))
+        event = x.shape[x.ndim - event_ndim[name]:]
+        leaves.append(jnp.broadcast_to(x, tuple(shape) + event))
+    return eqx.tree_at(lambda m: [getattr(m, n) for n in names], module, leaves)
+
+
+def reshape_batch(tree: Any, old_ndim: int, new_shape: tuple[int, ...]) -> Any:
+    """Replace the first ``old_ndim`` (batch) axes of every array leaf by ``new_shape``."""
+    arrays, static = eqx.partition(tree, eqx.is_array)
+    arrays = jax.tree_util.tree_map(
+        lambda x: x.reshape(tuple(new_shape) + x.shape[old_ndim:]), arrays
+    )
+    return eqx.combine(arrays, static)

@@ -1,0 +1,67 @@
+"""Input checks that run in Python on concrete values, before anything is compiled.
+
+Under a JAX transformation (jit, grad, vmap) the values are tracers and cannot be checked;
+the checks are then skipped, which is why every public constructor and ``simulate`` run them
+on the user's concrete input first.
+"""
+
+from typing import Any
+
+import jax
+import numpy as np
+
+
+def is_concrete(*xs: Any) -> bool:
+    """True when no argument is a JAX tracer, i.e. the values can be inspected."""
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(xs))
+
+
+def as_float_array(name: str, x: Any, ndim_min: int = 0) -> jax.Array:
+    """``x`` as a float64 JAX array; a ValueError naming ``name`` if it is not numeric."""
+    import jax.numpy as jnp
+
+    if is_concrete(x):
+        arr = np.asarray(x)
+        if arr.dtype == object or not (
+            np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
+        ):
+            raise ValueError(f"{name} must be numeric, got {x!r}")
+        if np.iscomplexobj(arr):
+            raise ValueError(f"{name} must be real, got a complex value")
+        if arr.ndim < ndim_min:
+            raise ValueError(f"{name} must have at least {ndim_min} dimension(s), got shape {arr.shape}")
+    out = jnp.asarray(x, dtype=jnp.float64)
+    if out.ndim < ndim_min:
+        raise ValueError(f"{name} must have at least {ndim_min} dimension(s), got shape {out.shape}")
+    return out
+
+
+def check_finite(name: str, x: Any) -> None:
+    if is_concrete(x):
+        arr = np.asarray(x)
+        if not np.all(np.isfinite(arr)):
+            bad = np.argwhere(~np.isfinite(arr))[0]
+            raise ValueError(f"{name} must be finite, got {arr[tuple(bad)]} at index {tuple(bad)}")
+
+
+def check_bound(name: str, x: Any, *, gt: float | None = None, ge: float | None = None) -> None:
+    """ValueError naming ``name`` unless every entry is > gt (or >= ge)."""
+    if not is_concrete(x):
+        return
+    check_finite(name, x)
+    arr = np.asarray(x)
+    if gt is not None and not np.all(arr > gt):
+        bad = arr[~(arr > gt)].flat[0]
+        raise ValueError(f"{name} must be > {gt}, got {bad}")
+    if ge is not None and not np.all(arr >= ge):
+        bad = arr[~(arr >= ge)].flat[0]
+        raise ValueError(f"{name} must be >= {ge}, got {bad}")
+
+
+def broadcast_batch_shapes(what: dict[str, tuple[int, ...]]) -> tuple[int, ...]:
+    """The common batch shape of several inputs, or a ValueError naming the ones that clash."""
+    try:
+        return tuple(np.broadcast_shapes(*what.values()))
+    except ValueError:
+        listing = ", ".join(f"{k} {v}" for k, v in what.items())
+        raise ValueError(f"batch shapes do not broadcast: {listing}") from None

@@ -1,0 +1,60 @@
+"""Positions of the vehicle's points in the fixed frame Oxy (paper Sec. 2, eq_f, eq.T_0).
+
+Configuration: (x, y) of point C (the sleigh's wheel pair), the sleigh's heading psi and the
+trailer angles phi (shape (..., N)); any leading axes broadcast (for example time). Each
+function returns an array of shape (..., N+1, 2), index 0 for the sleigh and i for trailer i.
+"""
+
+import jax
+import jax.numpy as jnp
+
+
+def _stack_xy(u, w):
+    return jnp.stack([u, w], axis=-1)
+
+
+def headings(psi, phi) -> jax.Array:
+    """Absolute headings (psi, psi + phi_1, ..., psi + phi_N), shape (..., N+1)."""
+    psi = jnp.asarray(psi)
+    return jnp.concatenate([psi[..., None], psi[..., None] + phi], axis=-1)
+
+
+def tangents(psi, phi) -> jax.Array:
+    """Unit vectors tau_0, tau_i along each platform's skate (eq_f notation)."""
+    ang = headings(psi, phi)
+    return _stack_xy(jnp.cos(ang), jnp.sin(ang))
+
+
+def normals(psi, phi) -> jax.Array:
+    """Unit normals n_0, n_i to each platform's skate: the skate constraint is r' . n = 0."""
+    ang = headings(psi, phi)
+    return _stack_xy(-jnp.sin(ang), jnp.cos(ang))
+
+
+def hinges(x, y, psi, phi, c) -> jax.Array:
+    """Hinge points: index i-1 is trailer i's front hinge r_C - 2 sum_{j<i} c_j tau_j
+    (hinge 1 is point C, assumption B1); index N is the rear end of trailer N."""
+    tau = tangents(psi, phi)[..., 1:, :]
+    steps = 2 * jnp.asarray(c)[..., None] * tau
+    rC = _stack_xy(jnp.asarray(x), jnp.asarray(y))[..., None, :]
+    offsets = jnp.concatenate([jnp.zeros_like(steps[..., :1, :]), jnp.cumsum(steps, axis=-2)], -2)
+    return rC - offsets
+
+
+def wheel_points(x, y, psi, phi, c) -> jax.Array:
+    """Attachment points of the wheel pairs: r_C and r_Ci = r_C - 2 sum_{j<i} c_j tau_j
+    - c_i tau_i (eq_f)."""
+    tau = tangents(psi, phi)[..., 1:, :]
+    front = hinges(x, y, psi, phi, c)[..., :-1, :]
+    trailers = front - jnp.asarray(c)[..., None] * tau
+    return jnp.concatenate([front[..., :1, :], trailers], axis=-2)
+
+
+def centres_of_mass(x, y, psi, phi, vehicle) -> jax.Array:
+    """Centres of mass: the sleigh's r_C + a0 tau_0 and trailer i's front hinge - a_i tau_i
+    (the positions whose velocities enter T_0 and T_i of eq.T_0)."""
+    tau = tangents(psi, phi)
+    front = hinges(x, y, psi, phi, vehicle.c)[..., :-1, :]
+    sleigh = front[..., 0, :] + jnp.asarray(vehicle.a0)[..., None] * tau[..., 0, :]
+    trailers = front - jnp.asarray(vehicle.a)[..., None] * tau[..., 1:, :]
+    return jnp.concatenate([sleigh[..., None, :], trailers], axis=-2)

@@ -1,0 +1,201 @@
+"""The rotor on the sleigh: its angular momentum k(t) (eq.T_0, k = I_r psi_r').
+
+Every rotor is an ``equinox.Module`` with ``k(t)``, ``kdot(t)`` and ``mean_kdot_sq()``, the
+period mean <kdot^2> = (1/P) int_0^P kdot^2 dt that sets the speedup rate (eq.appr). Array
+fields are differentiable leaves and may carry leading batch axes (a batch of rotors).
+"""
+
+import abc
+from collections.abc import Callable
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._batching import batch_shape
+from ._checks import as_float_array, check_bound, check_finite
+
+
+class AbstractRotor(eqx.Module):
+    """Base class of rotors. Subclasses define ``k``; ``kdot`` defaults to autodiff of ``k``.
+
+    ``k`` and ``kdot`` take one rotor (no batch axes) and a scalar or array t; vmap over a
+    batch of rotors. ``mean_kdot_sq`` works on batches too.
+    """
+
+    @abc.abstractmethod
+    def k(self, t: jax.Array) -> jax.Array:
+        """Angular momentum of the rotor at time t."""
+
+    def kdot(self, t: jax.Array) -> jax.Array:
+        """dk/dt at time t (the torque the motor applies to the rotor)."""
+        t = jnp.asarray(t, dtype=jnp.float64)
+        return jax.jvp(self.k, (t,), (jnp.ones_like(t),))[1]
+
+    def mean_kdot_sq(self) -> jax.Array:
+        """Period mean <kdot^2> (eq.appr)."""
+        return _periodic_mean(lambda t: self.kdot(t) ** 2, self.period_of())
+
+    def period_of(self) -> jax.Array:
+        period = getattr(self, "period", None)
+        if period is None:
+            raise ValueError(f"{type(self).__name__} has no period: <kdot^2> is undefined")
+        return period
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """Leading batch axes (``()`` for a single rotor)."""
+        return batch_shape(self)
+
+
+def _periodic_mean(fn: Callable, period: jax.Array, n: int = 4096) -> jax.Array:
+    """(1/P) int_0^P fn(t) dt by the trapezoidal rule on n points, which is spectrally
+    accurate for smooth periodic integrands (exact for trigonometric polynomials of degree
+    < n)."""
+    s = jnp.arange(n) / n
+    t = jnp.asarray(period)[..., None] * s
+    return jnp.mean(jax.vmap(fn, in_axes=-1, out_axes=-1)(t), axis=-1)
+
+
+class ZeroRotor(AbstractRotor):
+    """No rotor (or a rotor at rest): k = 0, the inertial motion of the paper's Sec. 3."""
+
+    def k(self, t):
+        return jnp.zeros_like(jnp.asarray(t, dtype=jnp.float64))
+
+    def kdot(self, t):
+        return jnp.zeros_like(jnp.asarray(t, dtype=jnp.float64))
+
+    def mean_kdot_sq(self):
+        return jnp.zeros(())
+
+
+class FourierRotor(AbstractRotor):
+    """k(t) = sum_{n=1}^M cos[n-1] cos(2 pi n t / P) + sin[n-1] sin(2 pi n t / P).
+
+    period: P > 0. cos, sin: shape (M,) coefficients (either may be omitted: zeros).
+    ``FourierRotor(period=2*pi, sin=[1.0])`` is the paper's k = sin t (Fig. 9).
+    """
+
+    period: jax.Array
+    cos: jax.Array
+    sin: jax.Array
+
+    _event_ndim: ClassVar[dict[str, int]] = {"period": 0, "cos": 1, "sin": 1}
+
+    def __init__(self, period, cos=None, sin=None):
+        if cos is None and sin is None:
+            raise ValueError("FourierRotor: give at least one of cos, sin")
+        self.period = as_float_array("period", period)
+        check_bound("period", self.period, gt=0)
+        cos_ = None if cos is None else as_float_array("cos", cos, ndim_min=1)
+        sin_ = None if sin is None else as_float_array("sin", sin, ndim_min=1)
+        self.cos = jnp.zeros_like(sin_) if cos_ is None else cos_
+        self.sin = jnp.zeros_like(cos_) if sin_ is None else sin_
+        if self.cos.shape[-1] != self.sin.shape[-1]:
+            raise ValueError(
+                f"FourierRotor: cos and sin must have the same number of harmonics, got "
+                f"{self.cos.shape[-1]} and {self.sin.shape[-1]}"
+            )
+        check_finite("cos", self.cos)
+        check_finite("sin", self.sin)
+        batch_shape(self)
+
+    def _frequencies(self) -> jax.Array:
+        n = jnp.arange(1, self.cos.shape[-1] + 1)
+        return 2 * jnp.pi * n / self.period[..., None]
+
+    def k(self, t):
+        wt = self._frequencies() * jnp.asarray(t)[..., None]
+        return jnp.sum(self.cos * jnp.cos(wt) + self.sin * jnp.sin(wt), axis=-1)
+
+    def kdot(self, t):
+        w = self._frequencies()
+        wt = w * jnp.asarray(t)[..., None]
+        return jnp.sum(w * (self.sin * jnp.cos(wt) - self.cos * jnp.sin(wt)), axis=-1)
+
+    def mean_kdot_sq(self):
+        w = self._frequencies()
+        return 0.5 * jnp.sum(w**2 * (self.cos**2 + self.sin**2), axis=-1)
+
+
+class PiecewiseLinearRotor(AbstractRotor):
+    """k(t) linear between M nodes values[j] = k(j P / M), j = 0..M-1, periodic with period P.
+
+    kdot is piecewise constant, so <kdot^2> = mean of the M squared slopes. A triangle wave
+    (bang-bang torque) is ``values = [-A, A]``.
+    """
+
+    period: jax.Array
+    values: jax.Array
+
+    _event_ndim: ClassVar[dict[str, int]] = {"period": 0, "values": 1}
+
+    def __init__(self, period, values):
+        self.period = as_float_array("period", period)
+        check_bound("period", self.period, gt=0)
+        self.values = as_float_array("values", values, ndim_min=1)
+        if self.values.shape[-1] < 2:
+            raise ValueError(
+                f"PiecewiseLinearRotor: values needs at least 2 nodes, got {self.values.shape[-1]}"
+            )
+        check_finite("values", self.values)
+        batch_shape(self)
+
+    def _segment(self, t):
+        M = self.values.shape[-1]
+        h = self.period / M
+        s = jnp.mod(jnp.asarray(t), self.period) / h
+        j = jnp.clip(jnp.floor(s).astype(jnp.int32), 0, M - 1)
+        return j, s - j
+
+    def _slopes(self):
+        return (jnp.roll(self.values, -1, axis=-1) - self.values) / (
+            self.period[..., None] / self.values.shape[-1]
+        )
+
+    def k(self, t):
+        j, frac = self._segment(t)
+        v = self.values
+        return v[j] + frac * (jnp.roll(v, -1)[j] - v[j])
+
+    def kdot(self, t):
+        j, _ = self._segment(t)
+        return self._slopes()[j]
+
+    def mean_kdot_sq(self):
+        return jnp.mean(self._slopes() ** 2, axis=-1)
+
+
+class FunctionRotor(AbstractRotor):
+    """k(t) from any JAX-traceable function; kdot by forward-mode autodiff.
+
+    fn: t -> k(t). To make its parameters differentiable, pass an ``equinox.Module`` with a
+    ``__call__(t)``: its array fields are then leaves of this rotor.
+    period: the period P, needed only for ``mean_kdot_sq`` (trapezoidal rule on 4096 points).
+    """
+
+    fn: Callable
+    period: jax.Array | None = None
+
+    def __init__(self, fn: Callable, period=None):
+        if not callable(fn):
+            raise ValueError(f"FunctionRotor: fn must be callable, got {fn!r}")
+        self.fn = fn
+        if period is not None:
+            period = as_float_array("period", period)
+            check_bound("period", period, gt=0)
+        self.period = period
+
+    def k(self, t):
+        return jnp.asarray(self.fn(t), dtype=jnp.float64)
+
+
+def kdot_max(rotor: AbstractRotor, n: int = 4096) -> jax.Array:
+    """max |kdot| over one period, sampled on n points (exact at the nodes for
+    PiecewiseLinearRotor, whose kdot is constant on each segment)."""
+    period = rotor.period_of()
+    s = jnp.arange(n) / n
+    t = jnp.asarray(period)[..., None] * s
+    return jnp.max(jnp.abs(jax.vmap(rotor.kdot, in_axes=-1, out_axes=-1)(t)), axis=-1)
