@@ -5,6 +5,11 @@ v1 ~ (Delta t)^(1/3), omega ~ -kdot / (b Delta^(1/3)) t^(-1/3),
 theta_i ~ (-1)^(i+1) c_i kdot / b Delta^(-2/3) t^(-2/3),
 phi_i ~ kdot / b (c_i + 2 sum_{j<i} c_j) Delta^(-2/3) t^(-2/3),
 with Delta = 3 <kdot^2> / (b m). ``vehicle`` is a Vehicle or ReducedVehicle.
+
+The averaged equation behind these laws, p' = -(Delta/3) p^4 for p = 1/v1 (eq_p), integrates
+exactly to v1^3 = v1(0)^3 + Delta t. Every law therefore takes an optional ``v1_0``: with it,
+t is replaced by the effective time t + v1(0)^3 / Delta, which is what a trajectory started
+at finite speed follows (without it, the leading terms of eq.appr as printed).
 """
 
 import jax
@@ -19,28 +24,29 @@ def Delta(vehicle, rotor: AbstractRotor) -> jax.Array:
     return 3 * rotor.mean_kdot_sq() / (vehicle.b * vehicle.mass)
 
 
-def v1_law(t, vehicle, rotor) -> jax.Array:
-    """(Delta t)^(1/3), the leading term of v1(t) (eq.appr)."""
-    return jnp.cbrt(Delta(vehicle, rotor) * t)
-
-
-def omega_law(t, vehicle, rotor) -> jax.Array:
-    """-kdot(t) / (b Delta^(1/3)) t^(-1/3) (eq.appr)."""
-    return -rotor.kdot(t) / (vehicle.b * jnp.cbrt(Delta(vehicle, rotor) * t))
-
-
-def theta_law(t, vehicle, rotor) -> jax.Array:
-    """(-1)^(i+1) c_i kdot(t) / b Delta^(-2/3) t^(-2/3), shape (..., N) (eq.appr)."""
+def v1_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
+    """(Delta t)^(1/3), the leading term of v1(t) (eq.appr); with v1_0,
+    (v1_0^3 + Delta t)^(1/3), the exact solution of the averaged eq_p."""
     t = jnp.asarray(t)
+    D = Delta(vehicle, rotor)
+    return jnp.cbrt(D * t if v1_0 is None else v1_0**3 + D * t)
+
+
+def omega_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
+    """-kdot(t) / (b Delta^(1/3)) t^(-1/3) (eq.appr), i.e. -kdot / (b v1)."""
+    return -rotor.kdot(t) / (vehicle.b * v1_law(t, vehicle, rotor, v1_0))
+
+
+def theta_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
+    """(-1)^(i+1) c_i kdot(t) / b Delta^(-2/3) t^(-2/3), shape (..., N) (eq.appr)."""
     sign = _alternating_sign(vehicle.c.shape[-1])
-    scale = rotor.kdot(t) / (vehicle.b * jnp.cbrt(Delta(vehicle, rotor) * t) ** 2)
+    scale = rotor.kdot(t) / (vehicle.b * v1_law(t, vehicle, rotor, v1_0) ** 2)
     return sign * vehicle.c * scale[..., None]
 
 
-def phi_law(t, vehicle, rotor) -> jax.Array:
+def phi_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     """kdot(t) / b (c_i + 2 sum_{j<i} c_j) Delta^(-2/3) t^(-2/3), shape (..., N) (ap_phi)."""
-    t = jnp.asarray(t)
-    scale = rotor.kdot(t) / (vehicle.b * jnp.cbrt(Delta(vehicle, rotor) * t) ** 2)
+    scale = rotor.kdot(t) / (vehicle.b * v1_law(t, vehicle, rotor, v1_0) ** 2)
     return _lever_arms(vehicle) * scale[..., None]
 
 
@@ -50,12 +56,15 @@ def _lever_arms(vehicle) -> jax.Array:
     return vehicle.c + 2 * _exclusive_cumsum(vehicle.c)
 
 
-def envelopes(t, vehicle, rotor) -> dict[str, jax.Array]:
-    """Amplitudes of the laws above over a rotor period, with max|kdot| for kdot(t):
-    keys "v1_scaled" (t^(-1/3) v1 -> Delta^(1/3)), "omega", "phi" (shape (..., N))."""
+def envelopes(t, vehicle, rotor, v1_0=None) -> dict[str, jax.Array]:
+    """Amplitudes of the laws above, max|kdot| in place of kdot(t): keys "v1_scaled"
+    (t^(-1/3) v1_law), "v1_limit" (Delta^(1/3), its limit), "omega", "phi" (shape (..., N))."""
     t = jnp.asarray(t)
-    D = Delta(vehicle, rotor)
+    v1 = v1_law(t, vehicle, rotor, v1_0)
     kmax = kdot_max(rotor)
-    omega = kmax / (vehicle.b * jnp.cbrt(D * t))
-    phi = _lever_arms(vehicle) * (kmax / (vehicle.b * jnp.cbrt(D * t) ** 2))[..., None]
-    return {"v1_scaled": jnp.cbrt(D) * jnp.ones_like(t), "omega": omega, "phi": phi}
+    return {
+        "v1_scaled": v1 / jnp.cbrt(t),
+        "v1_limit": jnp.cbrt(Delta(vehicle, rotor)) * jnp.ones_like(t),
+        "omega": kmax / (vehicle.b * v1),
+        "phi": _lever_arms(vehicle) * (kmax / (vehicle.b * v1**2))[..., None],
+    }

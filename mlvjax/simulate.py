@@ -3,7 +3,9 @@
 A batch (leading axes on y0, on the vehicle's leaves and/or on the rotor's leaves, broadcast
 together) is flattened, padded, cut into chunks of ``chunk_size`` trajectories, and spread
 over every JAX device with ``shard_map``; on each device ``lax.map`` walks over its chunks and
-``vmap`` solves a chunk in lockstep. Very large batches are split further into calls of at
+``vmap`` solves a chunk in lockstep. Under a JAX transformation (grad, jit, vmap of
+``simulate``) the same chunks run on the default device only: reverse-mode autodiff cannot
+pass through ``shard_map`` around diffrax's checkpointed loop. Very large batches are split further into calls of at
 most ``max_batch_per_call`` trajectories, so device memory stays bounded. Every trajectory's
 diffrax result code and step counts are returned: a failed trajectory is flagged (and warned
 about), never raised for the whole batch.
@@ -168,8 +170,10 @@ def _solve_single(static, params, rotor, y0, t0, t1, rtol, atol, dt0, saveat):
 
 
 @eqx.filter_jit
-def _solve_sharded(static, mesh, n_chunks, batched, shared):
-    """Solve ``batched`` (leading axis n_devices * n_chunks * chunk) over the mesh."""
+def _solve_chunked(static, mesh, n_chunks, batched, shared):
+    """Solve ``batched`` (leading axis n_devices * n_chunks * chunk): ``vmap`` over a chunk,
+    ``lax.map`` over the chunks of a device, ``shard_map`` over the devices of ``mesh``
+    (``mesh=None``: all on the default device)."""
     batched_arrays, batched_static = eqx.partition(batched, eqx.is_array)
     shared_arrays, shared_static = eqx.partition(shared, eqx.is_array)
 
@@ -180,17 +184,17 @@ def _solve_sharded(static, mesh, n_chunks, batched, shared):
         chunked = reshape_batch((params, rotor_b, y0), 1, (n_chunks, local // n_chunks))
 
         def solve_chunk(chunk):
-            p, r_b, y = chunk
-
             def one(p, r_b, y):
                 rotor = rotor_s if r_b is None else r_b
                 return _solve_one(static, p, rotor, y, t0, t1, rtol, atol, dt0, saveat)
 
-            return jax.vmap(one)(p, r_b, y)
+            return jax.vmap(one)(*chunk)
 
         out = jax.lax.map(solve_chunk, chunked)
         return reshape_batch(out, 2, (local,))
 
+    if mesh is None:
+        return per_device(batched_arrays, shared_arrays)
     spec = PartitionSpec(mesh.axis_names[0])
     fn = jax.shard_map(
         per_device,
@@ -347,7 +351,11 @@ def _solve_batch(static, params, rotor, y0, shape, shared_args, chunk_size,
     n_total = math.prod(shape)
     devices = list(jax.devices() if devices is None else devices)
     n_dev = max(1, min(len(devices), n_total))
-    mesh = Mesh(np.asarray(devices[:n_dev]), ("batch",))
+    # shard_map cannot be transposed through diffrax's checkpointed while loop (reverse-mode
+    # AD fails), so under any JAX transformation the batch runs on the default device.
+    if not is_concrete(params, rotor, y0, shared_args):
+        n_dev = 1
+    mesh = Mesh(np.asarray(devices[:n_dev]), ("batch",)) if n_dev > 1 else None
     if chunk_size is None:
         chunk_size = min(256, math.ceil(n_total / n_dev))
     if not isinstance(chunk_size, int) or chunk_size < 1:
@@ -381,7 +389,7 @@ def _solve_batch(static, params, rotor, y0, shape, shared_args, chunk_size,
         calls = tqdm(calls, desc="simulate", unit="call", total=n_calls)
     for i in calls:
         part = jax.tree_util.tree_map(lambda x: x[i * per_call : (i + 1) * per_call], batched)
-        outs.append(_solve_sharded(static, mesh, n_chunks, part, shared))
+        outs.append(_solve_chunked(static, mesh, n_chunks, part, shared))
     out = outs[0] if n_calls == 1 else jax.tree_util.tree_map(
         lambda *xs: jnp.concatenate(xs), *outs
     )

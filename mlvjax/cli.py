@@ -1,0 +1,133 @@
+"""The ``mlvjax`` command line.
+
+    mlvjax demo [--out DIR]                   Fig. 9 setup to t = 2000: figure and numbers
+    mlvjax simulate [--config FILE.toml] ...  one trajectory to an .npz and a figure
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _simulate_run(cfg, out_dir: Path, stem: str) -> dict:
+    """Solve one configured trajectory, write <stem>.npz, <stem>.png, <stem>.json."""
+    import numpy as np
+
+    from . import asymptotics
+    from .plotting import save_demo_figure, speedup_series, wheel_paths
+    from .simulate import simulate
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    s = cfg.solve
+    start = time.perf_counter()
+    sol = simulate(
+        cfg.vehicle, cfg.rotor, cfg.y0, float(s["t1"]), t0=float(s["t0"]), saveat=cfg.saveat(),
+        rtol=float(s["rtol"]), atol=float(s["atol"]), solver=cfg.solver(),
+        max_steps=int(s["max_steps"]), kinematics=True,
+    )
+    sol.raise_if_failed()
+    elapsed = time.perf_counter() - start
+    series = speedup_series(sol, cfg.vehicle, cfg.rotor)
+    paths = wheel_paths(sol, cfg.vehicle)
+    np.savez(
+        out_dir / f"{stem}.npz", ts=np.asarray(sol.ts), ys=np.asarray(sol.ys),
+        wheel_points=paths, **{f"series_{k}": v for k, v in series.items()},
+    )
+    save_demo_figure(out_dir / f"{stem}.png", series, paths)
+    red = cfg.vehicle.reduced()
+    summary = {
+        "t1": float(s["t1"]),
+        "v1_final": float(sol.v1[-1]),
+        "v1_scaled_final": float(series["v1_scaled"][-1]),
+        "Delta": float(asymptotics.Delta(red, cfg.rotor)) if float(red.b) > 0 else None,
+        "num_steps": int(sol.num_steps),
+        "wall_time_s": elapsed,
+        "files": [f"{stem}.npz", f"{stem}.png"],
+    }
+    if summary["Delta"]:
+        summary["Delta_cbrt"] = summary["Delta"] ** (1 / 3)
+    (out_dir / f"{stem}.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _print_summary(summary: dict, out_dir: Path) -> None:
+    print(f"v1(t1) = {summary['v1_final']:.6g}, t1^(-1/3) v1(t1) = {summary['v1_scaled_final']:.6g}"
+          + (f" (Proposition 2 limit Delta^(1/3) = {summary['Delta_cbrt']:.6g})"
+             if summary.get("Delta_cbrt") else ""))
+    print(f"{summary['num_steps']} solver steps in {summary['wall_time_s']:.1f} s (compile included)")
+    print(f"wrote {', '.join(str(out_dir / f) for f in summary['files'])} and "
+          f"{summary['files'][0].rsplit('.', 1)[0]}.json")
+
+
+def cmd_demo(args) -> int:
+    from .config import from_dict
+
+    cfg = from_dict({"solve": {"t1": args.t1, "n_save": args.n_save}})
+    out = Path(args.out)
+    _print_summary(_simulate_run(cfg, out, "fig9"), out)
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from .config import from_dict, load
+
+    cfg = load(args.config) if args.config else from_dict({})
+    for key in ("t1", "n_save", "rtol", "atol", "solver"):
+        value = getattr(args, key)
+        if value is not None:
+            cfg.solve[key] = value
+    out = Path(args.out)
+    stem = Path(args.config).stem if args.config else "simulate"
+    _print_summary(_simulate_run(cfg, out, stem), out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mlvjax", description="Multilink nonholonomic vehicle simulator")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="the paper's Fig. 9 setup to t = 2000: figure + numbers")
+    d.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    d.add_argument("--t1", type=float, default=2000.0, help="final time (default 2000)")
+    d.add_argument("--n-save", type=int, default=20001, help="saved time points")
+    d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("simulate", help="simulate one trajectory from a TOML config or flags")
+    s.add_argument("--config", help="TOML file (see mlvjax.config); default: Fig. 9 setup")
+    s.add_argument("--out", default="out/simulate", help="output folder (default: out/simulate)")
+    s.add_argument("--t1", type=float)
+    s.add_argument("--n-save", type=int)
+    s.add_argument("--rtol", type=float)
+    s.add_argument("--atol", type=float)
+    s.add_argument("--solver", help="diffrax solver class name, e.g. Tsit5, Dopri5, Dopri8")
+    s.set_defaults(func=cmd_simulate)
+    return p
+
+
+def _enable_compilation_cache() -> None:
+    """JAX's persistent compilation cache, so a second run skips most compilation
+    (folder: $MLVJAX_CACHE_DIR, default ~/.cache/mlvjax/jax; MLVJAX_CACHE_DIR="" turns it off)."""
+    import os
+
+    import jax
+
+    folder = os.environ.get("MLVJAX_CACHE_DIR", str(Path.home() / ".cache" / "mlvjax" / "jax"))
+    if folder:
+        jax.config.update("jax_compilation_cache_dir", folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    _enable_compilation_cache()
+    try:
+        return args.func(args)
+    except ValueError as e:  # bad input: a clear message, no traceback
+        print(f"mlvjax: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,90 @@
+"""Figures in the paper's style (matplotlib, no display needed)."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import asymptotics  # noqa: E402
+from .geometry import wheel_points  # noqa: E402
+
+# Sleigh red, first trailer blue, second black (the paper's Figs. 3, 4, 11); then a cycle.
+PLATFORM_COLOURS = ["red", "blue", "black", "tab:green", "tab:purple", "tab:orange"]
+
+
+def speedup_series(sol, vehicle, rotor) -> dict[str, np.ndarray]:
+    """The curves of Fig. 9 for one trajectory: t, t^(-1/3) v1, omega, phi and the
+    amplitudes predicted by Proposition 2 (eq.appr, ap_phi) at t > 0, in the effective time
+    t + v1(0)^3 / Delta of the trajectory (see ``mlvjax.asymptotics``)."""
+    t = np.asarray(sol.ts)
+    mask = t > 0
+    t = t[mask]
+    env = asymptotics.envelopes(t, vehicle.reduced(), rotor, v1_0=np.asarray(sol.v1)[0])
+    return {
+        "t": t,
+        "v1_scaled": np.asarray(sol.v1)[mask] * t ** (-1 / 3),
+        "omega": np.asarray(sol.omega)[mask],
+        "phi": np.asarray(sol.phi)[mask],
+        "env_v1_scaled": np.asarray(env["v1_scaled"]),
+        "env_v1_limit": np.asarray(env["v1_limit"]),
+        "env_omega": np.asarray(env["omega"]),
+        "env_phi": np.asarray(env["phi"]),
+    }
+
+
+def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
+    """Fig. 9: t^(-1/3) v1 and omega above, phi_1 and phi_2 (or more) below, with the
+    asymptotic amplitudes in red."""
+    N = series["phi"].shape[-1]
+    n_rows = 1 + (N + 1) // 2
+    axes = fig.subplots(n_rows, 2, squeeze=False)
+    t = series["t"]
+    ax = axes[0, 0]
+    ax.plot(t, series["v1_scaled"], "k", lw=0.8)
+    ax.plot(t, series["env_v1_scaled"], "r", lw=1, label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$")
+    ax.plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$")
+    ax.set_ylim(0, 2 * series["env_v1_limit"][0])
+    ax.legend(fontsize="small")
+    ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
+    ax = axes[0, 1]
+    ax.plot(t, series["omega"], "k", lw=0.4)
+    ax.plot(t, series["env_omega"], "r", t, -series["env_omega"], "r", lw=1)
+    ax.set(xlabel="t", ylabel=r"$\omega$")
+    for i in range(N):
+        ax = axes[1 + i // 2, i % 2]
+        ax.plot(t, series["phi"][:, i], "k", lw=0.4)
+        ax.plot(t, series["env_phi"][:, i], "r", t, -series["env_phi"][:, i], "r", lw=1)
+        ax.set(xlabel="t", ylabel=rf"$\varphi_{i + 1}$")
+        scale = 1.5 * series["env_phi"][len(t) // 10, i]  # past the initial transient
+        ax.set_ylim(-scale, scale)
+    if N % 2:
+        axes[-1, -1].set_visible(False)
+
+
+def wheel_paths(sol, vehicle) -> np.ndarray:
+    """Wheel-pair attachment points along the solve, shape (n_save, N+1, 2) (needs
+    kinematics)."""
+    return np.asarray(wheel_points(sol.x, sol.y, sol.psi, sol.phi, vehicle.c))
+
+
+def plot_wheel_paths(ax, paths: np.ndarray) -> None:
+    """Figs. 3, 4, 11: the paths of the wheel-pair attachment points (sleigh red, trailers
+    blue and black)."""
+    for i in range(paths.shape[1]):
+        label = "sleigh" if i == 0 else f"trailer {i}"
+        ax.plot(paths[:, i, 0], paths[:, i, 1], color=PLATFORM_COLOURS[i % 6], lw=0.8, label=label)
+    ax.set(xlabel="x", ylabel="y", aspect="equal")
+    ax.legend(loc="best", fontsize="small")
+
+
+def save_demo_figure(path, series, paths) -> None:
+    """Fig. 9 and Fig. 11 side by side."""
+    fig = plt.figure(figsize=(14, 6.5), layout="constrained")
+    left, right = fig.subfigures(1, 2, width_ratios=[1.6, 1])
+    plot_speedup(left, series)
+    left.suptitle("Fig. 9: speedup with k(t) = sin t; red: Proposition 2")
+    plot_wheel_paths(right.subplots(), paths)
+    right.suptitle("Fig. 11: wheel-pair paths")
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
