@@ -16,7 +16,7 @@ def _simulate_run(cfg, out_dir: Path, stem: str) -> dict:
     import numpy as np
 
     from . import asymptotics
-    from .plotting import save_demo_figure, speedup_series, wheel_paths
+    from .plotting import has_speedup_laws, save_demo_figure, speedup_series, wheel_paths
     from .simulate import simulate
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -41,7 +41,7 @@ def _simulate_run(cfg, out_dir: Path, stem: str) -> dict:
         "t1": float(s["t1"]),
         "v1_final": float(sol.v1[-1]),
         "v1_scaled_final": float(series["v1_scaled"][-1]),
-        "Delta": float(asymptotics.Delta(red, cfg.rotor)) if float(red.b) > 0 else None,
+        "Delta": float(asymptotics.Delta(red, cfg.rotor)) if has_speedup_laws(red, cfg.rotor) else None,
         "num_steps": int(sol.num_steps),
         "wall_time_s": elapsed,
         "files": [f"{stem}.npz", f"{stem}.png"],

@@ -8,6 +8,7 @@ import numpy as np  # noqa: E402
 
 from . import asymptotics  # noqa: E402
 from .geometry import wheel_points  # noqa: E402
+from .rotor import ZeroRotor  # noqa: E402
 
 # Sleigh red, first trailer blue, second black (the paper's Figs. 3, 4, 11); then a cycle.
 PLATFORM_COLOURS = ["red", "blue", "black", "tab:green", "tab:purple", "tab:orange"]
@@ -20,44 +21,62 @@ def speedup_series(sol, vehicle, rotor) -> dict[str, np.ndarray]:
     t = np.asarray(sol.ts)
     mask = t > 0
     t = t[mask]
-    env = asymptotics.envelopes(t, vehicle.reduced(), rotor, v1_0=np.asarray(sol.v1)[0])
-    return {
+    series = {
         "t": t,
+        "v1": np.asarray(sol.v1)[mask],
         "v1_scaled": np.asarray(sol.v1)[mask] * t ** (-1 / 3),
         "omega": np.asarray(sol.omega)[mask],
         "phi": np.asarray(sol.phi)[mask],
-        "env_v1_scaled": np.asarray(env["v1_scaled"]),
-        "env_v1_limit": np.asarray(env["v1_limit"]),
-        "env_omega": np.asarray(env["omega"]),
-        "env_phi": np.asarray(env["phi"]),
     }
+    red = vehicle.reduced()
+    if has_speedup_laws(red, rotor):
+        env = asymptotics.envelopes(t, red, rotor, v1_0=np.asarray(sol.v1)[0])
+        series.update({f"env_{k}": np.asarray(v) for k, v in env.items()})
+    return series
+
+
+def has_speedup_laws(vehicle, rotor) -> bool:
+    """Proposition 2 applies: b > 0 and a periodic rotor with <kdot^2> > 0."""
+    return (
+        not isinstance(rotor, ZeroRotor)
+        and getattr(rotor, "period", None) is not None
+        and float(vehicle.b) > 0
+        and float(rotor.mean_kdot_sq()) > 0
+    )
 
 
 def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
     """Fig. 9: t^(-1/3) v1 and omega above, phi_1 and phi_2 (or more) below, with the
-    asymptotic amplitudes in red."""
+    asymptotic amplitudes in red (when Proposition 2 applies; else v1, omega, phi alone)."""
     N = series["phi"].shape[-1]
+    laws = "env_omega" in series
     n_rows = 1 + (N + 1) // 2
     axes = fig.subplots(n_rows, 2, squeeze=False)
     t = series["t"]
     ax = axes[0, 0]
-    ax.plot(t, series["v1_scaled"], "k", lw=0.8)
-    ax.plot(t, series["env_v1_scaled"], "r", lw=1, label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$")
-    ax.plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$")
-    ax.set_ylim(0, 2 * series["env_v1_limit"][0])
-    ax.legend(fontsize="small")
-    ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
+    if laws:
+        ax.plot(t, series["v1_scaled"], "k", lw=0.8)
+        ax.plot(t, series["env_v1_scaled"], "r", lw=1, label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$")
+        ax.plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$")
+        ax.set_ylim(0, 2 * series["env_v1_limit"][0])
+        ax.legend(fontsize="small")
+        ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
+    else:
+        ax.plot(t, series["v1"], "k", lw=0.8)
+        ax.set(xlabel="t", ylabel=r"$v_1$")
     ax = axes[0, 1]
     ax.plot(t, series["omega"], "k", lw=0.4)
-    ax.plot(t, series["env_omega"], "r", t, -series["env_omega"], "r", lw=1)
+    if laws:
+        ax.plot(t, series["env_omega"], "r", t, -series["env_omega"], "r", lw=1)
     ax.set(xlabel="t", ylabel=r"$\omega$")
     for i in range(N):
         ax = axes[1 + i // 2, i % 2]
         ax.plot(t, series["phi"][:, i], "k", lw=0.4)
-        ax.plot(t, series["env_phi"][:, i], "r", t, -series["env_phi"][:, i], "r", lw=1)
         ax.set(xlabel="t", ylabel=rf"$\varphi_{i + 1}$")
-        scale = 1.5 * series["env_phi"][len(t) // 10, i]  # past the initial transient
-        ax.set_ylim(-scale, scale)
+        if laws:
+            ax.plot(t, series["env_phi"][:, i], "r", t, -series["env_phi"][:, i], "r", lw=1)
+            scale = 1.5 * series["env_phi"][len(t) // 10, i]  # past the initial transient
+            ax.set_ylim(-scale, scale)
     if N % 2:
         axes[-1, -1].set_visible(False)
 
@@ -83,7 +102,7 @@ def save_demo_figure(path, series, paths) -> None:
     fig = plt.figure(figsize=(14, 6.5), layout="constrained")
     left, right = fig.subfigures(1, 2, width_ratios=[1.6, 1])
     plot_speedup(left, series)
-    left.suptitle("Fig. 9: speedup with k(t) = sin t; red: Proposition 2")
+    left.suptitle("Fig. 9: speedup; red: Proposition 2" if "env_omega" in series else "Velocities and angles")
     plot_wheel_paths(right.subplots(), paths)
     right.suptitle("Fig. 11: wheel-pair paths")
     fig.savefig(path, dpi=130)

@@ -1,0 +1,43 @@
+"""The command line: the demo writes its figure and numbers; bad configs fail clearly."""
+
+import json
+
+import numpy as np
+
+from mlvjax import asymptotics, cli
+from mlvjax.presets import fig9_rotor, fig9_vehicle
+
+
+def test_demo_writes_figure_and_numbers(tmp_path, monkeypatch):
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    assert cli.main(["demo", "--out", str(tmp_path), "--t1", "100", "--n-save", "1001"]) == 0
+    summary = json.loads((tmp_path / "fig9.json").read_text())
+    assert (tmp_path / "fig9.png").stat().st_size > 10_000
+    data = np.load(tmp_path / "fig9.npz")
+    assert data["ys"].shape == (1001, 7) and data["wheel_points"].shape == (1001, 3, 2)
+    assert summary["v1_final"] == data["ys"][-1, 0]
+    D = float(asymptotics.Delta(fig9_vehicle(), fig9_rotor()))
+    assert summary["Delta"] == np.float64(D)
+    # v1 grows from 10 (the speedup), at a rate bounded by the averaged law's
+    assert 10 < summary["v1_final"] < 1.2 * (10**3 + D * 100) ** (1 / 3)
+
+
+def test_simulate_with_config(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    cfg = tmp_path / "sleigh.toml"
+    cfg.write_text(
+        "[vehicle]\nreduced = { b = 0.5, m = 3.0, J = 1.0, c = [] }\n"
+        "[rotor]\nkind = 'zero'\n[initial]\nv1 = 1.0\nomega = 0.5\n"
+        "[solve]\nt1 = 10.0\nn_save = 101\n"
+    )
+    assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path)]) == 0
+    data = np.load(tmp_path / "sleigh.npz")
+    E = 0.5 * 3.0 * data["ys"][:, 0] ** 2 + 0.5 * 1.0 * data["ys"][:, 1] ** 2
+    assert np.max(np.abs(E / E[0] - 1)) < 1e-6
+
+
+def test_bad_config_is_a_clear_error(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[vehicle]\nm0 = -1.0\nI0 = 1.0\na0 = 0.5\n[initial]\nv1 = 1.0\n")
+    assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path)]) == 2
+    assert "m0 must be > 0" in capsys.readouterr().err

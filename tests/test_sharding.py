@@ -1,0 +1,51 @@
+"""Chunked and sharded solves (4 simulated CPU devices, in a subprocess) equal unsharded ones."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    import numpy as np
+    import jax
+    import mlvjax
+    from mlvjax.presets import fig9_rotor, fig9_vehicle
+    assert len(jax.devices()) == 4, jax.devices()
+    rng = np.random.default_rng(0)
+    n = 37  # not a multiple of the devices or chunks: exercises the padding
+    y0 = np.column_stack([rng.uniform(0.5, 10, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))])
+    ts = np.linspace(0, 60, 5)
+    kw = dict(saveat=ts, rtol=1e-9, atol=1e-11)
+    out = {}
+    for name, opts in {
+        "one_device": dict(devices=jax.devices()[:1], chunk_size=n),
+        "sharded_chunk4": dict(chunk_size=4),
+        "sharded_chunk3_calls": dict(chunk_size=3, max_batch_per_call=10),
+    }.items():
+        sol = mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 60.0, **kw, **opts)
+        out[name] = {"ys": np.asarray(sol.ys).tolist(), "steps": np.asarray(sol.num_steps).tolist(),
+                     "ok": bool(np.all(sol.success))}
+    json.dump(out, sys.stdout)
+    """
+)
+
+
+def test_sharded_and_chunked_equal_unsharded():
+    env = dict(os.environ, MLVJAX_CPU_DEVICES="4")
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)
+    ref = np.asarray(out["one_device"]["ys"])
+    assert out["one_device"]["ok"]
+    for name in ("sharded_chunk4", "sharded_chunk3_calls"):
+        assert out[name]["ok"]
+        np.testing.assert_allclose(np.asarray(out[name]["ys"]), ref, rtol=1e-10, atol=1e-12)
+        # lockstep vmaps of different widths may round differently in the last bit, which can
+        # move a step-size decision; allow one step of difference per trajectory
+        assert np.max(np.abs(np.subtract(out[name]["steps"], out["one_device"]["steps"]))) <= 1
