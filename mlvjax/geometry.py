@@ -37,7 +37,8 @@ def hinges(x, y, psi, phi, c) -> jax.Array:
     tau = tangents(psi, phi)[..., 1:, :]
     steps = 2 * jnp.asarray(c)[..., None] * tau
     rC = _stack_xy(jnp.asarray(x), jnp.asarray(y))[..., None, :]
-    offsets = jnp.concatenate([jnp.zeros_like(steps[..., :1, :]), jnp.cumsum(steps, axis=-2)], -2)
+    zero = jnp.zeros(steps.shape[:-2] + (1, 2), steps.dtype)
+    offsets = jnp.concatenate([zero, jnp.cumsum(steps, axis=-2)], axis=-2)
     return rC - offsets
 
 
@@ -45,16 +46,16 @@ def wheel_points(x, y, psi, phi, c) -> jax.Array:
     """Attachment points of the wheel pairs: r_C and r_Ci = r_C - 2 sum_{j<i} c_j tau_j
     - c_i tau_i (eq_f)."""
     tau = tangents(psi, phi)[..., 1:, :]
-    front = hinges(x, y, psi, phi, c)[..., :-1, :]
-    trailers = front - jnp.asarray(c)[..., None] * tau
-    return jnp.concatenate([front[..., :1, :], trailers], axis=-2)
+    h = hinges(x, y, psi, phi, c)
+    trailers = h[..., :-1, :] - jnp.asarray(c)[..., None] * tau
+    return jnp.concatenate([h[..., :1, :], trailers], axis=-2)
 
 
 def centres_of_mass(x, y, psi, phi, vehicle) -> jax.Array:
     """Centres of mass: the sleigh's r_C + a0 tau_0 and trailer i's front hinge - a_i tau_i
     (the positions whose velocities enter T_0 and T_i of eq.T_0)."""
     tau = tangents(psi, phi)
-    front = hinges(x, y, psi, phi, vehicle.c)[..., :-1, :]
-    sleigh = front[..., 0, :] + jnp.asarray(vehicle.a0)[..., None] * tau[..., 0, :]
-    trailers = front - jnp.asarray(vehicle.a)[..., None] * tau[..., 1:, :]
+    h = hinges(x, y, psi, phi, vehicle.c)
+    sleigh = h[..., 0, :] + jnp.asarray(vehicle.a0)[..., None] * tau[..., 0, :]
+    trailers = h[..., :-1, :] - jnp.asarray(vehicle.a)[..., None] * tau[..., 1:, :]
     return jnp.concatenate([sleigh[..., None, :], trailers], axis=-2)

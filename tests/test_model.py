@@ -179,3 +179,23 @@ def test_bad_rotor_raises():
         mlvjax.PiecewiseLinearRotor(period=1.0, values=[1.0])
     with pytest.raises(ValueError, match="no period"):
         mlvjax.FunctionRotor(jnp.sin).mean_kdot_sq()
+
+
+@pytest.mark.parametrize("N", [0, 1, 3])
+def test_geometry_matches_the_paper_formulas(N):
+    """r_Ci = r_C - 2 sum_{j<i} c_j tau_j - c_i tau_i (eq_f); centres of mass as in eq.T_0."""
+    v = random_vehicle(N, seed=N + 11)
+    rng = np.random.default_rng(N)
+    x, y, psi = rng.normal(size=3)
+    phi = rng.uniform(-3, 3, N)
+    c, a = np.asarray(v.c), np.asarray(v.a)
+    tau = [np.array([np.cos(psi + p), np.sin(psi + p)]) for p in phi]
+    rC = np.array([x, y])
+    want_wheels = [rC] + [rC - 2 * sum(c[j] * tau[j] for j in range(i)) - c[i] * tau[i] for i in range(N)]
+    want_coms = [rC + float(v.a0) * np.array([np.cos(psi), np.sin(psi)])] + [
+        rC - 2 * sum(c[j] * tau[j] for j in range(i)) - a[i] * tau[i] for i in range(N)]
+    np.testing.assert_allclose(mlvjax.wheel_points(x, y, psi, phi, v.c), np.array(want_wheels), atol=1e-13)
+    np.testing.assert_allclose(mlvjax.centres_of_mass(x, y, psi, phi, v), np.array(want_coms), atol=1e-13)
+    hinges = np.asarray(mlvjax.hinges(x, y, psi, phi, v.c))
+    assert hinges.shape == (N + 1, 2)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(hinges, axis=0), axis=1), 2 * c, rtol=1e-13)
