@@ -24,9 +24,21 @@ def _alternating_sign(N: int) -> np.ndarray:
     return np.where(np.arange(N) % 2 == 0, 1.0, -1.0)
 
 
+# Up to this many trailers the running sums are unrolled into N - 1 additions, which XLA fuses
+# with the surrounding elementwise work (about 2x faster per evaluation on the CPU than
+# jnp.cumsum, whose reduce-window breaks the fusion); beyond it, jnp.cumsum. Both are O(N).
+_UNROLL_MAX_N = 32
+
+
 def _exclusive_cumsum(x: jax.Array) -> jax.Array:
-    """sum_{j<i} x_j along the last axis."""
-    return jnp.cumsum(x, axis=-1) - x
+    """sum_{j<i} x_j along the last axis, in O(N) work."""
+    N = x.shape[-1]
+    if N == 0 or N > _UNROLL_MAX_N:
+        return jnp.cumsum(x, axis=-1) - x
+    sums = [jnp.zeros_like(x[..., 0])]
+    for i in range(N - 1):
+        sums.append(sums[-1] + x[..., i])
+    return jnp.stack(sums, axis=-1)
 
 
 def theta_from_phi(phi: jax.Array) -> jax.Array:

@@ -60,7 +60,7 @@ def test_B_is_an_involution_and_maps_agree():
         np.testing.assert_allclose(mlvjax.phi_from_theta(mlvjax.theta_from_phi(phi)), phi, atol=1e-13)
 
 
-@pytest.mark.parametrize("N", [0, 1, 2, 5, 8])
+@pytest.mark.parametrize("N", [0, 1, 2, 5, 8, 40])  # 40: past the unrolled sums, jnp.cumsum
 def test_vector_field_matches_naive_double_sums(N):
     v = random_vehicle(N, seed=N)
     rotor = mlvjax.FourierRotor(period=3.0, cos=[0.3, -0.2], sin=[1.0, 0.5])
