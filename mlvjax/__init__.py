@@ -6,7 +6,7 @@ Importing mlvjax turns on float64 in JAX and asks for one JAX CPU device per cor
 """
 
 from . import _config  # noqa: F401  (must come first: float64, CPU devices)
-from . import asymptotics, dynamics, forms, geometry
+from . import asymptotics, dynamics, forms, geometry, lagrange
 from ._config import set_cpu_devices
 from .dynamics import (
     B_inverse,
@@ -19,6 +19,7 @@ from .dynamics import (
     theta_from_phi,
     theta_vector_field,
 )
+from .general import GeneralVehicle
 from .geometry import centres_of_mass, hinges, normals, tangents, wheel_points
 from .rotor import AbstractRotor, FourierRotor, FunctionRotor, PiecewiseLinearRotor, ZeroRotor
 from .simulate import RESULT_NAMES, Solution, SolveFailedWarning, simulate
@@ -27,10 +28,10 @@ from .vehicle import ReducedVehicle, Vehicle
 __version__ = "0.1.0"
 
 __all__ = [
-    "AbstractRotor", "B_inverse", "B_matrix", "FourierRotor", "FunctionRotor",
+    "AbstractRotor", "B_inverse", "B_matrix", "FourierRotor", "FunctionRotor", "GeneralVehicle",
     "PiecewiseLinearRotor", "Phi_functions", "RESULT_NAMES", "ReducedVehicle", "Solution",
     "SolveFailedWarning", "Vehicle", "ZeroRotor", "asymptotics", "centres_of_mass",
-    "dynamics", "energy", "forms", "geometry", "hinges", "kinematics_rates", "normals",
+    "dynamics", "energy", "forms", "geometry", "hinges", "lagrange", "kinematics_rates", "normals",
     "phi_from_theta", "reduced_vector_field", "set_cpu_devices", "simulate", "tangents",
     "theta_from_phi", "theta_vector_field", "wheel_points",
 ]

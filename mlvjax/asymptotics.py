@@ -68,3 +68,18 @@ def envelopes(t, vehicle, rotor, v1_0=None) -> dict[str, jax.Array]:
         "omega": kmax / (vehicle.b * v1),
         "phi": _lever_arms(vehicle) * (kmax / (vehicle.b * v1**2))[..., None],
     }
+
+
+def cube_growth_rate(ts, v1, t_from) -> jax.Array:
+    """Least-squares slope of v1^3 against t over ts >= t_from, along the last axis (any
+    leading batch axes): Delta for a trajectory in the regime of Proposition 2, where
+    v1^3 ~ v1(0)^3 + Delta t."""
+    ts = jnp.asarray(ts)
+    w = (ts >= t_from).astype(jnp.float64)
+    y = jnp.asarray(v1) ** 3
+    n = jnp.sum(w, axis=-1, keepdims=True)
+    t_mean = jnp.sum(w * ts, axis=-1, keepdims=True) / n
+    y_mean = jnp.sum(w * y, axis=-1, keepdims=True) / n
+    cov = jnp.sum(w * (ts - t_mean) * (y - y_mean), axis=-1)
+    var = jnp.sum(w * (ts - t_mean) ** 2, axis=-1)
+    return cov / var

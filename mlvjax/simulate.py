@@ -27,9 +27,9 @@ from tqdm.auto import tqdm
 from ._batching import batch_shape, broadcast_batch, reshape_batch
 from ._checks import as_float_array, broadcast_batch_shapes, check_bound, check_finite, is_concrete
 from .dynamics import theta_from_phi, with_kinematics
-from .forms import PHI, Form, get_form
+from .forms import Form, get_form
 from .rotor import AbstractRotor
-from .vehicle import ReducedVehicle, Vehicle
+from .vehicle import Vehicle
 
 RESULT_NAMES: dict[int, str] = {
     int(item._value): name for name, item in diffrax.RESULTS._name_to_item.items()
@@ -49,7 +49,8 @@ class Solution(eqx.Module):
     result: shape (*batch,), the diffrax result code of each trajectory (0 = success; see
         ``RESULT_NAMES`` and ``failures()``).
     num_steps, num_accepted_steps, num_rejected_steps: shape (*batch,), step counts.
-    N: number of trailers; form: "phi" or "theta"; kinematics: whether x, y, psi are solved.
+    N: number of trailers; form: the ``mlvjax.forms.Form`` solved; kinematics: whether
+    (x, y, psi) were appended to the state.
     """
 
     ts: jax.Array
@@ -59,52 +60,56 @@ class Solution(eqx.Module):
     num_accepted_steps: jax.Array
     num_rejected_steps: jax.Array
     N: int = eqx.field(static=True)
-    form: str = eqx.field(static=True)
+    form: Form = eqx.field(static=True)
     kinematics: bool = eqx.field(static=True)
+
+    @property
+    def canonical(self) -> jax.Array:
+        """The states as [v1, omega, phi_1..phi_N], shape (*batch, n_save, N+2)."""
+        core = self.ys[..., : self.form.n_core(self.N)]
+        return self.form.to_phi(core, self.N)
 
     @property
     def v1(self) -> jax.Array:
         """Speed of the sleigh's wheel pair along its axis, shape (*batch, n_save)."""
-        return self.ys[..., 0]
+        return self.canonical[..., 0]
 
     @property
     def omega(self) -> jax.Array:
         """Angular velocity of the sleigh, shape (*batch, n_save)."""
-        return self.ys[..., 1]
-
-    @property
-    def _angles(self) -> jax.Array:
-        return self.ys[..., 2 : 2 + self.N]
+        return self.canonical[..., 1]
 
     @property
     def phi(self) -> jax.Array:
         """Trailer angles relative to the sleigh, shape (*batch, n_save, N)."""
-        return self._angles if self.form == "phi" else theta_from_phi(self._angles)
+        return self.canonical[..., 2:]
 
     @property
     def theta(self) -> jax.Array:
         """theta_i of eq_theta_i, shape (*batch, n_save, N)."""
-        return theta_from_phi(self._angles) if self.form == "phi" else self._angles
+        return theta_from_phi(self.phi)
 
-    def _kinematic(self, i: int) -> jax.Array:
+    def _pose(self, i: int) -> jax.Array:
+        if self.form.pose is not None:
+            return self.form.pose(self.ys, self.N)[i]
         if not self.kinematics:
             raise ValueError("x, y, psi were not solved: call simulate(..., kinematics=True)")
-        return self.ys[..., 2 + self.N + i]
+        return self.ys[..., self.form.n_core(self.N) + i]
 
     @property
     def x(self) -> jax.Array:
         """x of point C (the sleigh's wheel pair) in the fixed frame."""
-        return self._kinematic(0)
+        return self._pose(0)
 
     @property
     def y(self) -> jax.Array:
         """y of point C in the fixed frame."""
-        return self._kinematic(1)
+        return self._pose(1)
 
     @property
     def psi(self) -> jax.Array:
         """Heading of the sleigh in the fixed frame."""
-        return self._kinematic(2)
+        return self._pose(2)
 
     @property
     def success(self) -> jax.Array:
@@ -227,21 +232,32 @@ def _as_saveat(saveat, t0, t1) -> diffrax.SaveAt:
     return diffrax.SaveAt(ts=ts)
 
 
-def _check_inputs(vehicle, rotor, y0, t0, t1, rtol, atol, max_steps, kinematics):
-    if not isinstance(vehicle, (Vehicle, ReducedVehicle)):
-        raise ValueError(f"vehicle must be a mlvjax.Vehicle, got {type(vehicle).__name__}")
+_LAYOUTS = {
+    "phi": "v1, omega, phi_1..phi_N", "theta": "v1, omega, theta_1..theta_N",
+    "general": "v1, omega, phi_1..phi_N", "full": "x, y, psi, phi_1..phi_N and their rates",
+}
+
+
+def _check_inputs(form, vehicle, rotor, y0, t0, t1, rtol, atol, max_steps, kinematics):
+    if not isinstance(vehicle, form.vehicle_types):
+        names = " or ".join(t.__name__ for t in form.vehicle_types)
+        raise ValueError(
+            f"form {form.name!r} takes a vehicle of type {names}, got {type(vehicle).__name__}"
+        )
     if not isinstance(rotor, AbstractRotor):
         raise ValueError(f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}")
+    if kinematics and form.pose is not None:
+        raise ValueError(f"form {form.name!r} holds x, y, psi in its state: leave kinematics off")
     N = vehicle.N
     y0 = as_float_array("y0", y0, ndim_min=1)
-    n_core = N + 2
+    n_core = form.n_core(N)
     if kinematics and y0.shape[-1] == n_core:
         y0 = jnp.concatenate([y0, jnp.zeros(y0.shape[:-1] + (3,))], axis=-1)
     n_state = n_core + 3 * bool(kinematics)
     if y0.shape[-1] != n_state:
-        layout = "v1, omega, phi_1..phi_N" + (" [, x, y, psi]" if kinematics else "")
+        layout = _LAYOUTS.get(form.name, form.name) + (" [, x, y, psi]" if kinematics else "")
         raise ValueError(
-            f"y0 must have N+2 = {n_core} entries" + (f" or N+5 = {n_state}" if kinematics else "")
+            f"y0 must have {n_core} entries" + (f" or {n_state}" if kinematics else "")
             + f" on its last axis ({layout}) for a vehicle with N = {N}, got {y0.shape[-1]}"
         )
     check_finite("y0", y0)
@@ -285,10 +301,13 @@ def simulate(
 ) -> Solution:
     """Integrate the reduced equations from t0 to t1.
 
-    vehicle: a ``Vehicle`` (or ``ReducedVehicle``), leaves optionally batched.
+    vehicle: a ``Vehicle`` (or ``ReducedVehicle``; a ``GeneralVehicle`` for the forms
+        "general" and "full"), leaves optionally batched.
     rotor: any rotor, leaves optionally batched.
-    y0: shape (*batch, N+2): [v1, omega, phi_1..phi_N] (or theta_i with ``form="theta"``);
-        with ``kinematics=True`` (x, y, psi) may follow (default 0, 0, 0).
+    y0: shape (*batch, N+2): [v1, omega, phi_1..phi_N] (or theta_i with ``form="theta"``;
+        [q, qdot] with ``form="full"``, see ``lagrange.full_from_reduced``); with
+        ``kinematics=True`` (x, y, psi) may follow (default 0, 0, 0).
+    form: "phi", "theta", "general", "full" or a ``mlvjax.forms.Form``.
     saveat: None (final state only), an array of times in [t0, t1], or a ``diffrax.SaveAt``.
     solver: a diffrax solver (default ``diffrax.Tsit5()``); rtol, atol: the PID controller's
         tolerances; dt0: first step (default: diffrax's heuristic); max_steps: per trajectory.
@@ -304,7 +323,7 @@ def simulate(
     """
     form = get_form(form)
     y0, t0, t1, rtol, atol = _check_inputs(
-        vehicle, rotor, y0, t0, t1, rtol, atol, max_steps, kinematics
+        form, vehicle, rotor, y0, t0, t1, rtol, atol, max_steps, kinematics
     )
     saveat = _as_saveat(saveat, t0, t1)
     if dt0 is not None:
@@ -331,7 +350,7 @@ def simulate(
     ts, ys, result, n_steps, n_acc, n_rej = out
     sol = Solution(
         ts=ts, ys=ys, result=result, num_steps=n_steps, num_accepted_steps=n_acc,
-        num_rejected_steps=n_rej, N=vehicle.N, form=form.name, kinematics=bool(kinematics),
+        num_rejected_steps=n_rej, N=vehicle.N, form=form, kinematics=bool(kinematics),
     )
     if is_concrete(result):
         failed = sol.failures()

@@ -198,7 +198,7 @@ def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig9):
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(y0=[1.0, 0.0, 0.0]), "y0 must have N\\+2 = 4 entries"),
+        (dict(y0=[1.0, 0.0, 0.0]), "y0 must have 4 entries"),
         (dict(y0=[1.0, np.nan, 0.0, 0.0]), "y0 must be finite"),
         (dict(t1=0.0), "t1 must be > t0"),
         (dict(t1=-1.0, t0=0.0), "t1 must be > t0"),
@@ -208,6 +208,8 @@ def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig9):
         (dict(saveat=[0.0, 20.0]), "saveat times must lie in"),
         (dict(form="polar"), "form must be one of"),
         (dict(rotor="sin"), "rotor must be a mlvjax rotor"),
+        (dict(form="general"), "takes a vehicle of type GeneralVehicle"),
+        (dict(form="full", kinematics=True), "takes a vehicle of type GeneralVehicle"),
     ],
 )
 def test_bad_simulate_input_raises_before_compiling(fig9, kwargs, match):
