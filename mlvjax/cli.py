@@ -2,6 +2,7 @@
 
     mlvjax demo [--out DIR]                   Fig. 9 setup to t = 2000: figure and numbers
     mlvjax simulate [--config FILE.toml] ...  one trajectory to an .npz and a figure
+    mlvjax figures [--only NAME ...]          the paper's figures built so far
 """
 
 import argparse
@@ -84,6 +85,21 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_figures(args) -> int:
+    from .figures import FIGURES
+
+    names = args.only or list(FIGURES)
+    unknown = sorted(set(names) - set(FIGURES))
+    if unknown:
+        raise ValueError(f"--only: unknown figures {unknown}; known: {list(FIGURES)}")
+    out = Path(args.out)
+    for name in names:
+        start = time.perf_counter()
+        paths = FIGURES[name](out)
+        print(f"{name}: {', '.join(str(p) for p in paths)} ({time.perf_counter() - start:.1f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mlvjax", description="Multilink nonholonomic vehicle simulator")
     sub = p.add_subparsers(dest="command", required=True)
@@ -103,6 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--atol", type=float)
     s.add_argument("--solver", help="diffrax solver class name, e.g. Tsit5, Dopri5, Dopri8")
     s.set_defaults(func=cmd_simulate)
+
+    f = sub.add_parser("figures", help="make the paper's figures built so far")
+    f.add_argument("--out", default="out/figures", help="output folder (default: out/figures)")
+    f.add_argument("--only", nargs="+", metavar="NAME", help="some of: fig1 fig2-4 fig9-11")
+    f.set_defaults(func=cmd_figures)
     return p
 
 

@@ -28,7 +28,7 @@ from ._batching import batch_shape, broadcast_batch, reshape_batch
 from ._checks import as_float_array, broadcast_batch_shapes, check_bound, check_finite, is_concrete
 from .dynamics import theta_from_phi, with_kinematics
 from .forms import Form, get_form
-from .rotor import AbstractRotor
+from .rotor import AbstractRotor, ZeroRotor
 from .vehicle import Vehicle
 
 RESULT_NAMES: dict[int, str] = {
@@ -49,12 +49,15 @@ class Solution(eqx.Module):
     result: shape (*batch,), the diffrax result code of each trajectory (0 = success; see
         ``RESULT_NAMES`` and ``failures()``).
     num_steps, num_accepted_steps, num_rejected_steps: shape (*batch,), step counts.
+    params: the parameters solved with (``vehicle.reduced()``, broadcast to the batch shape).
     N: number of trailers; form: the ``mlvjax.forms.Form`` solved; kinematics: whether
-    (x, y, psi) were appended to the state.
+    (x, y, psi) were appended to the state. With ``form="energy"`` ts is the rescaled time
+    tau; the physical time is then ``sol.t``.
     """
 
     ts: jax.Array
     ys: jax.Array
+    params: Any
     result: jax.Array
     num_steps: jax.Array
     num_accepted_steps: jax.Array
@@ -66,8 +69,13 @@ class Solution(eqx.Module):
     @property
     def canonical(self) -> jax.Array:
         """The states as [v1, omega, phi_1..phi_N], shape (*batch, n_save, N+2)."""
-        core = self.ys[..., : self.form.n_core(self.N)]
-        return self.form.to_phi(core, self.N)
+        return self._per_trajectory(self.form.to_phi, self.ys[..., : self.form.n_core(self.N)])
+
+    def _per_trajectory(self, fn, ys):
+        """fn(ys of one trajectory, its params), mapped over the batch axes."""
+        for _ in range(ys.ndim - 2):
+            fn = jax.vmap(fn)
+        return fn(ys, self.params)
 
     @property
     def v1(self) -> jax.Array:
@@ -91,7 +99,7 @@ class Solution(eqx.Module):
 
     def _pose(self, i: int) -> jax.Array:
         if self.form.pose is not None:
-            return self.form.pose(self.ys, self.N)[i]
+            return self._per_trajectory(lambda y, p: self.form.pose(y, p)[i], self.ys)
         if not self.kinematics:
             raise ValueError("x, y, psi were not solved: call simulate(..., kinematics=True)")
         return self.ys[..., self.form.n_core(self.N) + i]
@@ -110,6 +118,13 @@ class Solution(eqx.Module):
     def psi(self) -> jax.Array:
         """Heading of the sleigh in the fixed frame."""
         return self._pose(2)
+
+    @property
+    def t(self) -> jax.Array:
+        """Physical time of each save: ts, or the carried t for the energy-level form."""
+        if self.form.name == "energy":
+            return self.ys[..., self.N + 1]
+        return self.ts
 
     @property
     def success(self) -> jax.Array:
@@ -235,6 +250,7 @@ def _as_saveat(saveat, t0, t1) -> diffrax.SaveAt:
 _LAYOUTS = {
     "phi": "v1, omega, phi_1..phi_N", "theta": "v1, omega, theta_1..theta_N",
     "general": "v1, omega, phi_1..phi_N", "full": "x, y, psi, phi_1..phi_N and their rates",
+    "energy": "vartheta, phi_1..phi_N, t, h",
 }
 
 
@@ -248,6 +264,10 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, rtol, atol, max_steps, kinem
         raise ValueError(f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}")
     if kinematics and form.pose is not None:
         raise ValueError(f"form {form.name!r} holds x, y, psi in its state: leave kinematics off")
+    if form.inertial and not isinstance(rotor, ZeroRotor):
+        raise ValueError(f"form {form.name!r} holds for k = 0 only: rotor must be a ZeroRotor")
+    if kinematics and form.time_name != "t":
+        raise ValueError(f"kinematics=True needs the physical time t; form {form.name!r} uses tau")
     N = vehicle.N
     y0 = as_float_array("y0", y0, ndim_min=1)
     n_core = form.n_core(N)
@@ -349,7 +369,8 @@ def simulate(
         )
     ts, ys, result, n_steps, n_acc, n_rej = out
     sol = Solution(
-        ts=ts, ys=ys, result=result, num_steps=n_steps, num_accepted_steps=n_acc,
+        ts=ts, ys=ys, params=broadcast_batch(params, shape) if shape else params,
+        result=result, num_steps=n_steps, num_accepted_steps=n_acc,
         num_rejected_steps=n_rej, N=vehicle.N, form=form, kinematics=bool(kinematics),
     )
     if is_concrete(result):

@@ -41,3 +41,12 @@ def test_bad_config_is_a_clear_error(tmp_path, capsys):
     cfg.write_text("[vehicle]\nm0 = -1.0\nI0 = 1.0\na0 = 0.5\n[initial]\nv1 = 1.0\n")
     assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path)]) == 2
     assert "m0 must be > 0" in capsys.readouterr().err
+
+
+def test_figures_command_writes_fig1(tmp_path, monkeypatch):
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    assert cli.main(["figures", "--only", "fig1", "--out", str(tmp_path)]) == 0
+    data = np.load(tmp_path / "fig1_phase_portrait.npz")
+    assert (tmp_path / "fig1_phase_portrait.png").stat().st_size > 10_000
+    assert sorted(set(data["kinds"])) == ["saddle (1 unstable)", "saddle (2 unstable)", "stable node"]
+    assert cli.main(["figures", "--only", "fig99", "--out", str(tmp_path)]) == 2

@@ -1,0 +1,203 @@
+"""The paper's figures, each a function that computes and writes it (``mlvjax figures``).
+
+Every function takes an output folder, writes a PNG and an NPZ of what it plotted, and
+returns the paths. ``FIGURES`` maps names to them.
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from . import analysis
+from .energy_level import from_energy_level, manifold_vector_field
+from .geometry import wheel_points
+from .plotting import PLATFORM_COLOURS, plt, plot_wheel_paths, save_demo_figure, speedup_series, wheel_paths
+from .presets import fig9_initial, fig9_rotor, fig9_vehicle
+from .rotor import ZeroRotor
+from .simulate import simulate
+from .vehicle import Vehicle
+
+KIND_STYLE = {  # marker, colour
+    "stable node": ("o", "green"),
+    "unstable node": ("o", "red"),
+}
+
+# Fig. 2: b = 0.5, m = 3, J = 1, c = (1, 1.5), from (vartheta, phi1, phi2) near Sigma_-^(pi,pi)
+FIG2_INITIAL = {
+    "a": np.array([3.143592654, 3.143902055, 3.147201199]),
+    "b": np.array([3.141602654, 3.141604201, 3.141620697]),
+}
+FIG2_MU = {"mu = 0": (0.0, 0.0), "mu = (0.5, 1)": (0.5, 1.0)}
+FIG2_H = 0.5  # the energy level: it sets the time unit only (eq_vartheta has no h)
+FIG2_TAU = 60.0
+
+
+def fig2_vehicle(mu=(0.0, 0.0)) -> Vehicle:
+    return Vehicle.from_reduced(b=0.5, m=3.0, J=1.0, mu=list(mu), c=[1.0, 1.5])
+
+
+def _tex_label(state) -> str:
+    """Sigma_+^(0,pi) as mathtext, for [vartheta, phi...] (multiples of pi)."""
+    sign = "+" if np.cos(state[0]) > 0 else "-"
+    angles = ",".join("0" if np.cos(p) > 0 else r"\pi" for p in state[1:])
+    return rf"$\Sigma_{sign}^{{({angles})}}$"
+
+
+def _style(kind: str):
+    return KIND_STYLE.get(kind, ("s", "orange" if "(1 " in kind else "purple"))
+
+
+def _plot_wrapped(ax, x, y, **kw):
+    """A path on the torus [0, 2 pi)^2, broken where it wraps."""
+    x, y = np.mod(x, 2 * np.pi), np.mod(y, 2 * np.pi)
+    jump = (np.abs(np.diff(x)) > np.pi) | (np.abs(np.diff(y)) > np.pi)
+    x, y = x.astype(float).copy(), y.astype(float).copy()
+    x[1:][jump], y[1:][jump] = np.nan, np.nan
+    ax.plot(x, y, **kw)
+
+
+def fig1(out: Path) -> list[Path]:
+    """Fig. 1: the phase portrait on M_+^2 (eqInvariant), c1 = 1, c2 = 1.5, with the fixed
+    points marked by kind and the separatrices (unstable manifolds of the saddles)."""
+    import jax
+    import jax.numpy as jnp
+
+    vehicle = fig2_vehicle()
+    red = vehicle.reduced()
+    g = np.linspace(0, 2 * np.pi, 41)
+    P1, P2 = np.meshgrid(g, g, indexing="xy")
+    field = jax.vmap(lambda p: manifold_vector_field(0.0, p, red))
+    F = np.asarray(field(jnp.asarray(np.stack([P1.ravel(), P2.ravel()], -1)))).reshape(P1.shape + (2,))
+    fp = analysis.fixed_points(vehicle)
+    kinds = dict(zip(fp.labels, fp.kinds))
+    seps = analysis.separatrices(vehicle)
+
+    fig, ax = plt.subplots(figsize=(6.5, 6), layout="constrained")
+    ax.streamplot(g, g, F[..., 0], F[..., 1], color="0.7", density=1.4, linewidth=0.6)
+    for s in seps:
+        _plot_wrapped(ax, s.phi[:, 0], s.phi[:, 1], color="k", lw=1.3)
+    shown = set()
+    pts, labels = analysis.manifold_fixed_points(vehicle)
+    for p, lab in zip(pts, labels):
+        for dx in (0, 2 * np.pi):
+            for dy in (0, 2 * np.pi):
+                marker, colour = _style(kinds[lab])
+                ax.plot(p[0] + dx, p[1] + dy, marker, color=colour, ms=10, mec="k",
+                        label=kinds[lab] if kinds[lab] not in shown else None)
+                shown.add(kinds[lab])
+    ax.set(xlim=(0, 2 * np.pi), ylim=(0, 2 * np.pi), xlabel=r"$\varphi_1$", ylabel=r"$\varphi_2$",
+           title=r"Fig. 1: phase portrait on $\mathcal{M}_+^2$, $c_1 = 1$, $c_2 = 1.5$")
+    ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
+    out.mkdir(parents=True, exist_ok=True)
+    png, npz = out / "fig1_phase_portrait.png", out / "fig1_phase_portrait.npz"
+    fig.savefig(png, dpi=130)
+    plt.close(fig)
+    np.savez(npz, grid=g, field=F, fixed_points=pts, labels=np.array(labels),
+             kinds=np.array([kinds[lab] for lab in labels]),
+             separatrices=np.stack([s.phi for s in seps]),
+             separatrix_from=np.array([s.saddle for s in seps]),
+             separatrix_to=np.array([str(s.target) for s in seps]))
+    return [png, npz]
+
+
+def _turns_wheel_paths(turns, vehicle) -> np.ndarray:
+    """Wheel-point paths of the trajectory the U-turn search itself solved."""
+    N = vehicle.N
+    y = turns.ys
+    return np.asarray(wheel_points(y[:, -3], y[:, -2], y[:, -1], y[:, 2 : 2 + N], vehicle.c))
+
+
+def fig2_runs():
+    """The Fig. 2 runs: for each mu and each initial condition, the energy-level solve in
+    tau (vartheta, phi) and, over the same physical time, the U-turn search (with its
+    trajectory and kinematics)."""
+    runs = {}
+    taus = np.linspace(0.0, FIG2_TAU, 3001)
+    for mu_name, mu in FIG2_MU.items():
+        vehicle = fig2_vehicle(mu)
+        for case, x0 in FIG2_INITIAL.items():
+            y0 = np.concatenate([x0, [0.0, FIG2_H]])
+            el = simulate(vehicle, ZeroRotor(), y0, FIG2_TAU, saveat=taus, form="energy",
+                          rtol=1e-12, atol=1e-14)
+            t1 = float(el.t[-1])
+            y0_t = np.asarray(from_energy_level(y0, vehicle.reduced()))
+            turns = analysis.u_turns(vehicle, ZeroRotor(), y0_t, t1, rtol=1e-12, atol=1e-14)
+            runs[(mu_name, case)] = (vehicle, el, turns)
+    return runs
+
+
+def fig2_to_4(out: Path) -> list[Path]:
+    """Fig. 2: the separatrix of Sigma_-^(pi,pi) in (vartheta, phi1, phi2) from the paper's
+    initial conditions (a) and (b), for mu = 0 and a second mu; Figs. 3 and 4: the
+    wheel-pair paths of those runs (psi = x = y = 0 at t = 0), U-turns marked."""
+    runs = fig2_runs()
+    out.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(12, 5.5), layout="constrained")
+    for k, mu_name in enumerate(FIG2_MU):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        marks = set()
+        for case, colour, ls in (("a", "tab:blue", "-"), ("b", "tab:red", "--")):
+            _, el, _ = runs[(mu_name, case)]
+            ys = np.asarray(el.ys)[:, :3]
+            ax.plot(ys[:, 0], ys[:, 1], ys[:, 2], color=colour, ls=ls, lw=1.4, label=f"({case})")
+            # fixed points the run passes (its start, and lattice points it comes near)
+            near = np.round(ys / np.pi) * np.pi
+            close = np.max(np.abs(ys - near), axis=-1) < 0.05
+            marks.update(tuple(p) for p in near[close])
+        for p in sorted(marks):
+            ax.scatter(*p, s=40, color="k")
+            ax.text(*p, _tex_label(p), fontsize=8)
+        ax.set(xlabel=r"$\vartheta$", ylabel=r"$\varphi_1$", zlabel=r"$\varphi_2$", title=mu_name)
+        ax.legend()
+    fig.suptitle(r"Fig. 2: separatrix of $\Sigma_-^{(\pi,\pi)}$, $b = 0.5$, $m = 3$, $J = 1$, "
+                 r"$c = (1, 1.5)$")
+    paths = [out / "fig2_separatrix.png"]
+    fig.savefig(paths[0], dpi=130)
+    plt.close(fig)
+
+    for fig_no, case in ((3, "a"), (4, "b")):
+        fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), layout="constrained")
+        for ax, mu_name in zip(axes, FIG2_MU):
+            vehicle, _, turns = runs[(mu_name, case)]
+            plot_wheel_paths(ax, _turns_wheel_paths(turns, vehicle))
+            for i, pos in enumerate(turns.positions):
+                if len(pos):
+                    ax.plot(pos[:, 0], pos[:, 1], "x", color=PLATFORM_COLOURS[i], ms=9, mew=2)
+            n_turns = ", ".join(str(len(t)) for t in turns.times)
+            ax.set_title(f"{mu_name}: U-turns (x) per platform: {n_turns}")
+        fig.suptitle(f"Fig. {fig_no}: wheel-pair paths for the trajectory of Fig. 2{case}")
+        paths.append(out / f"fig{fig_no}_wheel_paths.png")
+        fig.savefig(paths[-1], dpi=130)
+        plt.close(fig)
+
+    data = {}
+    for (mu_name, case), (vehicle, el, turns) in runs.items():
+        key = f"{case}_mu{list(FIG2_MU).index(mu_name)}"
+        data[f"{key}_tau"] = np.asarray(el.ts)
+        data[f"{key}_energy_level"] = np.asarray(el.ys)
+        data[f"{key}_t"] = turns.ts
+        data[f"{key}_wheel_points"] = _turns_wheel_paths(turns, vehicle)
+        for i, t in enumerate(turns.times):
+            data[f"{key}_uturn_times_{i}"] = t
+            data[f"{key}_uturn_positions_{i}"] = turns.positions[i]
+    paths.append(out / "fig2_4.npz")
+    np.savez(paths[-1], **data)
+    return paths
+
+
+def fig9_11(out: Path) -> list[Path]:
+    """Figs. 9 and 11: the speedup with k = sin t for the Fig. 9 vehicle to t = 2000."""
+    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    ts = np.linspace(0, 2000, 20001)
+    sol = simulate(vehicle, rotor, fig9_initial(), 2000.0, saveat=ts, kinematics=True)
+    sol.raise_if_failed()
+    series = speedup_series(sol, vehicle, rotor)
+    paths = wheel_paths(sol, vehicle)
+    out.mkdir(parents=True, exist_ok=True)
+    png, npz = out / "fig9_11.png", out / "fig9_11.npz"
+    save_demo_figure(png, series, paths)
+    np.savez(npz, wheel_points=paths, **series)
+    return [png, npz]
+
+
+FIGURES = {"fig1": fig1, "fig2-4": fig2_to_4, "fig9-11": fig9_11}
