@@ -13,16 +13,15 @@ from this geometry alone; with the defaults they reproduce the paper's reduced s
 
 from typing import ClassVar
 
-import equinox as eqx
 import jax
 import numpy as np
 
 from ._batching import batch_shape
 from ._checks import as_float_array, check_bound, is_concrete
-from .vehicle import Vehicle
+from .vehicle import Vehicle, _VehicleParameters
 
 
-class GeneralVehicle(eqx.Module):
+class GeneralVehicle(_VehicleParameters):
     """Table 1's parameters plus the hitch offset d0 and the trailer lengths L.
 
     m0, I0, a0: the sleigh's mass, central moment of inertia and the distance from its centre
@@ -67,14 +66,6 @@ class GeneralVehicle(eqx.Module):
         """``vehicle`` with a hitch offset d0 and trailer lengths L (defaults: B1 and C1)."""
         return cls(m0=vehicle.m0, I0=vehicle.I0, a0=vehicle.a0, m=vehicle.m, I=vehicle.I,
                    a=vehicle.a, c=vehicle.c, L=L, d0=d0)
-
-    @property
-    def N(self) -> int:
-        return self.c.shape[-1]
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return batch_shape(self)
 
     def reduced(self) -> "GeneralVehicle":
         """The parameters the equations use: all of them (no reduction beyond B1 and C1)."""

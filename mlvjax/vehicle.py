@@ -12,7 +12,22 @@ from ._batching import batch_shape
 from ._checks import as_float_array, check_bound, check_finite, is_concrete
 
 
-class ReducedVehicle(eqx.Module):
+class _VehicleParameters(eqx.Module):
+    """What every vehicle-parameter Module shares: N from the trailer arrays (the field c)
+    and the batch shape from the leading axes of its fields (``_event_ndim``)."""
+
+    @property
+    def N(self) -> int:
+        """Number of trailer platforms."""
+        return self.c.shape[-1]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """Leading batch axes (``()`` for a single vehicle)."""
+        return batch_shape(self)
+
+
+class ReducedVehicle(_VehicleParameters):
     """The parameters that enter the reduced equations (eq_J_m, eq_TC).
 
     b: m0 * a0, the sleigh's mass times the distance from its centre of mass to its wheel pair.
@@ -31,20 +46,11 @@ class ReducedVehicle(eqx.Module):
 
     _event_ndim: ClassVar[dict[str, int]] = {"b": 0, "mass": 0, "J": 0, "mu": 1, "c": 1}
 
-    @property
-    def N(self) -> int:
-        """Number of trailer platforms."""
-        return self.c.shape[-1]
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return batch_shape(self)
-
     def reduced(self) -> "ReducedVehicle":
         return self
 
 
-class Vehicle(eqx.Module):
+class Vehicle(_VehicleParameters):
     """A Chaplygin sleigh with a rotor towing N trailer platforms (paper, Table 1).
 
     m0: mass of the sleigh (the leading platform with the rotor).
@@ -94,16 +100,6 @@ class Vehicle(eqx.Module):
         check_finite("a", self.a)
         check_bound("c", self.c, gt=0)
         batch_shape(self)  # raises if the batch axes of the fields do not broadcast
-
-    @property
-    def N(self) -> int:
-        """Number of trailer platforms."""
-        return self.c.shape[-1]
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        """Leading batch axes (``()`` for a single vehicle)."""
-        return batch_shape(self)
 
     @property
     def J(self) -> jax.Array:
