@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import analysis
+from . import analysis, asymptotics
 from .energy_level import from_energy_level, manifold_vector_field
 from .geometry import wheel_points
 from .plotting import PLATFORM_COLOURS, plt, plot_wheel_paths, save_demo_figure, speedup_series, wheel_paths
@@ -185,8 +185,13 @@ def fig2_to_4(out: Path) -> list[Path]:
     return paths
 
 
+FIG10_T1 = 2e4  # "large times" for Fig. 10
+FIG10_WINDOW = 30.0
+
+
 def fig9_11(out: Path) -> list[Path]:
-    """Figs. 9 and 11: the speedup with k = sin t for the Fig. 9 vehicle to t = 2000."""
+    """Figs. 9 and 11: the speedup with k = sin t for the Fig. 9 vehicle to t = 2000; Fig. 10:
+    phi_1 over the last 30 time units of a run to t = 2e4, with the amplitude of ap_phi."""
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     ts = np.linspace(0, 2000, 20001)
     sol = simulate(vehicle, rotor, fig9_initial(), 2000.0, saveat=ts, kinematics=True)
@@ -197,7 +202,23 @@ def fig9_11(out: Path) -> list[Path]:
     png, npz = out / "fig9_11.png", out / "fig9_11.npz"
     save_demo_figure(png, series, paths)
     np.savez(npz, wheel_points=paths, **series)
-    return [png, npz]
+
+    late = np.linspace(FIG10_T1 - FIG10_WINDOW, FIG10_T1, 3001)
+    sol10 = simulate(vehicle, rotor, fig9_initial(), FIG10_T1, saveat=late)
+    sol10.raise_if_failed()
+    s10 = speedup_series(sol10, vehicle, rotor, v1_0=fig9_initial()[0])
+    law = np.asarray(asymptotics.phi_law(late, vehicle.reduced(), rotor, v1_0=fig9_initial()[0]))
+    fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
+    ax.plot(late, s10["phi"][:, 0], "k", lw=1, label=r"$\varphi_1(t)$")
+    ax.plot(late, law[:, 0], "r--", lw=1, label="ap_phi, $\\dot k(t)$ in effective time")
+    ax.plot(late, s10["env_phi"][:, 0], "r", late, -s10["env_phi"][:, 0], "r", lw=1)
+    ax.set(xlabel="t", ylabel=r"$\varphi_1$", title=f"Fig. 10: $\\varphi_1$ at large times (t near {FIG10_T1:.0f})")
+    ax.legend(loc="upper right", fontsize="small")
+    png10, npz10 = out / "fig10_phi1_late.png", out / "fig10_phi1_late.npz"
+    fig.savefig(png10, dpi=130)
+    plt.close(fig)
+    np.savez(npz10, t=late, phi=s10["phi"], law=law, envelope=s10["env_phi"])
+    return [png, npz, png10, npz10]
 
 
 FIGURES = {"fig1": fig1, "fig2-4": fig2_to_4, "fig9-11": fig9_11}

@@ -14,10 +14,11 @@ from .rotor import ZeroRotor  # noqa: E402
 PLATFORM_COLOURS = ["red", "blue", "black", "tab:green", "tab:purple", "tab:orange"]
 
 
-def speedup_series(sol, vehicle, rotor) -> dict[str, np.ndarray]:
+def speedup_series(sol, vehicle, rotor, v1_0=None) -> dict[str, np.ndarray]:
     """The curves of Fig. 9 for one trajectory: t, t^(-1/3) v1, omega, phi and the
     amplitudes predicted by Proposition 2 (eq.appr, ap_phi) at t > 0, in the effective time
-    t + v1(0)^3 / Delta of the trajectory (see ``mlvjax.asymptotics``)."""
+    t + v1(0)^3 / Delta of the trajectory (see ``mlvjax.asymptotics``); v1_0 defaults to the
+    first saved v1, which must then be at t = 0."""
     t = np.asarray(sol.ts)
     mask = t > 0
     t = t[mask]
@@ -30,7 +31,11 @@ def speedup_series(sol, vehicle, rotor) -> dict[str, np.ndarray]:
     }
     red = vehicle.reduced()
     if has_speedup_laws(red, rotor):
-        env = asymptotics.envelopes(t, red, rotor, v1_0=np.asarray(sol.v1)[0])
+        if v1_0 is None:
+            if float(np.asarray(sol.ts)[0]) != 0.0:
+                raise ValueError("speedup_series: pass v1_0 when the first save is not at t = 0")
+            v1_0 = np.asarray(sol.v1)[0]
+        env = asymptotics.envelopes(t, red, rotor, v1_0=v1_0)
         series.update({f"env_{k}": np.asarray(v) for k, v in env.items()})
     return series
 
