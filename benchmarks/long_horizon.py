@@ -36,6 +36,10 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--batch-max", type=float, default=1e4, help="largest t1 for the batch")
     p.add_argument("--implicit-max", type=float, default=1e5, help="largest t1 for Kvaerno5")
+    p.add_argument("--ref-max", type=float, default=1e5,
+                   help="largest t1 with a Dopri8 rtol 1e-12 reference (it costs ~10x a solve)")
+    p.add_argument("--t-min", type=float, default=1e2)
+    p.add_argument("--solvers", nargs="+", default=["Tsit5", "Dopri5", "Kvaerno5"])
     args = p.parse_args(argv)
     vehicle, rotor, y0 = fig9_vehicle(), fig9_rotor(), fig9_initial()
     P = 2 * math.pi
@@ -44,12 +48,15 @@ def main(argv=None):
     print(f"jax {jax.__version__}, diffrax {diffrax.__version__}, devices {len(jax.devices())}")
     print(f"{'solver':9s} {'t1':>7s} {'steps':>9s} {'steps/period':>12s} {'s/period (1)':>12s} "
           f"{'s/period (batch)':>16s} {'rel err v1':>10s}")
-    t1s = [10.0 ** k for k in range(2, int(round(math.log10(args.t_max))) + 1)]
-    solvers = {"Tsit5": diffrax.Tsit5(), "Dopri5": diffrax.Dopri5(), "Kvaerno5": diffrax.Kvaerno5()}
+    t1s = [10.0 ** k for k in range(int(round(math.log10(args.t_min))),
+                                    int(round(math.log10(args.t_max))) + 1)]
+    solvers = {name: getattr(diffrax, name)() for name in args.solvers}
     for t1 in t1s:
-        ref = mlvjax.simulate(vehicle, rotor, y0, t1, solver=diffrax.Dopri8(), rtol=1e-12,
-                              atol=1e-14, max_steps=10**8)
-        v_ref = float(ref.v1[-1])
+        v_ref = np.nan
+        if t1 <= args.ref_max:
+            ref = mlvjax.simulate(vehicle, rotor, y0, t1, solver=diffrax.Dopri8(), rtol=1e-12,
+                                  atol=1e-14, max_steps=10**8)
+            v_ref = float(ref.v1[-1])
         for name, solver in solvers.items():
             if name == "Kvaerno5" and t1 > args.implicit_max:
                 continue

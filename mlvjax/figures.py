@@ -4,6 +4,7 @@ Every function takes an output folder, writes a PNG and an NPZ of what it plotte
 returns the paths. ``FIGURES`` maps names to them.
 """
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -185,13 +186,15 @@ def fig2_to_4(out: Path) -> list[Path]:
     return paths
 
 
-FIG10_T1 = 2e4  # "large times" for Fig. 10
+FIG10_T1 = 1e5  # "large times" for Fig. 10
 FIG10_WINDOW = 30.0
 
 
 def fig9_11(out: Path) -> list[Path]:
     """Figs. 9 and 11: the speedup with k = sin t for the Fig. 9 vehicle to t = 2000; Fig. 10:
-    phi_1 over the last 30 time units of a run to t = 2e4, with the amplitude of ap_phi."""
+    phi_1 over the last 30 time units of a run to t = 1e5, with the amplitude of ap_phi; the
+    same run gives the fitted exponent and prefactor of v1 ~ A t^gamma over [1e4, 1e5]
+    (written to fig10_phi1_late.json)."""
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     ts = np.linspace(0, 2000, 20001)
     sol = simulate(vehicle, rotor, fig9_initial(), 2000.0, saveat=ts, kinematics=True)
@@ -204,8 +207,23 @@ def fig9_11(out: Path) -> list[Path]:
     np.savez(npz, wheel_points=paths, **series)
 
     late = np.linspace(FIG10_T1 - FIG10_WINDOW, FIG10_T1, 3001)
-    sol10 = simulate(vehicle, rotor, fig9_initial(), FIG10_T1, saveat=late)
-    sol10.raise_if_failed()
+    log = np.geomspace(FIG10_T1 / 100, FIG10_T1 - FIG10_WINDOW, 500, endpoint=False)
+    sol_all = simulate(vehicle, rotor, fig9_initial(), FIG10_T1, saveat=np.concatenate([log, late]),
+                       max_steps=10**7)
+    sol_all.raise_if_failed()
+    fit = asymptotics.fit_power_law(sol_all.ts, sol_all.v1, FIG10_T1 / 10)
+    rate = asymptotics.cube_growth_rate(sol_all.ts, sol_all.v1, FIG10_T1 / 10)
+    D = float(asymptotics.Delta(vehicle, rotor))
+    numbers = {
+        "t_window": [FIG10_T1 / 10, FIG10_T1],
+        "exponent": float(fit["exponent"]), "exponent_err": float(fit["exponent_err"]),
+        "prefactor": float(fit["prefactor"]), "prefactor_err": float(fit["prefactor_err"]),
+        "Delta": D, "Delta_cbrt": D ** (1 / 3), "rate_of_v1_cubed_over_Delta": float(rate) / D,
+        # over the last 50 log-spaced saves (the dense window resolves the rotor's ripple)
+        "local_exponent_end": float(np.mean(asymptotics.local_exponent(
+            sol_all.ts[len(log) - 50 : len(log)], sol_all.v1[len(log) - 50 : len(log)]))),
+    }
+    sol10 = eqx_slice(sol_all, slice(len(log), None))
     s10 = speedup_series(sol10, vehicle, rotor, v1_0=fig9_initial()[0])
     law = np.asarray(asymptotics.phi_law(late, vehicle.reduced(), rotor, v1_0=fig9_initial()[0]))
     fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
@@ -218,7 +236,16 @@ def fig9_11(out: Path) -> list[Path]:
     fig.savefig(png10, dpi=130)
     plt.close(fig)
     np.savez(npz10, t=late, phi=s10["phi"], law=law, envelope=s10["env_phi"])
-    return [png, npz, png10, npz10]
+    json10 = out / "fig10_phi1_late.json"
+    json10.write_text(json.dumps(numbers, indent=2))
+    return [png, npz, png10, npz10, json10]
+
+
+def eqx_slice(sol, index):
+    """The saves ``index`` of an unbatched Solution."""
+    import equinox as eqx
+
+    return eqx.tree_at(lambda s: (s.ts, s.ys), sol, (sol.ts[index], sol.ys[index]))
 
 
 FIGURES = {"fig1": fig1, "fig2-4": fig2_to_4, "fig9-11": fig9_11}

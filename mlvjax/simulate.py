@@ -395,6 +395,10 @@ def _solve_batch(static, params, rotor, y0, shape, shared_args, chunk_size,
     # AD fails), so under any JAX transformation the batch runs on the default device.
     if not is_concrete(params, rotor, y0, shared_args):
         n_dev = 1
+    # lineax's linear solves inside diffrax's implicit solvers fail under shard_map
+    # ("pytree does not match out_structure", diffrax 0.7.2 / lineax 0.1.1): one device
+    if isinstance(static.solver, diffrax.AbstractImplicitSolver):
+        n_dev = 1
     mesh = Mesh(np.asarray(devices[:n_dev]), ("batch",)) if n_dev > 1 else None
     if chunk_size is None:
         chunk_size = min(256, math.ceil(n_total / n_dev))

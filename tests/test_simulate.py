@@ -230,3 +230,14 @@ def test_kinematics_extends_the_state(fig9):
     np.testing.assert_allclose(sol.ys[:, :4], plain.ys, rtol=1e-7)
     with pytest.raises(ValueError, match="kinematics=True"):
         plain.x
+
+
+def test_batch_with_an_implicit_solver_equals_loop(fig9):
+    """Implicit solvers run batched too (on one device: see _solve_batch)."""
+    vehicle, rotor, _ = fig9
+    y0 = _batch_inputs()[:3]
+    kw = dict(solver=diffrax.Kvaerno5(), rtol=1e-9, atol=1e-11)
+    batch = mlvjax.simulate(vehicle, rotor, y0, 10.0, **kw)
+    for i in range(3):
+        np.testing.assert_allclose(batch.ys[i], mlvjax.simulate(vehicle, rotor, y0[i], 10.0, **kw).ys,
+                                   rtol=1e-9)
