@@ -223,7 +223,7 @@ def fig9_11(out: Path) -> list[Path]:
         "local_exponent_end": float(np.mean(asymptotics.local_exponent(
             sol_all.ts[len(log) - 50 : len(log)], sol_all.v1[len(log) - 50 : len(log)]))),
     }
-    sol10 = eqx_slice(sol_all, slice(len(log), None))
+    sol10 = sol_all.select_saves(slice(len(log), None))
     s10 = speedup_series(sol10, vehicle, rotor, v1_0=fig9_initial()[0])
     law = np.asarray(asymptotics.phi_law(late, vehicle.reduced(), rotor, v1_0=fig9_initial()[0]))
     fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
@@ -240,12 +240,6 @@ def fig9_11(out: Path) -> list[Path]:
     json10.write_text(json.dumps(numbers, indent=2))
     return [png, npz, png10, npz10, json10]
 
-
-def eqx_slice(sol, index):
-    """The saves ``index`` of an unbatched Solution."""
-    import equinox as eqx
-
-    return eqx.tree_at(lambda s: (s.ts, s.ys), sol, (sol.ts[index], sol.ys[index]))
 
 
 FIGURES = {"fig1": fig1, "fig2-4": fig2_to_4, "fig9-11": fig9_11}

@@ -136,6 +136,12 @@ class Solution(eqx.Module):
         codes, counts = np.unique(np.asarray(self.result), return_counts=True)
         return {RESULT_NAMES[int(c)]: int(n) for c, n in zip(codes, counts) if c != 0}
 
+    def select_saves(self, index) -> "Solution":
+        """The same solution with only the saves ``index`` (an index along the save axis)."""
+        k = self.ts.ndim - 1  # batch axes come first
+        pick = (slice(None),) * k + (index,)
+        return eqx.tree_at(lambda s: (s.ts, s.ys), self, (self.ts[pick], self.ys[pick]))
+
     def raise_if_failed(self) -> "Solution":
         """Raise RuntimeError listing the failures, if any; else return self."""
         failed = self.failures()

@@ -241,3 +241,12 @@ def test_batch_with_an_implicit_solver_equals_loop(fig9):
     for i in range(3):
         np.testing.assert_allclose(batch.ys[i], mlvjax.simulate(vehicle, rotor, y0[i], 10.0, **kw).ys,
                                    rtol=1e-9)
+
+
+def test_select_saves(fig9):
+    vehicle, rotor, y0 = fig9
+    ts = np.linspace(0, 5, 11)
+    sol = mlvjax.simulate(vehicle, rotor, np.stack([y0, y0]), 5.0, saveat=ts)
+    part = sol.select_saves(slice(4, None))
+    assert part.ys.shape == (2, 7, 4) and float(part.ts[0, 0]) == ts[4]
+    np.testing.assert_array_equal(part.v1, sol.v1[:, 4:])
