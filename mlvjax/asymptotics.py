@@ -185,7 +185,7 @@ def check_proposition2(vehicle, rotor, y0, t1, *, n_log: int = 3000, n_dense: in
     last, prev = float(t1) / 10, float(t1) / 100
     rate_last, rate_err = cube_growth_rate(ts, v1, last, with_error=True)
     rate_prev = cube_growth_rate(ts, v1, prev, last)
-    in_last = (ts >= last)[: v1.shape[-1]]
+    in_last = ts >= last
     if red.batch_shape:
         factor = jax.vmap(lambda v, p: finite_speed_factor(v, p, rotor))(jnp.asarray(v1[..., in_last]), red)
     else:
