@@ -13,8 +13,6 @@ import argparse
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import mlvjax

@@ -6,51 +6,9 @@
 """
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
-
-
-def _simulate_run(cfg, out_dir: Path, stem: str) -> dict:
-    """Solve one configured trajectory, write <stem>.npz, <stem>.png, <stem>.json."""
-    import numpy as np
-
-    from . import asymptotics
-    from .plotting import has_speedup_laws, save_demo_figure, speedup_series, wheel_paths
-    from .simulate import simulate
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    s = cfg.solve
-    start = time.perf_counter()
-    sol = simulate(
-        cfg.vehicle, cfg.rotor, cfg.y0, float(s["t1"]), t0=float(s["t0"]), saveat=cfg.saveat(),
-        rtol=float(s["rtol"]), atol=float(s["atol"]), solver=cfg.solver(),
-        max_steps=int(s["max_steps"]), kinematics=True,
-    )
-    sol.raise_if_failed()
-    elapsed = time.perf_counter() - start
-    series = speedup_series(sol, cfg.vehicle, cfg.rotor)
-    paths = wheel_paths(sol, cfg.vehicle)
-    np.savez(
-        out_dir / f"{stem}.npz", ts=np.asarray(sol.ts), ys=np.asarray(sol.ys),
-        wheel_points=paths, **{f"series_{k}": v for k, v in series.items()},
-    )
-    save_demo_figure(out_dir / f"{stem}.png", series, paths)
-    red = cfg.vehicle.reduced()
-    summary = {
-        "t1": float(s["t1"]),
-        "v1_final": float(sol.v1[-1]),
-        "v1_scaled_final": float(series["v1_scaled"][-1]),
-        "Delta": float(asymptotics.Delta(red, cfg.rotor)) if has_speedup_laws(red, cfg.rotor) else None,
-        "num_steps": int(sol.num_steps),
-        "wall_time_s": elapsed,
-        "files": [f"{stem}.npz", f"{stem}.png"],
-    }
-    if summary["Delta"]:
-        summary["Delta_cbrt"] = summary["Delta"] ** (1 / 3)
-    (out_dir / f"{stem}.json").write_text(json.dumps(summary, indent=2))
-    return summary
 
 
 def _print_summary(summary: dict, out_dir: Path) -> None:
@@ -64,15 +22,17 @@ def _print_summary(summary: dict, out_dir: Path) -> None:
 
 def cmd_demo(args) -> int:
     from .config import from_dict
+    from .figures import trajectory_figure
 
     cfg = from_dict({"solve": {"t1": args.t1, "n_save": args.n_save}})
     out = Path(args.out)
-    _print_summary(_simulate_run(cfg, out, "fig9"), out)
+    _print_summary(trajectory_figure(cfg, out, "fig9"), out)
     return 0
 
 
 def cmd_simulate(args) -> int:
     from .config import from_dict, load
+    from .figures import trajectory_figure
 
     cfg = load(args.config) if args.config else from_dict({})
     for key in ("t1", "n_save", "rtol", "atol", "solver"):
@@ -81,7 +41,7 @@ def cmd_simulate(args) -> int:
             cfg.solve[key] = value
     out = Path(args.out)
     stem = Path(args.config).stem if args.config else "simulate"
-    _print_summary(_simulate_run(cfg, out, stem), out)
+    _print_summary(trajectory_figure(cfg, out, stem), out)
     return 0
 
 

@@ -5,14 +5,24 @@ returns the paths. ``FIGURES`` maps names to them.
 """
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
 from . import analysis, asymptotics
+from .config import from_dict
 from .energy_level import from_energy_level, manifold_vector_field
 from .geometry import wheel_points
-from .plotting import PLATFORM_COLOURS, plt, plot_wheel_paths, save_demo_figure, speedup_series, wheel_paths
+from .plotting import (
+    PLATFORM_COLOURS,
+    has_speedup_laws,
+    plot_wheel_paths,
+    plt,
+    save_demo_figure,
+    speedup_series,
+    wheel_paths,
+)
 from .presets import fig9_initial, fig9_rotor, fig9_vehicle
 from .rotor import ZeroRotor
 from .simulate import simulate
@@ -186,6 +196,45 @@ def fig2_to_4(out: Path) -> list[Path]:
     return paths
 
 
+def trajectory_figure(cfg, out_dir: Path, stem: str) -> dict:
+    """Solve one configured trajectory (a ``config.RunConfig``) with kinematics and write
+    <stem>.png (the Fig. 9 panels with Proposition 2's amplitudes where they apply, and the
+    Fig. 11 wheel-pair paths), <stem>.npz (states, paths, curves) and <stem>.json (the
+    headline numbers, also returned)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    s = cfg.solve
+    start = time.perf_counter()
+    sol = simulate(
+        cfg.vehicle, cfg.rotor, cfg.y0, float(s["t1"]), t0=float(s["t0"]), saveat=cfg.saveat(),
+        rtol=float(s["rtol"]), atol=float(s["atol"]), solver=cfg.solver(),
+        max_steps=int(s["max_steps"]), kinematics=True,
+    )
+    sol.raise_if_failed()
+    elapsed = time.perf_counter() - start
+    series = speedup_series(sol, cfg.vehicle, cfg.rotor)
+    paths = wheel_paths(sol, cfg.vehicle)
+    np.savez(
+        out_dir / f"{stem}.npz", ts=np.asarray(sol.ts), ys=np.asarray(sol.ys),
+        wheel_points=paths, **{f"series_{k}": v for k, v in series.items()},
+    )
+    save_demo_figure(out_dir / f"{stem}.png", series, paths)
+    red = cfg.vehicle.reduced()
+    summary = {
+        "t1": float(s["t1"]),
+        "v1_final": float(sol.v1[-1]),
+        "v1_scaled_final": float(series["v1_scaled"][-1]),
+        "Delta": float(asymptotics.Delta(red, cfg.rotor)) if has_speedup_laws(red, cfg.rotor) else None,
+        "num_steps": int(sol.num_steps),
+        "wall_time_s": elapsed,
+        "files": [f"{stem}.npz", f"{stem}.png"],
+    }
+    if summary["Delta"]:
+        summary["Delta_cbrt"] = summary["Delta"] ** (1 / 3)
+    (out_dir / f"{stem}.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+
 FIG10_T1 = 1e5  # "large times" for Fig. 10
 FIG10_WINDOW = 30.0
 
@@ -196,15 +245,8 @@ def fig9_11(out: Path) -> list[Path]:
     same run gives the fitted exponent and prefactor of v1 ~ A t^gamma over [1e4, 1e5]
     (written to fig10_phi1_late.json)."""
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
-    ts = np.linspace(0, 2000, 20001)
-    sol = simulate(vehicle, rotor, fig9_initial(), 2000.0, saveat=ts, kinematics=True)
-    sol.raise_if_failed()
-    series = speedup_series(sol, vehicle, rotor)
-    paths = wheel_paths(sol, vehicle)
-    out.mkdir(parents=True, exist_ok=True)
-    png, npz = out / "fig9_11.png", out / "fig9_11.npz"
-    save_demo_figure(png, series, paths)
-    np.savez(npz, wheel_points=paths, **series)
+    summary = trajectory_figure(from_dict({}), out, "fig9_11")  # the Fig. 9 setup to 2000
+    npz, png = (out / f for f in summary["files"])
 
     late = np.linspace(FIG10_T1 - FIG10_WINDOW, FIG10_T1, 3001)
     log = np.geomspace(FIG10_T1 / 100, FIG10_T1 - FIG10_WINDOW, 500, endpoint=False)
@@ -238,7 +280,7 @@ def fig9_11(out: Path) -> list[Path]:
     np.savez(npz10, t=late, phi=s10["phi"], law=law, envelope=s10["env_phi"])
     json10 = out / "fig10_phi1_late.json"
     json10.write_text(json.dumps(numbers, indent=2))
-    return [png, npz, png10, npz10, json10]
+    return [png, npz, out / "fig9_11.json", png10, npz10, json10]
 
 
 

@@ -41,7 +41,8 @@ class Form:
     pose: (y, params) -> (x, y, psi) when the core state holds the pose, else None (then
         ``kinematics=True`` appends it, eq_kin).
     inertial: the form holds only for k = 0 (a ZeroRotor).
-    time_name: the independent variable ("t", or "tau" for a rescaled time).
+    physical_time: (y, params) -> t when the independent variable is a rescaled time (tau)
+        and the state carries t; None when it is t itself.
     """
 
     name: str
@@ -51,7 +52,7 @@ class Form:
     vehicle_types: tuple[type, ...]
     pose: Callable | None = None
     inertial: bool = False
-    time_name: str = "t"
+    physical_time: Callable | None = None
 
 
 def _reduced_size(N: int) -> int:
@@ -102,7 +103,7 @@ ENERGY = Form(
     energy_level.from_energy_level,
     (Vehicle, ReducedVehicle),
     inertial=True,
-    time_name="tau",
+    physical_time=lambda y, params: y[..., params.N + 1],
 )
 
 FORMS: dict[str, Form] = {f.name: f for f in (PHI, THETA, GENERAL, full_form(), ENERGY)}

@@ -5,8 +5,9 @@ together) is flattened, padded, cut into chunks of ``chunk_size`` trajectories, 
 over every JAX device with ``shard_map``; on each device ``lax.map`` walks over its chunks and
 ``vmap`` solves a chunk in lockstep. Under a JAX transformation (grad, jit, vmap of
 ``simulate``) the same chunks run on the default device only: reverse-mode autodiff cannot
-pass through ``shard_map`` around diffrax's checkpointed loop. Very large batches are split further into calls of at
-most ``max_batch_per_call`` trajectories, so device memory stays bounded. Every trajectory's
+pass through ``shard_map`` around diffrax's checkpointed loop. Very large batches are split
+further into calls of at most ``max_batch_per_call`` trajectories, so device memory stays
+bounded. Every trajectory's
 diffrax result code and step counts are returned: a failed trajectory is flagged (and warned
 about), never raised for the whole batch.
 """
@@ -121,10 +122,11 @@ class Solution(eqx.Module):
 
     @property
     def t(self) -> jax.Array:
-        """Physical time of each save: ts, or the carried t for the energy-level form."""
-        if self.form.name == "energy":
-            return self.ys[..., self.N + 1]
-        return self.ts
+        """Physical time of each save: ts, or the t carried in the state by a form in a
+        rescaled time (the energy-level form)."""
+        if self.form.physical_time is None:
+            return self.ts
+        return self._per_trajectory(self.form.physical_time, self.ys)
 
     @property
     def success(self) -> jax.Array:
@@ -272,7 +274,7 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, rtol, atol, max_steps, kinem
         raise ValueError(f"form {form.name!r} holds x, y, psi in its state: leave kinematics off")
     if form.inertial and not isinstance(rotor, ZeroRotor):
         raise ValueError(f"form {form.name!r} holds for k = 0 only: rotor must be a ZeroRotor")
-    if kinematics and form.time_name != "t":
+    if kinematics and form.physical_time is not None:
         raise ValueError(f"kinematics=True needs the physical time t; form {form.name!r} uses tau")
     N = vehicle.N
     y0 = as_float_array("y0", y0, ndim_min=1)
