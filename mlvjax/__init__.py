@@ -6,7 +6,7 @@ Importing mlvjax turns on float64 in JAX and asks for one JAX CPU device per cor
 """
 
 from . import _config  # noqa: F401  (must come first: float64, CPU devices)
-from . import analysis, asymptotics, dynamics, energy_level, forms, geometry, lagrange
+from . import analysis, asymptotics, design, dynamics, energy_level, forms, geometry, lagrange, motor, optimize
 from ._config import set_cpu_devices
 from .dynamics import (
     B_inverse,
@@ -31,7 +31,8 @@ __all__ = [
     "AbstractRotor", "B_inverse", "B_matrix", "FourierRotor", "FunctionRotor", "GeneralVehicle",
     "PiecewiseLinearRotor", "Phi_functions", "RESULT_NAMES", "ReducedVehicle", "Solution",
     "SolveFailedWarning", "Vehicle", "ZeroRotor", "analysis", "asymptotics", "centres_of_mass",
-    "dynamics", "energy", "energy_level", "forms", "geometry", "hinges", "lagrange", "kinematics_rates", "normals",
+    "design", "dynamics", "energy", "energy_level", "forms", "geometry", "hinges", "lagrange",
+    "kinematics_rates", "motor", "normals", "optimize",
     "phi_from_theta", "reduced_vector_field", "set_cpu_devices", "simulate", "tangents",
     "theta_from_phi", "theta_vector_field", "wheel_points",
 ]

@@ -3,6 +3,7 @@
     mlvjax demo [--out DIR]                   Fig. 9 setup to t = 2000: figure and numbers
     mlvjax simulate [--config FILE.toml] ...  one trajectory to an .npz and a figure
     mlvjax figures [--only NAME ...]          the paper's figures built so far
+    mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits (resumable)
 """
 
 import argparse
@@ -60,6 +61,27 @@ def cmd_figures(args) -> int:
     return 0
 
 
+def cmd_optimize(args) -> int:
+    from .config import load_optimize, optimize_from_dict
+    from .jobs import optimize_job
+
+    cfg = load_optimize(args.config) if args.config else optimize_from_dict({})
+    if args.steps is not None:
+        cfg.sections["optimizer"]["steps"] = args.steps
+    out = Path(args.out)
+    if args.fresh:
+        (out / "checkpoint.npz").unlink(missing_ok=True)
+    s = optimize_job(cfg, out, progress=not args.quiet)
+    print(f"{s['stopped']} after {s['steps']} steps"
+          + (f" (resumed from {s['resumed_from']})" if s["resumed_from"] else "")
+          + f": objective {s['objective_start']:.6g} -> {s['objective_best']:.6g}; "
+          f"<kdot^2> = {s['mean_kdot_sq']:.6g} = {s['kdot_sq_over_optimum']:.4f} of the family's optimum")
+    if s["message"]:
+        print(s["message"])
+    print(f"wrote {', '.join(str(out / f) for f in s['files'])}")
+    return 0 if s["stopped"] != "solve_failed" else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mlvjax", description="Multilink nonholonomic vehicle simulator")
     sub = p.add_subparsers(dest="command", required=True)
@@ -84,6 +106,16 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", default="out/figures", help="output folder (default: out/figures)")
     f.add_argument("--only", nargs="+", metavar="NAME", help="some of: fig1 fig2-4 fig9-11")
     f.set_defaults(func=cmd_figures)
+
+    o = sub.add_parser("optimize", help="optimise the rotor waveform under motor limits")
+    o.add_argument("--config", help="TOML file (see mlvjax.config.OptimizeConfig); default: "
+                   "Fig. 9 vehicle from v1 = 300, 16-node piecewise-linear k, tau_max = 1")
+    o.add_argument("--out", default="out/optimize", help="output folder (default: out/optimize)")
+    o.add_argument("--steps", type=int, help="optimiser steps (overrides the config)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
+    o.add_argument("--fresh", action="store_true",
+                   help="ignore (delete) the checkpoint in --out instead of resuming from it")
+    o.set_defaults(func=cmd_optimize)
     return p
 
 

@@ -129,3 +129,88 @@ def load(path) -> RunConfig:
     """Parse a TOML run configuration."""
     with open(path, "rb") as f:
         return from_dict(tomllib.load(f))
+
+
+OPTIMIZE_DEFAULTS: dict[str, dict[str, Any]] = {
+    "motor": {"tau_max": 1.0, "k_max": None},
+    "waveform": {"family": "piecewise_linear", "period": 2 * np.pi, "nodes": 16,
+                 "harmonics": 8, "start_harmonic": 1},
+    "objective": {"kind": "cube_rate", "T": 12 * np.pi, "window": [2 * np.pi, 12 * np.pi],
+                  "aggregate": "mean", "temperature": None, "rtol": 1e-8, "atol": 1e-10,
+                  "max_steps": 1_000_000},
+    "optimizer": {"name": "adam", "learning_rate": 0.01, "schedule": "cosine", "steps": 150,
+                  "patience": 30, "tol": 1e-6},
+}
+
+
+@dataclass
+class OptimizeConfig:
+    """A rotor-design job (``mlvjax optimize``): the vehicle and initial state(s) as in a
+    RunConfig, plus [motor], [waveform], [objective] and [optimizer] sections.
+
+        [motor]      tau_max = 1.0, k_max = 0.8 (optional)
+        [waveform]   family = "piecewise_linear" | "fourier", period, nodes | harmonics,
+                     start_harmonic (start from sin(2 pi n t / P))
+        [objective]  kind = "cube_rate" | "final_speed", T, window = [t_a, t_b],
+                     aggregate = "mean" | "softmin", temperature, rtol, atol, max_steps
+        [optimizer]  name = "adam" | "lbfgs", learning_rate, schedule, steps, patience, tol
+
+    [initial] may give v1, omega, phi as lists of equal length: a batch of initial states
+    (robust design over them).
+    """
+
+    vehicle: Vehicle
+    y0: np.ndarray
+    sections: dict[str, dict[str, Any]]
+    source: dict
+
+    def limits(self):
+        from .motor import MotorLimits
+
+        m = self.sections["motor"]
+        return MotorLimits(m["tau_max"], m["k_max"])
+
+    def waveform(self):
+        from .motor import FourierWaveform, PiecewiseLinearWaveform
+
+        w = self.sections["waveform"]
+        if w["family"] == "piecewise_linear":
+            return PiecewiseLinearWaveform(w["period"], self.limits(), int(w["nodes"]))
+        if w["family"] == "fourier":
+            return FourierWaveform(w["period"], self.limits(), int(w["harmonics"]))
+        raise ValueError(f"[waveform] family must be 'piecewise_linear' or 'fourier', got {w['family']!r}")
+
+    def objective_kwargs(self) -> dict[str, Any]:
+        o = dict(self.sections["objective"])
+        o.pop("T")
+        if o["kind"] != "cube_rate":
+            o.pop("window")
+        if o["temperature"] is None:
+            o.pop("temperature")
+        return o
+
+
+def optimize_from_dict(d: dict) -> OptimizeConfig:
+    _unknown("config", d, {"vehicle", "initial", *OPTIMIZE_DEFAULTS})
+    vehicle = vehicle_from_dict(d["vehicle"]) if "vehicle" in d else fig9_vehicle()
+    sections = {}
+    for name, defaults in OPTIMIZE_DEFAULTS.items():
+        given = d.get(name, {})
+        _unknown(name, given, defaults)
+        sections[name] = {**defaults, **given}
+    initial = d.get("initial", {"v1": 300.0})
+    _unknown("initial", initial, {"v1", "omega", "phi"})
+    v1 = np.atleast_1d(np.asarray(initial.get("v1", 1.0), dtype=float))
+    omega = np.broadcast_to(np.asarray(initial.get("omega", 0.0), dtype=float), v1.shape)
+    phi = np.asarray(initial.get("phi", np.zeros(vehicle.N)), dtype=float)
+    phi = np.broadcast_to(phi.reshape(-1, vehicle.N) if phi.size else np.zeros((1, 0)), v1.shape + (vehicle.N,))
+    y0 = np.concatenate([v1[:, None], omega[:, None], phi], axis=1)
+    cfg = OptimizeConfig(vehicle=vehicle, y0=y0[0] if len(y0) == 1 else y0, sections=sections, source=d)
+    cfg.waveform()  # validates [motor] and [waveform] now, before any compilation
+    return cfg
+
+
+def load_optimize(path) -> OptimizeConfig:
+    """Parse a TOML rotor-design configuration."""
+    with open(path, "rb") as f:
+        return optimize_from_dict(tomllib.load(f))

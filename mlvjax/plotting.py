@@ -112,3 +112,41 @@ def save_demo_figure(path, series, paths) -> None:
     right.suptitle("Fig. 11: wheel-pair paths")
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+def _aligned(reference, t, k):
+    """reference.k shifted in time to match k(t) best (the optimum has a free phase)."""
+    period = float(reference.period_of())
+    shifts = np.linspace(0, period, 720, endpoint=False)
+    ref = np.asarray([np.asarray(reference.k(t + s)) for s in shifts])
+    best = int(np.argmax(ref @ k))
+    return ref[best]
+
+
+def plot_rotor_designs(cases: list[dict], path) -> None:
+    """The optimised waveforms k(t) over one period, each over its theoretical optimum
+    (phase-aligned), and the objective histories. cases: dicts with "title", "rotor",
+    "history" and optionally "reference" (a rotor) and "start" (the initial rotor)."""
+    n = len(cases)
+    fig, axes = plt.subplots(2, n, figsize=(3.6 * n, 6), squeeze=False)
+    for ax, hax, case in zip(axes[0], axes[1], cases):
+        rotor = case["rotor"]
+        period = float(rotor.period_of())
+        t = np.linspace(0, period, 721)
+        k = np.asarray(rotor.k(t))
+        if case.get("start") is not None:
+            ax.plot(t, np.asarray(case["start"].k(t)), color="0.6", lw=1, label="start")
+        if case.get("reference") is not None:
+            ax.plot(t, _aligned(case["reference"], t, k), "k--", lw=1.2, label="theory")
+        ax.plot(t, k, color="tab:red", lw=1.6, label="optimised")
+        ax.set_title(case["title"], fontsize=9)
+        ax.set_xlabel("t")
+        ax.set_ylabel("k(t)")
+        ax.legend(fontsize=7, loc="lower left")
+        history = np.asarray(case["history"])
+        hax.plot(np.arange(len(history)), history / history[0], color="tab:blue")
+        hax.set_xlabel("optimiser step")
+        hax.set_ylabel("objective / start")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

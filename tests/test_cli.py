@@ -50,3 +50,25 @@ def test_figures_command_writes_fig1(tmp_path, monkeypatch):
     assert (tmp_path / "fig1_phase_portrait.png").stat().st_size > 10_000
     assert sorted(set(data["kinds"])) == ["saddle (1 unstable)", "saddle (2 unstable)", "stable node"]
     assert cli.main(["figures", "--only", "fig99", "--out", str(tmp_path)]) == 2
+
+
+def test_optimize_writes_waveform_and_resumes(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    cfg = tmp_path / "rotor.toml"
+    cfg.write_text(
+        "[initial]\nv1 = [100.0, 150.0]\n[motor]\ntau_max = 2.0\nk_max = 1.5\n"
+        "[waveform]\nfamily = 'piecewise_linear'\nnodes = 8\n"
+        "[objective]\nT = 12.566370614359172\nwindow = [6.283185307179586, 12.566370614359172]\n"
+        "[optimizer]\nsteps = 3\n"
+    )
+    args = ["optimize", "--config", str(cfg), "--out", str(tmp_path), "--quiet"]
+    assert cli.main(args) == 0
+    summary = json.loads((tmp_path / "waveform.json").read_text())
+    assert summary["steps"] == 3 and (tmp_path / "optimize.png").stat().st_size > 10_000
+    history = np.loadtxt(tmp_path / "history.csv", delimiter=",", skiprows=1)
+    assert history.shape == (3, 2) and summary["objective_best"] == np.max(history[:, 0])
+    assert max(summary["limit_usage"].values()) <= 1 + 1e-12
+    assert cli.main(args) == 0  # the finished run is resumed, not redone
+    assert json.loads((tmp_path / "waveform.json").read_text())["resumed_from"] == 3
+    assert cli.main(args[:-1] + ["--steps", "4"]) == 2  # another problem: a clear error
+    assert "fingerprint" in capsys.readouterr().err
