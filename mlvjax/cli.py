@@ -4,6 +4,7 @@
     mlvjax simulate [--config FILE.toml] ...  one trajectory to an .npz and a figure
     mlvjax figures [--only NAME ...]          the paper's figures built so far
     mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits (resumable)
+    mlvjax basin [--config FILE.toml]         basin-of-attraction scan (resumable, multi-process)
 """
 
 import argparse
@@ -82,6 +83,43 @@ def cmd_optimize(args) -> int:
     return 0 if s["stopped"] != "solve_failed" else 1
 
 
+def cmd_basin(args) -> int:
+    import json
+
+    from .config import load_scan_config, scan_from_dict
+    from .plotting import plot_basin, plot_scan_histograms
+    from .scan import load_scan, scan
+
+    cfg = load_scan_config(args.config) if args.config else scan_from_dict({})
+    out = Path(args.out)
+    start = time.perf_counter()
+    if not args.maps_only:
+        result = scan(cfg.vehicle, cfg.rotor, cfg.y0, cfg.solve["T"], cfg.sample, out,
+                      classifier=cfg.classifier, points_per_chunk=cfg.solve["points_per_chunk"],
+                      process_index=args.process_index, process_count=args.process_count,
+                      progress=not args.quiet, rtol=cfg.solve["rtol"], atol=cfg.solve["atol"],
+                      max_steps=cfg.solve["max_steps"])
+    else:
+        result = load_scan(out)
+    wall = time.perf_counter() - start
+    n_done = len(result.index)
+    print(f"{n_done} of {cfg.sample.n_points} points in {out} ({wall:.1f} s this run)")
+    if not result.complete:
+        print(f"incomplete: {len(result.missing_chunks)} chunks to go (other processes, or "
+              "rerun to continue); maps are drawn when all chunks are there")
+        return 0
+    failed = int((result.outputs["result"] != 0).sum())
+    summary = {"points": n_done, "fates": result.counts(), "failed": failed,
+               "solve_seconds": float(result.outputs["seconds"].sum()), "wall_seconds_this_run": wall,
+               "files": ["basin.png", "histograms.png"]}
+    plot_basin(result, out / "basin.png")
+    plot_scan_histograms(result, out / "histograms.png")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"fates: {summary['fates']}; failed solves: {failed}")
+    print(f"wrote {out / 'basin.png'}, {out / 'histograms.png'}, {out / 'summary.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mlvjax", description="Multilink nonholonomic vehicle simulator")
     sub = p.add_subparsers(dest="command", required=True)
@@ -116,6 +154,17 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--fresh", action="store_true",
                    help="ignore (delete) the checkpoint in --out instead of resuming from it")
     o.set_defaults(func=cmd_optimize)
+
+    b = sub.add_parser("basin", help="basin-of-attraction scan: classify many trajectories")
+    b.add_argument("--config", help="TOML file (see mlvjax.config.ScanConfig); default: "
+                   "Fig. 9 setup over (v1(0), omega(0)) on a 64 x 64 grid to T = 100")
+    b.add_argument("--out", default="out/basin", help="the scan's store (default: out/basin)")
+    b.add_argument("--process-index", type=int, default=0,
+                   help="this process's share: chunks c with c %% count == index")
+    b.add_argument("--process-count", type=int, default=1, help="processes sharing the scan")
+    b.add_argument("--maps-only", action="store_true", help="only draw the maps of a finished scan")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_basin)
     return p
 
 

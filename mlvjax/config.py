@@ -214,3 +214,60 @@ def load_optimize(path) -> OptimizeConfig:
     """Parse a TOML rotor-design configuration."""
     with open(path, "rb") as f:
         return optimize_from_dict(tomllib.load(f))
+
+
+SCAN_DEFAULTS: dict[str, Any] = {
+    "kind": "grid", "names": ["v1", "omega"], "lo": [-5.0, -3.0], "hi": [5.0, 3.0],
+    "shape": [64, 64], "n": 0, "seed": 0, "T": 100.0, "points_per_chunk": None,
+    "rtol": 1e-8, "atol": 1e-10, "max_steps": 1_000_000,
+}
+
+
+@dataclass
+class ScanConfig:
+    """A basin scan (``mlvjax basin``): [vehicle], [rotor], [initial] as in a RunConfig
+    (the base point), then
+
+        [scan]      kind = "grid" | "random" | "lowdiscrepancy", names = ["v1", "omega"],
+                    lo = [...], hi = [...], shape = [512, 512] (grid) or n = 100000,
+                    seed, T, points_per_chunk (default: memory-bounded), rtol, atol, max_steps
+        [classify]  the fields of mlvjax.scan.Classifier (n_save, accel_threshold, ...)
+
+    Coordinates: v1, omega, phiI, vehicle.FIELD[i], rotor.FIELD[i] (``mlvjax.sampling``).
+    """
+
+    vehicle: Vehicle
+    rotor: Any
+    y0: np.ndarray
+    sample: Any
+    classifier: Any
+    solve: dict[str, Any]
+
+
+def scan_from_dict(d: dict) -> ScanConfig:
+    from .sampling import Sample
+    from .scan import Classifier
+
+    _unknown("config", d, {"vehicle", "rotor", "initial", "scan", "classify"})
+    base = from_dict({k: d[k] for k in ("vehicle", "rotor", "initial") if k in d})
+    s = dict(SCAN_DEFAULTS)
+    _unknown("scan", d.get("scan", {}), SCAN_DEFAULTS)
+    s.update(d.get("scan", {}))
+    if s["kind"] != "grid" and "shape" not in d.get("scan", {}):
+        s["shape"] = ()
+    sample = Sample(names=tuple(s["names"]), kind=s["kind"], lo=s["lo"], hi=s["hi"],
+                    shape=s["shape"], n=int(s["n"]), seed=int(s["seed"]))
+    from dataclasses import fields as dc_fields
+
+    allowed = {f.name for f in dc_fields(Classifier)}
+    _unknown("classify", d.get("classify", {}), allowed)
+    classifier = Classifier(**d.get("classify", {}))
+    solve = {k: s[k] for k in ("T", "points_per_chunk", "rtol", "atol", "max_steps")}
+    return ScanConfig(vehicle=base.vehicle, rotor=base.rotor, y0=base.y0, sample=sample,
+                      classifier=classifier, solve=solve)
+
+
+def load_scan_config(path) -> ScanConfig:
+    """Parse a TOML basin-scan configuration."""
+    with open(path, "rb") as f:
+        return scan_from_dict(tomllib.load(f))

@@ -150,3 +150,71 @@ def plot_rotor_designs(cases: list[dict], path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+def _fate_colours(labels):
+    from matplotlib.colors import ListedColormap
+
+    palette = ["0.15", "0.8"] + list(plt.get_cmap("tab10").colors) + list(plt.get_cmap("Set3").colors)
+    return ListedColormap(palette[: len(labels)])
+
+
+def plot_basin(result, path) -> None:
+    """Basin maps of a scan over two coordinates: the fate (a colour legend of the classes),
+    the U-turns of the sleigh and of the trailers, jackknifes, and the final speed v1(T). A grid is drawn as images; a random or
+    low-discrepancy sample as scatter plots over its first two coordinates."""
+    from matplotlib.patches import Patch
+
+    s = result.sample
+    names = s.names
+    out = result.outputs
+    panels = [("fate", out["fate"], "fate"), ("U-turns of the sleigh", out["u_turns"][:, 0], "viridis"),
+              ("U-turns of the trailers (sum)", out["u_turns"][:, 1:].sum(axis=1), "viridis"),
+              ("jackknifed (1) or not (0)", out["jackknife"].astype(int), "cividis"),
+              ("v1(T)", np.where(np.isfinite(out["v1_final"]), out["v1_final"], np.nan), "magma")]
+    fig, axes = plt.subplots(1, 5, figsize=(25, 4.4))
+    labels = result.labels
+    for ax, (title, values, cmap) in zip(axes, panels):
+        is_fate = cmap == "fate"
+        kw = {"cmap": _fate_colours(labels), "vmin": -0.5, "vmax": len(labels) - 0.5} if is_fate else {"cmap": cmap}
+        if s.kind == "grid" and len(names) == 2:
+            img = values.reshape(s.shape).T
+            im = ax.imshow(img, origin="lower", aspect="auto", interpolation="nearest",
+                           extent=(s.lo[0], s.hi[0], s.lo[1], s.hi[1]), **kw)
+        else:
+            pts = out["points"]
+            y = pts[:, 1] if pts.shape[1] > 1 else np.zeros(len(pts))
+            im = ax.scatter(pts[:, 0], y, c=values, s=4, **kw)
+        ax.set_xlabel(names[0])
+        ax.set_ylabel(names[1] if len(names) > 1 else "")
+        ax.set_title(title)
+        if is_fate:
+            present = sorted(set(np.unique(values).tolist()))
+            ax.legend(handles=[Patch(color=_fate_colours(labels)(c), label=labels[c]) for c in present],
+                      fontsize=7, loc="upper right", framealpha=0.85)
+        else:
+            fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_scan_histograms(result, path) -> None:
+    """Histograms of a scan's scalar outputs (finite values; failures left out)."""
+    out = result.outputs
+    keys = [("v1_final", "v1(T)"), ("rate", "rate of v1^3 / Delta"),
+            ("entry_time", "entry time (b v1 / J >= threshold)"), ("omega_max", "max |omega|")]
+    fig, axes = plt.subplots(1, len(keys) + 1, figsize=(4 * (len(keys) + 1), 3.4))
+    for ax, (k, title) in zip(axes, keys):
+        x = out[k][np.isfinite(out[k])]
+        ax.hist(x, bins=60, color="tab:blue")
+        ax.set_title(f"{title}\n({len(x)} of {len(out[k])} finite)", fontsize=9)
+    turns = out["u_turns"]
+    for i in range(turns.shape[1]):
+        axes[-1].hist(turns[:, i], bins=np.arange(turns.max() + 2) - 0.5, histtype="step",
+                      color=PLATFORM_COLOURS[i % len(PLATFORM_COLOURS)], label=f"platform {i}")
+    axes[-1].set_title("U-turns per platform", fontsize=9)
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,243 @@
+"""The performance table: every target of docs/performance.md measured in one run.
+
+    pip install -e '.[bench]' && python benchmarks/suite.py [--quick] [--json out.json]
+
+(a) the standard batch (Fig. 9 vehicle, k = sin t, 4096 random states, t in [0, 200], rtol
+    1e-8, atol 1e-10) against the numba-parallel Dormand-Prince loop and a scipy solve_ivp
+    loop (same tolerances), each with its accuracy against Dopri8 at rtol 1e-12;
+(b) long horizon t1 = 1e5: cost per rotor period for one trajectory and a batch of 256,
+    against t1 = 1e3;
+(c) the gradient of the final speed with respect to 32 Fourier coefficients, batch 256,
+    T = 200, reverse and forward mode, over the forward solve;
+(d) N = 1, 2, 4, 8, 16, 32 at batch 1024: cost per step against N;
+(e) batch sizes 256 to 65536: time per trajectory and peak memory;
+(f) compile time cold and from JAX's persistent compilation cache (fresh processes).
+Every ratio is against a baseline run in the same process (these machines are noisy).
+--quick: smaller sizes (t1 1e4 for (b), batches to 16384 for (e)), for a check of the script.
+"""
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mlvjax
+from mlvjax.presets import fig9_initial, fig9_rotor, fig9_vehicle, random_vehicles
+
+sys.path.insert(0, os.path.dirname(__file__))
+import numba_baseline  # noqa: E402
+from core_batch import best_of, initial_conditions  # noqa: E402
+
+P = 2 * math.pi
+ROWS: list[dict] = []
+
+
+def row(case, measured, target=None, ok=None, note=""):
+    ROWS.append({"case": case, "measured": measured, "target": target or "", "ok": ok, "note": note})
+    mark = "" if ok is None else ("met" if ok else "MISSED")
+    print(f"  {case:58s} {measured:>26s} {target or '':>14s} {mark:>6s} {note}", flush=True)
+
+
+def peak_rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def standard_batch(n, repeat):
+    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    y0 = initial_conditions(n)
+    ref = np.asarray(mlvjax.simulate(vehicle, rotor, y0[:32], 200.0, rtol=1e-12, atol=1e-14,
+                                     solver=diffrax.Dopri8()).ys[:, -1])
+
+    def err(y):
+        return float(np.max(np.abs(y[:32] - ref) / (1e-10 + np.abs(ref))))
+
+    numba_baseline.solve(vehicle, rotor, y0[:4], 1.0)
+    t_nb, (y_nb, _, _) = best_of(lambda: numba_baseline.solve(vehicle, rotor, y0, 200.0), repeat)
+
+    def run():
+        return jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y0, 200.0))
+
+    start = time.perf_counter()
+    run()
+    first = time.perf_counter() - start
+    t_mx, sol = best_of(run, repeat)
+    ratio = t_nb / t_mx
+    row("(a) numba DP5(4) prange, 4096 trajectories", f"{n / t_nb:.0f} traj/s, err {err(y_nb):.1e}")
+    row("(a) mlvjax Tsit5, same batch", f"{n / t_mx:.0f} traj/s, err {err(np.asarray(sol.ys[:, -1])):.1e}",
+        ">= 1.0x numba", ratio >= 1.0, f"{ratio:.2f}x numba (stretch 2x)")
+    from scipy.integrate import solve_ivp
+
+    from mlvjax.dynamics import reduced_vector_field
+
+    red = vehicle.reduced()
+    f = jax.jit(lambda t, y: reduced_vector_field(t, y, red, rotor))
+    m = 16
+    start = time.perf_counter()
+    y_sp = np.array([solve_ivp(lambda t, y: np.asarray(f(t, y)), (0, 200.0), y, method="RK45",
+                               rtol=1e-8, atol=1e-10).y[:, -1] for y in y0[:m]])
+    per = (time.perf_counter() - start) / m
+    e_sp = float(np.max(np.abs(y_sp - ref[:m]) / (1e-10 + np.abs(ref[:m]))))
+    row("(a) scipy solve_ivp RK45 loop (jitted JAX RHS), 16 traj.", f"{per * 1e3:.0f} ms/traj, err {e_sp:.1e}",
+        note=f"mlvjax is {per / (t_mx / n):.0f}x faster per trajectory")
+    return {"numba_traj_s": n / t_nb, "mlvjax_traj_s": n / t_mx, "first_call_s": first}
+
+
+def long_horizon(t1_long, batch):
+    vehicle, rotor, y0 = fig9_vehicle(), fig9_rotor(), fig9_initial()
+    out = {}
+    ys = np.tile(y0, (batch, 1))
+    ys[:, 0] = np.linspace(5, 15, batch)
+    for label, y, t1s in (("one trajectory", y0, (1e3, t1_long)), (f"batch of {batch}", ys, (1e3, t1_long))):
+        per_period = []
+        for t1 in t1s:
+            run = lambda: jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y, t1, max_steps=10**8))  # noqa: E731
+            run()
+            t, sol = best_of(run, 1)
+            per_period.append((t / (t1 / P), float(np.mean(sol.num_steps)) / (t1 / P)))
+        growth = per_period[1][0] / per_period[0][0]
+        row(f"(b) {label}: s per rotor period, t1 = 1e3 -> {t1s[1]:.0e}",
+            f"{per_period[0][0]:.2e} -> {per_period[1][0]:.2e}", "flat in t", growth <= 1.5,
+            f"x{growth:.2f}; steps/period {per_period[0][1]:.0f} -> {per_period[1][1]:.0f}")
+        out[label] = per_period
+    return out
+
+
+def gradient(batch):
+    vehicle = fig9_vehicle()
+    y0 = initial_conditions(batch)
+    coef = jnp.zeros(32).at[16].set(1.0).at[17:20].set(0.05)
+
+    def total(c, adjoint=None):
+        rotor = mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:])
+        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 200.0, adjoint=adjoint).v1[..., -1])
+
+    fwd_plain = lambda: jax.block_until_ready(total(coef))  # noqa: E731  (sharded, not traced)
+    fwd_plain()
+    t_fwd, _ = best_of(fwd_plain, 2)
+    fwd_jit = jax.jit(total)
+    jax.block_until_ready(fwd_jit(coef))
+    t_fwd1, _ = best_of(lambda: jax.block_until_ready(fwd_jit(coef)), 2)
+    rev = jax.jit(jax.grad(total))
+    jax.block_until_ready(rev(coef))
+    t_rev, g_rev = best_of(lambda: jax.block_until_ready(rev(coef)), 2)
+    fm = jax.jit(jax.jacfwd(lambda c: total(c, diffrax.ForwardMode())))
+    jax.block_until_ready(fm(coef))
+    t_fm, g_fm = best_of(lambda: jax.block_until_ready(fm(coef)), 2)
+    agree = float(jnp.max(jnp.abs(g_rev - g_fm)) / jnp.max(jnp.abs(g_rev)))
+    best = min(t_rev, t_fm)
+    row(f"(c) forward solve, batch {batch}, T = 200 (sharded / 1 device)", f"{t_fwd:.2f} s / {t_fwd1:.2f} s")
+    row("(c) gradient, 32 coefficients, reverse mode", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
+        "<= 3x forward", t_rev / t_fwd <= 3, f"{t_rev / t_fwd1:.1f}x the 1-device forward")
+    row("(c) gradient, 32 coefficients, forward mode (jacfwd)", f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
+        "<= 3x forward", best / t_fwd <= 3, f"modes agree to {agree:.1e}")
+    return {"forward_s": t_fwd, "forward_1dev_s": t_fwd1, "reverse_s": t_rev, "forward_mode_s": t_fm}
+
+
+def n_scaling(batch):
+    rng = np.random.default_rng(3)
+    rotor = fig9_rotor()
+    out = {}
+    for N in (1, 2, 4, 8, 16, 32):
+        vehicle = random_vehicles(N, 1, rng)
+        vehicle = jax.tree_util.tree_map(lambda x: x[0], vehicle)
+        y0 = np.concatenate([rng.uniform(2, 10, (batch, 1)), rng.uniform(-0.5, 0.5, (batch, 1)),
+                             rng.uniform(-0.3, 0.3, (batch, N))], axis=1)
+        run = lambda: jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y0, 50.0))  # noqa: E731
+        run()
+        t, sol = best_of(run, 1)
+        steps = float(np.sum(sol.num_steps))
+        out[N] = t / steps * 1e9
+    base = out[1]
+    ratios = {N: out[N] / base for N in out}
+    linear = ratios[32] <= 32 * 1.2 / 1  # no worse than linear from N = 1
+    per_N = (out[32] - out[8]) / (32 - 8)
+    row("(d) ns per step per trajectory, N = 1, 2, 4, 8, 16, 32",
+        " ".join(f"{out[N]:.0f}" for N in out), "linear in N", linear,
+        f"N=32 / N=1 = {ratios[32]:.1f}; +{per_N:.0f} ns per trailer (N 8..32)")
+    return out
+
+
+def batch_sizes(sizes):
+    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    out = {}
+    for n in sizes:
+        y0 = initial_conditions(n, seed=5)
+        run = lambda: jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y0, 50.0))  # noqa: E731
+        run()
+        t, _ = best_of(run, 1)
+        out[n] = (t / n * 1e3, peak_rss_mb())
+    per = [v[0] for v in out.values()]
+    spread = max(per[1:]) / min(per[1:]) if len(per) > 2 else max(per) / min(per)
+    row(f"(e) ms per trajectory, batch {sizes[0]} .. {sizes[-1]}", " ".join(f"{v[0]:.2f}" for v in out.values()),
+        "flat", spread <= 1.3, f"max/min {spread:.2f} (from {sizes[1]})")
+    row("(e) peak RSS (MB) after each batch size", " ".join(f"{v[1]:.0f}" for v in out.values()), "flat",
+        out[sizes[-1]][1] <= 1.5 * out[sizes[0]][1])
+    return out
+
+
+COMPILE = r"""
+import time, sys
+t = time.perf_counter()
+import jax
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+import mlvjax, numpy as np
+from mlvjax.presets import fig9_rotor, fig9_vehicle
+t0 = time.perf_counter()
+y0 = np.tile([10.0, 1.0, 0.5, 0.5], (512, 1))
+jax.block_until_ready(mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 1.0))
+t1 = time.perf_counter()
+jax.block_until_ready(mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 1.0))
+print((t1 - t0) - (time.perf_counter() - t1))
+"""
+
+
+def compile_times():
+    with tempfile.TemporaryDirectory() as cache:
+        times = [float(subprocess.run([sys.executable, "-c", COMPILE, cache], capture_output=True,
+                                      text=True, check=True).stdout.split()[-1]) for _ in range(2)]
+    row("(f) compile time of a batched solve: cold", f"{times[0]:.2f} s", "<= 10 s", times[0] <= 10)
+    row("(f) compile time from the persistent cache", f"{times[1]:.2f} s", "<= 2 s", times[1] <= 2,
+        "the CLI turns the cache on")
+    return times
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", help="also write the rows to this file")
+    args = p.parse_args(argv)
+    import scipy
+
+    print(f"jax {jax.__version__}, jaxlib {jax.lib.__version__ if hasattr(jax.lib, '__version__') else ''}, "
+          f"diffrax {diffrax.__version__}, numba {numba_baseline.numba.__version__}, scipy {scipy.__version__}")
+    print(f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), devices {jax.devices()}")
+    print(f"  {'case':58s} {'measured':>26s} {'target':>14s} {'':>6s} note")
+    results = {
+        "a": standard_batch(4096, 2),
+        "b": long_horizon(1e4 if args.quick else 1e5, 256 if not args.quick else 32),
+        "c": gradient(256),
+        "d": n_scaling(1024),
+        "e": batch_sizes([256, 1024, 4096, 16384] + ([] if args.quick else [65536])),
+        "f": compile_times(),
+    }
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"rows": ROWS, "results": {k: str(v) for k, v in results.items()},
+                       "jax": jax.__version__, "machine": platform.processor() or platform.machine(),
+                       "cpus": os.cpu_count()}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,170 @@
+"""Point sets for scans: grids, random and low-discrepancy samples over named coordinates.
+
+Every sample is indexable: point i is computed from i alone (and the seed), so a scan can
+make any chunk's points independently, in any order, on any process, and the points do not
+depend on how the scan is chunked.
+
+Names of coordinates (``apply_points``): "v1", "omega", "phi1".."phiN" (the initial state),
+"vehicle.FIELD" or "vehicle.FIELD[i]" (a vehicle parameter, e.g. "vehicle.c[0]",
+"vehicle.a0"), "rotor.FIELD[i]" (a rotor coefficient, e.g. "rotor.sin[0]").
+"""
+
+import math
+import re
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+KINDS = ("grid", "random", "lowdiscrepancy")
+_BLOCK = 4096  # random points are drawn in fixed blocks, so chunking cannot change them
+_NAME = re.compile(r"^(?:(v1|omega)|phi(\d+)|(vehicle|rotor)\.([A-Za-z_]\w*)(?:\[(\d+)\])?)$")
+
+
+@dataclass(frozen=True)
+class Sample:
+    """A point set over named coordinates.
+
+    names: the coordinates (see the module doc). kind: "grid" (the Cartesian product of
+    ``shape[j]`` evenly spaced values in [lo[j], hi[j]], last name fastest), "random"
+    (uniform in the box, ``n`` points from ``seed``) or "lowdiscrepancy" (the R_d additive
+    recurrence of Roberts (2018), x_i = frac(1/2 + i alpha), alpha_j = g^-(j+1) with
+    g^(d+1) = g + 1; ``n`` points, ``seed`` shifts the start index).
+    """
+
+    names: tuple[str, ...]
+    kind: str
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    shape: tuple[int, ...] = ()
+    n: int = 0
+    seed: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "lo", tuple(float(x) for x in np.atleast_1d(self.lo)))
+        object.__setattr__(self, "hi", tuple(float(x) for x in np.atleast_1d(self.hi)))
+        object.__setattr__(self, "shape", tuple(int(x) for x in np.atleast_1d(self.shape)) if self.shape else ())
+        d = len(self.names)
+        if d == 0:
+            raise ValueError("Sample: names must list at least one coordinate")
+        if len(set(self.names)) != d:
+            raise ValueError(f"Sample: names must be distinct, got {list(self.names)}")
+        for name in self.names:
+            if not _NAME.match(name):
+                raise ValueError(
+                    f"Sample: cannot read coordinate {name!r}; use v1, omega, phiI, "
+                    "vehicle.FIELD[i] or rotor.FIELD[i]")
+        if self.kind not in KINDS:
+            raise ValueError(f"Sample: kind must be one of {KINDS}, got {self.kind!r}")
+        if len(self.lo) != d or len(self.hi) != d:
+            raise ValueError(f"Sample: lo and hi need {d} entries (one per name), got {len(self.lo)}, {len(self.hi)}")
+        for name, a, b in zip(self.names, self.lo, self.hi):
+            if not (np.isfinite(a) and np.isfinite(b) and a <= b):
+                raise ValueError(f"Sample: the range of {name!r} must be finite with lo <= hi, got [{a}, {b}]")
+        if self.kind == "grid":
+            if len(self.shape) != d or min(self.shape) < 1:
+                raise ValueError(f"Sample: a grid needs shape with {d} entries >= 1, got {self.shape}")
+        elif not (isinstance(self.n, int) and self.n >= 1):
+            raise ValueError(f"Sample: a {self.kind} sample needs n >= 1 points, got {self.n!r}")
+
+    @property
+    def n_points(self) -> int:
+        return math.prod(self.shape) if self.kind == "grid" else self.n
+
+    @property
+    def grid_shape(self) -> tuple[int, ...]:
+        """The grid's shape, or (n,) for samples."""
+        return self.shape if self.kind == "grid" else (self.n,)
+
+    def axes(self) -> list[np.ndarray]:
+        """The grid's 1-D axes (a grid only)."""
+        if self.kind != "grid":
+            raise ValueError("Sample.axes: only a grid has axes")
+        return [np.linspace(a, b, s) for a, b, s in zip(self.lo, self.hi, self.shape)]
+
+    def points(self, start: int, stop: int) -> np.ndarray:
+        """Points start..stop-1, shape (stop - start, len(names))."""
+        if not 0 <= start <= stop <= self.n_points:
+            raise ValueError(f"Sample.points: need 0 <= start <= stop <= {self.n_points}, got {start}, {stop}")
+        index = np.arange(start, stop)
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        if self.kind == "grid":
+            return np.stack([ax[i] for ax, i in zip(self.axes(), np.unravel_index(index, self.shape))], axis=-1)
+        d = len(self.names)
+        if self.kind == "random":
+            blocks = range(start // _BLOCK, (stop - 1) // _BLOCK + 1) if stop > start else []
+            u = np.concatenate([np.random.default_rng([self.seed, b]).uniform(size=(_BLOCK, d))
+                                for b in blocks] or [np.zeros((0, d))])
+            u = u[start - (start // _BLOCK) * _BLOCK:][: stop - start]
+        else:
+            g = _plastic(d)
+            alpha = g ** -np.arange(1.0, d + 1)
+            u = np.mod(0.5 + np.outer(index + 1 + self.seed, alpha), 1.0)
+        return lo + (hi - lo) * u
+
+    def to_dict(self) -> dict:
+        return {"names": list(self.names), "kind": self.kind, "lo": list(self.lo), "hi": list(self.hi),
+                "shape": list(self.shape), "n": self.n, "seed": self.seed}
+
+
+def _plastic(d: int) -> float:
+    """The root g > 1 of g^(d+1) = g + 1 (Newton from 2)."""
+    g = 2.0
+    for _ in range(60):
+        g -= (g ** (d + 1) - g - 1) / ((d + 1) * g**d - 1)
+    return g
+
+
+def apply_points(names, values, vehicle, rotor, y0):
+    """The batch (vehicle, rotor, y0) for points ``values`` (shape (n, len(names))): each
+    coordinate replaces its entry of the base vehicle, rotor or initial state y0. Vehicle
+    parameters are rebuilt through the vehicle's constructor when it validates, so a range
+    that leaves the physical bounds raises a ValueError naming the parameter."""
+    values = np.asarray(values, dtype=float)
+    n = values.shape[0]
+    N = vehicle.N
+    y = np.array(np.broadcast_to(np.asarray(y0, dtype=float), (n, np.shape(y0)[-1])))
+    objects = {"vehicle": vehicle, "rotor": rotor}
+    fields: dict[tuple[str, str], np.ndarray] = {}
+    for j, name in enumerate(names):
+        state, phi_index, owner, field, index = _NAME.match(name).groups()
+        if state is not None or phi_index is not None:
+            col = {"v1": 0, "omega": 1}[state] if state else 1 + int(phi_index)
+            if phi_index is not None and not 1 <= int(phi_index) <= N:
+                raise ValueError(f"coordinate {name!r}: the vehicle has phi1..phi{N}")
+            y[:, col] = values[:, j]
+            continue
+        base = getattr(objects[owner], field, None)
+        if base is None or not hasattr(base, "shape"):
+            raise ValueError(f"coordinate {name!r}: {type(objects[owner]).__name__} has no array field {field!r}")
+        key = (owner, field)
+        if key not in fields:
+            fields[key] = np.array(np.broadcast_to(np.asarray(base), (n,) + np.shape(base)))
+        arr = fields[key]
+        if index is None:
+            if arr.ndim != 1:
+                raise ValueError(f"coordinate {name!r}: field {field!r} has entries; name one as {name}[i]")
+            arr[:] = values[:, j]
+        else:
+            if arr.ndim != 2 or not int(index) < arr.shape[1]:
+                raise ValueError(f"coordinate {name!r}: index out of range for field {field!r} of shape {np.shape(base)}")
+            arr[:, int(index)] = values[:, j]
+    for owner in ("vehicle", "rotor"):
+        touched = {f: a for (o, f), a in fields.items() if o == owner}
+        if touched:
+            objects[owner] = _replace(objects[owner], touched)
+    return objects["vehicle"], objects["rotor"], jnp.asarray(y)
+
+
+def _replace(module, touched: dict):
+    """The module with fields replaced, through its constructor (which validates) when it
+    takes the fields by name, else by ``eqx.tree_at``."""
+    names = [f for f in type(module).__dataclass_fields__ if not f.startswith("_")]
+    kwargs = {f: touched.get(f, getattr(module, f)) for f in names}
+    try:
+        return type(module)(**kwargs)
+    except TypeError:
+        return eqx.tree_at(lambda m: [getattr(m, f) for f in touched], module,
+                           [jnp.asarray(a) for a in touched.values()])
