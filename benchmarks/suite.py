@@ -100,9 +100,10 @@ def long_horizon(t1_long, batch):
     ys[:, 0] = np.linspace(5, 15, batch)
     for label, y, t1s in (("one trajectory", y0, (1e3, t1_long)), (f"batch of {batch}", ys, (1e3, t1_long))):
         per_period = []
-        for t1 in t1s:
+        for k, t1 in enumerate(t1s):
             run = lambda: jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y, t1, max_steps=10**8))  # noqa: E731
-            run()
+            if k == 0:
+                run()  # compiles; t1 is a traced argument, so the longer run reuses it
             t, sol = best_of(run, 1)
             per_period.append((t / (t1 / P), float(np.mean(sol.num_steps)) / (t1 / P)))
         growth = per_period[1][0] / per_period[0][0]
@@ -131,17 +132,29 @@ def gradient(batch):
     rev = jax.jit(jax.grad(total))
     jax.block_until_ready(rev(coef))
     t_rev, g_rev = best_of(lambda: jax.block_until_ready(rev(coef)), 2)
+    from mlvjax.optimize import parallel_value_and_grad, speed_objective
+
+    def objective(c, y):
+        return speed_objective(vehicle, mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:]), y, 200.0)
+
+    par = lambda: jax.block_until_ready(parallel_value_and_grad(objective, coef, y0))  # noqa: E731
+    par()
+    t_par, (_, g_par) = best_of(par, 2)
     fm = jax.jit(jax.jacfwd(lambda c: total(c, diffrax.ForwardMode())))
     jax.block_until_ready(fm(coef))
     t_fm, g_fm = best_of(lambda: jax.block_until_ready(fm(coef)), 2)
     agree = float(jnp.max(jnp.abs(g_rev - g_fm)) / jnp.max(jnp.abs(g_rev)))
-    best = min(t_rev, t_fm)
+    agree_par = float(jnp.max(jnp.abs(g_rev / y0.shape[0] - g_par)) / jnp.max(jnp.abs(g_par)))
+    best = min(t_rev, t_fm, t_par)
     row(f"(c) forward solve, batch {batch}, T = 200 (sharded / 1 device)", f"{t_fwd:.2f} s / {t_fwd1:.2f} s")
     row("(c) gradient, 32 coefficients, reverse mode", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
         "<= 3x forward", t_rev / t_fwd <= 3, f"{t_rev / t_fwd1:.1f}x the 1-device forward")
     row("(c) gradient, 32 coefficients, forward mode (jacfwd)", f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
-        "<= 3x forward", best / t_fwd <= 3, f"modes agree to {agree:.1e}")
-    return {"forward_s": t_fwd, "forward_1dev_s": t_fwd1, "reverse_s": t_rev, "forward_mode_s": t_fm}
+        "<= 3x forward", t_fm / t_fwd <= 3, f"modes agree to {agree:.1e}")
+    row("(c) gradient, reverse mode, batch split over devices", f"{t_par:.2f} s = {t_par / t_fwd:.1f}x fwd",
+        "<= 3x forward", best / t_fwd <= 3, f"parallel_value_and_grad; agrees to {agree_par:.1e}")
+    return {"forward_s": t_fwd, "forward_1dev_s": t_fwd1, "reverse_s": t_rev, "forward_mode_s": t_fm,
+            "parallel_s": t_par}
 
 
 def n_scaling(batch):
@@ -217,21 +230,24 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--json", help="also write the rows to this file")
+    p.add_argument("--only", nargs="+", choices=list("abcdef"), help="run only these parts")
     args = p.parse_args(argv)
+    import numba
     import scipy
 
-    print(f"jax {jax.__version__}, jaxlib {jax.lib.__version__ if hasattr(jax.lib, '__version__') else ''}, "
-          f"diffrax {diffrax.__version__}, numba {numba_baseline.numba.__version__}, scipy {scipy.__version__}")
+    print(f"jax {jax.__version__}, diffrax {diffrax.__version__}, numba {numba.__version__}, "
+          f"scipy {scipy.__version__}")
     print(f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), devices {jax.devices()}")
     print(f"  {'case':58s} {'measured':>26s} {'target':>14s} {'':>6s} note")
-    results = {
-        "a": standard_batch(4096, 2),
-        "b": long_horizon(1e4 if args.quick else 1e5, 256 if not args.quick else 32),
-        "c": gradient(256),
-        "d": n_scaling(1024),
-        "e": batch_sizes([256, 1024, 4096, 16384] + ([] if args.quick else [65536])),
-        "f": compile_times(),
+    parts = {
+        "a": lambda: standard_batch(4096, 2),
+        "b": lambda: long_horizon(1e4 if args.quick else 1e5, 256 if not args.quick else 32),
+        "c": lambda: gradient(256),
+        "d": lambda: n_scaling(1024),
+        "e": lambda: batch_sizes([256, 1024, 4096, 16384] + ([] if args.quick else [65536])),
+        "f": compile_times,
     }
+    results = {k: fn() for k, fn in parts.items() if not args.only or k in args.only}
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"rows": ROWS, "results": {k: str(v) for k, v in results.items()},

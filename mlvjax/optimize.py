@@ -14,6 +14,7 @@ diffrax's checkpointed adjoint (memory O(log steps)), or forward mode (``Forward
 when the parameters are few.
 """
 
+import functools
 import hashlib
 import json
 import os
@@ -60,27 +61,85 @@ def speed_objective(vehicle, rotor, y0, T, *, kind: str = "final_speed", window=
             raise ValueError("aggregate='softmin' needs a temperature > 0")
         check_bound("temperature", as_float_array("temperature", temperature), gt=0)
     T = float(T)
+    kw = dict(rtol=rtol, atol=atol, max_steps=max_steps, solver=solver, adjoint=adjoint)
+    # final states only (SaveAt(t1=True)): diffrax checks SaveAt(ts=...) with a host
+    # callback, which makes every call wait for the device (no parallel dispatch)
     if kind == "cube_rate":
         t_a, t_b = (0.0, T) if window is None else (float(window[0]), float(window[1]))
         if not 0.0 <= t_a < t_b <= T:
             raise ValueError(f"window must satisfy 0 <= t_a < t_b <= T = {T}, got ({t_a}, {t_b})")
-        saveat = jnp.array([t_a, t_b])
+        first = simulate(vehicle, rotor, y0, t_a, **kw) if t_a > 0 else None
+        start = jnp.asarray(y0) if first is None else first.ys[..., -1, :]
+        sol = simulate(vehicle, rotor, start, t_b, t0=t_a, **kw)
+        per = (sol.v1[..., -1] ** 3 - start[..., 0] ** 3) / (t_b - t_a)
+        result = sol.result if first is None else jnp.where(first.result != 0, first.result, sol.result)
+        steps = sol.num_steps if first is None else sol.num_steps + first.num_steps
     else:
-        saveat = jnp.array([T])
-    sol = simulate(vehicle, rotor, y0, T, saveat=saveat, rtol=rtol, atol=atol,
-                   max_steps=max_steps, solver=solver, adjoint=adjoint)
-    v1 = sol.v1
-    if kind == "cube_rate":
-        per = (v1[..., 1] ** 3 - v1[..., 0] ** 3) / (t_b - t_a)
-    else:
-        per = v1[..., 0]
+        sol = simulate(vehicle, rotor, y0, T, **kw)
+        per, result, steps = sol.v1[..., -1], sol.result, sol.num_steps
     # a failed trajectory never reached its save times: make that loud, not a number
-    per = jnp.where(sol.result == 0, per, jnp.nan)
+    per = jnp.where(result == 0, per, jnp.nan)
+    value = aggregate_values(per, aggregate, temperature)
+    return value, {"per_trajectory": per, "result": result, "num_steps": steps}
+
+
+def aggregate_values(per, aggregate: str = "mean", temperature=None) -> jax.Array:
+    """The batch's figure of merit from per-trajectory values: their mean, or the soft
+    minimum -T log mean exp(-x / T)."""
     if aggregate == "mean":
-        value = jnp.mean(per)
+        return jnp.mean(per)
+    return -temperature * (jax.nn.logsumexp(-per / temperature) - jnp.log(per.size))
+
+
+def parallel_value_and_grad(objective: Callable, params, y0, *, devices=None,
+                            aggregate: str = "mean", temperature=None):
+    """Value and gradient of ``aggregate`` over a batch of initial states, the batch split
+    over devices.
+
+    objective(params, y0_piece) -> (value, aux) as ``speed_objective`` returns it (with
+    ``aggregate="mean"``; aux["per_trajectory"] is used). Each device gets a piece of y0 and
+    its own compiled reverse-mode gradient, dispatched asynchronously, so the pieces run at
+    once (reverse-mode AD does not pass through ``simulate``'s ``shard_map``). The mean
+    needs one pass; the soft minimum a forward pass for its weights first. Returns
+    (value, per_trajectory), gradient; a failed trajectory makes the value NaN.
+    """
+    devices = list(jax.devices() if devices is None else devices)
+    y0 = jnp.asarray(y0)
+    n = y0.shape[0]
+    k = max(1, min(len(devices), n))
+    bounds = np.linspace(0, n, k + 1).astype(int)
+    pieces = [(devices[i], y0[bounds[i]:bounds[i + 1]]) for i in range(k)]
+    per_fn = _parallel_per(objective)
+    if aggregate == "mean":
+        weights = [jnp.full(b - a, 1.0 / n) for a, b in zip(bounds[:-1], bounds[1:])]
     else:
-        value = -temperature * (jax.nn.logsumexp(-per / temperature) - jnp.log(per.size))
-    return value, {"per_trajectory": per, "result": sol.result, "num_steps": sol.num_steps}
+        per = jnp.concatenate([jax.device_get(per_fn(jax.device_put(params, d), jax.device_put(y, d)))
+                               for d, y in pieces])
+        w = jax.grad(lambda x: aggregate_values(x, aggregate, temperature))(per)
+        weights = [w[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
+    grad_fn = _parallel_weighted(objective)
+    outs = [grad_fn(jax.device_put(params, d), jax.device_put(y, d), jax.device_put(w, d))
+            for (d, y), w in zip(pieces, weights)]  # dispatched asynchronously: runs in parallel
+    per = jnp.concatenate([jax.device_get(o[0][1]) for o in outs])
+    grad = jax.tree_util.tree_map(lambda *g: sum(jax.device_get(x) for x in g), *[o[1] for o in outs])
+    return (aggregate_values(per, aggregate, temperature), per), grad
+
+
+# jax.jit, not eqx.filter_jit: the latter waited for each call here, which serialised the
+# devices (params must then be a pytree of arrays); cached, so an optimiser's steps reuse
+# the compiled functions
+@functools.lru_cache(maxsize=16)
+def _parallel_per(objective):
+    return jax.jit(lambda p, y: objective(p, y)[1]["per_trajectory"])
+
+
+@functools.lru_cache(maxsize=16)
+def _parallel_weighted(objective):
+    def weighted(p, y, w):
+        per = objective(p, y)[1]["per_trajectory"]
+        return jnp.sum(w * per), per
+
+    return jax.jit(jax.value_and_grad(weighted, has_aux=True))
 
 
 def value_and_grad(objective: Callable, params, mode: str = "reverse"):
@@ -189,7 +248,7 @@ def fingerprint_of(*parts) -> str:
 def maximize(objective: Callable, params0, *, optimizer: str = "adam", learning_rate=0.01,
              schedule: str = "cosine", steps: int = 200, patience: int = 30, tol: float = 1e-6,
              checkpoint=None, fingerprint: str = "", progress: bool = True,
-             callback: Callable | None = None) -> OptimizeResult:
+             callback: Callable | None = None, gradient: Callable | None = None) -> OptimizeResult:
     """Maximise ``objective(params) -> (value, aux)`` with optax.
 
     optimizer: "adam" (with ``learning_rate``, decayed to 0 over ``steps`` by a cosine
@@ -203,9 +262,14 @@ def maximize(objective: Callable, params0, *, optimizer: str = "adam", learning_
     stops the loop with the diffrax result codes in ``message``, the best so far kept.
     callback(step, value, params): called after each step (and its checkpoint); a
     KeyboardInterrupt there or anywhere in the loop ends it as "interrupted".
+    gradient: params -> ((value, aux), grad of value), used by adam instead of
+    ``jax.value_and_grad`` of the objective: e.g. ``parallel_value_and_grad`` to spread a
+    batch over devices.
     """
     if optimizer not in OPTIMIZERS:
         raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
+    if gradient is not None and optimizer != "adam":
+        raise ValueError("gradient= works with optimizer='adam' (L-BFGS's line search needs the objective)")
     if schedule not in ("cosine", "constant"):
         raise ValueError(f"schedule must be 'cosine' or 'constant', got {schedule!r}")
     for name, v in (("steps", steps), ("patience", patience)):
@@ -226,10 +290,17 @@ def maximize(objective: Callable, params0, *, optimizer: str = "adam", learning_
             return optax.apply_updates(params, updates), state, l, optax.tree.norm(g)
     else:
         @eqx.filter_jit
-        def step_fn(params, state):
-            l, g = jax.value_and_grad(loss)(params)
+        def update(params, state, l, g):
+            g = jax.tree_util.tree_map(jnp.negative, g)  # maximise: descend on -objective
             updates, state = opt.update(g, state, params)
-            return optax.apply_updates(params, updates), state, l, optax.tree.norm(g)
+            return optax.apply_updates(params, updates), state, -l, optax.tree.norm(g)
+
+        def step_fn(params, state):
+            if gradient is None:
+                (l, _), g = _value_and_grad_jit(objective, params)
+            else:
+                (l, _), g = gradient(params)
+            return update(params, state, l, g)
 
     params = params0
     state = opt.init(params0)
@@ -282,6 +353,11 @@ def maximize(objective: Callable, params0, *, optimizer: str = "adam", learning_
                           resumed_from=start, message=message)
 
 
+@eqx.filter_jit
+def _value_and_grad_jit(objective, params):
+    return jax.value_and_grad(objective, has_aux=True)(params)
+
+
 def _steps_since_best(history, tol) -> int:
     """Steps since the last relative improvement of the running best by more than tol."""
     best, last = -np.inf, 0
@@ -326,21 +402,31 @@ def family_optimum(waveform, *, restarts: int = 4, steps: int = 4000, learning_r
 
 
 def optimize_design(build: Callable, raw0, y0, T, *, objective: dict | None = None,
-                    **maximize_kwargs) -> OptimizeResult:
+                    parallel: bool = False, **maximize_kwargs) -> OptimizeResult:
     """Maximise ``speed_objective`` over raw design parameters.
 
     build: raw -> (vehicle, rotor), e.g. ``lambda raw: (vehicle, waveform.rotor(raw))`` for
     a rotor waveform (``mlvjax.motor``) or ``lambda raw: (design.vehicle(raw), rotor)`` for
     a vehicle (``mlvjax.design``). raw0: the start (a waveform's ``sinusoid()``, a design's
-    ``initial()``). objective: keyword arguments of ``speed_objective``; the rest goes to
-    ``maximize``. ``result.extra["vehicle"]``, ``["rotor"]``: the best design.
+    ``initial()``). objective: keyword arguments of ``speed_objective``. parallel: for a
+    batch of initial states y0 (leading axis), spread each gradient over the devices
+    (``parallel_value_and_grad``; adam only). The rest goes to ``maximize``.
+    ``result.extra["vehicle"]``, ``["rotor"]``: the best design.
     """
     objective = dict(objective or {})
 
-    def fn(raw):
+    def fn(raw, y=y0):
         vehicle, rotor = build(raw)
-        return speed_objective(vehicle, rotor, y0, T, **objective)
+        return speed_objective(vehicle, rotor, y, T, **objective)
 
-    result = maximize(fn, raw0, **maximize_kwargs)
+    gradient = None
+    if parallel:
+        agg = {k: objective.pop(k) for k in ("aggregate", "temperature") if k in objective}
+
+        def gradient(raw):
+            (value, per), g = parallel_value_and_grad(fn, raw, y0, **agg)
+            return (value, {"per_trajectory": per}), g
+
+    result = maximize(fn, raw0, gradient=gradient, **maximize_kwargs)
     result.extra["vehicle"], result.extra["rotor"] = build(result.params)
     return result

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mlvjax
-from mlvjax import motor
+from mlvjax import motor, optimize
 from mlvjax.design import VehicleDesign
 from mlvjax.optimize import (
     family_optimum, maximize, optimize_design, speed_objective, value_and_grad,
@@ -125,7 +125,7 @@ def test_batch_objectives_mean_and_softmin():
     assert min(singles) < warm < np.mean(singles)
     rate, _ = speed_objective(vehicle, rotor, y0[0], 20.0, kind="cube_rate", window=(5.0, 20.0))
     sol = mlvjax.simulate(vehicle, rotor, y0[0], 20.0, saveat=[5.0, 20.0])
-    assert float(rate) == pytest.approx(float(jnp.diff(sol.v1**3)[0] / 15.0), rel=1e-10)
+    assert float(rate) == pytest.approx(float(jnp.diff(sol.v1**3)[0] / 15.0), rel=1e-6)  # restarted at t_a
 
 
 def _small_problem():
@@ -230,3 +230,24 @@ def test_optimiser_reaches_bang_bang_and_doubles_the_rate():
     window = {"kind": "cube_rate", "window": (2 * P, 12 * P)}
     rate = lambda r: float(speed_objective(vehicle, r, y0, 12 * P, **window)[0])  # noqa: E731
     assert rate(rotor) / rate(motor.sinusoid_rotor(P, limits)) >= 1.9
+
+
+def test_parallel_gradient_equals_the_one_device_gradient():
+    vehicle = fig9_vehicle()
+    waveform = motor.FourierWaveform(P, motor.MotorLimits(1.0), 2)
+    y0 = jnp.asarray(np.column_stack([np.linspace(1, 4, 7), np.zeros(7), np.full((7, 2), 0.3)]))
+    raw = waveform.sinusoid() + 0.1
+
+    def fn(r, y):
+        return speed_objective(vehicle, waveform.rotor(r), y, 15.0)
+
+    for agg in ({"aggregate": "mean"}, {"aggregate": "softmin", "temperature": 0.3}):
+        (value, per), grad = optimize.parallel_value_and_grad(fn, raw, y0, **agg)
+        (v_ref, aux), g_ref = value_and_grad(
+            lambda r, adjoint: speed_objective(vehicle, waveform.rotor(r), y0, 15.0, adjoint=adjoint, **agg), raw)
+        assert float(value) == pytest.approx(float(v_ref), rel=1e-12)
+        np.testing.assert_allclose(np.asarray(per), np.asarray(aux["per_trajectory"]), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(grad), np.asarray(g_ref), rtol=1e-9, atol=1e-12)
+    result = optimize_design(lambda r: (vehicle, waveform.rotor(r)), raw, y0, 15.0, parallel=True,
+                             steps=3, progress=False)
+    assert result.steps == 3 and np.isfinite(result.value)
