@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 import jax.numpy as jnp
-import numpy as np
 
 from mlvjax import motor
 from mlvjax.optimize import family_optimum, optimize_design, speed_objective

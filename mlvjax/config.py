@@ -125,10 +125,14 @@ def from_dict(d: dict) -> RunConfig:
     return RunConfig(vehicle=vehicle, rotor=rotor, y0=y0, solve=solve)
 
 
+def _read_toml(path) -> dict:
+    with open(path, "rb") as f:
+        return tomllib.load(f)
+
+
 def load(path) -> RunConfig:
     """Parse a TOML run configuration."""
-    with open(path, "rb") as f:
-        return from_dict(tomllib.load(f))
+    return from_dict(_read_toml(path))
 
 
 OPTIMIZE_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -212,8 +216,7 @@ def optimize_from_dict(d: dict) -> OptimizeConfig:
 
 def load_optimize(path) -> OptimizeConfig:
     """Parse a TOML rotor-design configuration."""
-    with open(path, "rb") as f:
-        return optimize_from_dict(tomllib.load(f))
+    return optimize_from_dict(_read_toml(path))
 
 
 SCAN_DEFAULTS: dict[str, Any] = {
@@ -269,5 +272,4 @@ def scan_from_dict(d: dict) -> ScanConfig:
 
 def load_scan_config(path) -> ScanConfig:
     """Parse a TOML basin-scan configuration."""
-    with open(path, "rb") as f:
-        return scan_from_dict(tomllib.load(f))
+    return scan_from_dict(_read_toml(path))

@@ -1,14 +1,14 @@
 """Jobs the command line runs that write results to a folder."""
 
 import json
-from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 
 from . import motor
 from .config import OptimizeConfig
-from .optimize import family_optimum, fingerprint_of, optimize_design
+from ._io import describe, fingerprint
+from .optimize import family_optimum, optimize_design
 from .plotting import plot_rotor_designs
 
 
@@ -26,7 +26,7 @@ def optimize_job(cfg: OptimizeConfig, out: Path, progress: bool = True) -> dict:
         objective=cfg.objective_kwargs(), optimizer=opt["name"],
         learning_rate=opt["learning_rate"], schedule=opt["schedule"], steps=int(opt["steps"]),
         patience=int(opt["patience"]), tol=opt["tol"], checkpoint=out / "checkpoint.npz",
-        fingerprint=fingerprint_of(cfg.sections, cfg.source.get("vehicle"), cfg.y0), progress=progress,
+        fingerprint=fingerprint(cfg.sections, cfg.source.get("vehicle"), cfg.y0), progress=progress,
     )
     rotor = result.extra["rotor"]
     closed = motor.optimum_mean_kdot_sq(waveform)
@@ -37,8 +37,7 @@ def optimize_job(cfg: OptimizeConfig, out: Path, progress: bool = True) -> dict:
         "steps": result.steps, "resumed_from": result.resumed_from,
         "objective_start": float(result.history[0]) if result.steps else None,
         "objective_best": result.value, "raw": np.asarray(result.params).tolist(),
-        "rotor": {"kind": type(rotor).__name__,
-                  **{f.name: np.asarray(getattr(rotor, f.name)).tolist() for f in fields(rotor)}},
+        "rotor": describe(rotor),
         "mean_kdot_sq": kd2, "family_optimum_mean_kdot_sq": optimum,
         "kdot_sq_over_optimum": kd2 / optimum,
         "limit_usage": motor.limit_usage(rotor, waveform.limits),

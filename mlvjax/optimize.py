@@ -15,9 +15,6 @@ when the parameters are few.
 """
 
 import functools
-import hashlib
-import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +30,7 @@ from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
 from ._checks import as_float_array, check_bound
+from ._io import write_atomic
 from .simulate import RESULT_NAMES, simulate
 
 OBJECTIVES = ("final_speed", "cube_rate")
@@ -199,7 +197,7 @@ def _make_optimizer(name: str, learning_rate: float, schedule: str, steps: int):
 
 def _save_checkpoint(path: Path, fingerprint: str, step: int, params, state, best, best_value,
                      history, grad_norm) -> None:
-    """All of the loop's state in one .npz, written atomically (temporary file + rename)."""
+    """All of the loop's state in one .npz, written atomically."""
     arrays = {
         "fingerprint": np.array(fingerprint), "step": np.array(step),
         "best_value": np.array(best_value), "history": np.asarray(history),
@@ -208,12 +206,7 @@ def _save_checkpoint(path: Path, fingerprint: str, step: int, params, state, bes
     for prefix, tree in (("params", params), ("state", state), ("best", best)):
         for i, leaf in enumerate(jax.tree_util.tree_leaves(tree)):
             arrays[f"{prefix}/{i}"] = np.asarray(leaf)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_atomic(path, lambda f: np.savez(f, **arrays))
 
 
 def _load_checkpoint(path: Path, fingerprint: str, params0, state0):
@@ -233,16 +226,6 @@ def _load_checkpoint(path: Path, fingerprint: str, params0, state0):
         return (int(z["step"]), restore("params", params0), restore("state", state0),
                 restore("best", params0), float(z["best_value"]), list(z["history"]),
                 list(z["grad_norm"]))
-
-
-def fingerprint_of(*parts) -> str:
-    """A short hash of anything JSON-serialisable (arrays as lists): ties a checkpoint to
-    its problem."""
-    def default(x):
-        return np.asarray(x).tolist()
-
-    text = json.dumps(parts, default=default, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def maximize(objective: Callable, params0, *, optimizer: str = "adam", learning_rate=0.01,
@@ -419,14 +402,20 @@ def optimize_design(build: Callable, raw0, y0, T, *, objective: dict | None = No
         vehicle, rotor = build(raw)
         return speed_objective(vehicle, rotor, y, T, **objective)
 
-    gradient = None
-    if parallel:
-        agg = {k: objective.pop(k) for k in ("aggregate", "temperature") if k in objective}
-
-        def gradient(raw):
-            (value, per), g = parallel_value_and_grad(fn, raw, y0, **agg)
-            return (value, {"per_trajectory": per}), g
-
+    gradient = _parallel_gradient(fn, y0, objective) if parallel else None
     result = maximize(fn, raw0, gradient=gradient, **maximize_kwargs)
     result.extra["vehicle"], result.extra["rotor"] = build(result.params)
     return result
+
+
+def _parallel_gradient(fn, y0, objective: dict) -> Callable:
+    """``maximize``'s gradient= for ``optimize_design(parallel=True)``: ``fn`` solves a
+    piece of y0 on one device (only its per-trajectory values are used), the objective's
+    aggregate combines the pieces."""
+    agg = {k: objective[k] for k in ("aggregate", "temperature") if k in objective}
+
+    def gradient(raw):
+        (value, per), g = parallel_value_and_grad(fn, raw, y0, **agg)
+        return (value, {"per_trajectory": per}), g
+
+    return gradient

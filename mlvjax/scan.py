@@ -24,7 +24,6 @@ with a rotor), "entry_time" (first save with b v1 / J >= ``entry_bv_over_J``, in
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -37,6 +36,7 @@ from tqdm.auto import tqdm
 
 from . import asymptotics
 from ._batching import broadcast_batch
+from ._io import describe, fingerprint, write_atomic
 from .analysis import platform_speeds, wrap_angle
 from .rotor import ZeroRotor
 from .sampling import Sample, apply_points
@@ -147,13 +147,6 @@ def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarra
     return out
 
 
-def _describe(module) -> dict:
-    """A JSON description of a vehicle or rotor: its class and array fields."""
-    fields = {f: np.asarray(getattr(module, f)).tolist() for f in type(module).__dataclass_fields__
-              if not f.startswith("_") and hasattr(getattr(module, f), "shape")}
-    return {"class": type(module).__name__, **fields}
-
-
 def _versions() -> dict:
     import diffrax
     import equinox
@@ -208,15 +201,6 @@ class ScanResult:
         return {self.labels[int(c)]: int(k) for c, k in zip(codes, n)}
 
 
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
          classifier: Classifier = Classifier(), points_per_chunk: int | None = None,
          process_index: int = 0, process_count: int = 1, progress: bool = True,
@@ -256,7 +240,7 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
     store = Path(store)
     (store / "chunks").mkdir(parents=True, exist_ok=True)
     definition = {
-        "sample": sample.to_dict(), "vehicle": _describe(vehicle), "rotor": _describe(rotor),
+        "sample": sample.to_dict(), "vehicle": describe(vehicle), "rotor": describe(rotor),
         "y0": y0.tolist(), "T": T, "classifier": asdict(classifier),
         "points_per_chunk": points_per_chunk, "rtol": float(rtol), "atol": float(atol),
         "max_steps": max_steps, "solver": type(solver).__name__ if solver else "Tsit5",
@@ -283,7 +267,7 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
             out = {k: v[: stop - start] for k, v in classify(sol, veh, rot, classifier).items()}
             out.update(index=np.arange(start, stop), points=points,
                        seconds=np.array(time.perf_counter() - tic))
-            _write_atomic(store / "chunks" / f"chunk_{c:06d}.npz", lambda f: np.savez(f, **out))
+            write_atomic(store / "chunks" / f"chunk_{c:06d}.npz", lambda f: np.savez(f, **out))
             bar.update(stop - start)
     finally:
         bar.close()
@@ -292,24 +276,18 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
 
 def _check_or_write_metadata(store: Path, definition: dict) -> None:
     path = store / "metadata.json"
-    fingerprint = _fingerprint(definition)
+    fingerprint_ = fingerprint(definition)
     if path.exists():
         meta = json.loads(path.read_text())
-        if meta.get("fingerprint") != fingerprint:
+        if meta.get("fingerprint") != fingerprint_:
             changed = sorted(k for k in definition if meta.get("definition", {}).get(k) != json.loads(json.dumps(definition[k])))
             raise ValueError(
                 f"store {store} holds another scan (differs in {changed}): use another folder "
                 "or remove it")
         return
-    meta = {"fingerprint": fingerprint, "definition": definition, "versions": _versions(),
+    meta = {"fingerprint": fingerprint_, "definition": definition, "versions": _versions(),
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    _write_atomic(path, lambda f: f.write(json.dumps(meta, indent=1).encode()))
-
-
-def _fingerprint(definition: dict) -> str:
-    import hashlib
-
-    return hashlib.sha256(json.dumps(definition, sort_keys=True).encode()).hexdigest()[:16]
+    write_atomic(path, lambda f: f.write(json.dumps(meta, indent=1).encode()))
 
 
 def load_scan(store) -> ScanResult:
