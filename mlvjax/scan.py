@@ -37,7 +37,7 @@ from tqdm.auto import tqdm
 from . import asymptotics
 from ._batching import broadcast_batch
 from ._io import describe, fingerprint, write_atomic
-from .analysis import platform_speeds, wrap_angle
+from .analysis import fixed_point_label, platform_speeds, wrap_angle
 from .rotor import ZeroRotor
 from .sampling import Sample, apply_points
 from .simulate import simulate
@@ -83,13 +83,10 @@ class Classifier:
 
 def labels_for(rotor, N: int) -> list[str]:
     """The fate labels: index 0 "failed", then the classes of this kind of scan."""
-    if isinstance(rotor, ZeroRotor):
-        fixed = []
-        for code in range(2 ** (N + 1)):
-            sign = "-" if code & 1 else "+"
-            angles = ",".join("pi" if code >> (i + 1) & 1 else "0" for i in range(N))
-            fixed.append(f"Sigma_{sign}^({angles})")
-        return ["failed", "unsettled"] + fixed
+    if isinstance(rotor, ZeroRotor):  # code bit 0: v1 < 0 (vartheta = pi); bit i: phi_i = pi
+        return ["failed", "unsettled"] + [
+            fixed_point_label(np.pi * (code & 1), [np.pi * (code >> (i + 1) & 1) for i in range(N)])
+            for code in range(2 ** (N + 1))]
     return ["failed", "accelerating", "not accelerating"]
 
 
@@ -106,11 +103,11 @@ def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarra
     speeds = np.asarray(platform_speeds(ys, red))  # (n, n_save, N+1)
     signs = np.sign(speeds)
     u_turns = np.sum(signs[:, 1:] * signs[:, :-1] < 0, axis=1)
-    rel = np.diff(np.concatenate([np.zeros_like(phi[..., :1]), phi], axis=-1), axis=-1)
-    jackknife = np.any(np.abs(np.asarray(wrap_angle(rel))) > np.pi - classifier.jackknife_tol, axis=(1, 2)) if N else np.zeros(len(ok), bool)
-    b = np.asarray(red.b)[:, None] if np.ndim(red.b) else np.asarray(red.b)
-    J = np.asarray(red.J)[:, None] if np.ndim(red.J) else np.asarray(red.J)
-    entered = b * v1 / J >= classifier.entry_bv_over_J
+    rel = np.diff(np.concatenate([np.zeros_like(phi[..., :1]), phi], axis=-1), axis=-1)  # phi_0 = 0
+    folded = np.abs(np.asarray(wrap_angle(rel))) > np.pi - classifier.jackknife_tol
+    jackknife = np.any(folded, axis=(1, 2))
+    b_over_J = (np.asarray(red.b) / np.asarray(red.J))[:, None]  # params carry the batch axis
+    entered = b_over_J * v1 >= classifier.entry_bv_over_J
     entry_time = np.where(entered.any(axis=1), ts[0][np.argmax(entered, axis=1)], np.inf)
     rate = np.asarray(asymptotics.cube_growth_rate(ts, v1, classifier.accel_from * T))
     if isinstance(rotor, ZeroRotor):
