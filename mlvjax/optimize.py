@@ -31,7 +31,7 @@ from tqdm.auto import tqdm
 
 from ._checks import as_float_array, check_bound
 from ._io import write_atomic
-from .simulate import RESULT_NAMES, simulate
+from .simulate import count_failures, simulate
 
 OBJECTIVES = ("final_speed", "cube_rate")
 AGGREGATES = ("mean", "softmin")
@@ -270,20 +270,20 @@ def maximize(objective: Callable, params0, *, optimizer: str = "adam", learning_
         def step_fn(params, state):
             l, g = value_and_grad_state(params, state=state)
             updates, state = opt.update(g, state, params, value=l, grad=g, value_fn=loss)
-            return optax.apply_updates(params, updates), state, l, optax.tree.norm(g)
+            return optax.apply_updates(params, updates), state, -l, optax.tree.norm(g)
     else:
         @eqx.filter_jit
-        def update(params, state, l, g):
+        def update(params, state, value, g):
             g = jax.tree_util.tree_map(jnp.negative, g)  # maximise: descend on -objective
             updates, state = opt.update(g, state, params)
-            return optax.apply_updates(params, updates), state, -l, optax.tree.norm(g)
+            return optax.apply_updates(params, updates), state, value, optax.tree.norm(g)
 
         def step_fn(params, state):
             if gradient is None:
-                (l, _), g = _value_and_grad_jit(objective, params)
+                (value, _), g = _value_and_grad_jit(objective, params)
             else:
-                (l, _), g = gradient(params)
-            return update(params, state, l, g)
+                (value, _), g = gradient(params)
+            return update(params, state, value, g)
 
     params = params0
     state = opt.init(params0)
@@ -300,13 +300,10 @@ def maximize(objective: Callable, params0, *, optimizer: str = "adam", learning_
             if since_best >= patience:
                 stopped = "converged"
                 break
-            new_params, new_state, l, g = step_fn(params, state)
-            value = -float(l)
+            new_params, new_state, value, g = step_fn(params, state)  # value at params
+            value = float(value)
             if not np.isfinite(value):
-                aux = objective(params)[1]
-                codes = np.asarray(aux["result"]).reshape(-1)
-                failed = {RESULT_NAMES[int(c)]: int(n)
-                          for c, n in zip(*np.unique(codes, return_counts=True)) if c != 0}
+                failed = count_failures(objective(params)[1]["result"])
                 stopped = "solve_failed"
                 message = (f"step {i}: the objective is not finite; failed trajectories by "
                            f"diffrax result: {failed or 'none (non-finite state)'}")

@@ -37,6 +37,12 @@ RESULT_NAMES: dict[int, str] = {
 }
 
 
+def count_failures(result) -> dict[str, int]:
+    """Failed trajectories by diffrax result name, from an array of result codes."""
+    codes, counts = np.unique(np.asarray(result), return_counts=True)
+    return {RESULT_NAMES[int(c)]: int(n) for c, n in zip(codes, counts) if c != 0}
+
+
 class SolveFailedWarning(UserWarning):
     """Some trajectories of a solve did not reach t1 (see ``Solution.result``)."""
 
@@ -135,8 +141,7 @@ class Solution(eqx.Module):
 
     def failures(self) -> dict[str, int]:
         """Number of failed trajectories by diffrax result name (empty when all succeeded)."""
-        codes, counts = np.unique(np.asarray(self.result), return_counts=True)
-        return {RESULT_NAMES[int(c)]: int(n) for c, n in zip(codes, counts) if c != 0}
+        return count_failures(self.result)
 
     def select_saves(self, index) -> "Solution":
         """The same solution with only the saves ``index`` (an index along the save axis)."""
