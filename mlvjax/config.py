@@ -32,7 +32,7 @@ Missing sections fall back to the paper's Fig. 9 setup.
 """
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import diffrax
@@ -101,12 +101,25 @@ def rotor_from_dict(d: dict):
     raise ValueError(f"[rotor] kind must be 'zero', 'fourier' or 'piecewise_linear', got {kind!r}")
 
 
-def initial_from_dict(d: dict, N: int) -> np.ndarray:
+def initial_from_dict(d: dict, N: int, batch: bool = False) -> np.ndarray:
+    """[initial] as one state [v1, omega, phi] of shape (N+2,); with ``batch``, v1 and omega
+    may be lists (and phi a list of N-lists) of equal length: shape (n, N+2), or (N+2,)
+    for a single state."""
     _unknown("initial", d, {"v1", "omega", "phi"})
-    phi = np.asarray(d.get("phi", np.zeros(N)), dtype=float).reshape(-1)
-    if phi.shape != (N,):
-        raise ValueError(f"[initial] phi must have N = {N} entries, got {phi.shape[0]}")
-    return np.concatenate([[float(d.get("v1", 1.0)), float(d.get("omega", 0.0))], phi])
+    v1 = np.atleast_1d(np.asarray(d.get("v1", 1.0), dtype=float))
+    if v1.ndim != 1 or (v1.size > 1 and not batch):
+        raise ValueError(f"[initial] v1 must be a number{' or a list' if batch else ''}, got {d.get('v1')!r}")
+    n = v1.size
+    phi = np.asarray(d.get("phi", np.zeros(N)), dtype=float)
+    if phi.shape[-1:] != (N,) and not (N == 0 and phi.size == 0):
+        raise ValueError(f"[initial] phi must have N = {N} entries, got {phi.shape[-1] if phi.ndim else 1}")
+    try:
+        omega = np.broadcast_to(np.asarray(d.get("omega", 0.0), dtype=float), (n,))
+        phi = np.broadcast_to(phi.reshape(-1, N) if N else np.zeros((n, 0)), (n, N))
+    except ValueError:
+        raise ValueError(f"[initial] v1, omega and phi must give the same number of states ({n})") from None
+    y0 = np.concatenate([v1[:, None], omega[:, None], phi], axis=1)
+    return y0[0] if n == 1 else y0
 
 
 def from_dict(d: dict) -> RunConfig:
@@ -202,14 +215,8 @@ def optimize_from_dict(d: dict) -> OptimizeConfig:
         given = d.get(name, {})
         _unknown(name, given, defaults)
         sections[name] = {**defaults, **given}
-    initial = d.get("initial", {"v1": 300.0})
-    _unknown("initial", initial, {"v1", "omega", "phi"})
-    v1 = np.atleast_1d(np.asarray(initial.get("v1", 1.0), dtype=float))
-    omega = np.broadcast_to(np.asarray(initial.get("omega", 0.0), dtype=float), v1.shape)
-    phi = np.asarray(initial.get("phi", np.zeros(vehicle.N)), dtype=float)
-    phi = np.broadcast_to(phi.reshape(-1, vehicle.N) if phi.size else np.zeros((1, 0)), v1.shape + (vehicle.N,))
-    y0 = np.concatenate([v1[:, None], omega[:, None], phi], axis=1)
-    cfg = OptimizeConfig(vehicle=vehicle, y0=y0[0] if len(y0) == 1 else y0, sections=sections, source=d)
+    y0 = initial_from_dict(d.get("initial", {"v1": 300.0}), vehicle.N, batch=True)
+    cfg = OptimizeConfig(vehicle=vehicle, y0=y0, sections=sections, source=d)
     cfg.waveform()  # validates [motor] and [waveform] now, before any compilation
     return cfg
 
@@ -260,9 +267,7 @@ def scan_from_dict(d: dict) -> ScanConfig:
         s["shape"] = ()
     sample = Sample(names=tuple(s["names"]), kind=s["kind"], lo=s["lo"], hi=s["hi"],
                     shape=s["shape"], n=int(s["n"]), seed=int(s["seed"]))
-    from dataclasses import fields as dc_fields
-
-    allowed = {f.name for f in dc_fields(Classifier)}
+    allowed = {f.name for f in fields(Classifier)}
     _unknown("classify", d.get("classify", {}), allowed)
     classifier = Classifier(**d.get("classify", {}))
     solve = {k: s[k] for k in ("T", "points_per_chunk", "rtol", "atol", "max_steps")}

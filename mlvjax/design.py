@@ -53,10 +53,9 @@ class VehicleDesign(eqx.Module):
             b = np.broadcast_to(np.asarray(b, dtype=float), shape)
             if not np.all(np.isfinite(a)) or not np.all(np.isfinite(b)) or not np.all(a < b):
                 raise ValueError(f"VehicleDesign: bounds[{name!r}] must satisfy lo < hi (finite), got ({a}, {b})")
-            floor = 0.0
             if name == "a_fraction" and (np.any(a <= 0) or np.any(b >= 1)):
                 raise ValueError(f"VehicleDesign: bounds['a_fraction'] must lie in (0, 1), got ({a}, {b})")
-            if name in ("m0", "I0", "m", "I", "c") and np.any(a <= floor):
+            if name in ("m0", "I0", "m", "I", "c") and np.any(a <= 0):
                 raise ValueError(f"VehicleDesign: bounds[{name!r}] lower bound must be > 0, got {a}")
             if name == "a0" and np.any(a < 0):
                 raise ValueError(f"VehicleDesign: bounds['a0'] lower bound must be >= 0, got {a}")
