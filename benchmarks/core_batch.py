@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 import mlvjax
-from mlvjax.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
 
 sys.path.insert(0, os.path.dirname(__file__))
 import numba_baseline  # noqa: E402
@@ -59,8 +59,7 @@ def main(argv=None):
     print(f"N = 2, batch {args.n}, t1 = {args.t1}, rtol {rtol}, atol {atol}")
 
     # Reference: a tight solve of a subset (diffrax Dopri8, rtol 1e-12).
-    ref = np.asarray(mlvjax.simulate(vehicle, rotor, y0[: args.n_ref], args.t1, rtol=1e-12,
-                                     atol=1e-14, solver=diffrax.Dopri8()).ys[:, -1])
+    ref = np.asarray(mlvjax.simulate(vehicle, rotor, y0[: args.n_ref], args.t1, settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-14, solver=diffrax.Dopri8())).ys[:, -1])
 
     def err(y):
         return float(np.max(np.abs(y[: args.n_ref] - ref) / (1e-10 + np.abs(ref))))
@@ -76,7 +75,7 @@ def main(argv=None):
 
     for name, solver in (("mlvjax Dopri5", diffrax.Dopri5()), ("mlvjax Tsit5", diffrax.Tsit5())):
         def run():
-            sol = mlvjax.simulate(vehicle, rotor, y0, args.t1, rtol=rtol, atol=atol, solver=solver)
+            sol = mlvjax.simulate(vehicle, rotor, y0, args.t1, settings=mlvjax.SolverSettings(rtol=rtol, atol=atol, solver=solver))
             return jax.block_until_ready(sol)
         t = time.perf_counter()
         run()

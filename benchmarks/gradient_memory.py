@@ -20,7 +20,7 @@ CHILD = r"""
 import json, resource, sys, time
 import jax, jax.numpy as jnp, numpy as np
 import mlvjax
-from mlvjax.presets import fig9_vehicle
+from mlvjax.model.presets import fig9_vehicle
 
 def rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

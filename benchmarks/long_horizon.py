@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 import mlvjax
-from mlvjax.presets import fig9_initial, fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle
 
 
 def timed(fn):
@@ -54,18 +54,17 @@ def main(argv=None):
     for t1 in t1s:
         v_ref = np.nan
         if t1 <= args.ref_max:
-            ref = mlvjax.simulate(vehicle, rotor, y0, t1, solver=diffrax.Dopri8(), rtol=1e-12,
-                                  atol=1e-14, max_steps=10**8)
+            ref = mlvjax.simulate(vehicle, rotor, y0, t1, settings=mlvjax.SolverSettings(solver=diffrax.Dopri8(), rtol=1e-12, atol=1e-14, max_steps=10**8))
             v_ref = float(ref.v1[-1])
         for name, solver in solvers.items():
             if name == "Kvaerno5" and t1 > args.implicit_max:
                 continue
-            kw = dict(solver=solver, rtol=1e-8, atol=1e-10, max_steps=10**8)
-            wall, sol = timed(lambda: mlvjax.simulate(vehicle, rotor, y0, t1, **kw))
+            settings = mlvjax.SolverSettings(solver=solver, rtol=1e-8, atol=1e-10, max_steps=10**8)
+            wall, sol = timed(lambda: mlvjax.simulate(vehicle, rotor, y0, t1, settings=settings))
             periods = t1 / P
             per_b = "-"
             if t1 <= args.batch_max:
-                wall_b, _ = timed(lambda: mlvjax.simulate(vehicle, rotor, batch, t1, **kw))
+                wall_b, _ = timed(lambda: mlvjax.simulate(vehicle, rotor, batch, t1, settings=settings))
                 per_b = f"{wall_b / periods:.2e}"
             print(f"{name:9s} {t1:7.0e} {int(sol.num_steps):9d} {int(sol.num_steps) / periods:12.1f} "
                   f"{wall / periods:12.2e} {per_b:>16s} "

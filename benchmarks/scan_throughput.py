@@ -24,9 +24,8 @@ import numpy as np
 CHILD = r"""
 import json, resource, sys, time
 import mlvjax
-from mlvjax.presets import fig9_rotor, fig9_vehicle
-from mlvjax.sampling import Sample
-from mlvjax.scan import scan
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.scan import Sample, scan
 n, store = int(sys.argv[1]), sys.argv[2]
 s = Sample(names=("v1", "omega", "phi1", "phi2"), kind="random", lo=(0.5, -1, -1, -1),
            hi=(10, 1, 1, 1), n=n, seed=0)
@@ -48,7 +47,7 @@ def main(argv=None):
     import jax
     import numba_baseline
 
-    from mlvjax.presets import fig9_rotor, fig9_vehicle
+    from mlvjax.model.presets import fig9_rotor, fig9_vehicle
 
     print(f"jax {jax.__version__}, {os.cpu_count()} CPUs, {platform.processor() or platform.machine()}")
     rng = np.random.default_rng(1)

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mlvjax
-from mlvjax.presets import fig9_initial, fig9_rotor, fig9_vehicle, random_vehicles
+from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle, random_vehicles
 
 sys.path.insert(0, os.path.dirname(__file__))
 import numba_baseline  # noqa: E402
@@ -56,8 +56,7 @@ def peak_rss_mb():
 def standard_batch(n, repeat):
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     y0 = initial_conditions(n)
-    ref = np.asarray(mlvjax.simulate(vehicle, rotor, y0[:32], 200.0, rtol=1e-12, atol=1e-14,
-                                     solver=diffrax.Dopri8()).ys[:, -1])
+    ref = np.asarray(mlvjax.simulate(vehicle, rotor, y0[:32], 200.0, settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-14, solver=diffrax.Dopri8())).ys[:, -1])
 
     def err(y):
         return float(np.max(np.abs(y[:32] - ref) / (1e-10 + np.abs(ref))))
@@ -78,7 +77,7 @@ def standard_batch(n, repeat):
         ">= 1.0x numba", ratio >= 1.0, f"{ratio:.2f}x numba (stretch 2x)")
     from scipy.integrate import solve_ivp
 
-    from mlvjax.dynamics import reduced_vector_field
+    from mlvjax.model import reduced_vector_field
 
     red = vehicle.reduced()
     f = jax.jit(lambda t, y: reduced_vector_field(t, y, red, rotor))
@@ -101,7 +100,7 @@ def long_horizon(t1_long, batch):
     for label, y, t1s in (("one trajectory", y0, (1e3, t1_long)), (f"batch of {batch}", ys, (1e3, t1_long))):
         per_period = []
         for k, t1 in enumerate(t1s):
-            run = lambda: jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y, t1, max_steps=10**8))  # noqa: E731
+            run = lambda: jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y, t1, settings=mlvjax.SolverSettings(max_steps=10**8)))  # noqa: E731
             if k == 0:
                 run()  # compiles; t1 is a traced argument, so the longer run reuses it
             t, sol = best_of(run, 1)
@@ -121,7 +120,7 @@ def gradient(batch):
 
     def total(c, adjoint=None):
         rotor = mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:])
-        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 200.0, adjoint=adjoint).v1[..., -1])
+        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 200.0, settings=mlvjax.SolverSettings(adjoint=adjoint)).v1[..., -1])
 
     fwd_plain = lambda: jax.block_until_ready(total(coef))  # noqa: E731  (sharded, not traced)
     fwd_plain()
@@ -132,7 +131,7 @@ def gradient(batch):
     rev = jax.jit(jax.grad(total))
     jax.block_until_ready(rev(coef))
     t_rev, g_rev = best_of(lambda: jax.block_until_ready(rev(coef)), 2)
-    from mlvjax.optimize import parallel_value_and_grad, speed_objective
+    from mlvjax.design import parallel_value_and_grad, speed_objective
 
     def objective(c, y):
         return speed_objective(vehicle, mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:]), y, 200.0)
@@ -206,7 +205,7 @@ import jax
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 import mlvjax, numpy as np
-from mlvjax.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
 t0 = time.perf_counter()
 y0 = np.tile([10.0, 1.0, 0.5, 0.5], (512, 1))
 jax.block_until_ready(mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 1.0))

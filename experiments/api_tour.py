@@ -5,11 +5,13 @@
 
 import time
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import mlvjax
+from mlvjax.design import CubeRate, speed_objective
 
 # The paper's Fig. 9 vehicle (eq. param) and rotor k(t) = sin t.
 vehicle = mlvjax.Vehicle(m0=1.0, I0=1.5, a0=0.7, m=[1.2, 1.2], I=[2.0, 2.0], a=[0.1, 0.2],
@@ -29,6 +31,22 @@ start = time.perf_counter()
 batch = mlvjax.simulate(vehicle, rotor, y0, 200.0)
 print(f"batch: {batch.ys.shape}, all succeeded: {bool(np.all(batch.success))}, "
       f"{time.perf_counter() - start:.1f} s (compile included), devices: {len(jax.devices())}")
+
+
+# How to solve is one object (the defaults are defined once), how to batch another.
+reference = mlvjax.SolverSettings(solver=diffrax.Dopri8(), rtol=1e-12, atol=1e-14)
+ref = mlvjax.simulate(vehicle, rotor, y0[:8], 200.0, settings=reference,
+                      batch=mlvjax.BatchSettings(chunk_size=4))
+print("max rel. difference to Dopri8 at rtol 1e-12:",
+      float(np.max(np.abs(batch.v1[:8, -1] / ref.v1[:, -1] - 1))))
+
+# The theory: the 2^(N+1) fixed points of the inertial motion and their kinds (Proposition 1).
+fp = mlvjax.fixed_points(vehicle)
+print(dict(zip(fp.labels, fp.kinds)))
+
+# A figure of merit: the growth rate of v1^3 over [20, 200] (its limit is Delta, eq.appr).
+rate, aux = speed_objective(vehicle, rotor, y0[:4], 200.0, measure=CubeRate((20.0, 200.0)))
+print("rate of v1^3 / Delta:", float(rate / mlvjax.asymptotics.Delta(vehicle, rotor)))
 
 
 # A gradient: d v1(T) / d (Fourier coefficients of k).

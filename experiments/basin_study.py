@@ -20,10 +20,9 @@ import time
 from pathlib import Path
 
 import mlvjax
-from mlvjax.plotting import plot_basin, plot_scan_histograms
-from mlvjax.presets import fig9_rotor, fig9_vehicle
-from mlvjax.sampling import Sample
-from mlvjax.scan import scan
+from mlvjax.app.plotting import plot_basin, plot_scan_histograms
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.scan import Sample, scan
 
 
 def main(argv=None):

@@ -4,7 +4,7 @@ A scan over the hitch offset d0 (B1: d0 = 0) and the position of every trailer's
 between its hinges, c_i = r L_i with L_i = 2 c_i of the Fig. 9 vehicle (C1: r = 1/2), with
 k(t) = sin t and v1(0) = 3. The criterion is the growth rate of v1^3 over t in [T/2, T]
 against the paper's Delta = 3 <kdot^2> / (b m) (Proposition 2, exact for B1 and C1).
-The equations come from the Lagrange-d'Alembert model (``form="general"``).
+The equations come from the Lagrange-d'Alembert model (``form=GeneralForm()``).
 
     python experiments/beyond_b1_c1.py [--n-d0 11] [--n-r 10] [--t1 400] [--out out/beyond_b1_c1]
 """
@@ -17,8 +17,8 @@ import numpy as np
 
 import mlvjax
 from mlvjax import asymptotics
-from mlvjax.plotting import plt
-from mlvjax.presets import fig9_rotor, fig9_vehicle
+from mlvjax.app.plotting import subplots
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
 
 
 def main(argv=None):
@@ -41,7 +41,7 @@ def main(argv=None):
     ts = np.linspace(0.0, args.t1, 81)
     start = time.perf_counter()
     sol = mlvjax.simulate(vehicles, rotor, [3.0, 0.0, 0.0, 0.0], args.t1, saveat=ts,
-                          form="general", progress=True)
+                          form=mlvjax.GeneralForm(), batch=mlvjax.BatchSettings(progress=True))
     wall = time.perf_counter() - start
     rate = np.asarray(asymptotics.cube_growth_rate(ts, sol.v1, args.t1 / 2))
     delta = float(asymptotics.Delta(base, rotor))
@@ -51,7 +51,7 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "scan.npz", d0=d0s, r=rs, rate=rate, delta=delta, success=np.asarray(sol.success),
              v1_final=np.asarray(sol.v1[..., -1]))
-    fig, ax = plt.subplots(figsize=(6.5, 5), layout="constrained")
+    fig, ax = subplots(figsize=(6.5, 5), layout="constrained")
     im = ax.pcolormesh(rs, d0s, ratio, shading="nearest", cmap="viridis")
     ax.contour(rs, d0s, ratio, levels=[0.0], colors="white", linewidths=1.5)
     ax.plot([0.5], [0.0], "r*", ms=14, label="paper (B1, C1)")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 import mlvjax
-from mlvjax import analysis
+from mlvjax import theory
 
 
 def main(argv=None):
@@ -32,7 +32,7 @@ def main(argv=None):
         c = rng.uniform(0.3, 3.0, (n, N))
         vehicles = mlvjax.Vehicle.from_reduced(b=np.full(n, 0.5), m=np.full(n, 3.0), J=np.ones(n), c=c)
         start = time.perf_counter()
-        row = analysis.attractor_search(vehicles, args.n_angles, tau_max=args.tau, seed=N)
+        row = theory.attractor_search(vehicles, args.n_angles, tau_max=args.tau, seed=N)
         row["seconds"] = time.perf_counter() - start
         rows.append(row)
         print(f"{N:3d} {row['trajectories']:13d} {row['fraction_at_node']:9.4%} "

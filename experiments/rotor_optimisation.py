@@ -22,11 +22,20 @@ import time
 from pathlib import Path
 
 import jax.numpy as jnp
+import optax
 
-from mlvjax import motor
-from mlvjax.optimize import family_optimum, optimize_design, speed_objective
-from mlvjax.plotting import plot_rotor_designs
-from mlvjax.presets import fig9_vehicle
+import mlvjax
+from mlvjax import design as motor
+from mlvjax.app.plotting import plot_rotor_designs
+from mlvjax.design import (
+    CubeRate,
+    FinalSpeed,
+    adam_cosine,
+    family_optimum,
+    optimize_design,
+    speed_objective,
+)
+from mlvjax.model.presets import fig9_vehicle
 
 P = 2 * math.pi
 
@@ -34,8 +43,8 @@ P = 2 * math.pi
 def rate(vehicle, rotor, v1_0):
     """Growth rate of v1^3 over [2P, 22P] from v1(0) = v1_0 (omega = phi = 0)."""
     y0 = jnp.array([v1_0, 0.0, 0.0, 0.0])
-    value, _ = speed_objective(vehicle, rotor, y0, 22 * P, kind="cube_rate", window=(2 * P, 22 * P),
-                               rtol=1e-10, atol=1e-12)
+    value, _ = speed_objective(vehicle, rotor, y0, 22 * P, measure=CubeRate((2 * P, 22 * P)),
+                               settings=mlvjax.PRECISE)
     return float(value)
 
 
@@ -49,14 +58,14 @@ def main(argv=None):
     vehicle = fig9_vehicle()
     torque = motor.MotorLimits(tau_max=1.0)
     both = motor.MotorLimits(tau_max=1.0, k_max=P / 8)
-    asymptotic = {"kind": "cube_rate", "window": (P, 6 * P)}
+    asymptotic = {"measure": CubeRate((P, 6 * P))}
     # name: waveform family, v1(0), T, objective, adam's learning rate, start harmonic
     cases = {
         "A": (motor.PiecewiseLinearWaveform(P, torque, 16), 300.0, 6 * P, asymptotic, 0.01, 1),
         "B": (motor.FourierWaveform(P, torque, 16), 300.0, 6 * P, asymptotic, 0.03, 1),
         "C": (motor.PiecewiseLinearWaveform(P, both, 16), 300.0, 6 * P, asymptotic, 0.01, 2),
         "C1": (motor.PiecewiseLinearWaveform(P, both, 16), 300.0, 6 * P, asymptotic, 0.01, 1),
-        "D": (motor.PiecewiseLinearWaveform(P, torque, 16), 1.0, 100.0, {"kind": "final_speed"}, 0.01, 1),
+        "D": (motor.PiecewiseLinearWaveform(P, torque, 16), 1.0, 100.0, {"measure": FinalSpeed()}, 0.01, 1),
     }
     report, panels = {}, []
     for name, (waveform, v1_0, T, objective, lr, harmonic) in cases.items():
@@ -64,15 +73,16 @@ def main(argv=None):
         y0 = jnp.array([v1_0, 0.0, 0.0, 0.0])
         raw0 = waveform.sinusoid(harmonic)
         result = optimize_design(lambda raw, w=waveform: (vehicle, w.rotor(raw)), raw0,
-                                 y0, T, objective=objective, steps=args.steps, learning_rate=lr,
+                                 y0, T, objective=objective, steps=args.steps,
+                                 optimizer=adam_cosine(lr, args.steps),
                                  checkpoint=out / f"case_{name}.npz", progress=False)
-        rotor = result.extra["rotor"]
+        rotor = result.rotor
         closed = motor.optimum_mean_kdot_sq(waveform)
         optimum = closed if closed is not None else family_optimum(waveform)[0]
         baseline = motor.sinusoid_rotor(P, waveform.limits)
         kd2 = float(rotor.mean_kdot_sq())
         row = {
-            "family": type(waveform).__name__, "v1_0": v1_0, "objective": objective["kind"],
+            "family": type(waveform).__name__, "v1_0": v1_0, "objective": type(objective["measure"]).__name__,
             "start": f"sinusoid of period P/{harmonic}", "learning_rate": lr,
             "steps": result.steps, "stopped": result.stopped,
             "mean_kdot_sq": kd2, "family_optimum": optimum, "bang_bang": float(waveform.limits.tau_max) ** 2,
@@ -97,9 +107,9 @@ def main(argv=None):
     start = time.perf_counter()
     lbfgs = optimize_design(lambda raw: (vehicle, waveform.rotor(raw)), waveform.sinusoid(),
                             jnp.array([v1_0, 0.0, 0.0, 0.0]), T, objective=objective,
-                            optimizer="lbfgs", steps=max(5, args.steps // 10), progress=False)
+                            optimizer=optax.lbfgs(), steps=max(5, args.steps // 10), progress=False)
     report["A_lbfgs"] = {"steps": lbfgs.steps, "stopped": lbfgs.stopped,
-                         "kdot_sq_over_optimum": float(lbfgs.extra["rotor"].mean_kdot_sq()),
+                         "kdot_sq_over_optimum": float(lbfgs.rotor.mean_kdot_sq()),
                          "objective_gain": lbfgs.value / lbfgs.history[0],
                          "seconds": time.perf_counter() - start}
     print("A_lbfgs", json.dumps(report["A_lbfgs"]))

@@ -22,7 +22,7 @@ import numpy as np
 
 import mlvjax
 from mlvjax import asymptotics
-from mlvjax.presets import fig9_rotor, fig9_vehicle, random_vehicles, waveforms
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle, random_vehicles, waveforms
 
 
 def main(argv=None):
@@ -42,9 +42,9 @@ def main(argv=None):
         for name, rotor in waveforms().items():
             start = time.perf_counter()
             a = asymptotics.check_proposition2(vehicles, rotor, np.r_[10.0, 0.0, np.zeros(N)],
-                                               1e5 * scale, rtol=1e-8, atol=1e-10)
+                                               1e5 * scale, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
             b = asymptotics.check_proposition2(vehicles, rotor, np.r_[300.0, 0.0, np.zeros(N)],
-                                               1e4 * scale, rtol=1e-8, atol=1e-10)
+                                               1e4 * scale, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
             wall = time.perf_counter() - start
             for k in range(args.vehicles):
                 row = {"N": N, "rotor": name, "vehicle": k, "seconds": wall / args.vehicles,
@@ -70,7 +70,7 @@ def main(argv=None):
     same = mlvjax.Vehicle.from_reduced(b=np.full(3, 0.7), m=np.full(3, 3.4), J=np.full(3, 2.0),
                                        mu=mus, c=np.tile([1.0, 1.2, 0.9], (3, 1)))
     mu_rates = asymptotics.check_proposition2(same, fig9_rotor(), [10.0, 0.0, 0.0, 0.0, 0.0],
-                                              1e5 * scale, rtol=1e-8, atol=1e-10)["rate_last"]
+                                              1e5 * scale, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))["rate_last"]
     print(f"rate/Delta for three mu (same b, m, J, c): {np.round(mu_rates, 4).tolist()}")
 
     # small initial v1: which accelerate, and when they enter b v1 / J >= 3

@@ -20,16 +20,12 @@ from pathlib import Path
 
 import equinox as eqx
 import jax.numpy as jnp
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-import mlvjax  # noqa: E402
-from mlvjax.design import VehicleDesign  # noqa: E402
-from mlvjax.optimize import optimize_design  # noqa: E402
-from mlvjax.presets import fig9_rotor, fig9_vehicle  # noqa: E402
+import mlvjax
+from mlvjax.app.plotting import subplots
+from mlvjax.design import VehicleDesign, adam_cosine, optimize_design
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
 
 
 def main(argv=None):
@@ -46,10 +42,10 @@ def main(argv=None):
                            mass_shares=True)
     start = time.perf_counter()
     result = optimize_design(lambda raw: (design.vehicle(raw), rotor), design.initial(), y0, args.T,
-                             steps=args.steps, learning_rate=0.05,
+                             steps=args.steps, optimizer=adam_cosine(0.05, args.steps),
                              checkpoint=out / "checkpoint.npz", progress=False)
     seconds = time.perf_counter() - start
-    best = result.extra["vehicle"]
+    best = result.vehicle
 
     # independent check: scan a0 with everything else at the optimum (one batched solve)
     a0_grid = np.linspace(0.1, 1.5, 141)
@@ -67,7 +63,7 @@ def main(argv=None):
         "b_v1_over_J_Omega_at_T": float(red.b * result.value / red.J),
     }
     print(json.dumps(report, indent=1))
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, (ax1, ax2) = subplots(1, 2, figsize=(10, 3.8))
     ax1.plot(result.history, color="tab:blue")
     ax1.axhline(base_v1, color="0.5", ls=":", label="Fig. 9 vehicle")
     ax1.set_xlabel("optimiser step")

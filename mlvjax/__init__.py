@@ -3,36 +3,72 @@
 A Chaplygin sleigh with a rotor (angular momentum k(t)) tows N trailer platforms; the motion
 reduces to an ODE in (v1, omega, phi_1..phi_N) (Artemova & Bizyaev, eq_dvdw, eq_dphi).
 Importing mlvjax turns on float64 in JAX and asks for one JAX CPU device per core.
+
+Layers (each imports only those before it): ``model`` (parameters, rotors, equations,
+geometry), ``solve`` (settings, forms, ``simulate``), ``theory`` (fixed points, manifolds,
+U-turns, asymptotics), ``design`` (motor limits, waveforms, objectives, the optimiser),
+``scan`` (samples, classification, the store); ``mlvjax.app`` (CLI, configs, jobs, figures)
+sits on top and is not imported here.
 """
 
-from . import _config  # noqa: F401  (must come first: float64, CPU devices)
-from . import analysis, asymptotics, design, dynamics, energy_level, forms, geometry, lagrange, motor, optimize
-from ._config import set_cpu_devices
-from .dynamics import (
+from . import _jax_setup  # noqa: F401  (must come first: float64, CPU devices)
+from . import design, model, scan, solve, theory
+from ._jax_setup import set_cpu_devices
+from .model import (
+    AbstractRotor,
     B_inverse,
     B_matrix,
+    FourierRotor,
+    FunctionRotor,
+    GeneralVehicle,
+    PiecewiseLinearRotor,
     Phi_functions,
+    ReducedVehicle,
+    Vehicle,
+    ZeroRotor,
+    centres_of_mass,
     energy,
+    energy_level,
+    hinges,
     kinematics_rates,
+    lagrange,
+    normals,
     phi_from_theta,
+    presets,
     reduced_vector_field,
+    tangents,
     theta_from_phi,
     theta_vector_field,
+    wheel_points,
 )
-from .general import GeneralVehicle
-from .geometry import centres_of_mass, hinges, normals, tangents, wheel_points
-from .rotor import AbstractRotor, FourierRotor, FunctionRotor, PiecewiseLinearRotor, ZeroRotor
-from .simulate import RESULT_NAMES, Solution, SolveFailedWarning, simulate
-from .vehicle import ReducedVehicle, Vehicle
+from .solve import (
+    PRECISE,
+    REFERENCE,
+    RESULT_NAMES,
+    AbstractForm,
+    BatchSettings,
+    EnergyForm,
+    FullForm,
+    GeneralForm,
+    PhiForm,
+    Solution,
+    SolveFailedWarning,
+    SolverSettings,
+    ThetaForm,
+    simulate,
+)
+from .theory import asymptotics, fixed_points, separatrices, u_turns
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 __all__ = [
-    "AbstractRotor", "B_inverse", "B_matrix", "FourierRotor", "FunctionRotor", "GeneralVehicle",
-    "PiecewiseLinearRotor", "Phi_functions", "RESULT_NAMES", "ReducedVehicle", "Solution",
-    "SolveFailedWarning", "Vehicle", "ZeroRotor", "analysis", "asymptotics", "centres_of_mass",
-    "design", "dynamics", "energy", "energy_level", "forms", "geometry", "hinges", "lagrange",
-    "kinematics_rates", "motor", "normals", "optimize",
-    "phi_from_theta", "reduced_vector_field", "set_cpu_devices", "simulate", "tangents",
-    "theta_from_phi", "theta_vector_field", "wheel_points",
+    "AbstractForm", "AbstractRotor", "B_inverse", "B_matrix", "BatchSettings", "EnergyForm",
+    "FourierRotor", "FullForm", "FunctionRotor", "GeneralForm", "GeneralVehicle", "PRECISE",
+    "PhiForm", "PiecewiseLinearRotor", "Phi_functions", "REFERENCE", "RESULT_NAMES",
+    "ReducedVehicle", "Solution", "SolveFailedWarning", "SolverSettings", "ThetaForm", "Vehicle",
+    "ZeroRotor", "asymptotics", "centres_of_mass", "design", "energy", "energy_level",
+    "fixed_points", "hinges", "kinematics_rates", "lagrange", "model", "normals",
+    "phi_from_theta", "presets", "reduced_vector_field", "scan", "separatrices",
+    "__version__", "set_cpu_devices", "simulate", "solve", "tangents", "theory", "theta_from_phi",
+    "theta_vector_field", "u_turns", "wheel_points",
 ]

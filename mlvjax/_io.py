@@ -5,7 +5,12 @@ import json
 import os
 from pathlib import Path
 
+import diffrax
+import equinox
+import jax
 import numpy as np
+
+from ._version import __version__
 
 
 def write_atomic(path: Path, write) -> None:
@@ -32,3 +37,9 @@ def describe(module) -> dict:
     return {"class": type(module).__name__,
             **{f: np.asarray(getattr(module, f)).tolist() for f in type(module).__dataclass_fields__
                if not f.startswith("_") and hasattr(getattr(module, f), "shape")}}
+
+
+def versions() -> dict:
+    """The versions of the package and of what its numbers depend on."""
+    return {"mlvjax": __version__, "jax": jax.__version__, "diffrax": diffrax.__version__,
+            "equinox": equinox.__version__, "numpy": np.__version__}

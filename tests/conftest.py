@@ -1,26 +1,8 @@
-import numpy as np
 import pytest
-
-import mlvjax
-
-
-def random_vehicle(N: int, seed: int) -> mlvjax.Vehicle:
-    """A random physical vehicle: every mass, inertia and length positive, a_i in (0, 2 c_i)."""
-    rng = np.random.default_rng(seed)
-    c = rng.uniform(0.5, 1.5, N)
-    return mlvjax.Vehicle(
-        m0=rng.uniform(0.5, 2), I0=rng.uniform(0.3, 2), a0=rng.uniform(0.2, 1.0),
-        m=rng.uniform(0.5, 2, N), I=rng.uniform(0.2, 2, N), a=rng.uniform(0.1, 1.9) * c, c=c,
-    )
-
-
-def random_state(N: int, seed: int, v_scale: float = 2.0) -> np.ndarray:
-    rng = np.random.default_rng(seed + 1000)
-    return np.concatenate([[rng.normal() * v_scale, rng.normal()], rng.uniform(-3, 3, N)])
 
 
 @pytest.fixture
 def fig9():
-    from mlvjax.presets import fig9_initial, fig9_rotor, fig9_vehicle
+    from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle
 
     return fig9_vehicle(), fig9_rotor(), fig9_initial()

@@ -5,10 +5,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_state, random_vehicle
+from helpers import random_state, random_vehicle
 
 import mlvjax
-from mlvjax import analysis, energy_level
+from mlvjax import energy_level
+from mlvjax import theory as analysis
 
 ZERO = mlvjax.ZeroRotor()
 
@@ -37,16 +38,16 @@ def test_energy_form_solve_agrees_with_the_time_solve_and_vartheta_decouples():
     y0 = np.array([0.8, -1.1, 0.5, -0.4, 1.2])
     el0 = np.asarray(energy_level.to_energy_level(y0, v))
     taus = np.linspace(0, 30, 31)
-    el = mlvjax.simulate(v, ZERO, el0, 30.0, saveat=taus, form="energy", rtol=1e-12, atol=1e-12)
+    el = mlvjax.simulate(v, ZERO, el0, 30.0, saveat=taus, form=mlvjax.EnergyForm(), settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-12))
     # vartheta' = -(b/J) sin vartheta: tan(vartheta/2) = tan(vartheta0/2) exp(-b tau / J)
     vt = 2 * np.arctan(np.tan(el0[0] / 2) * np.exp(-float(v.b / v.J) * taus))
     np.testing.assert_allclose(el.ys[:, 0], vt, atol=1e-10)
     t = np.asarray(el.t)
-    phys = mlvjax.simulate(v, ZERO, y0, float(t[-1]), saveat=t, rtol=1e-12, atol=1e-12)
+    phys = mlvjax.simulate(v, ZERO, y0, float(t[-1]), saveat=t, settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-12))
     np.testing.assert_allclose(el.canonical, phys.ys, rtol=1e-8, atol=1e-9)
     np.testing.assert_allclose(el.v1, phys.v1, rtol=1e-8, atol=1e-9)
     with pytest.raises(ValueError, match="k = 0 only"):
-        mlvjax.simulate(v, mlvjax.FourierRotor(period=1.0, sin=[1.0]), el0, 1.0, form="energy")
+        mlvjax.simulate(v, mlvjax.FourierRotor(period=1.0, sin=[1.0]), el0, 1.0, form=mlvjax.EnergyForm())
 
 
 @pytest.mark.parametrize("N", range(1, 9))
@@ -99,7 +100,7 @@ def test_invariant_manifolds_and_time_reversal():
                                    -energy_level.manifold_vector_field(0, phi, v, +1))
     # started on M_+ (omega = 0), a physical-time solve stays on it
     sol = mlvjax.simulate(v, ZERO, [1.0, 0.0, 2.0, -1.0, 0.5], 50.0, saveat=np.linspace(0, 50, 11),
-                          rtol=1e-11, atol=1e-12)
+                          settings=mlvjax.SolverSettings(rtol=1e-11, atol=1e-12))
     vt = np.asarray(energy_level.to_energy_level(sol.ys, v))[..., 0]
     assert np.max(np.abs(vt)) < 1e-12
 
@@ -133,7 +134,7 @@ def test_u_turns_match_sign_changes_of_the_sampled_speeds():
     y0 = np.array([-1.0, 1.5, 0.3, -0.2])
     turns = analysis.u_turns(v, ZERO, y0, 15.0)
     ts = np.linspace(0, 15, 150001)
-    sol = mlvjax.simulate(v, ZERO, y0, 15.0, saveat=ts, kinematics=True, rtol=1e-10, atol=1e-12)
+    sol = mlvjax.simulate(v, ZERO, y0, 15.0, saveat=ts, kinematics=True, settings=mlvjax.SolverSettings(rtol=1e-10, atol=1e-12))
     speeds = np.asarray(analysis.platform_speeds(sol.ys, v))
     assert sum(len(t) for t in turns.times) >= 3
     for i in range(3):

@@ -3,9 +3,11 @@
 import json
 
 import numpy as np
+import pytest
 
-from mlvjax import asymptotics, cli
-from mlvjax.presets import fig9_rotor, fig9_vehicle
+from mlvjax import asymptotics
+from mlvjax.app import cli
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
 
 
 def test_demo_writes_figure_and_numbers(tmp_path, monkeypatch):
@@ -72,3 +74,42 @@ def test_optimize_writes_waveform_and_resumes(tmp_path, monkeypatch, capsys):
     assert json.loads((tmp_path / "waveform.json").read_text())["resumed_from"] == 3
     assert cli.main(args[:-1] + ["--steps", "4"]) == 2  # another problem: a clear error
     assert "fingerprint" in capsys.readouterr().err
+
+
+def test_written_config_reads_back_to_the_same_run(tmp_path, monkeypatch):
+    """The resolved config.toml a job writes is a valid config of the same run."""
+    from mlvjax.app import config
+
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    src = tmp_path / "run.toml"
+    src.write_text("[rotor]\nkind = 'piecewise_linear'\nvalues = [0.0, 1.0, -1.0]\n[solve]\nt1 = 20.0\nn_save = 21\n")
+    assert cli.main(["simulate", "--config", str(src), "--out", str(tmp_path / "a")]) == 0
+    written = tmp_path / "a" / "config.toml"
+    assert config.load(config.RunConfig, written) == config.load(config.RunConfig, src)
+    assert cli.main(["simulate", "--config", str(written), "--out", str(tmp_path / "b")]) == 0
+    a, b = np.load(tmp_path / "a" / "run.npz"), np.load(tmp_path / "b" / "config.npz")
+    np.testing.assert_array_equal(a["ys"], b["ys"])
+
+
+@pytest.mark.parametrize("text, key", [
+    ("[solve]\nt1 = '5'\n", "[solve] t1"),                      # mistyped
+    ("[solve]\nn_save = 11.5\n", "[solve] n_save"),              # no silent coercion
+    ("[solve]\ntol = 1e-9\n", "[solve] tol"),                    # unknown key
+    ("[vehicle]\nm0 = 1.0\n", "missing ['I0', 'a0']"),           # partial section
+    ("[rotor]\nkind = 'zero'\nsin = [1.0]\n", "[rotor] sin"),   # key of another kind
+    ("[rotor]\nkind = 'square'\n", "[rotor]"),
+    ("[solve]\nsolver = 'Euler2'\n", "[solve] solver: must name a diffrax solver"),
+    ("[extra]\nx = 1\n", "[extra]"),
+    ("[solve\n", "not valid TOML"),
+])
+def test_bad_configs_are_one_line_naming_the_key(tmp_path, capsys, text, key):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert key in err and len(err.strip().splitlines()) == 1 and str(cfg) in err
+
+
+def test_missing_config_file_is_one_line(tmp_path, capsys):
+    assert cli.main(["simulate", "--config", str(tmp_path / "nope.toml")]) == 2
+    assert "no such file" in capsys.readouterr().err

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import sympy as sm
 import sympy.physics.mechanics as me
-from conftest import random_state, random_vehicle
+from helpers import random_state, random_vehicle
 
 import mlvjax
 from mlvjax import lagrange
@@ -40,10 +40,10 @@ def test_full_model_trajectories_agree_and_keep_the_constraints(alpha):
     rotor = mlvjax.FourierRotor(period=2 * np.pi, sin=[1.0])
     y0 = np.array([2.0, 0.3, 0.4, -0.3, 0.2])
     ts = np.linspace(0, 100, 101)
-    tol = dict(rtol=1e-11, atol=1e-12)
-    reduced = mlvjax.simulate(v, rotor, y0, 100.0, saveat=ts, kinematics=True, **tol)
+    tol = mlvjax.SolverSettings(rtol=1e-11, atol=1e-12)
+    reduced = mlvjax.simulate(v, rotor, y0, 100.0, saveat=ts, kinematics=True, settings=tol)
     full = mlvjax.simulate(g, rotor, lagrange.full_from_reduced(jnp.asarray(y0), g), 100.0,
-                           saveat=ts, form=mlvjax.forms.full_form(alpha), **tol)
+                           saveat=ts, form=mlvjax.FullForm(alpha), settings=tol)
     assert bool(full.success)
     np.testing.assert_allclose(full.canonical, reduced.canonical, atol=1e-7)
     for a, b in ((full.x, reduced.x), (full.y, reduced.y), (full.psi, reduced.psi)):
@@ -79,14 +79,14 @@ def test_multipliers_are_the_lateral_wheel_forces():
 def test_general_form_batches_and_differentiates():
     g = mlvjax.GeneralVehicle.from_vehicle(random_vehicle(1, seed=2), d0=0.4, L=[2.5])
     y0 = np.array([[1.0, 0.2, 0.3], [2.0, -0.1, -0.4]])
-    batch = mlvjax.simulate(g, ROTOR, y0, 5.0, form="general", rtol=1e-11, atol=1e-12)
+    batch = mlvjax.simulate(g, ROTOR, y0, 5.0, form=mlvjax.GeneralForm(), settings=mlvjax.SolverSettings(rtol=1e-11, atol=1e-12))
     for i in range(2):
-        one = mlvjax.simulate(g, ROTOR, y0[i], 5.0, form="general", rtol=1e-11, atol=1e-12)
+        one = mlvjax.simulate(g, ROTOR, y0[i], 5.0, form=mlvjax.GeneralForm(), settings=mlvjax.SolverSettings(rtol=1e-11, atol=1e-12))
         np.testing.assert_allclose(batch.ys[i], one.ys, rtol=1e-9)
 
     def final_v1(d0):
         gd = mlvjax.GeneralVehicle.from_vehicle(g.vehicle(), d0=d0, L=g.L)
-        return mlvjax.simulate(gd, ROTOR, y0[0], 5.0, form="general", rtol=1e-12, atol=1e-12).v1[-1]
+        return mlvjax.simulate(gd, ROTOR, y0[0], 5.0, form=mlvjax.GeneralForm(), settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-12)).v1[-1]
 
     h = 1e-5
     fd = (float(final_v1(0.4 + h)) - float(final_v1(0.4 - h))) / (2 * h)

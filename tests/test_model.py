@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_state, random_vehicle
+from helpers import random_state, random_vehicle
 
 import mlvjax
 

@@ -3,22 +3,33 @@ differences (reverse and forward mode), the optax loop (resume, early stop, fail
 
 import math
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
+from helpers import random_vehicle
 
 import mlvjax
-from mlvjax import motor, optimize
-from mlvjax.design import VehicleDesign
-from mlvjax.optimize import (
-    family_optimum, maximize, optimize_design, speed_objective, value_and_grad,
+from mlvjax import design as motor
+from mlvjax.design import (
+    CubeRate,
+    SoftMin,
+    VehicleDesign,
+    adam_cosine,
+    family_optimum,
+    maximize,
+    optimize_design,
+    parallel_value_and_grad,
+    speed_objective,
+    value_and_grad,
 )
-from mlvjax.presets import fig9_vehicle
-from tests.conftest import random_vehicle
+from mlvjax.model.presets import fig9_vehicle
 
 P = 2 * math.pi
-TIGHT = {"rtol": 1e-12, "atol": 1e-14}
+TIGHT = mlvjax.SolverSettings(rtol=1e-12, atol=1e-14)
+ADJOINTS = {"reverse": diffrax.RecursiveCheckpointAdjoint(), "forward": diffrax.ForwardMode()}
 
 
 @pytest.mark.parametrize("family", ["fourier", "piecewise_linear"])
@@ -79,7 +90,7 @@ def _objective(N, T, family):
                 else motor.PiecewiseLinearWaveform(P, limits, 6))
 
     def fn(raw, adjoint=None):
-        return speed_objective(vehicle, waveform.rotor(raw), y0, T, adjoint=adjoint, **TIGHT)
+        return speed_objective(vehicle, waveform.rotor(raw), y0, T, settings=TIGHT.replace(adjoint=adjoint))
 
     rng = np.random.default_rng(N)
     raw = jnp.asarray(waveform.sinusoid() + 0.2 * rng.normal(size=waveform.n_params))
@@ -90,8 +101,8 @@ def _objective(N, T, family):
 @pytest.mark.parametrize("mode", ["reverse", "forward"])
 def test_gradient_matches_central_differences(N, T, mode):
     fn, raw, direction = _objective(N, T, "fourier")
-    (value, aux), grad = value_and_grad(fn, raw, mode=mode)
-    assert np.all(np.asarray(aux["result"]) == 0)
+    (value, aux), grad = value_and_grad(fn, raw, ADJOINTS[mode])
+    assert np.all(np.asarray(aux.result) == 0)
     h = 1e-4
     fd = (float(fn(raw + h * direction)[0]) - float(fn(raw - h * direction)[0])) / (2 * h)
     assert float(jnp.dot(grad, direction)) == pytest.approx(fd, rel=1e-5)
@@ -103,8 +114,8 @@ def test_gradient_matches_central_differences(N, T, mode):
 @pytest.mark.parametrize("family", ["fourier", "piecewise_linear"])
 def test_gradient_matches_central_differences_to_t500(N, family):
     fn, raw, direction = _objective(N, 500.0, family)
-    (_, _), g_rev = value_and_grad(fn, raw, mode="reverse")
-    (_, _), g_fwd = value_and_grad(fn, raw, mode="forward")
+    (_, _), g_rev = value_and_grad(fn, raw, ADJOINTS["reverse"])
+    (_, _), g_fwd = value_and_grad(fn, raw, ADJOINTS["forward"])
     h = 1e-4
     fd = (float(fn(raw + h * direction)[0]) - float(fn(raw - h * direction)[0])) / (2 * h)
     assert float(jnp.dot(g_rev, direction)) == pytest.approx(fd, rel=1e-5)
@@ -117,13 +128,13 @@ def test_batch_objectives_mean_and_softmin():
     y0 = jnp.array([[1.0, 0.0, 0.1, 0.1], [3.0, 0.5, -0.2, 0.3], [2.0, -1.0, 0.0, 0.0]])
     singles = [float(speed_objective(vehicle, rotor, y, 20.0)[0]) for y in y0]
     mean, aux = speed_objective(vehicle, rotor, y0, 20.0)
-    np.testing.assert_allclose(np.asarray(aux["per_trajectory"]), singles, rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(aux.per_trajectory), singles, rtol=1e-10)
     assert float(mean) == pytest.approx(np.mean(singles), rel=1e-10)
-    soft = float(speed_objective(vehicle, rotor, y0, 20.0, aggregate="softmin", temperature=1e-3)[0])
+    soft = float(speed_objective(vehicle, rotor, y0, 20.0, aggregate=SoftMin(1e-3))[0])
     assert soft == pytest.approx(min(singles), abs=2e-3)
-    warm = float(speed_objective(vehicle, rotor, y0, 20.0, aggregate="softmin", temperature=1.0)[0])
+    warm = float(speed_objective(vehicle, rotor, y0, 20.0, aggregate=SoftMin(1.0))[0])
     assert min(singles) < warm < np.mean(singles)
-    rate, _ = speed_objective(vehicle, rotor, y0[0], 20.0, kind="cube_rate", window=(5.0, 20.0))
+    rate, _ = speed_objective(vehicle, rotor, y0[0], 20.0, measure=CubeRate((5.0, 20.0)))
     sol = mlvjax.simulate(vehicle, rotor, y0[0], 20.0, saveat=[5.0, 20.0])
     assert float(rate) == pytest.approx(float(jnp.diff(sol.v1**3)[0] / 15.0), rel=1e-6)  # restarted at t_a
 
@@ -133,8 +144,8 @@ def _small_problem():
     vehicle = fig9_vehicle()
     waveform = motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 8)
     y0 = jnp.array([100.0, 0.0, 0.0, 0.0])
-    window = {"kind": "cube_rate", "window": (P, 2 * P)}
-    return (lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 2 * P, **window)), waveform.sinusoid()
+    window = CubeRate((P, 2 * P))
+    return (lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 2 * P, measure=window)), waveform.sinusoid()
 
 
 def test_interrupted_run_resumes_to_the_same_result(tmp_path):
@@ -168,10 +179,26 @@ def test_maximize_improves_stops_early_and_reports_failures():
     vehicle = fig9_vehicle()
     waveform = motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 8)
     y0 = jnp.array([2.0, 0.0, 0.0, 0.0])
-    failing = lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 50.0, max_steps=20)  # noqa: E731
+    failing = lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 50.0, settings=mlvjax.SolverSettings(max_steps=20))  # noqa: E731
     with pytest.warns(mlvjax.SolveFailedWarning):
         failed = maximize(failing, raw0, steps=5, progress=False)
     assert failed.stopped == "solve_failed" and "max_steps_reached" in failed.message
+
+
+def test_maximize_takes_any_optax_transformation_lbfgs_included():
+    """The optimiser is an optax object: L-BFGS (with its line search reusing the state's
+    value and gradient) and a chained transformation both find the maximum of a concave
+    quadratic."""
+    target = jnp.array([3.0, -1.0])
+
+    def fn(x):
+        return -jnp.sum((x - target) ** 2), {}
+
+    lbfgs = maximize(fn, jnp.zeros(2), optimizer=optax.lbfgs(), steps=10, tol=0.0, progress=False)
+    np.testing.assert_allclose(np.asarray(lbfgs.params), np.asarray(target), atol=1e-8)
+    chained = maximize(fn, jnp.zeros(2), optimizer=optax.chain(optax.clip(1.0), optax.sgd(0.2)),
+                       steps=200, tol=0.0, patience=200, progress=False)
+    np.testing.assert_allclose(np.asarray(chained.params), np.asarray(target), atol=1e-6)
 
 
 def test_vehicle_design_stays_in_bounds_and_keeps_the_mass():
@@ -191,7 +218,7 @@ def test_vehicle_design_stays_in_bounds_and_keeps_the_mass():
     rotor = mlvjax.FourierRotor(P, sin=[1.0])
     y0 = jnp.array([2.0, 0.0, 0.0, 0.0])
     result = optimize_design(lambda r: (design.vehicle(r), rotor), raw0, y0, 15.0, steps=8,
-                             learning_rate=0.1, progress=False)
+                             optimizer=adam_cosine(0.1, 8), progress=False)
     assert result.value > result.history[0]
 
 
@@ -204,9 +231,11 @@ def test_vehicle_design_stays_in_bounds_and_keeps_the_mass():
     (lambda: VehicleDesign(fig9_vehicle(), {"a0": (1.0, 0.5)}), r"bounds\['a0'\]"),
     (lambda: VehicleDesign(fig9_vehicle(), {"m0": (1.0, 2.0)}, mass_shares=True), "mass_shares"),
     (lambda: speed_objective(fig9_vehicle(), mlvjax.ZeroRotor(), np.zeros(4), 10.0,
-                             kind="cube_rate", window=(5.0, 20.0)), "window"),
-    (lambda: speed_objective(fig9_vehicle(), mlvjax.ZeroRotor(), np.zeros(4), 10.0,
-                             aggregate="softmin"), "temperature"),
+                             measure=CubeRate((5.0, 20.0))), "window"),
+    (lambda: SoftMin(None), "temperature"),
+    (lambda: SoftMin(0.0), "temperature must be > 0"),
+    (lambda: maximize(lambda x: (x, {}), 1.0, optimizer="adam"), "optimizer must be an optax"),
+    (lambda: mlvjax.SolverSettings(solver="Tsit5"), "solver must be a diffrax solver"),
     (lambda: maximize(lambda x: (x, {}), 1.0, steps=0), "steps must be"),
 ])
 def test_bad_design_input_raises(make, match):
@@ -223,12 +252,11 @@ def test_optimiser_reaches_bang_bang_and_doubles_the_rate():
     waveform = motor.PiecewiseLinearWaveform(P, limits, 8)
     y0 = jnp.array([300.0, 0.0, 0.0, 0.0])
     result = optimize_design(lambda r: (vehicle, waveform.rotor(r)), waveform.sinusoid(), y0, 4 * P,
-                             objective={"kind": "cube_rate", "window": (P, 4 * P)}, steps=80,
+                             objective={"measure": CubeRate((P, 4 * P))}, steps=80,
                              progress=False)
-    rotor = result.extra["rotor"]
+    rotor = result.rotor
     assert float(rotor.mean_kdot_sq()) >= 0.95
-    window = {"kind": "cube_rate", "window": (2 * P, 12 * P)}
-    rate = lambda r: float(speed_objective(vehicle, r, y0, 12 * P, **window)[0])  # noqa: E731
+    rate = lambda r: float(speed_objective(vehicle, r, y0, 12 * P, measure=CubeRate((2 * P, 12 * P)))[0])  # noqa: E731
     assert rate(rotor) / rate(motor.sinusoid_rotor(P, limits)) >= 1.9
 
 
@@ -241,12 +269,13 @@ def test_parallel_gradient_equals_the_one_device_gradient():
     def fn(r, y):
         return speed_objective(vehicle, waveform.rotor(r), y, 15.0)
 
-    for agg in ({"aggregate": "mean"}, {"aggregate": "softmin", "temperature": 0.3}):
-        (value, per), grad = optimize.parallel_value_and_grad(fn, raw, y0, **agg)
+    for agg in (mlvjax.design.Mean(), SoftMin(0.3)):
+        (value, per), grad = parallel_value_and_grad(fn, raw, y0, aggregate=agg)
         (v_ref, aux), g_ref = value_and_grad(
-            lambda r, adjoint: speed_objective(vehicle, waveform.rotor(r), y0, 15.0, adjoint=adjoint, **agg), raw)
+            lambda r, adjoint: speed_objective(vehicle, waveform.rotor(r), y0, 15.0,
+                                               settings=mlvjax.SolverSettings(adjoint=adjoint), aggregate=agg), raw)
         assert float(value) == pytest.approx(float(v_ref), rel=1e-12)
-        np.testing.assert_allclose(np.asarray(per), np.asarray(aux["per_trajectory"]), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(per), np.asarray(aux.per_trajectory), rtol=1e-12)
         np.testing.assert_allclose(np.asarray(grad), np.asarray(g_ref), rtol=1e-9, atol=1e-12)
     result = optimize_design(lambda r: (vehicle, waveform.rotor(r)), raw, y0, 15.0, parallel=True,
                              steps=3, progress=False)

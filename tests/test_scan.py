@@ -12,11 +12,10 @@ import numpy as np
 import pytest
 
 import mlvjax
-from mlvjax import cli
-from mlvjax.analysis import fixed_point_label
-from mlvjax.presets import fig9_rotor, fig9_vehicle
-from mlvjax.sampling import Sample
-from mlvjax.scan import Classifier, load_scan, scan
+from mlvjax.app import cli
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.scan import Classifier, Sample, load_scan, scan
+from mlvjax.theory import fixed_point_label
 
 Y0 = [1.0, 0.0, 0.5, 0.5]
 EXACT = ("result", "num_steps", "fate", "u_turns", "jackknife", "v1_final", "rate", "entry_time",
@@ -54,7 +53,7 @@ def test_scan_equals_one_by_one_and_classifies(tmp_path):
         sol = mlvjax.simulate(vehicle, rotor, [v1, om, 0.5, 0.5], 40.0, saveat=ts)
         assert res.outputs["v1_final"][i] == pytest.approx(float(sol.v1[-1]), rel=1e-9)
         # U-turns of the sleigh: sign changes of v1; the trailers: of v1 cos theta_i
-        speeds = np.asarray(mlvjax.analysis.platform_speeds(sol.ys, vehicle))
+        speeds = np.asarray(mlvjax.theory.platform_speeds(sol.ys, vehicle))
         turns = np.sum(np.sign(speeds[1:]) != np.sign(speeds[:-1]), axis=0)
         np.testing.assert_array_equal(res.outputs["u_turns"][i], turns)
     # starting backwards the sleigh turns around once before it accelerates
@@ -90,7 +89,7 @@ def test_results_do_not_depend_on_chunk_size(tmp_path):
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     s = Sample(names=("v1", "phi1"), kind="random", lo=(0.5, -2.0), hi=(4.0, 2.0), n=90, seed=1)
     a = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "a", points_per_chunk=90, progress=False)
-    b = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "b", points_per_chunk=16, chunk_size=3,
+    b = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "b", points_per_chunk=16, batch=mlvjax.BatchSettings(chunk_size=3),
              progress=False)
     _same(a, b, exact=False)
 
@@ -99,9 +98,8 @@ SCRIPT = textwrap.dedent(
     """
     import sys
     import mlvjax
-    from mlvjax.presets import fig9_rotor, fig9_vehicle
-    from mlvjax.sampling import Sample
-    from mlvjax.scan import scan
+    from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+    from mlvjax.scan import Sample, scan
     store, index, count, T = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
     scan(fig9_vehicle(), fig9_rotor(), [1.0, 0.0, 0.5, 0.5], T, s, store, points_per_chunk=8,

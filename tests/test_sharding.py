@@ -14,20 +14,21 @@ SCRIPT = textwrap.dedent(
     import numpy as np
     import jax
     import mlvjax
-    from mlvjax.presets import fig9_rotor, fig9_vehicle
+    from mlvjax.model.presets import fig9_rotor, fig9_vehicle
     assert len(jax.devices()) == 4, jax.devices()
     rng = np.random.default_rng(0)
     n = 37  # not a multiple of the devices or chunks: exercises the padding
     y0 = np.column_stack([rng.uniform(0.5, 10, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))])
     ts = np.linspace(0, 60, 5)
-    kw = dict(saveat=ts, rtol=1e-9, atol=1e-11)
+    settings = mlvjax.SolverSettings(rtol=1e-9, atol=1e-11)
     out = {}
-    for name, opts in {
-        "one_device": dict(devices=jax.devices()[:1], chunk_size=n),
-        "sharded_chunk4": dict(chunk_size=4),
-        "sharded_chunk3_calls": dict(chunk_size=3, max_batch_per_call=10),
+    for name, batch in {
+        "one_device": mlvjax.BatchSettings(devices=jax.devices()[:1], chunk_size=n),
+        "sharded_chunk4": mlvjax.BatchSettings(chunk_size=4),
+        "sharded_chunk3_calls": mlvjax.BatchSettings(chunk_size=3, max_batch_per_call=10),
     }.items():
-        sol = mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 60.0, **kw, **opts)
+        sol = mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 60.0, saveat=ts, settings=settings,
+                              batch=batch)
         out[name] = {"ys": np.asarray(sol.ys).tolist(), "steps": np.asarray(sol.num_steps).tolist(),
                      "ok": bool(np.all(sol.success))}
     json.dump(out, sys.stdout)

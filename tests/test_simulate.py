@@ -7,11 +7,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_state, random_vehicle
+from helpers import random_state, random_vehicle
 
 import mlvjax
 
-TIGHT = dict(rtol=1e-12, atol=1e-12)
+TIGHT = mlvjax.SolverSettings(rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("N", [0, 1, 2, 3, 4, 5])
@@ -19,7 +19,7 @@ def test_energy_conserved_without_rotor(N):
     v = random_vehicle(N, seed=100 + N)
     y0 = random_state(N, seed=N)
     ts = np.linspace(0, 1000, 101)
-    sol = mlvjax.simulate(v, mlvjax.ZeroRotor(), y0, 1000.0, saveat=ts, **TIGHT)
+    sol = mlvjax.simulate(v, mlvjax.ZeroRotor(), y0, 1000.0, saveat=ts, settings=TIGHT)
     assert bool(sol.success)
     E = np.asarray(mlvjax.energy(sol.ys, v))
     assert np.max(np.abs(E / E[0] - 1)) < 1e-9
@@ -34,7 +34,7 @@ def test_chaplygin_sleigh_closed_form():
     V = np.sqrt(2 * h / m)
     c0 = np.arctanh(y0[0] / V)
     ts = np.linspace(0, 30, 301)
-    sol = mlvjax.simulate(v, mlvjax.ZeroRotor(), y0, 30.0, saveat=ts, **TIGHT)
+    sol = mlvjax.simulate(v, mlvjax.ZeroRotor(), y0, 30.0, saveat=ts, settings=TIGHT)
     arg = b * V * ts / J + c0
     np.testing.assert_allclose(sol.v1, V * np.tanh(arg), atol=1e-10)
     np.testing.assert_allclose(sol.omega, np.sign(y0[1]) * np.sqrt(m / J) * V / np.cosh(arg), atol=1e-10)
@@ -46,10 +46,10 @@ def test_phi_and_theta_forms_agree_along_trajectories(N):
     rotor = mlvjax.FourierRotor(period=2 * np.pi, cos=[0.3], sin=[1.0])
     y0 = random_state(N, seed=7)
     ts = np.linspace(0, 50, 51)
-    a = mlvjax.simulate(v, rotor, y0, 50.0, saveat=ts, **TIGHT)
+    a = mlvjax.simulate(v, rotor, y0, 50.0, saveat=ts, settings=TIGHT)
     B = mlvjax.B_matrix(N)
     b = mlvjax.simulate(v, rotor, np.concatenate([y0[:2], B @ y0[2:]]), 50.0, saveat=ts,
-                        form="theta", **TIGHT)
+                        form=mlvjax.ThetaForm(), settings=TIGHT)
     np.testing.assert_allclose(a.v1, b.v1, rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(a.omega, b.omega, rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(a.phi, b.phi, atol=1e-8)
@@ -62,8 +62,8 @@ def test_mu_zero_trailers_leave_the_sleigh_motion_unchanged():
     towing = mlvjax.Vehicle.from_reduced(b=0.5, m=3.0, J=1.0, c=[1.0, 1.5])
     sleigh = mlvjax.Vehicle.from_reduced(b=0.5, m=3.0, J=1.0, c=[])
     ts = np.linspace(0, 100, 11)
-    a = mlvjax.simulate(towing, rotor, [2.0, 0.3, 2.5, -1.0], 100.0, saveat=ts, **TIGHT)
-    b = mlvjax.simulate(sleigh, rotor, [2.0, 0.3], 100.0, saveat=ts, **TIGHT)
+    a = mlvjax.simulate(towing, rotor, [2.0, 0.3, 2.5, -1.0], 100.0, saveat=ts, settings=TIGHT)
+    b = mlvjax.simulate(sleigh, rotor, [2.0, 0.3], 100.0, saveat=ts, settings=TIGHT)
     np.testing.assert_allclose(a.ys[:, :2], b.ys, rtol=1e-9, atol=1e-10)
 
 
@@ -73,9 +73,9 @@ def test_wheel_points_satisfy_the_skate_constraints(fig9):
     wheel-point paths agree with that velocity."""
     vehicle, rotor, y0 = fig9
     ts = np.linspace(0, 20, 4001)
-    sol = mlvjax.simulate(vehicle, rotor, y0, 20.0, saveat=ts, kinematics=True, **TIGHT)
+    sol = mlvjax.simulate(vehicle, rotor, y0, 20.0, saveat=ts, kinematics=True, settings=TIGHT)
     N = vehicle.N
-    vf = mlvjax.dynamics.with_kinematics(mlvjax.reduced_vector_field)
+    vf = mlvjax.model.with_kinematics(mlvjax.reduced_vector_field)
     f = jax.vmap(lambda t, y: vf(t, y, vehicle, rotor))(sol.ts, sol.ys)
 
     def points(q):
@@ -105,7 +105,7 @@ def test_batch_of_initial_conditions_equals_loop(fig9):
     vehicle, rotor, _ = fig9
     y0 = _batch_inputs().reshape(2, 3, 4)
     ts = np.linspace(0, 30, 7)
-    batch = mlvjax.simulate(vehicle, rotor, y0, 30.0, saveat=ts, chunk_size=2)
+    batch = mlvjax.simulate(vehicle, rotor, y0, 30.0, saveat=ts, batch=mlvjax.BatchSettings(chunk_size=2))
     assert batch.ys.shape == (2, 3, 7, 4) and batch.result.shape == (2, 3)
     for i in range(2):
         for j in range(3):
@@ -132,10 +132,10 @@ def test_failed_trajectory_is_flagged_not_raised(fig9):
     y0 = _batch_inputs()
     y0[2, 0] = 60.0  # much faster: needs many more steps than the others
     with pytest.warns(mlvjax.SolveFailedWarning, match="1 of 6"):
-        sol = mlvjax.simulate(vehicle, rotor, y0, 200.0, max_steps=6000)
+        sol = mlvjax.simulate(vehicle, rotor, y0, 200.0, settings=mlvjax.SolverSettings(max_steps=6000))
     assert list(np.asarray(sol.success)) == [True, True, False, True, True, True]
     assert sol.failures() == {"max_steps_reached": 1}
-    assert int(sol.result[2]) == int(diffrax.RESULTS.max_steps_reached._value)
+    assert int(sol.result[2]) == int(mlvjax.solve.result_code(diffrax.RESULTS.max_steps_reached))
     assert np.all(np.isfinite(np.asarray(sol.ys)[sol.success]))
     assert not np.any(np.isnan(np.asarray(sol.ys)))  # failed: inf, flagged; never NaN
     with pytest.raises(RuntimeError, match="max_steps_reached"):
@@ -153,7 +153,7 @@ def test_gradients_match_finite_differences(N):
     t1 = 15.0
 
     def final_v1(vehicle, rotor, y0):
-        return mlvjax.simulate(vehicle, rotor, y0, t1, **TIGHT).v1[-1]
+        return mlvjax.simulate(vehicle, rotor, y0, t1, settings=TIGHT).v1[-1]
 
     def rotor_with(s):
         return mlvjax.FourierRotor(period=2 * np.pi, cos=[0.2, 0.1], sin=jnp.stack([s, 0.3]))
@@ -188,7 +188,7 @@ def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig9):
 
     def total(s, y0):
         rotor = mlvjax.FourierRotor(period=2 * np.pi, sin=jnp.stack([s]))
-        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 10.0, **TIGHT).v1[..., -1])
+        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 10.0, settings=TIGHT).v1[..., -1])
 
     g_batch = jax.grad(total)(1.0, y0)
     g_loop = sum(jax.grad(total)(1.0, y0[i]) for i in range(3))
@@ -202,14 +202,13 @@ def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig9):
         (dict(y0=[1.0, np.nan, 0.0, 0.0]), "y0 must be finite"),
         (dict(t1=0.0), "t1 must be > t0"),
         (dict(t1=-1.0, t0=0.0), "t1 must be > t0"),
-        (dict(rtol=0.0), "rtol must be > 0"),
-        (dict(atol=-1.0), "atol must be > 0"),
-        (dict(max_steps=0), "max_steps must be an integer >= 1"),
         (dict(saveat=[0.0, 20.0]), "saveat times must lie in"),
-        (dict(form="polar"), "form must be one of"),
+        (dict(form="polar"), "form must be a mlvjax form"),
         (dict(rotor="sin"), "rotor must be a mlvjax rotor"),
-        (dict(form="general"), "takes a vehicle of type GeneralVehicle"),
-        (dict(form="full", kinematics=True), "takes a vehicle of type GeneralVehicle"),
+        (dict(form=mlvjax.GeneralForm()), "takes a vehicle of type GeneralVehicle"),
+        (dict(form=mlvjax.FullForm(), kinematics=True), "takes a vehicle of type GeneralVehicle"),
+        (dict(settings=diffrax.Tsit5()), "settings must be a mlvjax SolverSettings"),
+        (dict(batch={"chunk_size": 4}), "batch must be a mlvjax BatchSettings"),
     ],
 )
 def test_bad_simulate_input_raises_before_compiling(fig9, kwargs, match):
@@ -220,6 +219,39 @@ def test_bad_simulate_input_raises_before_compiling(fig9, kwargs, match):
         warnings.simplefilter("error")
         with pytest.raises(ValueError, match=match):
             mlvjax.simulate(**args)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: mlvjax.SolverSettings(rtol=0.0), "rtol must be > 0"),
+        (lambda: mlvjax.SolverSettings(atol=-1.0), "atol must be > 0"),
+        (lambda: mlvjax.SolverSettings(rtol=[1e-8, 1e-9]), "rtol must be a scalar"),
+        (lambda: mlvjax.SolverSettings(max_steps=0), "max_steps must be an integer >= 1"),
+        (lambda: mlvjax.SolverSettings(max_steps=10.5), "max_steps must be an integer >= 1"),
+        (lambda: mlvjax.SolverSettings(solver=diffrax.Tsit5), "solver must be a diffrax solver instance"),
+        (lambda: mlvjax.SolverSettings().replace(rtool=1e-9), "no field"),
+        (lambda: mlvjax.BatchSettings(chunk_size=0), "chunk_size must be an integer >= 1"),
+        (lambda: mlvjax.BatchSettings(devices=[]), "devices must name at least one"),
+        (lambda: mlvjax.FullForm(alpha=-1.0), "alpha must be a number >= 0"),
+    ],
+)
+def test_bad_settings_raise(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_settings_accept_numpy_integers_and_keep_tolerances_dynamic(fig9):
+    """np.int64 is an integer; changing a tolerance reuses the compiled solve (the
+    tolerances are array leaves of the settings, not static values)."""
+    vehicle, rotor, y0 = fig9
+    assert mlvjax.SolverSettings(max_steps=np.int64(50)).max_steps == 50
+    from mlvjax.solve._simulate import _solve_single
+
+    mlvjax.simulate(vehicle, rotor, y0, 1.0, settings=mlvjax.SolverSettings(rtol=1e-7))
+    n = _solve_single._cached._cache_size()
+    mlvjax.simulate(vehicle, rotor, y0, 1.0, settings=mlvjax.SolverSettings(rtol=1e-9))
+    assert _solve_single._cached._cache_size() == n
 
 
 def test_kinematics_extends_the_state(fig9):
@@ -236,11 +268,11 @@ def test_batch_with_an_implicit_solver_equals_loop(fig9):
     """Implicit solvers run batched too (on one device: see _solve_batch)."""
     vehicle, rotor, _ = fig9
     y0 = _batch_inputs()[:3]
-    kw = dict(solver=diffrax.Kvaerno5(), rtol=1e-9, atol=1e-11)
-    batch = mlvjax.simulate(vehicle, rotor, y0, 10.0, **kw)
+    settings = mlvjax.SolverSettings(solver=diffrax.Kvaerno5(), rtol=1e-9, atol=1e-11)
+    batch = mlvjax.simulate(vehicle, rotor, y0, 10.0, settings=settings)
     for i in range(3):
-        np.testing.assert_allclose(batch.ys[i], mlvjax.simulate(vehicle, rotor, y0[i], 10.0, **kw).ys,
-                                   rtol=1e-9)
+        one = mlvjax.simulate(vehicle, rotor, y0[i], 10.0, settings=settings)
+        np.testing.assert_allclose(batch.ys[i], one.ys, rtol=1e-9)
 
 
 def test_select_saves(fig9):

@@ -6,7 +6,7 @@ import pytest
 
 import mlvjax
 from mlvjax import asymptotics
-from mlvjax.presets import fig9_rotor, fig9_vehicle, waveforms
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle, waveforms
 
 
 def test_delta_and_coefficients():
@@ -67,7 +67,7 @@ def test_proposition_2_rate_over_the_last_decade(N, name):
     is within 1 % (the derivation wins over the leading-order law)."""
     vehicle = fig9_vehicle() if N == 2 else mlvjax.Vehicle(m0=1.0, I0=1.5, a0=0.7)
     out = asymptotics.check_proposition2(vehicle, waveforms()[name], np.r_[10.0, 0.0, np.zeros(N)],
-                                         1e5, rtol=1e-8, atol=1e-10)
+                                         1e5, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
     assert out["success"]
     assert abs(out["rate_finite_speed"] - 1) < 0.01
     if name != "piecewise linear":
@@ -85,11 +85,11 @@ def test_proposition_2_laws_for_omega_and_theta(name):
     follow the law's jump: there the RMS error is the measure, and it must shrink as v1
     grows (measured at v1 ~ 300: about 5 % for omega, 12 % for theta)."""
     out = asymptotics.check_proposition2(fig9_vehicle(), waveforms()[name], [300.0, 0.0, 0.0, 0.0],
-                                         1e4, rtol=1e-8, atol=1e-10)
+                                         1e4, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
     assert out["success"] and abs(out["rate_last"] - 1) < 0.02
     if name == "piecewise linear":
         slower = asymptotics.check_proposition2(fig9_vehicle(), waveforms()[name],
-                                                [100.0, 0.0, 0.0, 0.0], 1e4, rtol=1e-8, atol=1e-10)
+                                                [100.0, 0.0, 0.0, 0.0], 1e4, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
         assert out["omega_rms_err"] < 0.10
         assert out["omega_rms_err"] < 0.8 * slower["omega_rms_err"]
         assert out["theta_rms_err"] < 0.8 * slower["theta_rms_err"]

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .vehicle import Vehicle
+from ..model import Vehicle
 
 _SCALARS = ("m0", "I0", "a0")
 _ARRAYS = ("m", "I", "c", "a_fraction")

@@ -23,7 +23,7 @@ so the same code covers vehicles without the paper's assumptions B1 and C1.
 import jax
 import jax.numpy as jnp
 
-from .general import GeneralVehicle
+from ._general import GeneralVehicle
 
 
 def _frames(psi, phi):

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def _alternating_sign(N: int) -> np.ndarray:
+def alternating_sign(N: int) -> np.ndarray:
     """(-1)^(i+1) for i = 1..N: [1, -1, 1, ...]."""
     return np.where(np.arange(N) % 2 == 0, 1.0, -1.0)
 
@@ -30,7 +30,7 @@ def _alternating_sign(N: int) -> np.ndarray:
 _UNROLL_MAX_N = 32
 
 
-def _exclusive_cumsum(x: jax.Array) -> jax.Array:
+def exclusive_cumsum(x: jax.Array) -> jax.Array:
     """sum_{j<i} x_j along the last axis, in O(N) work."""
     N = x.shape[-1]
     if N == 0 or N > _UNROLL_MAX_N:
@@ -43,8 +43,8 @@ def _exclusive_cumsum(x: jax.Array) -> jax.Array:
 
 def theta_from_phi(phi: jax.Array) -> jax.Array:
     """theta_i = (-1)^(i+1) phi_i + 2 sum_{j<i} (-1)^(j+1) phi_j (eq_theta_i), theta = B phi."""
-    s = _alternating_sign(phi.shape[-1]) * phi
-    return s + 2 * _exclusive_cumsum(s)
+    s = alternating_sign(phi.shape[-1]) * phi
+    return s + 2 * exclusive_cumsum(s)
 
 
 def phi_from_theta(theta: jax.Array) -> jax.Array:
@@ -59,7 +59,7 @@ def phi_from_theta(theta: jax.Array) -> jax.Array:
 
 def B_matrix(N: int) -> np.ndarray:
     """The unimodular integer matrix B of theta = B phi (eq_theta_i, Sec. 4)."""
-    sign = _alternating_sign(N)
+    sign = alternating_sign(N)
     B = np.tril(2 * np.broadcast_to(sign, (N, N)), k=-1) + np.diag(sign)
     return B.astype(np.int64)
 
@@ -80,7 +80,7 @@ def Phi_functions(theta: jax.Array, vehicle) -> tuple[jax.Array, jax.Array, jax.
     mu_s2 = vehicle.mu * jnp.sin(2 * theta)
     r = s / vehicle.c
     Phi0 = vehicle.mass + jnp.sum(vehicle.mu * s**2, axis=-1)
-    Phi1 = jnp.sum(mu_s2 * (0.5 * r + _exclusive_cumsum(r)), axis=-1)
+    Phi1 = jnp.sum(mu_s2 * (0.5 * r + exclusive_cumsum(r)), axis=-1)
     Phi2 = 0.5 * jnp.sum(mu_s2, axis=-1)
     return Phi0, Phi1, Phi2
 
@@ -98,7 +98,7 @@ def reduced_vector_field(t, y, vehicle, rotor) -> jax.Array:
     v1, omega, phi = y[0], y[1], y[2:]
     theta = theta_from_phi(phi)
     v1_dot, omega_dot = _velocity_rates(t, v1, omega, theta, vehicle, rotor)
-    sign = _alternating_sign(phi.shape[-1])
+    sign = alternating_sign(phi.shape[-1])
     phi_dot = -sign * v1 * jnp.sin(theta) / vehicle.c - omega  # eq_dphi: (-1)^i = -(-1)^(i+1)
     return jnp.concatenate([jnp.stack([v1_dot, omega_dot]), phi_dot])
 
@@ -108,7 +108,7 @@ def theta_vector_field(t, y, vehicle, rotor) -> jax.Array:
     v1, omega, theta = y[0], y[1], y[2:]
     v1_dot, omega_dot = _velocity_rates(t, v1, omega, theta, vehicle, rotor)
     r = v1 * jnp.sin(theta) / vehicle.c
-    theta_dot = -r - 2 * _exclusive_cumsum(r) - omega  # eq_dvdwk
+    theta_dot = -r - 2 * exclusive_cumsum(r) - omega  # eq_dvdwk
     return jnp.concatenate([jnp.stack([v1_dot, omega_dot]), theta_dot])
 
 

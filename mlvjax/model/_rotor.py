@@ -13,8 +13,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._batching import batch_shape
-from ._checks import as_float_array, check_bound, check_finite
+from .._batching import batch_shape
+from .._checks import as_float_array, check_bound, check_finite
 
 
 class AbstractRotor(eqx.Module):
@@ -49,12 +49,17 @@ class AbstractRotor(eqx.Module):
         return batch_shape(self)
 
 
+def period_grid(period, n: int) -> jax.Array:
+    """n evenly spaced times j P / n, j = 0..n-1, over one period P (shape (..., n) for a
+    batch of periods): the nodes of the periodic trapezoidal rule."""
+    return jnp.asarray(period)[..., None] * (jnp.arange(n) / n)
+
+
 def _periodic_mean(fn: Callable, period: jax.Array, n: int = 4096) -> jax.Array:
     """(1/P) int_0^P fn(t) dt by the trapezoidal rule on n points, which is spectrally
     accurate for smooth periodic integrands (exact for trigonometric polynomials of degree
     < n)."""
-    s = jnp.arange(n) / n
-    t = jnp.asarray(period)[..., None] * s
+    t = period_grid(period, n)
     return jnp.mean(jax.vmap(fn, in_axes=-1, out_axes=-1)(t), axis=-1)
 
 
@@ -150,7 +155,8 @@ class PiecewiseLinearRotor(AbstractRotor):
         j = jnp.clip(jnp.floor(s).astype(jnp.int32), 0, M - 1)
         return j, s - j
 
-    def _slopes(self):
+    def slopes(self) -> jax.Array:
+        """kdot on each of the M segments (shape (..., M)): constant between the nodes."""
         return (jnp.roll(self.values, -1, axis=-1) - self.values) / (
             self.period[..., None] / self.values.shape[-1]
         )
@@ -162,10 +168,10 @@ class PiecewiseLinearRotor(AbstractRotor):
 
     def kdot(self, t):
         j, _ = self._segment(t)
-        return self._slopes()[j]
+        return self.slopes()[j]
 
     def mean_kdot_sq(self):
-        return jnp.mean(self._slopes() ** 2, axis=-1)
+        return jnp.mean(self.slopes() ** 2, axis=-1)
 
 
 class FunctionRotor(AbstractRotor):
@@ -195,7 +201,5 @@ class FunctionRotor(AbstractRotor):
 def kdot_max(rotor: AbstractRotor, n: int = 4096) -> jax.Array:
     """max |kdot| over one period, sampled on n points (exact at the nodes for
     PiecewiseLinearRotor, whose kdot is constant on each segment)."""
-    period = rotor.period_of()
-    s = jnp.arange(n) / n
-    t = jnp.asarray(period)[..., None] * s
+    t = period_grid(rotor.period_of(), n)
     return jnp.max(jnp.abs(jax.vmap(rotor.kdot, in_axes=-1, out_axes=-1)(t)), axis=-1)

@@ -20,9 +20,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
-from ._checks import as_float_array, check_bound
-from .rotor import AbstractRotor, FourierRotor, PiecewiseLinearRotor
+from .._checks import as_float_array, check_bound
+from ..model import AbstractRotor, FourierRotor, PiecewiseLinearRotor, period_grid
 
 
 class MotorLimits(eqx.Module):
@@ -147,7 +148,7 @@ class FourierWaveform(AbstractWaveform):
         return FourierRotor(self.period, cos=raw[: self.harmonics] / n, sin=raw[self.harmonics :] / n)
 
     def _peaks(self, unit):
-        t = self.period * jnp.arange(self.n_grid) / self.n_grid
+        t = period_grid(self.period, self.n_grid)
         bound = 1 - 0.5 * (np.pi * self.harmonics / self.n_grid) ** 2  # Bernstein, module doc
         return (jnp.max(jnp.abs(jax.vmap(unit.kdot)(t))) / bound,
                 jnp.max(jnp.abs(jax.vmap(unit.k)(t))) / bound)
@@ -188,7 +189,7 @@ class PiecewiseLinearWaveform(AbstractWaveform):
         return PiecewiseLinearRotor(self.period, centred)
 
     def _peaks(self, unit):
-        return jnp.max(jnp.abs(unit._slopes())), jnp.max(jnp.abs(unit.values))
+        return jnp.max(jnp.abs(unit.slopes())), jnp.max(jnp.abs(unit.values))
 
     def _scaled(self, unit, s):
         return PiecewiseLinearRotor(self.period, s * unit.values)
@@ -197,8 +198,7 @@ class PiecewiseLinearWaveform(AbstractWaveform):
 def limit_usage(rotor: AbstractRotor, limits: MotorLimits, n: int = 65536) -> dict[str, float]:
     """max |kdot| / tau_max and max |k| / k_max over one period sampled on n points (a fine
     grid, independent of the families' bounds): both <= 1 for an admissible rotor."""
-    period = rotor.period_of()
-    t = period * jnp.arange(n) / n
+    t = period_grid(rotor.period_of(), n)
     out = {"torque": float(jnp.max(jnp.abs(jax.vmap(rotor.kdot)(t))) / float(limits.tau_max))}
     if limits.k_max is not None:
         out["momentum"] = float(jnp.max(jnp.abs(jax.vmap(rotor.k)(t))) / float(limits.k_max))
@@ -256,3 +256,37 @@ def sinusoid_rotor(period, limits: MotorLimits, n: int | None = None) -> Fourier
     if limits.k_max is not None:
         A = min(A, float(limits.k_max))
     return FourierRotor(period, sin=np.eye(n)[n - 1] * A)
+
+
+def family_optimum(waveform, *, restarts: int = 4, steps: int = 4000, learning_rate=0.003,
+                   seed: int = 0) -> tuple[float, jax.Array]:
+    """The largest <kdot^2> that a waveform family reaches under its limits, found by adam
+    (cosine-decayed rate) over raw parameters from the sinusoids of periods P, P/2, P/3,
+    P/4 (where the family has them) and ``restarts`` random starts (no ODE: this is
+    the asymptotic figure of merit alone, Delta = 3 <kdot^2> / (b m)). Returns (best
+    <kdot^2>, its raw parameters). For families with a closed form
+    (``motor.optimum_mean_kdot_sq``) it reproduces it; for Fourier families it is the
+    reference the speedup optimiser is measured against."""
+    opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps))
+
+    def loss(raw):
+        return -waveform.rotor(raw).mean_kdot_sq()
+
+    @jax.jit
+    def run(raw):
+        def body(carry, _):
+            raw, state = carry
+            g = jax.grad(loss)(raw)
+            updates, state = opt.update(g, state, raw)
+            return (optax.apply_updates(raw, updates), state), None
+
+        (raw, _), _ = jax.lax.scan(body, (raw, opt.init(raw)), None, length=steps)
+        return -loss(raw), raw
+
+    rng = np.random.default_rng(seed)
+    starts = [np.asarray(waveform.sinusoid(n)) for n in range(1, 5) if waveform.has_harmonic(n)]
+    starts += [rng.normal(size=waveform.n_params) for _ in range(restarts)]
+    starts = jnp.asarray(np.stack([s / np.linalg.norm(s) for s in starts]))
+    values, raws = jax.vmap(run)(starts)
+    i = int(jnp.argmax(values))
+    return float(values[i]), raws[i]

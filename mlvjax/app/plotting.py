@@ -1,14 +1,21 @@
-"""Figures in the paper's style (matplotlib, no display needed)."""
+"""Figures in the paper's style. Built on ``matplotlib.figure.Figure`` directly (not
+pyplot), so nothing here selects a backend or needs a display, and importing it changes no
+global state."""
 
 import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ..model import ZeroRotor, wheel_points
+from ..theory import asymptotics
 
-from . import asymptotics  # noqa: E402
-from .geometry import wheel_points  # noqa: E402
-from .rotor import ZeroRotor  # noqa: E402
+
+def subplots(nrows: int = 1, ncols: int = 1, *, squeeze: bool = True, **figure_kwargs):
+    """(figure, axes) like ``pyplot.subplots``, without pyplot: the figure is saved with
+    ``fig.savefig`` and freed with its last reference."""
+    fig = Figure(**figure_kwargs)
+    return fig, fig.subplots(nrows, ncols, squeeze=squeeze)
+
 
 # Sleigh red, first trailer blue, second black (the paper's Figs. 3, 4, 11); then a cycle.
 PLATFORM_COLOURS = ["red", "blue", "black", "tab:green", "tab:purple", "tab:orange"]
@@ -104,14 +111,13 @@ def plot_wheel_paths(ax, paths: np.ndarray) -> None:
 
 def save_demo_figure(path, series, paths) -> None:
     """Fig. 9 and Fig. 11 side by side."""
-    fig = plt.figure(figsize=(14, 6.5), layout="constrained")
+    fig = Figure(figsize=(14, 6.5), layout="constrained")
     left, right = fig.subfigures(1, 2, width_ratios=[1.6, 1])
     plot_speedup(left, series)
     left.suptitle("Fig. 9: speedup; red: Proposition 2" if "env_omega" in series else "Velocities and angles")
     plot_wheel_paths(right.subplots(), paths)
     right.suptitle("Fig. 11: wheel-pair paths")
     fig.savefig(path, dpi=130)
-    plt.close(fig)
 
 
 def _aligned(reference, t, k):
@@ -128,7 +134,7 @@ def plot_rotor_designs(cases: list[dict], path) -> None:
     (phase-aligned), and the objective histories. cases: dicts with "title", "rotor",
     "history" and optionally "reference" (a rotor) and "start" (the initial rotor)."""
     n = len(cases)
-    fig, axes = plt.subplots(2, n, figsize=(3.6 * n, 6), squeeze=False)
+    fig, axes = subplots(2, n, figsize=(3.6 * n, 6), squeeze=False)
     for ax, hax, case in zip(axes[0], axes[1], cases):
         rotor = case["rotor"]
         period = float(rotor.period_of())
@@ -149,13 +155,12 @@ def plot_rotor_designs(cases: list[dict], path) -> None:
         hax.set_ylabel("objective / start")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
 
 
 def _fate_colours(labels):
     from matplotlib.colors import ListedColormap
 
-    palette = ["0.15", "0.8"] + list(plt.get_cmap("tab10").colors) + list(plt.get_cmap("Set3").colors)
+    palette = ["0.15", "0.8"] + list(matplotlib.colormaps["tab10"].colors) + list(matplotlib.colormaps["Set3"].colors)
     return ListedColormap(palette[: len(labels)])
 
 
@@ -172,7 +177,7 @@ def plot_basin(result, path) -> None:
               ("U-turns of the trailers (sum)", out["u_turns"][:, 1:].sum(axis=1), "viridis"),
               ("jackknifed (1) or not (0)", out["jackknife"].astype(int), "cividis"),
               ("v1(T)", np.where(np.isfinite(out["v1_final"]), out["v1_final"], np.nan), "magma")]
-    fig, axes = plt.subplots(1, 5, figsize=(25, 4.4))
+    fig, axes = subplots(1, 5, figsize=(25, 4.4))
     labels = result.labels
     for ax, (title, values, cmap) in zip(axes, panels):
         is_fate = cmap == "fate"
@@ -196,7 +201,6 @@ def plot_basin(result, path) -> None:
             fig.colorbar(im, ax=ax)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
 
 
 def plot_scan_histograms(result, path) -> None:
@@ -204,7 +208,7 @@ def plot_scan_histograms(result, path) -> None:
     out = result.outputs
     keys = [("v1_final", "v1(T)"), ("rate", "rate of v1^3 / Delta"),
             ("entry_time", "entry time (b v1 / J >= threshold)"), ("omega_max", "max |omega|")]
-    fig, axes = plt.subplots(1, len(keys) + 1, figsize=(4 * (len(keys) + 1), 3.4))
+    fig, axes = subplots(1, len(keys) + 1, figsize=(4 * (len(keys) + 1), 3.4))
     for ax, (k, title) in zip(axes, keys):
         x = out[k][np.isfinite(out[k])]
         ax.hist(x, bins=60, color="tab:blue")
@@ -217,4 +221,3 @@ def plot_scan_histograms(result, path) -> None:
     axes[-1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)

@@ -16,9 +16,9 @@ from typing import ClassVar
 import jax
 import numpy as np
 
-from ._batching import batch_shape
-from ._checks import as_float_array, check_bound, is_concrete
-from .vehicle import Vehicle, _VehicleParameters
+from .._batching import batch_shape
+from .._checks import as_float_array, check_bound, is_concrete
+from ._vehicle import Vehicle, _VehicleParameters
 
 
 class GeneralVehicle(_VehicleParameters):

@@ -9,24 +9,23 @@ import time
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
-from . import analysis, asymptotics
-from .config import from_dict
-from .energy_level import from_energy_level, manifold_vector_field
-from .geometry import wheel_points
+from .. import theory
+from ..model import Vehicle, ZeroRotor, wheel_points
+from ..model.energy_level import from_energy_level, manifold_vector_field
+from ..model.presets import fig9_initial, fig9_rotor, fig9_vehicle
+from ..solve import REFERENCE, EnergyForm, SolverSettings, simulate
+from ..theory import asymptotics
 from .plotting import (
     PLATFORM_COLOURS,
     has_speedup_laws,
     plot_wheel_paths,
-    plt,
     save_demo_figure,
     speedup_series,
+    subplots,
     wheel_paths,
 )
-from .presets import fig9_initial, fig9_rotor, fig9_vehicle
-from .rotor import ZeroRotor
-from .simulate import simulate
-from .vehicle import Vehicle
 
 KIND_STYLE = {  # marker, colour
     "stable node": ("o", "green"),
@@ -79,16 +78,16 @@ def fig1(out: Path) -> list[Path]:
     P1, P2 = np.meshgrid(g, g, indexing="xy")
     field = jax.vmap(lambda p: manifold_vector_field(0.0, p, red))
     F = np.asarray(field(jnp.asarray(np.stack([P1.ravel(), P2.ravel()], -1)))).reshape(P1.shape + (2,))
-    fp = analysis.fixed_points(vehicle)
+    fp = theory.fixed_points(vehicle)
     kinds = dict(zip(fp.labels, fp.kinds))
-    seps = analysis.separatrices(vehicle)
+    seps = theory.separatrices(vehicle)
 
-    fig, ax = plt.subplots(figsize=(6.5, 6), layout="constrained")
+    fig, ax = subplots(figsize=(6.5, 6), layout="constrained")
     ax.streamplot(g, g, F[..., 0], F[..., 1], color="0.7", density=1.4, linewidth=0.6)
     for s in seps:
         _plot_wrapped(ax, s.phi[:, 0], s.phi[:, 1], color="k", lw=1.3)
     shown = set()
-    pts, labels = analysis.manifold_fixed_points(vehicle)
+    pts, labels = theory.manifold_fixed_points(vehicle)
     for p, lab in zip(pts, labels):
         for dx in (0, 2 * np.pi):
             for dy in (0, 2 * np.pi):
@@ -102,7 +101,6 @@ def fig1(out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     png, npz = out / "fig1_phase_portrait.png", out / "fig1_phase_portrait.npz"
     fig.savefig(png, dpi=130)
-    plt.close(fig)
     np.savez(npz, grid=g, field=F, fixed_points=pts, labels=np.array(labels),
              kinds=np.array([kinds[lab] for lab in labels]),
              separatrices=np.stack([s.phi for s in seps]),
@@ -128,11 +126,11 @@ def fig2_runs():
         vehicle = fig2_vehicle(mu)
         for case, x0 in FIG2_INITIAL.items():
             y0 = np.concatenate([x0, [0.0, FIG2_H]])
-            el = simulate(vehicle, ZeroRotor(), y0, FIG2_TAU, saveat=taus, form="energy",
-                          rtol=1e-12, atol=1e-14)
+            el = simulate(vehicle, ZeroRotor(), y0, FIG2_TAU, saveat=taus, form=EnergyForm(),
+                          settings=REFERENCE)
             t1 = float(el.t[-1])
             y0_t = np.asarray(from_energy_level(y0, vehicle.reduced()))
-            turns = analysis.u_turns(vehicle, ZeroRotor(), y0_t, t1, rtol=1e-12, atol=1e-14)
+            turns = theory.u_turns(vehicle, ZeroRotor(), y0_t, t1, settings=REFERENCE)
             runs[(mu_name, case)] = (vehicle, el, turns)
     return runs
 
@@ -143,7 +141,7 @@ def fig2_to_4(out: Path) -> list[Path]:
     wheel-pair paths of those runs (psi = x = y = 0 at t = 0), U-turns marked."""
     runs = fig2_runs()
     out.mkdir(parents=True, exist_ok=True)
-    fig = plt.figure(figsize=(12, 5.5), layout="constrained")
+    fig = Figure(figsize=(12, 5.5), layout="constrained")
     for k, mu_name in enumerate(FIG2_MU):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         marks = set()
@@ -164,10 +162,9 @@ def fig2_to_4(out: Path) -> list[Path]:
                  r"$c = (1, 1.5)$")
     paths = [out / "fig2_separatrix.png"]
     fig.savefig(paths[0], dpi=130)
-    plt.close(fig)
 
     for fig_no, case in ((3, "a"), (4, "b")):
-        fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), layout="constrained")
+        fig, axes = subplots(1, 2, figsize=(12, 5.5), layout="constrained")
         for ax, mu_name in zip(axes, FIG2_MU):
             vehicle, _, turns = runs[(mu_name, case)]
             plot_wheel_paths(ax, _turns_wheel_paths(turns, vehicle))
@@ -179,7 +176,6 @@ def fig2_to_4(out: Path) -> list[Path]:
         fig.suptitle(f"Fig. {fig_no}: wheel-pair paths for the trajectory of Fig. 2{case}")
         paths.append(out / f"fig{fig_no}_wheel_paths.png")
         fig.savefig(paths[-1], dpi=130)
-        plt.close(fig)
 
     data = {}
     for (mu_name, case), (vehicle, el, turns) in runs.items():
@@ -196,43 +192,40 @@ def fig2_to_4(out: Path) -> list[Path]:
     return paths
 
 
-def trajectory_figure(cfg, out_dir: Path, stem: str) -> dict:
-    """Solve one configured trajectory (a ``config.RunConfig``) with kinematics and write
-    <stem>.png (the Fig. 9 panels with Proposition 2's amplitudes where they apply, and the
-    Fig. 11 wheel-pair paths), <stem>.npz (states, paths, curves) and <stem>.json (the
-    headline numbers, also returned)."""
+def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
+                      settings: SolverSettings = SolverSettings()) -> dict:
+    """Solve one trajectory with kinematics over the save times ``saveat`` (from saveat[0]
+    to saveat[-1]) and write <stem>.png (the Fig. 9 panels with Proposition 2's amplitudes
+    where they apply, and the Fig. 11 wheel-pair paths) and <stem>.npz (states, paths,
+    curves); returns the headline numbers."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    s = cfg.solve
+    saveat = np.asarray(saveat, dtype=float)
+    t0, t1 = float(saveat[0]), float(saveat[-1])
     start = time.perf_counter()
-    sol = simulate(
-        cfg.vehicle, cfg.rotor, cfg.y0, float(s["t1"]), t0=float(s["t0"]), saveat=cfg.saveat(),
-        rtol=float(s["rtol"]), atol=float(s["atol"]), solver=cfg.solver(),
-        max_steps=int(s["max_steps"]), kinematics=True,
-    )
+    sol = simulate(vehicle, rotor, y0, t1, t0=t0, saveat=saveat, settings=settings,
+                   kinematics=True)
     sol.raise_if_failed()
     elapsed = time.perf_counter() - start
-    series = speedup_series(sol, cfg.vehicle, cfg.rotor)
-    paths = wheel_paths(sol, cfg.vehicle)
+    series = speedup_series(sol, vehicle, rotor)
+    paths = wheel_paths(sol, vehicle)
     np.savez(
         out_dir / f"{stem}.npz", ts=np.asarray(sol.ts), ys=np.asarray(sol.ys),
         wheel_points=paths, **{f"series_{k}": v for k, v in series.items()},
     )
     save_demo_figure(out_dir / f"{stem}.png", series, paths)
-    red = cfg.vehicle.reduced()
+    red = vehicle.reduced()
     summary = {
-        "t1": float(s["t1"]),
+        "t1": t1,
         "v1_final": float(sol.v1[-1]),
         "v1_scaled_final": float(series["v1_scaled"][-1]),
-        "Delta": float(asymptotics.Delta(red, cfg.rotor)) if has_speedup_laws(red, cfg.rotor) else None,
+        "Delta": float(asymptotics.Delta(red, rotor)) if has_speedup_laws(red, rotor) else None,
         "num_steps": int(sol.num_steps),
         "wall_time_s": elapsed,
         "files": [f"{stem}.npz", f"{stem}.png"],
     }
     if summary["Delta"]:
         summary["Delta_cbrt"] = summary["Delta"] ** (1 / 3)
-    (out_dir / f"{stem}.json").write_text(json.dumps(summary, indent=2))
     return summary
-
 
 
 FIG10_T1 = 1e5  # "large times" for Fig. 10
@@ -245,13 +238,15 @@ def fig9_11(out: Path) -> list[Path]:
     same run gives the fitted exponent and prefactor of v1 ~ A t^gamma over [1e4, 1e5]
     (written to fig10_phi1_late.json)."""
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
-    summary = trajectory_figure(from_dict({}), out, "fig9_11")  # the Fig. 9 setup to 2000
+    summary = trajectory_figure(vehicle, rotor, fig9_initial(), np.linspace(0.0, 2000.0, 20001),
+                                out, "fig9_11")  # the Fig. 9 setup to 2000
+    (out / "fig9_11.json").write_text(json.dumps(summary, indent=2))
     npz, png = (out / f for f in summary["files"])
 
     late = np.linspace(FIG10_T1 - FIG10_WINDOW, FIG10_T1, 3001)
     log = np.geomspace(FIG10_T1 / 100, FIG10_T1 - FIG10_WINDOW, 500, endpoint=False)
     sol_all = simulate(vehicle, rotor, fig9_initial(), FIG10_T1, saveat=np.concatenate([log, late]),
-                       max_steps=10**7)
+                       settings=SolverSettings(max_steps=10**7))
     sol_all.raise_if_failed()
     fit = asymptotics.fit_power_law(sol_all.ts, sol_all.v1, FIG10_T1 / 10)
     rate = asymptotics.cube_growth_rate(sol_all.ts, sol_all.v1, FIG10_T1 / 10)
@@ -268,7 +263,7 @@ def fig9_11(out: Path) -> list[Path]:
     sol10 = sol_all.select_saves(slice(len(log), None))
     s10 = speedup_series(sol10, vehicle, rotor, v1_0=fig9_initial()[0])
     law = np.asarray(asymptotics.phi_law(late, vehicle.reduced(), rotor, v1_0=fig9_initial()[0]))
-    fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
+    fig, ax = subplots(figsize=(9, 4), layout="constrained")
     ax.plot(late, s10["phi"][:, 0], "k", lw=1, label=r"$\varphi_1(t)$")
     ax.plot(late, law[:, 0], "r--", lw=1, label="ap_phi, $\\dot k(t)$ in effective time")
     ax.plot(late, s10["env_phi"][:, 0], "r", late, -s10["env_phi"][:, 0], "r", lw=1)
@@ -276,7 +271,6 @@ def fig9_11(out: Path) -> list[Path]:
     ax.legend(loc="upper right", fontsize="small")
     png10, npz10 = out / "fig10_phi1_late.png", out / "fig10_phi1_late.npz"
     fig.savefig(png10, dpi=130)
-    plt.close(fig)
     np.savez(npz10, t=late, phi=s10["phi"], law=law, envelope=s10["env_phi"])
     json10 = out / "fig10_phi1_late.json"
     json10.write_text(json.dumps(numbers, indent=2))

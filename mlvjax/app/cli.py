@@ -9,73 +9,56 @@
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
+from .._version import __version__
+from . import config, jobs
 
-def _print_summary(summary: dict, out_dir: Path) -> None:
-    print(f"v1(t1) = {summary['v1_final']:.6g}, t1^(-1/3) v1(t1) = {summary['v1_scaled_final']:.6g}"
-          + (f" (Proposition 2 limit Delta^(1/3) = {summary['Delta_cbrt']:.6g})"
-             if summary.get("Delta_cbrt") else ""))
-    print(f"{summary['num_steps']} solver steps in {summary['wall_time_s']:.1f} s (compile included)")
-    print(f"wrote {', '.join(str(out_dir / f) for f in summary['files'])} and "
-          f"{summary['files'][0].rsplit('.', 1)[0]}.json")
+
+def _print_trajectory(s: dict, out_dir: Path) -> None:
+    print(f"v1(t1) = {s['v1_final']:.6g}, t1^(-1/3) v1(t1) = {s['v1_scaled_final']:.6g}"
+          + (f" (Proposition 2 limit Delta^(1/3) = {s['Delta_cbrt']:.6g})" if s.get("Delta_cbrt") else ""))
+    print(f"{s['num_steps']} solver steps in {s['wall_time_s']:.1f} s (compile included)")
+    print(f"wrote {', '.join(str(out_dir / f) for f in s['files'])} and "
+          f"{s['files'][0].rsplit('.', 1)[0]}.json")
 
 
 def cmd_demo(args) -> int:
-    from .config import from_dict
-    from .figures import trajectory_figure
-
-    cfg = from_dict({"solve": {"t1": args.t1, "n_save": args.n_save}})
+    cfg = config.parse(config.RunConfig, {"solve": {"t1": args.t1, "n_save": args.n_save}}, "demo")
     out = Path(args.out)
-    _print_summary(trajectory_figure(cfg, out, "fig9"), out)
+    _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem="fig9"), out), out)
     return 0
 
 
 def cmd_simulate(args) -> int:
-    from .config import from_dict, load
-    from .figures import trajectory_figure
-
-    cfg = load(args.config) if args.config else from_dict({})
-    for key in ("t1", "n_save", "rtol", "atol", "solver"):
-        value = getattr(args, key)
-        if value is not None:
-            cfg.solve[key] = value
+    data = config.load(config.RunConfig, args.config).model_dump(exclude_unset=True) if args.config else {}
+    flags = {k: getattr(args, k) for k in ("t1", "n_save", "rtol", "atol", "solver")
+             if getattr(args, k) is not None}
+    if flags:
+        data["solve"] = {**data.get("solve", {}), **flags}
+    cfg = config.parse(config.RunConfig, data, args.config or "simulate")
     out = Path(args.out)
     stem = Path(args.config).stem if args.config else "simulate"
-    _print_summary(trajectory_figure(cfg, out, stem), out)
+    _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem=stem), out), out)
     return 0
 
 
 def cmd_figures(args) -> int:
-    from .figures import FIGURES
-
-    names = args.only or list(FIGURES)
-    unknown = sorted(set(names) - set(FIGURES))
-    if unknown:
-        raise ValueError(f"--only: unknown figures {unknown}; known: {list(FIGURES)}")
-    out = Path(args.out)
-    for name in names:
-        start = time.perf_counter()
-        paths = FIGURES[name](out)
-        print(f"{name}: {', '.join(str(p) for p in paths)} ({time.perf_counter() - start:.1f} s)")
+    jobs.run_job(jobs.FiguresJob(args.only), Path(args.out))
     return 0
 
 
 def cmd_optimize(args) -> int:
-    from .config import load_optimize, optimize_from_dict
-    from .jobs import optimize_job
-
-    cfg = load_optimize(args.config) if args.config else optimize_from_dict({})
+    data = config.load(config.OptimizeConfig, args.config).model_dump(exclude_unset=True) if args.config else {}
     if args.steps is not None:
-        cfg.sections["optimizer"]["steps"] = args.steps
+        data["optimizer"] = {**data.get("optimizer", {}), "steps": args.steps}
+    cfg = config.parse(config.OptimizeConfig, data, args.config or "optimize")
     out = Path(args.out)
-    if args.fresh:
-        (out / "checkpoint.npz").unlink(missing_ok=True)
-    s = optimize_job(cfg, out, progress=not args.quiet)
+    s = jobs.run_job(jobs.OptimizeJob(cfg, progress=not args.quiet, fresh=args.fresh), out)
+    start = "n/a" if s["objective_start"] is None else f"{s['objective_start']:.6g}"
     print(f"{s['stopped']} after {s['steps']} steps"
           + (f" (resumed from {s['resumed_from']})" if s["resumed_from"] else "")
-          + f": objective {s['objective_start']:.6g} -> {s['objective_best']:.6g}; "
+          + f": objective {start} -> {s['objective_best']:.6g}; "
           f"<kdot^2> = {s['mean_kdot_sq']:.6g} = {s['kdot_sq_over_optimum']:.4f} of the family's optimum")
     if s["message"]:
         print(s["message"])
@@ -84,44 +67,24 @@ def cmd_optimize(args) -> int:
 
 
 def cmd_basin(args) -> int:
-    import json
-
-    from .config import load_scan_config, scan_from_dict
-    from .plotting import plot_basin, plot_scan_histograms
-    from .scan import load_scan, scan
-
-    cfg = load_scan_config(args.config) if args.config else scan_from_dict({})
+    cfg = config.load(config.ScanConfig, args.config) if args.config else config.parse(config.ScanConfig, {})
     out = Path(args.out)
-    start = time.perf_counter()
-    if not args.maps_only:
-        result = scan(cfg.vehicle, cfg.rotor, cfg.y0, cfg.solve["T"], cfg.sample, out,
-                      classifier=cfg.classifier, points_per_chunk=cfg.solve["points_per_chunk"],
-                      process_index=args.process_index, process_count=args.process_count,
-                      progress=not args.quiet, rtol=cfg.solve["rtol"], atol=cfg.solve["atol"],
-                      max_steps=cfg.solve["max_steps"])
-    else:
-        result = load_scan(out)
-    wall = time.perf_counter() - start
-    n_done = len(result.index)
-    print(f"{n_done} of {cfg.sample.n_points} points in {out} ({wall:.1f} s this run)")
-    if not result.complete:
-        print(f"incomplete: {len(result.missing_chunks)} chunks to go (other processes, or "
+    s = jobs.run_job(jobs.BasinJob(cfg, process_index=args.process_index,
+                                   process_count=args.process_count, maps_only=args.maps_only,
+                                   progress=not args.quiet), out)
+    print(f"{s['points']} of {s['of']} points in {out} ({s['wall_seconds']:.1f} s this run)")
+    if not s["complete"]:
+        print(f"incomplete: {s['chunks_to_go']} chunks to go (other processes, or "
               "rerun to continue); maps are drawn when all chunks are there")
         return 0
-    failed = int((result.outputs["result"] != 0).sum())
-    summary = {"points": n_done, "fates": result.counts(), "failed": failed,
-               "solve_seconds": float(result.outputs["seconds"].sum()), "wall_seconds_this_run": wall,
-               "files": ["basin.png", "histograms.png"]}
-    plot_basin(result, out / "basin.png")
-    plot_scan_histograms(result, out / "histograms.png")
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    print(f"fates: {summary['fates']}; failed solves: {failed}")
-    print(f"wrote {out / 'basin.png'}, {out / 'histograms.png'}, {out / 'summary.json'}")
+    print(f"fates: {s['fates']}; failed solves: {s['failed']}")
+    print(f"wrote {', '.join(str(out / f) for f in s['files'])}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mlvjax", description="Multilink nonholonomic vehicle simulator")
+    p.add_argument("--version", action="version", version=f"mlvjax {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="the paper's Fig. 9 setup to t = 2000: figure + numbers")
@@ -131,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("simulate", help="simulate one trajectory from a TOML config or flags")
-    s.add_argument("--config", help="TOML file (see mlvjax.config); default: Fig. 9 setup")
+    s.add_argument("--config", help="TOML file (see mlvjax.app.config); default: Fig. 9 setup")
     s.add_argument("--out", default="out/simulate", help="output folder (default: out/simulate)")
     s.add_argument("--t1", type=float)
     s.add_argument("--n-save", type=int)
@@ -146,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=cmd_figures)
 
     o = sub.add_parser("optimize", help="optimise the rotor waveform under motor limits")
-    o.add_argument("--config", help="TOML file (see mlvjax.config.OptimizeConfig); default: "
+    o.add_argument("--config", help="TOML file (see mlvjax.app.config.OptimizeConfig); default: "
                    "Fig. 9 vehicle from v1 = 300, 16-node piecewise-linear k, tau_max = 1")
     o.add_argument("--out", default="out/optimize", help="output folder (default: out/optimize)")
     o.add_argument("--steps", type=int, help="optimiser steps (overrides the config)")
@@ -156,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.set_defaults(func=cmd_optimize)
 
     b = sub.add_parser("basin", help="basin-of-attraction scan: classify many trajectories")
-    b.add_argument("--config", help="TOML file (see mlvjax.config.ScanConfig); default: "
+    b.add_argument("--config", help="TOML file (see mlvjax.app.config.ScanConfig); default: "
                    "Fig. 9 setup over (v1(0), omega(0)) on a 64 x 64 grid to T = 100")
     b.add_argument("--out", default="out/basin", help="the scan's store (default: out/basin)")
     b.add_argument("--process-index", type=int, default=0,

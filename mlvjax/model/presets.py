@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-from .rotor import FourierRotor
-from .vehicle import Vehicle
+from ._rotor import FourierRotor, PiecewiseLinearRotor
+from ._vehicle import Vehicle
 
 
 def fig9_vehicle() -> Vehicle:
@@ -41,7 +41,6 @@ def random_vehicles(N: int, n: int, rng: np.random.Generator) -> Vehicle:
 def waveforms() -> dict:
     """Three rotor waveforms for the speedup checks: k = sin t, a two-harmonic waveform and
     a piecewise-linear (triangle-like) one, all of period 2 pi."""
-    from .rotor import PiecewiseLinearRotor
 
     P = 2 * math.pi
     return {

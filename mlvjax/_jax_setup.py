@@ -33,26 +33,32 @@ def set_cpu_devices(n: int) -> bool:
 def _default_cpu_devices() -> None:
     """At import: one CPU device per core, unless the user chose otherwise.
 
-    ``MLVJAX_CPU_DEVICES=K`` picks K (``1`` turns this off); an XLA_FLAGS value with
-    ``--xla_force_host_platform_device_count`` is left alone.
+    ``MLVJAX_CPU_DEVICES=K`` picks K (``1`` turns this off; a value that is not an integer
+    >= 1 is ignored with a warning); an XLA_FLAGS value with
+    ``--xla_force_host_platform_device_count`` is left alone. When JAX had already started
+    (some JAX code ran before mlvjax was imported) the request cannot take effect: one
+    warning says so, with the device count in force.
     """
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
+    n = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
     requested = os.environ.get(CPU_DEVICES_ENV)
-    if requested is None:
-        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        n = max(1, n or 1)
-    else:
+    if requested is not None:
         try:
             n = int(requested)
+            if n < 1:
+                raise ValueError
         except ValueError:
-            raise ValueError(
-                f"{CPU_DEVICES_ENV} must be an integer >= 1, got {requested!r}"
-            ) from None
-    if not set_cpu_devices(n) and requested is not None:
+            warnings.warn(f"{CPU_DEVICES_ENV}={requested!r} ignored: it must be an integer >= 1; "
+                          f"using one CPU device per core ({n})", stacklevel=3)
+    if set_cpu_devices(n):
+        return
+    have = len(jax.devices("cpu"))
+    if have != n:
         warnings.warn(
-            f"{CPU_DEVICES_ENV}={requested} ignored: JAX had already started before mlvjax "
-            "was imported; import mlvjax first or set XLA_FLAGS.",
+            f"mlvjax asked JAX for {n} CPU devices but JAX had already started with {have}: "
+            "batches run on those. Import mlvjax before running any JAX code, or set "
+            f"{CPU_DEVICES_ENV} / XLA_FLAGS=--xla_force_host_platform_device_count.",
             stacklevel=3,
         )
 

@@ -16,7 +16,7 @@ the flow eqInvariant, the same up to time reversal.
 import jax
 import jax.numpy as jnp
 
-from .dynamics import Phi_functions, _alternating_sign, energy, theta_from_phi
+from ._dynamics import Phi_functions, alternating_sign, energy, theta_from_phi
 
 
 def _Phi0(phi, vehicle):
@@ -30,7 +30,7 @@ def energy_level_vector_field(tau, y, vehicle, rotor=None) -> jax.Array:
     vt, phi, h = y[0], y[1 : 1 + N], y[-1]
     Phi0 = _Phi0(phi, vehicle)
     vt_dot = -vehicle.b / vehicle.J * jnp.sin(vt)  # eq_vartheta
-    sign = -_alternating_sign(N)  # (-1)^i
+    sign = -alternating_sign(N)  # (-1)^i
     theta = theta_from_phi(phi)
     phi_dot = sign / vehicle.c * jnp.cos(vt) * jnp.sin(theta) - jnp.sqrt(
         Phi0 / vehicle.J
@@ -63,4 +63,4 @@ def manifold_vector_field(tau, phi, vehicle, sign=1) -> jax.Array:
     """phi' = +-(-1)^i sin(theta_i) / c_i on M_+ (sign = +1) or M_- (sign = -1)
     (eqInvariant): the flow on M_- is the flow on M_+ with tau -> -tau."""
     N = phi.shape[-1]
-    return sign * (-_alternating_sign(N)) / vehicle.c * jnp.sin(theta_from_phi(phi))
+    return sign * (-alternating_sign(N)) / vehicle.c * jnp.sin(theta_from_phi(phi))

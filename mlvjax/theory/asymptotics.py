@@ -16,8 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .dynamics import _alternating_sign, _exclusive_cumsum
-from .rotor import AbstractRotor, kdot_max
+from ..model import (
+    AbstractRotor,
+    alternating_sign,
+    exclusive_cumsum,
+    kdot_max,
+    period_grid,
+)
+from ..solve import PRECISE, SolverSettings, simulate
 
 
 def Delta(vehicle, rotor: AbstractRotor) -> jax.Array:
@@ -40,7 +46,7 @@ def omega_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
 
 def theta_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     """(-1)^(i+1) c_i kdot(t) / b Delta^(-2/3) t^(-2/3), shape (..., N) (eq.appr)."""
-    sign = _alternating_sign(vehicle.c.shape[-1])
+    sign = alternating_sign(vehicle.c.shape[-1])
     scale = rotor.kdot(t) / (vehicle.b * v1_law(t, vehicle, rotor, v1_0) ** 2)
     return sign * vehicle.c * scale[..., None]
 
@@ -54,7 +60,7 @@ def phi_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
 def _lever_arms(vehicle) -> jax.Array:
     """c_i + 2 sum_{j<i} c_j: the distance from point C to trailer i's wheel pair when the
     vehicle is straight (ap_phi)."""
-    return vehicle.c + 2 * _exclusive_cumsum(vehicle.c)
+    return vehicle.c + 2 * exclusive_cumsum(vehicle.c)
 
 
 def envelopes(t, vehicle, rotor, v1_0=None) -> dict[str, jax.Array]:
@@ -76,7 +82,7 @@ def coefficients(Psi, vehicle, rotor) -> tuple[jax.Array, jax.Array]:
     alpha_2 = -kdot(Psi) / b and beta_2^(i) = (-1)^i c_i alpha_2, shape (..., N)
     (alpha_3 = beta_3 = 0): q = alpha_2 p^2, theta_i = beta_2^(i) p^2 + O(p^4)."""
     alpha2 = -rotor.kdot(Psi) / vehicle.b
-    sign = -_alternating_sign(vehicle.c.shape[-1])  # (-1)^i
+    sign = -alternating_sign(vehicle.c.shape[-1])  # (-1)^i
     return alpha2, sign * vehicle.c * jnp.asarray(alpha2)[..., None]
 
 
@@ -137,7 +143,7 @@ def finite_speed_factor(v1, vehicle, rotor, n: int = 1024) -> jax.Array:
     w_n ~ 1/n^2) approach Delta more slowly. Trailer terms are of higher order (theta ~ 1/v1^2).
     """
     period = jnp.asarray(rotor.period_of())
-    t = period * jnp.arange(n) / n
+    t = period_grid(period, n)
     spectrum = jnp.abs(jnp.fft.rfft(jax.vmap(rotor.kdot)(t))) ** 2
     spectrum = spectrum.at[0].set(0.0)  # a mean torque is no harmonic (and <kdot> = 0)
     w = spectrum / jnp.sum(spectrum)
@@ -155,7 +161,7 @@ def _save_times(t1: float, period: float, n_log: int, n_dense: int) -> np.ndarra
 
 
 def check_proposition2(vehicle, rotor, y0, t1, *, n_log: int = 3000, n_dense: int = 400,
-                       rtol=1e-9, atol=1e-11, max_steps: int = 10_000_000) -> dict[str, np.ndarray]:
+                       settings: SolverSettings = PRECISE) -> dict[str, np.ndarray]:
     """Solve to t1 and measure Proposition 2 (eq.appr, ap_phi) along the way; the vehicle
     may be a batch. Returns, per trajectory:
 
@@ -173,13 +179,10 @@ def check_proposition2(vehicle, rotor, y0, t1, *, n_log: int = 3000, n_dense: in
     kdot jumps: omega is continuous and cannot follow a jump of the law);
     v1_final, steps, success.
     """
-    from .simulate import simulate
-
     red = vehicle.reduced()
     period = float(np.max(np.asarray(rotor.period_of())))
     ts = _save_times(float(t1), period, n_log, n_dense)
-    sol = simulate(vehicle, rotor, y0, float(t1), saveat=ts, rtol=rtol, atol=atol,
-                   max_steps=max_steps)
+    sol = simulate(vehicle, rotor, y0, float(t1), saveat=ts, settings=settings)
     D = np.asarray(Delta(red, rotor))
     v1 = np.asarray(sol.v1)
     last, prev = float(t1) / 10, float(t1) / 100
@@ -206,7 +209,7 @@ def check_proposition2(vehicle, rotor, y0, t1, *, n_log: int = 3000, n_dense: in
         np.asarray(sol.omega)[..., dense, None], omega_law_v1[..., None]))
     N = red.N
     if N:
-        sign = _alternating_sign(N)
+        sign = alternating_sign(N)
         c = np.asarray(red.c)[..., None, :]
         theta_law_v1 = sign * c * (kd / (b * v1[..., dense] ** 2))[..., None]
         theta_err, theta_rms = (np.max(e, -1) for e in rel_errors(

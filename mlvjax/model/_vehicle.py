@@ -8,8 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._batching import batch_shape
-from ._checks import as_float_array, check_bound, check_finite, is_concrete
+from .._batching import batch_shape
+from .._checks import as_float_array, check_bound, check_finite, is_concrete
 
 
 class _VehicleParameters(eqx.Module):

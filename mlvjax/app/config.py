@@ -1,0 +1,476 @@
+"""Job configurations as TOML files, validated by pydantic (unknown, missing and mistyped keys
+are refused with the key's name), and the one place where the strings of a config become
+the library's objects (solvers, rotors, waveforms, measures, optimisers).
+
+    [vehicle]                  # physical parameters (Table 1) ...
+    m0 = 1.0
+    I0 = 1.5
+    a0 = 0.7
+    m = [1.2, 1.2]
+    I = [2.0, 2.0]
+    a = [0.1, 0.2]
+    c = [1.05, 1.10]
+    # ... or reduced ones (eq_J_m):  [vehicle] reduced = { b = 0.5, m = 3, J = 1, c = [1, 1.5] }
+
+    [rotor]
+    kind = "fourier"           # "zero" | "fourier" | "piecewise_linear"
+    period = 6.283185307179586
+    sin = [1.0]                # fourier: cos, sin; piecewise_linear: values
+
+    [initial]
+    v1 = 10.0
+    omega = 1.0
+    phi = [0.5, 0.5]
+
+    [solve]
+    t1 = 2000.0
+    n_save = 20001             # saved times, evenly spaced in [t0, t1]
+    rtol = 1e-8
+    atol = 1e-10
+    solver = "Tsit5"           # any diffrax solver class name
+    max_steps = 1000000
+
+Missing sections fall back to the paper's Fig. 9 setup. ``mlvjax optimize`` adds [motor],
+[waveform], [objective], [optimizer] (``OptimizeConfig``); ``mlvjax basin`` adds [scan] and
+[classify] (``ScanConfig``).
+"""
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import diffrax
+import numpy as np
+import optax
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..design import (
+    CubeRate,
+    FinalSpeed,
+    FourierWaveform,
+    Mean,
+    MotorLimits,
+    PiecewiseLinearWaveform,
+    SoftMin,
+    adam_cosine,
+)
+from ..model import FourierRotor, PiecewiseLinearRotor, Vehicle, ZeroRotor
+from ..model import presets
+from ..scan import Classifier, Sample
+from ..solve import SolverSettings
+
+
+class _Section(BaseModel):
+    """A TOML table: no unknown keys, no silent coercion (``t1 = "5"`` is an error)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+# ------------------------------------------------------------------------------------------
+# [vehicle], [rotor], [initial], [solve]
+
+
+class ReducedSection(_Section):
+    b: float
+    m: float
+    J: float
+    c: list[float]
+    mu: list[float] | None = None
+
+
+class VehicleSection(_Section):
+    """Physical parameters (Table 1; m0, I0, a0 required) or ``reduced`` ones (eq_J_m)."""
+
+    m0: float | None = None
+    I0: float | None = None
+    a0: float | None = None
+    m: list[float] = []
+    I: list[float] = []  # noqa: E741
+    a: list[float] = []
+    c: list[float] = []
+    reduced: ReducedSection | None = None
+
+    @pydantic.model_validator(mode="after")
+    def _one_kind(self):
+        physical = self.model_fields_set - {"reduced"}
+        if self.reduced is not None and physical:
+            raise ValueError(f"give either reduced or the physical parameters, not both (got {sorted(physical)})")
+        if self.reduced is None:
+            missing = [k for k in ("m0", "I0", "a0") if getattr(self, k) is None]
+            if missing:
+                raise ValueError(f"missing {missing} (or give reduced = {{ b, m, J, c }})")
+        return self
+
+    def build(self) -> Vehicle:
+        if self.reduced is not None:
+            return Vehicle.from_reduced(**self.reduced.model_dump())
+        return Vehicle(m0=self.m0, I0=self.I0, a0=self.a0, m=self.m, I=self.I, a=self.a, c=self.c)
+
+
+class ZeroRotorSection(_Section):
+    kind: Literal["zero"]
+
+    def build(self):
+        return ZeroRotor()
+
+
+class FourierRotorSection(_Section):
+    kind: Literal["fourier"]
+    period: float = 2 * math.pi
+    cos: list[float] | None = None
+    sin: list[float] | None = None
+
+    def build(self):
+        return FourierRotor(period=self.period, cos=self.cos, sin=self.sin)
+
+
+class PiecewiseLinearRotorSection(_Section):
+    kind: Literal["piecewise_linear"]
+    period: float = 2 * math.pi
+    values: list[float]
+
+    def build(self):
+        return PiecewiseLinearRotor(period=self.period, values=self.values)
+
+
+RotorSection = Annotated[ZeroRotorSection | FourierRotorSection | PiecewiseLinearRotorSection,
+                         Field(discriminator="kind")]
+
+
+def _with_default(data: Any, table: str, key: str, default: str) -> Any:
+    """``data`` with ``[table] key = default`` filled in where the table omits it (the
+    discriminator of a table with several kinds)."""
+    if isinstance(data, dict) and isinstance(data.get(table), dict) and key not in data[table]:
+        data = {**data, table: {key: default, **data[table]}}
+    return data
+
+
+class InitialSection(_Section):
+    """One initial state (or, for ``mlvjax optimize``, lists of equal length: a batch)."""
+
+    v1: float | list[float] = 1.0
+    omega: float | list[float] = 0.0
+    phi: list[float] | list[list[float]] | None = None
+
+    def build(self, N: int, batch: bool = False) -> np.ndarray:
+        """[v1, omega, phi] of shape (N+2,), or (n, N+2) for a batch."""
+        v1 = np.atleast_1d(np.asarray(self.v1, dtype=float))
+        if v1.size > 1 and not batch:
+            raise ValueError(f"[initial] v1 must be a number, got {self.v1!r}")
+        n = v1.size
+        phi = np.asarray(np.zeros(N) if self.phi is None else self.phi, dtype=float)
+        if phi.shape[-1:] != (N,) and not (N == 0 and phi.size == 0):
+            raise ValueError(f"[initial] phi must have N = {N} entries, got {phi.shape[-1] if phi.ndim else 1}")
+        try:
+            omega = np.broadcast_to(np.asarray(self.omega, dtype=float), (n,))
+            phi = np.broadcast_to(phi.reshape(-1, N) if N else np.zeros((n, 0)), (n, N))
+        except ValueError:
+            raise ValueError(f"[initial] v1, omega and phi must give the same number of states ({n})") from None
+        y0 = np.concatenate([v1[:, None], omega[:, None], phi], axis=1)
+        return y0[0] if n == 1 else y0
+
+
+def diffrax_solver(name: str) -> diffrax.AbstractSolver:
+    """A diffrax solver instance from its class name ("Tsit5", "Dopri8", "Kvaerno5", ...)."""
+    cls = getattr(diffrax, name, None)
+    if not (isinstance(cls, type) and issubclass(cls, diffrax.AbstractSolver)):
+        raise ValueError(f"must name a diffrax solver (Tsit5, Dopri5, Dopri8, Kvaerno5, ...), "
+                         f"got {name!r}")
+    return cls()
+
+
+class SolverSection(_Section):
+    """The integrator: the fields of ``SolverSettings`` (solver by its diffrax name)."""
+
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    solver: str = "Tsit5"
+    max_steps: Annotated[int, Field(ge=1)] = 1_000_000
+
+    @pydantic.field_validator("solver")
+    @classmethod
+    def known_solver(cls, name: str) -> str:
+        diffrax_solver(name)
+        return name
+
+    def settings(self) -> SolverSettings:
+        return SolverSettings(solver=diffrax_solver(self.solver), rtol=self.rtol,
+                              atol=self.atol, max_steps=self.max_steps)
+
+
+class SolveSection(SolverSection):
+    t0: float = 0.0
+    t1: float = 2000.0
+    n_save: Annotated[int, Field(ge=2)] = 20001
+
+    def saveat(self) -> np.ndarray:
+        return np.linspace(self.t0, self.t1, self.n_save)
+
+
+def _fig9_vehicle() -> VehicleSection:
+    v = presets.fig9_vehicle()
+    return VehicleSection(**{k: np.asarray(getattr(v, k)).tolist()
+                             for k in ("m0", "I0", "a0", "m", "I", "a", "c")})
+
+
+def _fig9_rotor() -> FourierRotorSection:
+    r = presets.fig9_rotor()
+    return FourierRotorSection(kind="fourier", period=float(r.period), cos=np.asarray(r.cos).tolist(),
+                               sin=np.asarray(r.sin).tolist())
+
+
+def _fig9_initial() -> InitialSection:
+    y = presets.fig9_initial()
+    return InitialSection(v1=float(y[0]), omega=float(y[1]), phi=y[2:].tolist())
+
+
+class _Problem(_Section):
+    """[vehicle], [rotor] and [initial]: the Fig. 9 setup (eq. param, k = sin t, init_v)
+    where they are missing."""
+
+    vehicle: VehicleSection = _fig9_vehicle()
+    rotor: RotorSection = _fig9_rotor()
+    initial: InitialSection = _fig9_initial()
+
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def fill_rotor_kind(cls, data):
+        return _with_default(data, "rotor", "kind", "fourier")
+
+    def build_vehicle(self) -> Vehicle:
+        return self.vehicle.build()
+
+    def build_rotor(self):
+        return self.rotor.build()
+
+    def build_initial(self, N: int) -> np.ndarray:
+        if "initial" not in self.model_fields_set and N != 2:
+            raise ValueError(f"[initial] is missing for a vehicle with N = {N} (the default "
+                             "initial state is the Fig. 9 one, N = 2)")
+        return self.initial.build(N)
+
+
+class RunConfig(_Problem):
+    """``mlvjax simulate``: one trajectory."""
+
+    solve: SolveSection = SolveSection()
+
+
+# ------------------------------------------------------------------------------------------
+# mlvjax optimize
+
+
+class MotorSection(_Section):
+    tau_max: float = 1.0
+    k_max: float | None = None
+
+    def build(self) -> MotorLimits:
+        return MotorLimits(self.tau_max, self.k_max)
+
+
+class PiecewiseLinearWaveformSection(_Section):
+    family: Literal["piecewise_linear"]
+    period: float = 2 * math.pi
+    nodes: Annotated[int, Field(ge=2)] = 16
+    start_harmonic: Annotated[int, Field(ge=1)] = 1
+
+    def build(self, limits: MotorLimits):
+        return PiecewiseLinearWaveform(self.period, limits, self.nodes)
+
+
+class FourierWaveformSection(_Section):
+    family: Literal["fourier"]
+    period: float = 2 * math.pi
+    harmonics: Annotated[int, Field(ge=1)] = 8
+    start_harmonic: Annotated[int, Field(ge=1)] = 1
+
+    def build(self, limits: MotorLimits):
+        return FourierWaveform(self.period, limits, self.harmonics)
+
+
+WaveformSection = Annotated[PiecewiseLinearWaveformSection | FourierWaveformSection,
+                            Field(discriminator="family")]
+
+
+class ObjectiveSection(SolverSection):
+    """[objective]: the measure ("cube_rate" over window, or "final_speed"), its horizon T,
+    the aggregate over a batch ("mean", or "softmin" with a temperature) and the solver."""
+
+    kind: Literal["cube_rate", "final_speed"] = "cube_rate"
+    T: float = 12 * math.pi
+    window: Annotated[list[float], Field(min_length=2, max_length=2)] = [2 * math.pi, 12 * math.pi]
+    aggregate: Literal["mean", "softmin"] = "mean"
+    temperature: float | None = None
+
+    @pydantic.model_validator(mode="after")
+    def _consistent(self):
+        if self.kind == "final_speed" and "window" in self.model_fields_set:
+            raise ValueError("window applies to kind = 'cube_rate' only")
+        if self.aggregate == "softmin" and self.temperature is None:
+            raise ValueError("aggregate = 'softmin' needs a temperature > 0")
+        if self.aggregate == "mean" and self.temperature is not None:
+            raise ValueError("temperature applies to aggregate = 'softmin' only")
+        return self
+
+    def build(self) -> dict:
+        """The keyword arguments of ``speed_objective``."""
+        measure = CubeRate(tuple(self.window)) if self.kind == "cube_rate" else FinalSpeed()
+        aggregate = SoftMin(self.temperature) if self.aggregate == "softmin" else Mean()
+        return {"measure": measure, "aggregate": aggregate, "settings": self.settings()}
+
+
+class OptimizerSection(_Section):
+    """[optimizer]: "adam" (learning_rate, schedule "cosine" or "constant") or "lbfgs"."""
+
+    name: Literal["adam", "lbfgs"] = "adam"
+    learning_rate: Annotated[float, Field(gt=0)] = 0.01
+    schedule: Literal["cosine", "constant"] = "cosine"
+    steps: Annotated[int, Field(ge=1)] = 150
+    patience: Annotated[int, Field(ge=1)] = 30
+    tol: Annotated[float, Field(ge=0)] = 1e-6
+
+    def build(self) -> optax.GradientTransformation:
+        if self.name == "lbfgs":
+            return optax.lbfgs()
+        if self.schedule == "cosine":
+            return adam_cosine(self.learning_rate, self.steps)
+        return optax.adam(self.learning_rate)
+
+
+class OptimizeConfig(_Section):
+    """``mlvjax optimize``: [vehicle] and [initial] (v1, omega, phi may be lists of equal
+    length: a batch of initial states, for robust design; default v1 = 300), then [motor],
+    [waveform], [objective], [optimizer]."""
+
+    vehicle: VehicleSection = _fig9_vehicle()
+    initial: InitialSection = InitialSection(v1=300.0)
+    motor: MotorSection = MotorSection()
+    waveform: WaveformSection = PiecewiseLinearWaveformSection(family="piecewise_linear")
+    objective: ObjectiveSection = ObjectiveSection()
+    optimizer: OptimizerSection = OptimizerSection()
+
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def fill_family(cls, data):
+        return _with_default(data, "waveform", "family", "piecewise_linear")
+
+    def build_vehicle(self) -> Vehicle:
+        return self.vehicle.build()
+
+    def build_waveform(self):
+        return self.waveform.build(self.motor.build())
+
+
+# ------------------------------------------------------------------------------------------
+# mlvjax basin
+
+
+class SampleSection(SolverSection):
+    """[scan]: the sample (``mlvjax.scan.Sample``), the horizon T and the solver."""
+
+    kind: Literal["grid", "random", "lowdiscrepancy"] = "grid"
+    names: list[str] = ["v1", "omega"]
+    lo: list[float] = [-5.0, -3.0]
+    hi: list[float] = [5.0, 3.0]
+    shape: list[int] | None = None
+    n: Annotated[int, Field(ge=0)] = 0
+    seed: int = 0
+    T: float = 100.0
+    points_per_chunk: Annotated[int, Field(ge=1)] | None = None
+
+    def sample(self) -> Sample:
+        shape = self.shape if self.shape is not None else ([64, 64] if self.kind == "grid" else ())
+        return Sample(names=tuple(self.names), kind=self.kind, lo=self.lo, hi=self.hi,
+                      shape=tuple(shape), n=self.n, seed=self.seed)
+
+
+class ClassifySection(_Section):
+    """[classify]: the fields of ``mlvjax.scan.Classifier``."""
+
+    n_save: Annotated[int, Field(ge=3)] = Classifier.n_save
+    accel_from: float = Classifier.accel_from
+    accel_threshold: float = Classifier.accel_threshold
+    entry_bv_over_J: float = Classifier.entry_bv_over_J
+    jackknife_tol: float = Classifier.jackknife_tol
+    settle_tol: float = Classifier.settle_tol
+
+    def build(self) -> Classifier:
+        return Classifier(**self.model_dump())
+
+
+class ScanConfig(_Problem):
+    """``mlvjax basin``: [vehicle], [rotor], [initial] (the base point), [scan], [classify].
+    Coordinates: v1, omega, phiI, vehicle.FIELD[i], rotor.FIELD[i] (``mlvjax.scan``)."""
+
+    scan: SampleSection = SampleSection()
+    classify: ClassifySection = ClassifySection()
+
+
+# ------------------------------------------------------------------------------------------
+# reading
+
+
+def _message(e: pydantic.ValidationError, source: str) -> str:
+    """One line naming the key of the first error (and how many more there are)."""
+    err = e.errors()[0]
+    loc = [str(x) for x in err["loc"] if not str(x).endswith("Section")
+           and str(x) not in ("zero", "fourier", "piecewise_linear")]
+    key = f"[{loc[0]}] {'.'.join(loc[1:])}" if len(loc) > 1 else (f"[{loc[0]}]" if loc else "")
+    msg = err["msg"].removeprefix("Value error, ")
+    given = f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
+    more = f" (and {e.error_count() - 1} more)" if e.error_count() > 1 else ""
+    return f"{source}: {key}: {msg}{given}{more}".replace(": : ", ": ")
+
+
+def parse(cls: type[BaseModel], data: dict, source: str = "config"):
+    """Validate ``data`` (a parsed TOML document) as ``cls``; a ValueError of one line
+    naming the key otherwise."""
+    try:
+        return cls.model_validate(data)
+    except pydantic.ValidationError as e:
+        raise ValueError(_message(e, source)) from None
+
+
+def load(cls: type[BaseModel], path) -> Any:
+    """Read and validate a TOML file; a ValueError naming the file when it cannot be read."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, not a TOML file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML ({e})") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot be read ({e.strerror})") from None
+    return parse(cls, data, str(path))
+
+
+def to_toml(cfg: BaseModel) -> str:
+    """The resolved configuration (every default filled in) as TOML."""
+    data = cfg.model_dump(exclude_none=True)
+    lines = []
+    for table, values in data.items():
+        if not isinstance(values, dict):
+            lines.append(f"{table} = {_toml_value(values)}")
+            continue
+        lines.append(f"\n[{table}]")
+        for k, v in values.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+    return "\n".join(lines).lstrip() + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)

@@ -1,0 +1,176 @@
+"""The jobs the command line runs, each writing a folder, all through one runner.
+
+``run_job(job, out)`` creates the folder, runs the job, and writes beside its files the
+resolved configuration (``config.toml``, where the job has one) and its summary (the job's
+numbers, the files it wrote, the package versions and the wall time) as JSON. A job is an
+object with ``summary_name`` and ``run(out) -> dict``: ``SimulateJob``, ``FiguresJob``,
+``OptimizeJob``, ``BasinJob``.
+"""
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .._io import describe, fingerprint, versions
+from ..design import (
+    bang_bang_rotor,
+    family_optimum,
+    limit_usage,
+    optimize_design,
+    optimum_mean_kdot_sq,
+)
+from ..scan import load_scan, scan
+from .config import OptimizeConfig, RunConfig, ScanConfig, to_toml
+from .figures import FIGURES, trajectory_figure
+from .plotting import plot_basin, plot_rotor_designs, plot_scan_histograms
+
+
+def run_job(job, out) -> dict:
+    """Run ``job`` into the folder ``out`` (created); return its summary, also written to
+    ``out / job.summary_name`` with the versions and wall time; the job's configuration,
+    resolved, goes to ``out / "config.toml"``."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    config = getattr(job, "config", None)
+    if config is not None:
+        (out / "config.toml").write_text(to_toml(config))
+    start = time.perf_counter()
+    summary = job.run(out)
+    summary = {**summary, "wall_seconds": time.perf_counter() - start, "versions": versions()}
+    (out / job.summary_name).write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+@dataclasses.dataclass
+class SimulateJob:
+    """One trajectory with kinematics (``mlvjax simulate``, ``mlvjax demo``): the Fig. 9
+    panels and the wheel-pair paths as <stem>.png, the states as <stem>.npz."""
+
+    config: RunConfig
+    stem: str = "simulate"
+
+    @property
+    def summary_name(self) -> str:
+        return f"{self.stem}.json"
+
+    def run(self, out: Path) -> dict:
+        cfg = self.config
+        vehicle = cfg.build_vehicle()
+        return trajectory_figure(vehicle, cfg.build_rotor(), cfg.build_initial(vehicle.N),
+                                 cfg.solve.saveat(), out, self.stem, settings=cfg.solve.settings())
+
+
+@dataclasses.dataclass
+class FiguresJob:
+    """The paper's figures (``mlvjax figures``), by name (``FIGURES``; None: all)."""
+
+    names: list[str] | None = None
+    summary_name: str = "figures.json"
+    report: bool = True
+
+    def __post_init__(self):
+        self.names = list(FIGURES) if self.names is None else list(self.names)
+        unknown = sorted(set(self.names) - set(FIGURES))
+        if unknown:
+            raise ValueError(f"--only: unknown figures {unknown}; known: {list(FIGURES)}")
+
+    def run(self, out: Path) -> dict:
+        files, seconds = {}, {}
+        for name in self.names:
+            start = time.perf_counter()
+            files[name] = [str(Path(p).relative_to(out)) for p in FIGURES[name](out)]
+            seconds[name] = time.perf_counter() - start
+            if self.report:
+                print(f"{name}: {', '.join(str(out / p) for p in files[name])} ({seconds[name]:.1f} s)")
+        return {"figures": files, "seconds": seconds,
+                "files": [f for fs in files.values() for f in fs]}
+
+
+@dataclasses.dataclass
+class OptimizeJob:
+    """The rotor waveform under motor limits (``mlvjax optimize``): waveform.json (raw
+    parameters, rotor, <kdot^2> against the family's optimum, use of the limits),
+    history.csv and optimize.png. A checkpoint (checkpoint.npz) makes a rerun of the same
+    configuration continue where an interrupted one stopped; ``fresh`` removes it first."""
+
+    config: OptimizeConfig
+    progress: bool = True
+    fresh: bool = False
+    summary_name: str = "waveform.json"
+
+    def run(self, out: Path) -> dict:
+        cfg = self.config
+        vehicle, waveform = cfg.build_vehicle(), cfg.build_waveform()
+        y0 = cfg.initial.build(vehicle.N, batch=True)
+        checkpoint = out / "checkpoint.npz"
+        if self.fresh:
+            checkpoint.unlink(missing_ok=True)
+        raw0 = waveform.sinusoid(cfg.waveform.start_harmonic)
+        opt = cfg.optimizer
+        result = optimize_design(
+            lambda raw: (vehicle, waveform.rotor(raw)), raw0, y0, cfg.objective.T,
+            objective=cfg.objective.build(), optimizer=opt.build(), steps=opt.steps,
+            patience=opt.patience, tol=opt.tol, checkpoint=checkpoint,
+            fingerprint=fingerprint(cfg.model_dump(), y0), progress=self.progress)
+        rotor = result.rotor
+        closed = optimum_mean_kdot_sq(waveform)
+        optimum = closed if closed is not None else family_optimum(waveform)[0]
+        kd2 = float(rotor.mean_kdot_sq())
+        np.savetxt(out / "history.csv", np.column_stack([result.history, result.grad_norm]),
+                   delimiter=",", header="objective,grad_norm", comments="")
+        plot_rotor_designs([{"title": f"{cfg.waveform.family}: <kdot^2> = {kd2:.4g}", "rotor": rotor,
+                             "history": result.history, "start": waveform.rotor(raw0),
+                             "reference": bang_bang_rotor(waveform.period, waveform.limits)}],
+                           out / "optimize.png")
+        return {
+            "family": cfg.waveform.family, "stopped": result.stopped, "message": result.message,
+            "steps": result.steps, "resumed_from": result.resumed_from,
+            "objective_start": float(result.history[0]) if result.steps else None,
+            "objective_best": result.value, "raw": np.asarray(result.params).tolist(),
+            "rotor": describe(rotor),
+            "mean_kdot_sq": kd2, "family_optimum_mean_kdot_sq": optimum,
+            "kdot_sq_over_optimum": kd2 / optimum,
+            "limit_usage": limit_usage(rotor, waveform.limits),
+            "files": ["waveform.json", "history.csv", "optimize.png", "config.toml"],
+        }
+
+
+@dataclasses.dataclass
+class BasinJob:
+    """A basin scan (``mlvjax basin``) into its store ``out``, then its maps (basin.png,
+    histograms.png) once every chunk is there; ``maps_only`` draws the maps of a finished
+    scan."""
+
+    config: ScanConfig
+    process_index: int = 0
+    process_count: int = 1
+    maps_only: bool = False
+    progress: bool = True
+    summary_name: str = "summary.json"
+
+    def run(self, out: Path) -> dict:
+        cfg = self.config
+        if self.maps_only:
+            result = load_scan(out)
+        else:
+            vehicle = cfg.build_vehicle()
+            result = scan(vehicle, cfg.build_rotor(), cfg.build_initial(vehicle.N), cfg.scan.T,
+                          cfg.scan.sample(), out, classifier=cfg.classify.build(),
+                          points_per_chunk=cfg.scan.points_per_chunk,
+                          process_index=self.process_index, process_count=self.process_count,
+                          progress=self.progress, settings=cfg.scan.settings())
+        summary = {"points": len(result.index), "of": result.sample.n_points,
+                   "complete": result.complete, "chunks_to_go": len(result.missing_chunks)}
+        if not result.complete:
+            return {**summary, "files": []}
+        plot_basin(result, out / "basin.png")
+        plot_scan_histograms(result, out / "histograms.png")
+        return {**summary, "fates": result.counts(),
+                "failed": int((result.outputs["result"] != 0).sum()),
+                "solve_seconds": float(result.outputs["seconds"].sum()),
+                "files": ["basin.png", "histograms.png", "summary.json"]}

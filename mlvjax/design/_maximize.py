@@ -1,0 +1,263 @@
+"""The optimiser loop: an optax transformation, early stopping, and a checkpoint that an
+interrupted run resumes from; ``optimize_design`` for vehicles and rotor waveforms."""
+
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm.auto import tqdm
+
+from .._checks import as_float_array, check_bound
+from .._io import write_atomic
+from ..solve import count_failures
+from ._gradients import parallel_value_and_grad
+from ._objectives import Mean, speed_objective
+
+
+@dataclasses.dataclass
+class OptimizeResult:
+    """What ``maximize`` returns.
+
+    params: the best parameters found; value: their objective.
+    history: objective at each step's parameters (before the update); grad_norm: the
+    gradient's norm there. steps: steps taken in all (resumed runs included).
+    stopped: "converged" (no relative improvement > tol for ``patience`` steps),
+    "max_steps", "solve_failed" (with ``message``) or "interrupted".
+    resumed_from: the step a checkpoint resumed from (0 for a fresh run).
+    """
+
+    params: Any
+    value: float
+    history: np.ndarray
+    grad_norm: np.ndarray
+    steps: int
+    stopped: str
+    resumed_from: int = 0
+    message: str = ""
+
+
+@dataclasses.dataclass
+class DesignResult(OptimizeResult):
+    """What ``optimize_design`` returns: an ``OptimizeResult`` and the best design it
+    builds (``vehicle``, ``rotor``)."""
+
+    vehicle: Any = None
+    rotor: Any = None
+
+
+def adam_cosine(learning_rate: float = 0.01, steps: int = 200) -> optax.GradientTransformation:
+    """The default optimiser: adam with its rate decayed to 0 over ``steps`` by a cosine
+    schedule (a decaying rate is what settles adam on the corners that motor limits make,
+    |kdot| = tau_max)."""
+    check_bound("learning_rate", as_float_array("learning_rate", learning_rate), gt=0)
+    return optax.adam(optax.cosine_decay_schedule(learning_rate, steps))
+
+
+@dataclasses.dataclass
+class _LoopState:
+    """Everything the loop carries from step to step (and the checkpoint holds)."""
+
+    step: int
+    params: Any
+    opt_state: Any
+    best: Any
+    best_value: float
+    history: list
+    grad_norm: list
+
+
+class _Checkpoint:
+    """The loop's state in one .npz, written atomically after every step; tied to its
+    problem by ``fingerprint``."""
+
+    def __init__(self, path, fingerprint: str):
+        self.path = None if path is None else Path(path)
+        self.fingerprint = fingerprint
+
+    def save(self, s: _LoopState) -> None:
+        if self.path is None:
+            return
+        arrays = {"fingerprint": np.array(self.fingerprint), "step": np.array(s.step),
+                  "best_value": np.array(s.best_value), "history": np.asarray(s.history),
+                  "grad_norm": np.asarray(s.grad_norm)}
+        for prefix, tree in (("params", s.params), ("state", s.opt_state), ("best", s.best)):
+            for i, leaf in enumerate(jax.tree_util.tree_leaves(tree)):
+                arrays[f"{prefix}/{i}"] = np.asarray(leaf)
+        write_atomic(self.path, lambda f: np.savez(f, **arrays))
+
+    def load(self, fresh: _LoopState) -> _LoopState:
+        """The saved state, or ``fresh`` when there is no checkpoint."""
+        if self.path is None or not self.path.exists():
+            return fresh
+        with np.load(self.path) as z:
+            if str(z["fingerprint"]) != self.fingerprint:
+                raise ValueError(
+                    f"checkpoint {self.path} belongs to another problem (its fingerprint differs): "
+                    "remove it (mlvjax optimize --fresh) or choose another checkpoint path")
+
+            def restore(prefix, like):
+                leaves, treedef = jax.tree_util.tree_flatten(like)
+                return jax.tree_util.tree_unflatten(
+                    treedef, [jnp.asarray(z[f"{prefix}/{i}"], dtype=jnp.asarray(leaf).dtype)
+                              for i, leaf in enumerate(leaves)])
+
+            return _LoopState(step=int(z["step"]), params=restore("params", fresh.params),
+                              opt_state=restore("state", fresh.opt_state),
+                              best=restore("best", fresh.params), best_value=float(z["best_value"]),
+                              history=list(z["history"]), grad_norm=list(z["grad_norm"]))
+
+
+def _uses_line_search(opt_state) -> bool:
+    """Whether the optimiser keeps the objective's value and gradient in its state (optax's
+    L-BFGS with its zoom line search): then each step reuses them."""
+    return optax.tree.get(opt_state, "value", None) is not None
+
+
+def _step_function(objective, optimizer, opt_state, gradient) -> Callable:
+    """params, state -> (new params, new state, objective at params, gradient norm)."""
+    loss = lambda p: -objective(p)[0]  # noqa: E731  (maximise: descend on -objective)
+    if _uses_line_search(opt_state):
+        if gradient is not None:
+            raise ValueError("gradient= needs an optimiser without a line search (the line "
+                             "search evaluates the objective itself)")
+        value_and_grad = optax.value_and_grad_from_state(loss)
+
+        @eqx.filter_jit
+        def step(params, state):
+            l, g = value_and_grad(params, state=state)
+            updates, state = optimizer.update(g, state, params, value=l, grad=g, value_fn=loss)
+            return optax.apply_updates(params, updates), state, -l, optax.tree.norm(g)
+
+        return step
+
+    @eqx.filter_jit
+    def update(params, state, value, g):
+        g = jax.tree_util.tree_map(jnp.negative, g)
+        updates, state = optimizer.update(g, state, params)
+        return optax.apply_updates(params, updates), state, value, optax.tree.norm(g)
+
+    def step(params, state):
+        (value, _), g = (_value_and_grad_jit(objective, params) if gradient is None
+                         else gradient(params))
+        return update(params, state, value, g)
+
+    return step
+
+
+@eqx.filter_jit
+def _value_and_grad_jit(objective, params):
+    return jax.value_and_grad(objective, has_aux=True)(params)
+
+
+def _steps_since_best(history, tol) -> int:
+    """Steps since the last relative improvement of the running best by more than tol."""
+    best, last = -np.inf, 0
+    for i, v in enumerate(history):
+        if i == 0 or v > best + tol * abs(best):
+            best, last = v, i
+    return len(history) - 1 - last if history else 0
+
+
+def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransformation | None = None,
+             steps: int = 200, patience: int = 30, tol: float = 1e-6, checkpoint=None,
+             fingerprint: str = "", progress: bool = True, callback: Callable | None = None,
+             gradient: Callable | None = None) -> OptimizeResult:
+    """Maximise ``objective(params) -> (value, aux)`` with an optax transformation.
+
+    optimizer: any optax ``GradientTransformation`` (default ``adam_cosine(0.01, steps)``);
+    ``optax.lbfgs()`` works too (its line search needs a smooth objective). steps: at most
+    this many updates; patience, tol: stop when the best value has not improved by a
+    relative tol for patience steps. checkpoint: a .npz path written after every step
+    (atomically); when it exists (and its ``fingerprint`` matches), the run continues from
+    it, so an interrupted run loses at most one step and ends where an uninterrupted one
+    would. A failed solve (non-finite value) stops the loop with the diffrax result codes in
+    ``message``, the best so far kept. callback(step, value, params): called after each step
+    (and its checkpoint); a KeyboardInterrupt there or anywhere in the loop ends it as
+    "interrupted". gradient: params -> ((value, aux), grad of value), used instead of
+    ``jax.value_and_grad`` of the objective: e.g. ``parallel_value_and_grad`` to spread a
+    batch over devices.
+    """
+    for name, v in (("steps", steps), ("patience", patience)):
+        if not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    check_bound("tol", as_float_array("tol", tol), ge=0)
+    optimizer = adam_cosine(steps=steps) if optimizer is None else optimizer
+    if not isinstance(optimizer, optax.GradientTransformation):
+        raise ValueError(f"optimizer must be an optax GradientTransformation, got {optimizer!r}")
+    opt_state0 = optimizer.init(params0)
+    step_fn = _step_function(objective, optimizer, opt_state0, gradient)
+    store = _Checkpoint(checkpoint, fingerprint)
+    s = store.load(_LoopState(0, params0, opt_state0, params0, -np.inf, [], []))
+    start, stopped, message = s.step, "max_steps", ""
+    bar = tqdm(total=steps, initial=start, desc="optimize", disable=not progress)
+    try:
+        while s.step < steps:
+            if _steps_since_best(s.history, tol) >= patience:
+                stopped = "converged"
+                break
+            new_params, new_state, value, g = step_fn(s.params, s.opt_state)  # value at params
+            value = float(value)
+            if not np.isfinite(value):
+                failed = count_failures(objective(s.params)[1].result)
+                stopped = "solve_failed"
+                message = (f"step {s.step}: the objective is not finite; failed trajectories by "
+                           f"diffrax result: {failed or 'none (non-finite state)'}")
+                break
+            s.history.append(value)
+            s.grad_norm.append(float(g))
+            if value > s.best_value:
+                s.best, s.best_value = s.params, value
+            s.params, s.opt_state, s.step = new_params, new_state, s.step + 1
+            store.save(s)
+            bar.update(1)
+            bar.set_postfix(value=f"{value:.6g}", best=f"{s.best_value:.6g}")
+            if callback is not None:
+                callback(s.step, value, s.params)
+        else:
+            if _steps_since_best(s.history, tol) >= patience:
+                stopped = "converged"
+    except KeyboardInterrupt:
+        stopped = "interrupted"
+    finally:
+        bar.close()
+    return OptimizeResult(params=s.best, value=s.best_value, history=np.asarray(s.history),
+                          grad_norm=np.asarray(s.grad_norm), steps=len(s.history),
+                          stopped=stopped, resumed_from=start, message=message)
+
+
+def optimize_design(build: Callable, raw0, y0, T, *, objective: dict | None = None,
+                    parallel: bool = False, **maximize_kwargs) -> DesignResult:
+    """Maximise ``speed_objective`` over raw design parameters.
+
+    build: raw -> (vehicle, rotor), e.g. ``lambda raw: (vehicle, waveform.rotor(raw))`` for
+    a rotor waveform (``mlvjax.design.FourierWaveform``, ...) or
+    ``lambda raw: (design.vehicle(raw), rotor)`` for a vehicle (``VehicleDesign``).
+    raw0: the start (a waveform's ``sinusoid()``, a design's ``initial()``). objective:
+    keyword arguments of ``speed_objective`` (measure, aggregate, settings). parallel: for a
+    batch of initial states y0 (leading axis), spread each gradient over the devices
+    (``parallel_value_and_grad``). The rest goes to ``maximize``.
+    """
+    objective = dict(objective or {})
+
+    def fn(raw, y=y0):
+        vehicle, rotor = build(raw)
+        return speed_objective(vehicle, rotor, y, T, **objective)
+
+    gradient = None
+    if parallel:
+        aggregate = objective.get("aggregate", Mean())
+
+        def gradient(raw):
+            (value, per), g = parallel_value_and_grad(fn, raw, y0, aggregate=aggregate)
+            return (value, per), g
+
+    result = maximize(fn, raw0, gradient=gradient, **maximize_kwargs)
+    vehicle, rotor = build(result.params)
+    fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+    return DesignResult(**fields, vehicle=vehicle, rotor=rotor)

@@ -1,0 +1,52 @@
+"""The model layer: vehicle and rotor parameters, the reduced equations of motion, the
+geometry of the wheel pairs, the system on an energy level, the full Lagrange-d'Alembert
+model and the paper's parameter sets. Pure functions and ``equinox.Module`` PyTrees only:
+nothing here solves an ODE.
+
+``energy_level``, ``lagrange`` and ``presets`` are public modules (their functions read
+best with the module's name); everything else is re-exported here.
+"""
+
+from . import energy_level, lagrange, presets
+from ._dynamics import (
+    B_inverse,
+    B_matrix,
+    Phi_functions,
+    alternating_sign,
+    energy,
+    exclusive_cumsum,
+    kinematics_rates,
+    phi_from_theta,
+    reduced_vector_field,
+    theta_from_phi,
+    theta_vector_field,
+    with_kinematics,
+)
+from ._general import GeneralVehicle
+from ._geometry import (
+    centres_of_mass,
+    headings,
+    hinges,
+    normals,
+    tangents,
+    wheel_points,
+)
+from ._rotor import (
+    AbstractRotor,
+    FourierRotor,
+    FunctionRotor,
+    PiecewiseLinearRotor,
+    ZeroRotor,
+    kdot_max,
+    period_grid,
+)
+from ._vehicle import ReducedVehicle, Vehicle
+
+__all__ = [
+    "AbstractRotor", "B_inverse", "B_matrix", "FourierRotor", "FunctionRotor", "GeneralVehicle",
+    "PiecewiseLinearRotor", "Phi_functions", "ReducedVehicle", "Vehicle", "ZeroRotor",
+    "alternating_sign", "centres_of_mass", "energy", "energy_level", "exclusive_cumsum",
+    "headings", "hinges", "kdot_max", "kinematics_rates", "lagrange", "normals", "period_grid",
+    "phi_from_theta", "presets", "reduced_vector_field", "tangents", "theta_from_phi",
+    "theta_vector_field", "wheel_points", "with_kinematics",
+]

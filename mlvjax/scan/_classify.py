@@ -1,0 +1,123 @@
+"""Per-trajectory classes of a scan: fates, U-turns, jackknifes, speeds and rates."""
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._batching import broadcast_batch
+from ..model import ZeroRotor
+from ..theory import asymptotics, fixed_point_label, platform_speeds, wrap_angle
+
+OUTPUTS = ("result", "num_steps", "fate", "u_turns", "jackknife", "v1_final", "rate",
+           "entry_time", "omega_max")
+
+
+@dataclass(frozen=True)
+class Classifier:
+    """Thresholds of the per-trajectory classes (all explicit, stored with the scan).
+
+    n_save: saves per trajectory, evenly spaced over [0, T] (U-turns and jackknifes are
+        detected on this grid; exact U-turn times: ``analysis.u_turns``).
+    accel_from: the growth rate of v1^3 is fitted over [accel_from T, T].
+    accel_threshold: "accelerating" when that rate >= accel_threshold Delta F, with F the
+        finite-speed factor at the window's mean |v1| (``asymptotics.finite_speed_factor``:
+        Proposition 2's rate Delta, corrected for the speed reached).
+    entry_bv_over_J: the asymptotic regime starts at b v1 / J >= this (omega follows kdot).
+    jackknife_tol: folded when |wrap(phi_i - phi_(i-1))| > pi - jackknife_tol.
+    settle_tol: with k = 0, at a fixed point when |omega| <= settle_tol |v1| and every
+        |sin phi_i| <= settle_tol at T.
+    """
+
+    n_save: int = 201
+    accel_from: float = 0.5
+    accel_threshold: float = 0.5
+    entry_bv_over_J: float = 3.0
+    jackknife_tol: float = 0.1
+    settle_tol: float = 1e-3
+
+    def __post_init__(self):
+        if not (isinstance(self.n_save, int) and self.n_save >= 3):
+            raise ValueError(f"Classifier: n_save must be an integer >= 3, got {self.n_save!r}")
+        for name, lo, hi in (("accel_from", 0.0, 1.0), ("jackknife_tol", 0.0, np.pi)):
+            v = getattr(self, name)
+            if not lo <= v < hi:
+                raise ValueError(f"Classifier: {name} must be in [{lo}, {hi}), got {v}")
+        for name in ("accel_threshold", "entry_bv_over_J", "settle_tol"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"Classifier: {name} must be > 0, got {getattr(self, name)}")
+
+
+def labels_for(rotor, N: int) -> list[str]:
+    """The fate labels: index 0 "failed", then the classes of this kind of scan."""
+    if isinstance(rotor, ZeroRotor):  # code bit 0: v1 < 0 (vartheta = pi); bit i: phi_i = pi
+        return ["failed", "unsettled"] + [
+            fixed_point_label(np.pi * (code & 1), [np.pi * (code >> (i + 1) & 1) for i in range(N)])
+            for code in range(2 ** (N + 1))]
+    return ["failed", "accelerating", "not accelerating"]
+
+
+def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarray]:
+    """The outputs of a batched solve saved on the classifier's grid (leading axis: the
+    trajectories), as numpy arrays (see the module doc)."""
+    ts = np.asarray(sol.ts)
+    ys = np.asarray(sol.canonical)
+    ok = np.asarray(sol.success)
+    v1, omega, phi = ys[..., 0], ys[..., 1], ys[..., 2:]
+    red = sol.params
+    T = ts[0, -1]
+    speeds = np.asarray(platform_speeds(ys, red))  # (n, n_save, N+1)
+    signs = np.sign(speeds)
+    u_turns = np.sum(signs[:, 1:] * signs[:, :-1] < 0, axis=1)
+    rel = np.diff(np.concatenate([np.zeros_like(phi[..., :1]), phi], axis=-1), axis=-1)  # phi_0 = 0
+    folded = np.abs(np.asarray(wrap_angle(rel))) > np.pi - classifier.jackknife_tol
+    jackknife = np.any(folded, axis=(1, 2))
+    b_over_J = (np.asarray(red.b) / np.asarray(red.J))[:, None]  # params carry the batch axis
+    entered = b_over_J * v1 >= classifier.entry_bv_over_J
+    entry_time = np.where(entered.any(axis=1), ts[0][np.argmax(entered, axis=1)], np.inf)
+    rate = np.asarray(asymptotics.cube_growth_rate(ts, v1, classifier.accel_from * T))
+    if isinstance(rotor, ZeroRotor):
+        fate = _inertial_fates(v1, omega, phi, classifier)
+    else:
+        rate = rate / (np.asarray(asymptotics.Delta(red, rotor)) * np.ones(len(ok)))
+        fate = _driven_fates(ts[0], v1, rate, red, rotor, classifier)
+    fate = np.where(ok, fate, 0)
+    out = {
+        "result": np.asarray(sol.result).astype(np.int32),
+        "num_steps": np.asarray(sol.num_steps).astype(np.int64),
+        "fate": fate.astype(np.int32),
+        "u_turns": u_turns.astype(np.int32),
+        "jackknife": jackknife & ok,
+        "v1_final": v1[:, -1],
+        "rate": rate,
+        "entry_time": entry_time,
+        "omega_max": np.max(np.abs(omega), axis=1),
+    }
+    for key in ("v1_final", "rate", "entry_time", "omega_max"):  # unreached states: inf, not NaN
+        out[key] = np.where(ok, out[key], np.inf)
+    return out
+
+
+def _inertial_fates(v1, omega, phi, classifier: Classifier) -> np.ndarray:
+    """k = 0: 1 ("unsettled") or 2 + the code of the fixed point reached at T (bit 0:
+    v1 < 0, i.e. vartheta = pi; bit i: phi_i = pi)."""
+    settled = ((np.abs(omega[:, -1]) <= classifier.settle_tol * np.abs(v1[:, -1]))
+               & np.all(np.abs(np.sin(phi[:, -1])) <= classifier.settle_tol, axis=-1))
+    bits = (v1[:, -1] < 0).astype(int)
+    for i in range(phi.shape[-1]):
+        bits += (np.cos(phi[:, -1, i]) < 0).astype(int) << (i + 1)
+    return np.where(settled, 2 + bits, 1)
+
+
+def _driven_fates(ts, v1, rate_over_Delta, red, rotor, classifier: Classifier) -> np.ndarray:
+    """With a rotor: 1 ("accelerating") where the rate of v1^3 over Delta reaches
+    accel_threshold times the finite-speed factor at the window's mean |v1|, else 2."""
+    window = ts >= classifier.accel_from * ts[-1]
+    v1_window = np.mean(np.abs(v1[:, window]), axis=1)
+    n = len(v1)
+    rotor_b = broadcast_batch(rotor, (n,)) if rotor.batch_shape else rotor
+    F = np.asarray(jax.vmap(asymptotics.finite_speed_factor,
+                            in_axes=(0, 0, 0 if rotor.batch_shape else None))(
+        jnp.asarray(v1_window), red, rotor_b))
+    return np.where(rate_over_Delta >= classifier.accel_threshold * F, 1, 2)

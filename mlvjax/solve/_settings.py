@@ -1,0 +1,156 @@
+"""How a solve is run: one settings object for the integrator, one for batching.
+
+Every function of mlvjax that solves an ODE takes a ``SolverSettings`` (``settings=``)
+and, where it solves batches, a ``BatchSettings`` (``batch=``). The defaults are defined here
+once; three named levels cover what the package needs:
+
+- ``SolverSettings()``: Tsit5, rtol 1e-8, atol 1e-10 (simulations, scans, objectives);
+- ``PRECISE``: rtol 1e-10, atol 1e-12, up to 1e7 steps (U-turn root finding, the search
+  for attractors, Proposition 2 checks over long horizons);
+- ``REFERENCE``: rtol 1e-12, atol 1e-14 (separatrices and the paper's inertial figures).
+"""
+
+import dataclasses
+import operator
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+
+from .._checks import as_float_array, check_bound
+
+
+def _as_count(name: str, value: Any, minimum: int = 1) -> int:
+    """An integer >= minimum (numpy integers too); a ValueError naming ``name`` otherwise."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    try:
+        n = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from None
+    if n < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {n}")
+    return n
+
+
+def _as_tolerance(name: str, value: Any) -> jax.Array:
+    """A scalar float64 array > 0 (a leaf, so new values do not recompile)."""
+    x = as_float_array(name, value)
+    if x.ndim != 0:
+        raise ValueError(f"{name} must be a scalar, got shape {x.shape}")
+    check_bound(name, x, gt=0)
+    return x
+
+
+class SolverSettings(eqx.Module):
+    """The integrator of a solve (frozen; ``replace`` makes a modified copy).
+
+    solver: a diffrax solver instance (default ``diffrax.Tsit5()``).
+    rtol, atol: the tolerances of diffrax's PID step-size controller (> 0; stored as
+        arrays, so changing them does not recompile).
+    dt0: the first step (> 0), or None for diffrax's heuristic.
+    max_steps: steps per trajectory, rejected ones included (an integer >= 1).
+    adjoint: how ``jax.grad`` differentiates the solve (a ``diffrax.AbstractAdjoint``,
+        default ``RecursiveCheckpointAdjoint``; ``diffrax.ForwardMode()`` for forward mode).
+    """
+
+    solver: diffrax.AbstractSolver
+    rtol: jax.Array
+    atol: jax.Array
+    dt0: jax.Array | None
+    max_steps: int = eqx.field(static=True)
+    adjoint: diffrax.AbstractAdjoint
+
+    def __init__(self, solver=None, rtol=1e-8, atol=1e-10, dt0=None,
+                 max_steps: int = 1_000_000, adjoint=None):
+        solver = diffrax.Tsit5() if solver is None else solver
+        if not isinstance(solver, diffrax.AbstractSolver):
+            raise ValueError(
+                f"solver must be a diffrax solver instance such as diffrax.Tsit5(), got {solver!r}")
+        adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
+        if not isinstance(adjoint, diffrax.AbstractAdjoint):
+            raise ValueError(f"adjoint must be a diffrax adjoint such as diffrax.ForwardMode(), got {adjoint!r}")
+        self.solver = solver
+        self.rtol = _as_tolerance("rtol", rtol)
+        self.atol = _as_tolerance("atol", atol)
+        self.dt0 = None if dt0 is None else _as_tolerance("dt0", dt0)
+        self.max_steps = _as_count("max_steps", max_steps)
+        self.adjoint = adjoint
+
+    def replace(self, **changes) -> "SolverSettings":
+        """A copy with some fields changed (checked like the constructor's)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - set(fields))
+        if unknown:
+            raise ValueError(f"SolverSettings has no field(s) {unknown}; fields: {sorted(fields)}")
+        return SolverSettings(**{**fields, **changes})
+
+    def controller(self) -> diffrax.PIDController:
+        return diffrax.PIDController(rtol=self.rtol, atol=self.atol)
+
+    def diffeqsolve(self, term, t0, t1, y0, *, args=None, saveat, event=None) -> diffrax.Solution:
+        """diffrax.diffeqsolve with these settings, never raising for a failed solve
+        (``throw=False``: the result code of each trajectory is returned instead)."""
+        return diffrax.diffeqsolve(
+            term, self.solver, t0, t1, self.dt0, y0, args=args, saveat=saveat,
+            stepsize_controller=self.controller(), max_steps=self.max_steps,
+            adjoint=self.adjoint, event=event, throw=False,
+        )
+
+    @property
+    def is_implicit(self) -> bool:
+        return isinstance(self.solver, diffrax.AbstractImplicitSolver)
+
+    def describe(self) -> dict:
+        """A JSON description (for stores and checkpoints)."""
+        return {"solver": type(self.solver).__name__, "rtol": float(self.rtol),
+                "atol": float(self.atol), "dt0": None if self.dt0 is None else float(self.dt0),
+                "max_steps": self.max_steps, "adjoint": type(self.adjoint).__name__}
+
+
+PRECISE = SolverSettings(rtol=1e-10, atol=1e-12, max_steps=10_000_000)
+REFERENCE = SolverSettings(rtol=1e-12, atol=1e-14)
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchSettings:
+    """How a batch of trajectories is spread over the hardware.
+
+    chunk_size: trajectories solved in lockstep by one vmap (default min(256, batch per
+        device)); smaller chunks waste less on lockstep, larger ones less on dispatch.
+    max_batch_per_call: larger batches are solved in several compiled calls of this size,
+        so memory stays bounded.
+    devices: the JAX devices to spread a batch over (default: all of the default backend).
+    progress: a progress bar over the calls of a large batch.
+    """
+
+    chunk_size: int | None = None
+    max_batch_per_call: int = 65536
+    devices: tuple | None = None
+    progress: bool = False
+
+    def __post_init__(self):
+        if self.chunk_size is not None:
+            object.__setattr__(self, "chunk_size", _as_count("chunk_size", self.chunk_size))
+        object.__setattr__(self, "max_batch_per_call",
+                           _as_count("max_batch_per_call", self.max_batch_per_call))
+        if self.devices is not None:
+            devices = tuple(self.devices)
+            if not devices:
+                raise ValueError("devices must name at least one JAX device (or be None)")
+            object.__setattr__(self, "devices", devices)
+
+    def device_list(self) -> list:
+        return list(jax.devices() if self.devices is None else self.devices)
+
+
+def check_settings(settings: Any, batch: Any = None) -> None:
+    """A ValueError naming the argument when ``settings`` / ``batch`` are not settings
+    objects (a common slip: passing ``diffrax.Tsit5()`` as ``settings=``)."""
+    if not isinstance(settings, SolverSettings):
+        hint = (" (wrap it: SolverSettings(solver=...))"
+                if isinstance(settings, diffrax.AbstractSolver) else "")
+        raise ValueError(f"settings must be a mlvjax SolverSettings, got {type(settings).__name__}{hint}")
+    if batch is not None and not isinstance(batch, BatchSettings):
+        raise ValueError(f"batch must be a mlvjax BatchSettings, got {type(batch).__name__}")

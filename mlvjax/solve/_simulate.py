@@ -1,0 +1,254 @@
+"""Solving the equations of motion with diffrax, for one trajectory or a batch.
+
+A batch (leading axes on y0, on the vehicle's leaves and/or on the rotor's leaves, broadcast
+together) is flattened, padded, cut into chunks of ``BatchSettings.chunk_size``
+trajectories, and spread over every JAX device with ``shard_map``; on each device
+``lax.map`` walks over its chunks and ``vmap`` solves a chunk in lockstep. Under a JAX
+transformation (grad, jit, vmap of ``simulate``) the same chunks run on the default device
+only: reverse-mode autodiff cannot pass through ``shard_map`` around diffrax's checkpointed
+loop. Very large batches are split further into calls of at most ``max_batch_per_call``
+trajectories, so device memory stays bounded. Every trajectory's diffrax result code and
+step counts are returned: a failed trajectory is flagged (and warned about), never raised
+for the whole batch.
+"""
+
+import math
+import warnings
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+from tqdm.auto import tqdm
+
+from .._batching import batch_shape, broadcast_batch, reshape_batch
+from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_concrete
+from ..model import AbstractRotor, ZeroRotor, with_kinematics
+from ._forms import AbstractForm, PhiForm
+from ._settings import BatchSettings, SolverSettings, check_settings
+from ._solution import Solution, SolveFailedWarning, result_code
+
+
+def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
+    """The diffrax term of a form (args = (params, rotor)), with (x, y, psi) appended to the
+    state when ``kinematics`` (eq_kin)."""
+    vf = with_kinematics(form.vector_field) if kinematics else form.vector_field
+    return diffrax.ODETerm(lambda t, y, args: vf(t, y, *args))
+
+
+def _solve_one(form, kinematics, settings: SolverSettings, params, rotor, y0, t0, t1, saveat):
+    """One trajectory: its save times, states, result code and step counts."""
+    sol = settings.diffeqsolve(ode_term(form, kinematics), t0, t1, y0, args=(params, rotor),
+                               saveat=saveat)
+    stats = sol.stats
+    return (sol.ts, sol.ys, result_code(sol.result), stats["num_steps"],
+            stats["num_accepted_steps"], stats["num_rejected_steps"])
+
+
+@eqx.filter_jit
+def _solve_single(form, kinematics, settings, params, rotor, y0, t0, t1, saveat):
+    return _solve_one(form, kinematics, settings, params, rotor, y0, t0, t1, saveat)
+
+
+@eqx.filter_jit
+def _solve_chunked(form, kinematics, mesh, n_chunks, in_axes, args, shared):
+    """Solve ``args`` = (params, rotor, y0), batched along the leading axis
+    (n_devices * n_chunks * chunk) where ``in_axes`` says so (the rotor may be shared):
+    ``vmap`` over a chunk, ``lax.map`` over the chunks of a device, ``shard_map`` over the
+    devices of ``mesh`` (``mesh=None``: all on the default device). ``shared`` =
+    (settings, t0, t1, saveat)."""
+    arrays, static = eqx.partition((args, shared), eqx.is_array)
+
+    def per_device(arrays):
+        args, (settings, t0, t1, saveat) = eqx.combine(arrays, static)
+        local = args[-1].shape[0]
+        chunks = reshape_batch(tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
+                               1, (n_chunks, local // n_chunks))
+        solve = eqx.filter_vmap(
+            lambda p, r, y: _solve_one(form, kinematics, settings, p, r, y, t0, t1, saveat),
+            in_axes=in_axes)
+
+        def solve_chunk(chunk):  # the chunk's batched parts, the shared ones from args
+            return solve(*(a if ax is None else c for ax, a, c in zip(in_axes, args, chunk)))
+
+        out = jax.lax.map(solve_chunk, chunks)
+        return reshape_batch(out, 2, (local,))
+
+    if mesh is None:
+        return per_device(arrays)
+    spec = PartitionSpec(mesh.axis_names[0])
+    arg_specs = tuple(PartitionSpec() if ax is None else spec for ax in in_axes)
+    fn = jax.shard_map(per_device, mesh=mesh, in_specs=((arg_specs, PartitionSpec()),),
+                       out_specs=spec, check_vma=False)
+    return fn(arrays)
+
+
+def _as_saveat(saveat, t0, t1) -> diffrax.SaveAt:
+    if saveat is None:
+        return diffrax.SaveAt(t1=True)
+    if isinstance(saveat, diffrax.SaveAt):
+        return saveat
+    ts = as_float_array("saveat", saveat, ndim_min=1)
+    if ts.ndim != 1:
+        raise ValueError(f"saveat times must be 1-D, got shape {ts.shape}")
+    check_finite("saveat", ts)
+    if is_concrete(ts, t0, t1):
+        arr = np.asarray(ts)
+        if np.any(np.diff(arr) < 0):
+            raise ValueError("saveat times must be non-decreasing")
+        if arr[0] < float(t0) or arr[-1] > float(t1):
+            raise ValueError(
+                f"saveat times must lie in [t0, t1] = [{float(t0)}, {float(t1)}], got "
+                f"[{arr[0]}, {arr[-1]}]"
+            )
+    return diffrax.SaveAt(ts=ts)
+
+
+def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
+    if not isinstance(form, AbstractForm):
+        raise ValueError(f"form must be a mlvjax form such as PhiForm() (AbstractForm), got {form!r}")
+    if not isinstance(vehicle, form.vehicle_types):
+        names = " or ".join(t.__name__ for t in form.vehicle_types)
+        raise ValueError(
+            f"form {form.name} takes a vehicle of type {names}, got {type(vehicle).__name__}"
+        )
+    if not isinstance(rotor, AbstractRotor):
+        raise ValueError(f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}")
+    if kinematics and form.pose(jnp.zeros(form.state_size(vehicle.N))) is not None:
+        raise ValueError(f"form {form.name} holds x, y, psi in its state: leave kinematics off")
+    if form.inertial and not isinstance(rotor, ZeroRotor):
+        raise ValueError(f"form {form.name} holds for k = 0 only: rotor must be a ZeroRotor")
+    if kinematics and form.rescaled_time:
+        raise ValueError(f"kinematics=True needs the physical time t; form {form.name} uses tau")
+    N = vehicle.N
+    y0 = as_float_array("y0", y0, ndim_min=1)
+    n_core = form.state_size(N)
+    if kinematics and y0.shape[-1] == n_core:
+        y0 = jnp.concatenate([y0, jnp.zeros(y0.shape[:-1] + (3,))], axis=-1)
+    n_state = n_core + 3 * bool(kinematics)
+    if y0.shape[-1] != n_state:
+        layout = form.layout + (" [, x, y, psi]" if kinematics else "")
+        raise ValueError(
+            f"y0 must have {n_core} entries" + (f" or {n_state}" if kinematics else "")
+            + f" on its last axis ({layout}) for a vehicle with N = {N}, got {y0.shape[-1]}"
+        )
+    check_finite("y0", y0)
+    t0 = as_float_array("t0", t0)
+    t1 = as_float_array("t1", t1)
+    for name, t in (("t0", t0), ("t1", t1)):
+        if t.ndim != 0:
+            raise ValueError(f"{name} must be a scalar, got shape {t.shape}")
+        check_finite(name, t)
+    if is_concrete(t0, t1) and not float(t1) > float(t0):
+        raise ValueError(f"t1 must be > t0, got t0 = {float(t0)}, t1 = {float(t1)}")
+    return y0, t0, t1
+
+
+def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
+             form: AbstractForm = PhiForm(), kinematics: bool = False,
+             settings: SolverSettings = SolverSettings(),
+             batch: BatchSettings = BatchSettings()) -> Solution:
+    """Integrate the equations of motion from t0 to t1.
+
+    vehicle: a ``Vehicle`` (or ``ReducedVehicle``; a ``GeneralVehicle`` for ``GeneralForm``
+        and ``FullForm``), leaves optionally batched.
+    rotor: any rotor, leaves optionally batched.
+    y0: shape (*batch, N+2): [v1, omega, phi_1..phi_N] (or theta_i with ``ThetaForm()``;
+        [q, qdot] with ``FullForm()``, see ``lagrange.full_from_reduced``); with
+        ``kinematics=True`` (x, y, psi) may follow (default 0, 0, 0).
+    saveat: None (final state only), an array of times in [t0, t1], or a ``diffrax.SaveAt``.
+    form: the formulation (``PhiForm()``, ``ThetaForm()``, ``GeneralForm()``,
+        ``FullForm(alpha)``, ``EnergyForm()``).
+    settings: the integrator (``SolverSettings``: solver, tolerances, dt0, max_steps,
+        adjoint for gradients).
+    batch: how a batch is spread (``BatchSettings``: chunk size, calls, devices, progress).
+
+    The batch shape is the broadcast of y0's leading axes and the vehicle's and rotor's batch
+    shapes; results are identical to one-by-one solves. ``jax.grad`` flows through to the
+    rotor's and vehicle's leaves and to y0.
+    """
+    check_settings(settings, batch)
+    y0, t0, t1 = _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics)
+    saveat = _as_saveat(saveat, t0, t1)
+    kinematics = bool(kinematics)
+    params = vehicle.reduced()
+    shape = broadcast_batch_shapes(
+        {"y0": y0.shape[:-1], "vehicle": params.batch_shape, "rotor": batch_shape(rotor)}
+    )
+    if shape == ():
+        out = _solve_single(form, kinematics, settings, params, rotor, y0, t0, t1, saveat)
+    else:
+        out = _solve_batch(form, kinematics, settings, batch, params, rotor, y0, shape,
+                           (settings, t0, t1, saveat))
+    ts, ys, result, n_steps, n_acc, n_rej = out
+    sol = Solution(
+        ts=ts, ys=ys, params=broadcast_batch(params, shape) if shape else params,
+        result=result, num_steps=n_steps, num_accepted_steps=n_acc,
+        num_rejected_steps=n_rej, N=vehicle.N, form=form, kinematics=kinematics,
+    )
+    if is_concrete(result):
+        failed = sol.failures()
+        if failed:
+            warnings.warn(
+                f"{sum(failed.values())} of {max(1, math.prod(shape))} trajectories did not "
+                f"reach t1: {failed}; see Solution.result and Solution.success",
+                SolveFailedWarning,
+                stacklevel=2,
+            )
+    return sol
+
+
+def _layout(n_total: int, n_dev: int, batch: BatchSettings) -> tuple[int, int, int]:
+    """(calls, chunks per device per call, trajectories per call) for a batch."""
+    chunk_size = batch.chunk_size or min(256, math.ceil(n_total / n_dev))
+    per_dev_chunk = n_dev * chunk_size
+    n_calls = math.ceil(n_total / max(batch.max_batch_per_call, per_dev_chunk))
+    n_chunks = math.ceil(n_total / (n_calls * per_dev_chunk))
+    return n_calls, n_chunks, n_chunks * per_dev_chunk
+
+
+def _solve_batch(form, kinematics, settings, batch, params, rotor, y0, shape, shared):
+    """Flatten the batch, pad it, and solve it in calls of at most max_batch_per_call."""
+    n_total = math.prod(shape)
+    devices = batch.device_list()
+    n_dev = max(1, min(len(devices), n_total))
+    # shard_map cannot be transposed through diffrax's checkpointed while loop (reverse-mode
+    # AD fails), so under any JAX transformation the batch runs on the default device.
+    if not is_concrete(params, rotor, y0, shared):
+        n_dev = 1
+    # lineax's linear solves inside diffrax's implicit solvers fail under shard_map
+    # ("pytree does not match out_structure", diffrax 0.7.2 / lineax 0.1.1): one device
+    if settings.is_implicit:
+        n_dev = 1
+    mesh = Mesh(np.asarray(devices[:n_dev]), ("batch",)) if n_dev > 1 else None
+    n_calls, n_chunks, per_call = _layout(n_total, n_dev, batch)
+
+    rotor_batched = batch_shape(rotor) != ()
+    if rotor_batched:
+        rotor = reshape_batch(broadcast_batch(rotor, shape), len(shape), (n_total,))
+    params = reshape_batch(broadcast_batch(params, shape), len(shape), (n_total,))
+    y0 = jnp.broadcast_to(y0, tuple(shape) + y0.shape[-1:]).reshape(n_total, -1)
+    in_axes = (eqx.if_array(0), eqx.if_array(0) if rotor_batched else None, eqx.if_array(0))
+    args = (params, rotor, y0)
+    n_padded = n_calls * per_call
+    if n_padded > n_total:  # pad by repeating the last trajectory: no spurious failures
+        args = _map_batched(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], n_padded - n_total, axis=0)]),
+            args, in_axes)
+    outs = []
+    calls = range(n_calls)
+    if batch.progress:
+        calls = tqdm(calls, desc="simulate", unit="call", total=n_calls)
+    for i in calls:
+        part = _map_batched(lambda x: x[i * per_call : (i + 1) * per_call], args, in_axes)
+        outs.append(_solve_chunked(form, kinematics, mesh, n_chunks, in_axes, part, shared))
+    out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+    return reshape_batch(jax.tree.map(lambda x: x[:n_total], out), 1, tuple(shape))
+
+
+def _map_batched(fn, args: tuple, in_axes: tuple) -> tuple:
+    """``fn`` applied to every array of the parts of ``args`` that ``in_axes`` batches."""
+    return tuple(part if ax is None else jax.tree.map(lambda x: fn(x) if eqx.is_array(x) else x, part)
+                 for ax, part in zip(in_axes, args))

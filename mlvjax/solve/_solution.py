@@ -1,0 +1,151 @@
+"""What a solve returns: states, per-trajectory diffrax result codes and step counts."""
+
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import numpy as np
+
+from ..model import theta_from_phi
+from ._forms import AbstractForm
+
+# diffrax's documented result names (diffrax.RESULTS); codes by public pytree flattening
+_DIFFRAX_RESULTS = (
+    "successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
+    "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
+    "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error",
+)
+
+
+def result_code(item) -> jax.Array:
+    """The integer code of a diffrax result (``diffrax.RESULTS.max_steps_reached``, a
+    solution's ``result``), as an array (traced under jit)."""
+    return jax.tree_util.tree_leaves(item)[0]
+
+
+RESULT_NAMES: dict[int, str] = {
+    int(result_code(getattr(diffrax.RESULTS, name))): name
+    for name in _DIFFRAX_RESULTS if hasattr(diffrax.RESULTS, name)
+}
+
+
+def count_failures(result) -> dict[str, int]:
+    """Failed trajectories by diffrax result name, from an array of result codes."""
+    codes, counts = np.unique(np.asarray(result), return_counts=True)
+    return {RESULT_NAMES.get(int(c), f"code {int(c)}"): int(n) for c, n in zip(codes, counts) if c != 0}
+
+
+class SolveFailedWarning(UserWarning):
+    """Some trajectories of a solve did not reach t1 (see ``Solution.result``)."""
+
+
+class Solution(eqx.Module):
+    """What ``simulate`` returns.
+
+    ts: shape (*batch, n_save), the save times.
+    ys: shape (*batch, n_save, n_state), the states in the solve's form, with (x, y, psi)
+        at the end when kinematics were on.
+    result: shape (*batch,), the diffrax result code of each trajectory (0 = success; see
+        ``RESULT_NAMES`` and ``failures()``).
+    num_steps, num_accepted_steps, num_rejected_steps: shape (*batch,), step counts.
+    params: the parameters solved with (``vehicle.reduced()``, broadcast to the batch shape).
+    N: number of trailers; form: the ``AbstractForm`` solved; kinematics: whether
+    (x, y, psi) were appended to the state. With ``EnergyForm()`` ts is the rescaled time
+    tau; the physical time is then ``sol.t``.
+    """
+
+    ts: jax.Array
+    ys: jax.Array
+    params: Any
+    result: jax.Array
+    num_steps: jax.Array
+    num_accepted_steps: jax.Array
+    num_rejected_steps: jax.Array
+    N: int = eqx.field(static=True)
+    form: AbstractForm = eqx.field(static=True)
+    kinematics: bool = eqx.field(static=True)
+
+    @property
+    def canonical(self) -> jax.Array:
+        """The states as [v1, omega, phi_1..phi_N], shape (*batch, n_save, N+2)."""
+        return self._per_trajectory(self.form.to_phi, self.ys[..., : self.form.state_size(self.N)])
+
+    def _per_trajectory(self, fn, ys):
+        """fn(ys of one trajectory, its params), mapped over the batch axes."""
+        for _ in range(ys.ndim - 2):
+            fn = jax.vmap(fn)
+        return fn(ys, self.params)
+
+    @property
+    def v1(self) -> jax.Array:
+        """Speed of the sleigh's wheel pair along its axis, shape (*batch, n_save)."""
+        return self.canonical[..., 0]
+
+    @property
+    def omega(self) -> jax.Array:
+        """Angular velocity of the sleigh, shape (*batch, n_save)."""
+        return self.canonical[..., 1]
+
+    @property
+    def phi(self) -> jax.Array:
+        """Trailer angles relative to the sleigh, shape (*batch, n_save, N)."""
+        return self.canonical[..., 2:]
+
+    @property
+    def theta(self) -> jax.Array:
+        """theta_i of eq_theta_i, shape (*batch, n_save, N)."""
+        return theta_from_phi(self.phi)
+
+    def _pose(self, i: int) -> jax.Array:
+        pose = self.form.pose(self.ys)
+        if pose is not None:
+            return pose[i]
+        if not self.kinematics:
+            raise ValueError("x, y, psi were not solved: call simulate(..., kinematics=True)")
+        return self.ys[..., self.form.state_size(self.N) + i]
+
+    @property
+    def x(self) -> jax.Array:
+        """x of point C (the sleigh's wheel pair) in the fixed frame."""
+        return self._pose(0)
+
+    @property
+    def y(self) -> jax.Array:
+        """y of point C in the fixed frame."""
+        return self._pose(1)
+
+    @property
+    def psi(self) -> jax.Array:
+        """Heading of the sleigh in the fixed frame."""
+        return self._pose(2)
+
+    @property
+    def t(self) -> jax.Array:
+        """Physical time of each save: ts, or the t carried in the state by a form in a
+        rescaled time (the energy-level form)."""
+        return self.form.physical_time(self.ts, self.ys, self.params)
+
+    @property
+    def success(self) -> jax.Array:
+        """Boolean array: which trajectories reached t1."""
+        return self.result == 0
+
+    def failures(self) -> dict[str, int]:
+        """Number of failed trajectories by diffrax result name (empty when all succeeded)."""
+        return count_failures(self.result)
+
+    def select_saves(self, index) -> "Solution":
+        """The same solution with only the saves ``index`` (an index along the save axis)."""
+        k = self.ts.ndim - 1  # batch axes come first
+        pick = (slice(None),) * k + (index,)
+        return eqx.tree_at(lambda s: (s.ts, s.ys), self, (self.ts[pick], self.ys[pick]))
+
+    def raise_if_failed(self) -> "Solution":
+        """Raise RuntimeError listing the failures, if any; else return self."""
+        failed = self.failures()
+        if failed:
+            raise RuntimeError(f"{sum(failed.values())} trajectories failed: {failed}")
+        return self
+
+

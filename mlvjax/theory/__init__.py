@@ -1,0 +1,25 @@
+"""The theory layer: what the paper derives, made computable. Fixed points and their
+stability (Proposition 1), separatrices and heteroclinic connections on M_+, the search
+for other attractors, U-turns of the wheel-pair paths (Sec. 3), and the asymptotics of the
+speedup (Proposition 2) in the public module ``asymptotics``."""
+
+from . import asymptotics
+from ._fixed_points import (
+    FixedPoints,
+    Separatrix,
+    attractor_search,
+    fixed_point_label,
+    fixed_points,
+    heteroclinic_connections,
+    manifold_fixed_points,
+    paper_A_matrix,
+    separatrices,
+    wrap_angle,
+)
+from ._uturns import UTurns, platform_speeds, u_turns
+
+__all__ = [
+    "FixedPoints", "Separatrix", "UTurns", "asymptotics", "attractor_search",
+    "fixed_point_label", "fixed_points", "heteroclinic_connections", "manifold_fixed_points",
+    "paper_A_matrix", "platform_speeds", "separatrices", "u_turns", "wrap_angle",
+]

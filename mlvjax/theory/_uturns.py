@@ -1,0 +1,123 @@
+"""U-turns (cusps) of the wheel-pair paths, root-found by diffrax events (paper Sec. 3)."""
+
+from dataclasses import dataclass
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ..model import theta_from_phi, wheel_points
+from ..solve import (
+    PRECISE,
+    PhiForm,
+    SolverSettings,
+    check_settings,
+    ode_term,
+    result_code,
+)
+
+
+def platform_speeds(y, vehicle) -> jax.Array:
+    """Speed of each wheel pair along its skate: v1 for the sleigh, v1 cos theta_i for
+    trailer i (shape (..., N+1)); a U-turn (cusp of its path) is where it changes sign."""
+    N = vehicle.c.shape[-1]
+    v1 = y[..., 0]
+    theta = theta_from_phi(y[..., 2 : 2 + N])
+    return jnp.concatenate([v1[..., None], v1[..., None] * jnp.cos(theta)], axis=-1)
+
+
+@eqx.filter_jit
+def _solve_to_event(settings: SolverSettings, params, rotor, y0, t0, t1, armed, n_save=2):
+    """Solve with kinematics from t0 until the first sign change of an armed platform speed
+    (or t1); returns the end time and state, the result code and n_save states to t1."""
+    N = params.c.shape[-1]
+    conds = [
+        (lambda i: lambda t, y, args, **kw: jnp.where(armed[i], platform_speeds(y, params)[i], 1.0))(i)
+        for i in range(N + 1)
+    ]
+    event = diffrax.Event(conds, root_finder=optx.Newton(rtol=1e-13, atol=1e-13))
+    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True),
+                                  diffrax.SubSaveAt(ts=jnp.linspace(t0, t1, n_save))])
+    sol = settings.diffeqsolve(ode_term(PhiForm(), True), t0, t1, y0, args=(params, rotor),
+                               saveat=saveat, event=event)
+    (t_end, path_t), (y_end, path_y) = sol.ts, sol.ys
+    return t_end[-1], y_end[-1], result_code(sol.result), path_t, path_y
+
+
+@dataclass(frozen=True)
+class UTurns:
+    """U-turns of each platform: times[i] and positions[i] ((k, 2) wheel-point positions)
+    for platform i (0 the sleigh); result is the diffrax code of the last solve; complete
+    is False when max_events stopped the search before t1. ts, ys: the trajectory of the
+    same solves ([v1, omega, phi, x, y, psi]), sampled, for plotting it with its U-turns
+    (near a saddle, another solve of the same initial state can part from it by rounding)."""
+
+    times: list[np.ndarray]
+    positions: list[np.ndarray]
+    result: int
+    complete: bool
+    ts: np.ndarray
+    ys: np.ndarray
+
+
+def u_turns(vehicle, rotor, y0, t1, *, t0=0.0, settings: SolverSettings = PRECISE,
+            max_events=1000, n_save=2000) -> UTurns:
+    """U-turns (cusps) of every platform's wheel-pair path between t0 and t1, root-found by
+    diffrax events: the solve stops at the first sign change of any platform speed
+    (``platform_speeds``), steps past the root with every event disarmed for 1e-9 of the
+    time scale, records a U-turn for each platform whose speed changed sign (all of them
+    at once when v1 itself vanishes), and goes on. y0: [v1, omega, phi] or with (x, y, psi).
+    Each segment also saves n_save states evenly spaced up to t1 (those past its event are
+    dropped), returned as the trajectory. settings: the integrator (default ``PRECISE``).
+    """
+    check_settings(settings)
+    params = vehicle.reduced()
+    N = vehicle.N
+    y = jnp.asarray(y0, dtype=jnp.float64)
+    if y.shape[-1] == N + 2:
+        y = jnp.concatenate([y, jnp.zeros(3)])
+    if y.shape != (N + 5,):
+        raise ValueError(f"y0 must have N+2 = {N + 2} or N+5 entries, got shape {y.shape}")
+    armed, disarmed = jnp.ones(N + 1, bool), jnp.zeros(N + 1, bool)
+    times = [[] for _ in range(N + 1)]
+    positions = [[] for _ in range(N + 1)]
+    t, t_end_all = float(t0), float(t1)
+    dead = 1e-9 * max(1.0, abs(t_end_all))
+    signs = np.sign(np.asarray(platform_speeds(y, params)))
+    result, event_code = 0, int(result_code(diffrax.RESULTS.event_occurred))
+    path_t, path_y = [], []
+    for _ in range(max_events):
+        t_e, y_e, result, seg_t, seg_y = _solve_to_event(
+            settings, params, rotor, y, jnp.asarray(t), jnp.asarray(t_end_all), armed, n_save)
+        keep = np.isfinite(np.asarray(seg_t)) & (np.asarray(seg_t) <= float(t_e))
+        path_t.append(np.asarray(seg_t)[keep])
+        path_y.append(np.asarray(seg_y)[keep])
+        result = int(result)
+        if result != event_code:
+            t = float(t_e)
+            break
+        t_d, y, _, _, _ = _solve_to_event(
+            settings, params, rotor, y_e, t_e, jnp.asarray(min(float(t_e) + dead, t_end_all)),
+            disarmed)
+        t = float(t_d)
+        new_signs = np.sign(np.asarray(platform_speeds(y, params)))
+        turned = np.flatnonzero(new_signs != signs)
+        signs = new_signs
+        if len(turned):
+            pts = np.asarray(wheel_points(y_e[-3], y_e[-2], y_e[-1], y_e[2 : 2 + N], params.c))
+            for i in turned:
+                times[i].append(float(t_e))
+                positions[i].append(pts[i])
+        if t >= t_end_all:
+            break
+    return UTurns(
+        times=[np.asarray(x) for x in times],
+        positions=[np.asarray(x).reshape(-1, 2) for x in positions],
+        result=0 if result == event_code else result,
+        complete=t >= t_end_all,
+        ts=np.concatenate(path_t),
+        ys=np.concatenate(path_y),
+    )
