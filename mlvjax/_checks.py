@@ -5,6 +5,7 @@ the checks are then skipped, which is why every public constructor and ``simulat
 on the user's concrete input first.
 """
 
+import operator
 from typing import Any
 
 import jax
@@ -21,7 +22,10 @@ def as_float_array(name: str, x: Any, ndim_min: int = 0) -> jax.Array:
     import jax.numpy as jnp
 
     if is_concrete(x):
-        arr = np.asarray(x)
+        try:
+            arr = np.asarray(x)
+        except ValueError:  # a ragged nesting of lists
+            raise ValueError(f"{name} must be numeric with a regular shape, got {x!r}") from None
         if arr.dtype == object or not (
             np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
         ):
@@ -65,3 +69,16 @@ def broadcast_batch_shapes(what: dict[str, tuple[int, ...]]) -> tuple[int, ...]:
     except ValueError:
         listing = ", ".join(f"{k} {v}" for k, v in what.items())
         raise ValueError(f"batch shapes do not broadcast: {listing}") from None
+
+
+def as_count(name: str, value: Any, minimum: int = 1) -> int:
+    """An integer >= minimum (numpy integers too); a ValueError naming ``name`` otherwise."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    try:
+        n = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from None
+    if n < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {n}")
+    return n

@@ -15,19 +15,26 @@ from .._version import __version__
 from . import config, jobs
 
 
-def _print_trajectory(s: dict, out_dir: Path) -> None:
+def _print_trajectory(s: dict, out_dir: Path) -> int:
+    """Report a trajectory job; exit code 1 when its solve failed (what it reached is
+    written)."""
+    if s["failed"]:
+        print(f"mlvjax: error: the solve failed ({s['failed']}) at t = {s['t_reached']:.6g} of "
+              f"{s['t1']:.6g} after {s['num_steps']} steps; the saves it reached are in "
+              f"{out_dir / s['files'][0]}", file=sys.stderr)
+        return EXIT_SOLVE_FAILED
     print(f"v1(t1) = {s['v1_final']:.6g}, t1^(-1/3) v1(t1) = {s['v1_scaled_final']:.6g}"
           + (f" (Proposition 2 limit Delta^(1/3) = {s['Delta_cbrt']:.6g})" if s.get("Delta_cbrt") else ""))
     print(f"{s['num_steps']} solver steps in {s['wall_time_s']:.1f} s (compile included)")
     print(f"wrote {', '.join(str(out_dir / f) for f in s['files'])} and "
           f"{s['files'][0].rsplit('.', 1)[0]}.json")
+    return 0
 
 
 def cmd_demo(args) -> int:
     cfg = config.parse(config.RunConfig, {"solve": {"t1": args.t1, "n_save": args.n_save}}, "demo")
     out = Path(args.out)
-    _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem="fig9"), out), out)
-    return 0
+    return _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem="fig9"), out), out)
 
 
 def cmd_simulate(args) -> int:
@@ -39,8 +46,7 @@ def cmd_simulate(args) -> int:
     cfg = config.parse(config.RunConfig, data, args.config or "simulate")
     out = Path(args.out)
     stem = Path(args.config).stem if args.config else "simulate"
-    _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem=stem), out), out)
-    return 0
+    return _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem=stem), out), out)
 
 
 def cmd_figures(args) -> int:
@@ -55,15 +61,18 @@ def cmd_optimize(args) -> int:
     cfg = config.parse(config.OptimizeConfig, data, args.config or "optimize")
     out = Path(args.out)
     s = jobs.run_job(jobs.OptimizeJob(cfg, progress=not args.quiet, fresh=args.fresh), out)
-    start = "n/a" if s["objective_start"] is None else f"{s['objective_start']:.6g}"
+    if s["stopped"] == "solve_failed" and not s["steps"]:
+        print(f"mlvjax: error: {s['message']}; nothing to optimise from (wrote "
+              f"{out / 'waveform.json'})", file=sys.stderr)
+        return EXIT_SOLVE_FAILED
     print(f"{s['stopped']} after {s['steps']} steps"
           + (f" (resumed from {s['resumed_from']})" if s["resumed_from"] else "")
-          + f": objective {start} -> {s['objective_best']:.6g}; "
+          + f": objective {s['objective_start']:.6g} -> {s['objective_best']:.6g}; "
           f"<kdot^2> = {s['mean_kdot_sq']:.6g} = {s['kdot_sq_over_optimum']:.4f} of the family's optimum")
     if s["message"]:
         print(s["message"])
     print(f"wrote {', '.join(str(out / f) for f in s['files'])}")
-    return 0 if s["stopped"] != "solve_failed" else 1
+    return 0 if s["stopped"] != "solve_failed" else EXIT_SOLVE_FAILED
 
 
 def cmd_basin(args) -> int:
@@ -144,14 +153,29 @@ def _enable_compilation_cache() -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+EXIT_SOLVE_FAILED = 1  # a solve failed: what it reached is written, the failure recorded
+EXIT_USER_ERROR = 2  # a bad config, flag, file or input: one line on stderr, nothing run
+EXIT_INTERRUPTED = 130  # Ctrl-C: finished work (checkpoints, chunks) is kept
+
+
 def main(argv=None) -> int:
+    """Run a command; returns its exit code (0 success, or one of the EXIT_ codes)."""
     args = build_parser().parse_args(argv)
     _enable_compilation_cache()
     try:
         return args.func(args)
-    except ValueError as e:  # bad input: a clear message, no traceback
-        print(f"mlvjax: error: {e}", file=sys.stderr)
-        return 2
+    except ValueError as e:  # bad input: a clear message naming the key, file or limit
+        return _error(str(e), EXIT_USER_ERROR)
+    except OSError as e:  # a file or folder that cannot be read or written
+        where = f"{e.filename}: " if e.filename else ""
+        return _error(f"{where}{e.strerror or e}", EXIT_USER_ERROR)
+    except KeyboardInterrupt:
+        return _error("interrupted; finished work is kept, rerun to continue", EXIT_INTERRUPTED)
+
+
+def _error(message: str, code: int) -> int:
+    print(f"mlvjax: error: {' '.join(message.split())}", file=sys.stderr)  # one line
+    return code
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ returns the paths. ``FIGURES`` maps names to them.
 
 import json
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from .. import theory
 from ..model import Vehicle, ZeroRotor, wheel_points
 from ..model.energy_level import from_energy_level, manifold_vector_field
 from ..model.presets import fig9_initial, fig9_rotor, fig9_vehicle
-from ..solve import REFERENCE, EnergyForm, SolverSettings, simulate
+from ..solve import REFERENCE, EnergyForm, SolveFailedWarning, SolverSettings, simulate
 from ..theory import asymptotics
 from .plotting import (
     PLATFORM_COLOURS,
@@ -197,35 +198,53 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
     """Solve one trajectory with kinematics over the save times ``saveat`` (from saveat[0]
     to saveat[-1]) and write <stem>.png (the Fig. 9 panels with Proposition 2's amplitudes
     where they apply, and the Fig. 11 wheel-pair paths) and <stem>.npz (states, paths,
-    curves); returns the headline numbers."""
+    curves); returns the headline numbers. A failed solve (``summary["failed"]``, its
+    diffrax result name) writes what it reached: the saves up to the failure (the rest are
+    inf in the .npz, and the figure shows the reached part)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     saveat = np.asarray(saveat, dtype=float)
     t0, t1 = float(saveat[0]), float(saveat[-1])
     start = time.perf_counter()
-    sol = simulate(vehicle, rotor, y0, t1, t0=t0, saveat=saveat, settings=settings,
-                   kinematics=True)
-    sol.raise_if_failed()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SolveFailedWarning)  # reported in the summary
+        sol = simulate(vehicle, rotor, y0, t1, t0=t0, saveat=saveat, settings=settings,
+                       kinematics=True)
     elapsed = time.perf_counter() - start
-    series = speedup_series(sol, vehicle, rotor)
-    paths = wheel_paths(sol, vehicle)
+    reached = np.flatnonzero(np.all(np.isfinite(np.asarray(sol.ys)), axis=-1))
+    shown = sol.select_saves(reached)
+    series = speedup_series(shown, vehicle, rotor, v1_0=np.asarray(sol.v1)[0])
+    paths = wheel_paths(shown, vehicle)
     np.savez(
         out_dir / f"{stem}.npz", ts=np.asarray(sol.ts), ys=np.asarray(sol.ys),
-        wheel_points=paths, **{f"series_{k}": v for k, v in series.items()},
+        result=np.asarray(sol.result), wheel_points=np.asarray(wheel_paths(sol, vehicle)),
+        **{f"series_{k}": v for k, v in series.items()},
     )
-    save_demo_figure(out_dir / f"{stem}.png", series, paths)
+    files = [f"{stem}.npz"]
+    if len(series["t"]) >= 2:
+        save_demo_figure(out_dir / f"{stem}.png", series, paths)
+        files.append(f"{stem}.png")
     red = vehicle.reduced()
+    failed = sol.failures()
     summary = {
         "t1": t1,
-        "v1_final": float(sol.v1[-1]),
-        "v1_scaled_final": float(series["v1_scaled"][-1]),
+        "failed": next(iter(failed), None),
+        "t_reached": float(np.asarray(sol.ts)[reached[-1]]) if len(reached) else t0,
+        "v1_final": _finite_or_none(sol.v1[-1]),
+        "v1_scaled_final": _finite_or_none(series["v1_scaled"][-1]) if not failed else None,
         "Delta": float(asymptotics.Delta(red, rotor)) if has_speedup_laws(red, rotor) else None,
         "num_steps": int(sol.num_steps),
         "wall_time_s": elapsed,
-        "files": [f"{stem}.npz", f"{stem}.png"],
+        "files": files,
     }
     if summary["Delta"]:
         summary["Delta_cbrt"] = summary["Delta"] ** (1 / 3)
     return summary
+
+
+def _finite_or_none(x) -> float | None:
+    """A JSON-safe number: None for inf or NaN (which JSON cannot hold)."""
+    x = float(x)
+    return x if np.isfinite(x) else None
 
 
 FIG10_T1 = 1e5  # "large times" for Fig. 10

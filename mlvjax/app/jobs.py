@@ -123,20 +123,23 @@ class OptimizeJob:
         kd2 = float(rotor.mean_kdot_sq())
         np.savetxt(out / "history.csv", np.column_stack([result.history, result.grad_norm]),
                    delimiter=",", header="objective,grad_norm", comments="")
-        plot_rotor_designs([{"title": f"{cfg.waveform.family}: <kdot^2> = {kd2:.4g}", "rotor": rotor,
-                             "history": result.history, "start": waveform.rotor(raw0),
-                             "reference": bang_bang_rotor(waveform.period, waveform.limits)}],
-                           out / "optimize.png")
+        files = ["waveform.json", "history.csv", "config.toml"]
+        if result.steps:  # a solve that fails at the start leaves no history to draw
+            plot_rotor_designs([{"title": f"{cfg.waveform.family}: <kdot^2> = {kd2:.4g}", "rotor": rotor,
+                                 "history": result.history, "start": waveform.rotor(raw0),
+                                 "reference": bang_bang_rotor(waveform.period, waveform.limits)}],
+                               out / "optimize.png")
+            files.append("optimize.png")
         return {
             "family": cfg.waveform.family, "stopped": result.stopped, "message": result.message,
             "steps": result.steps, "resumed_from": result.resumed_from,
             "objective_start": float(result.history[0]) if result.steps else None,
-            "objective_best": result.value, "raw": np.asarray(result.params).tolist(),
+            "objective_best": result.value if result.steps else None, "raw": np.asarray(result.params).tolist(),
             "rotor": describe(rotor),
             "mean_kdot_sq": kd2, "family_optimum_mean_kdot_sq": optimum,
             "kdot_sq_over_optimum": kd2 / optimum,
             "limit_usage": limit_usage(rotor, waveform.limits),
-            "files": ["waveform.json", "history.csv", "optimize.png", "config.toml"],
+            "files": files,
         }
 
 

@@ -2,6 +2,7 @@
 interrupted run resumes from; ``optimize_design`` for vehicles and rotor waveforms."""
 
 import dataclasses
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -13,8 +14,8 @@ import numpy as np
 import optax
 from tqdm.auto import tqdm
 
-from .._checks import as_float_array, check_bound
-from .._io import write_atomic
+from .._checks import as_count, as_float_array, check_bound
+from .._io import fingerprint, write_atomic
 from ..solve import count_failures
 from ._gradients import parallel_value_and_grad
 from ._objectives import Mean, speed_objective
@@ -92,25 +93,72 @@ class _Checkpoint:
         write_atomic(self.path, lambda f: np.savez(f, **arrays))
 
     def load(self, fresh: _LoopState) -> _LoopState:
-        """The saved state, or ``fresh`` when there is no checkpoint."""
+        """The saved state, or ``fresh`` when there is no checkpoint. A checkpoint of another
+        problem, or one that cannot be read back whole, is a ValueError naming the file."""
         if self.path is None or not self.path.exists():
             return fresh
-        with np.load(self.path) as z:
-            if str(z["fingerprint"]) != self.fingerprint:
-                raise ValueError(
-                    f"checkpoint {self.path} belongs to another problem (its fingerprint differs): "
-                    "remove it (mlvjax optimize --fresh) or choose another checkpoint path")
+        try:
+            with np.load(self.path) as z:
+                if str(z["fingerprint"]) != self.fingerprint:
+                    raise _OtherProblem
+                state = _LoopState(
+                    step=int(z["step"]), params=_restore(z, "params", fresh.params),
+                    opt_state=_restore(z, "state", fresh.opt_state),
+                    best=_restore(z, "best", fresh.params), best_value=float(z["best_value"]),
+                    history=[float(v) for v in z["history"]],
+                    grad_norm=[float(v) for v in z["grad_norm"]])
+        except _OtherProblem:
+            raise ValueError(
+                f"checkpoint {self.path} belongs to another problem (its fingerprint differs: "
+                "another objective, parameter shape or optimiser): remove it "
+                "(mlvjax optimize --fresh) or choose another checkpoint path") from None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+            raise ValueError(f"checkpoint {self.path} is damaged and cannot be resumed from "
+                             f"({type(e).__name__}: {e}); remove it (mlvjax optimize --fresh) "
+                             "to start over") from None
+        if not (len(state.history) == len(state.grad_norm) == state.step
+                and np.all(np.isfinite(state.history))):
+            raise ValueError(f"checkpoint {self.path} is inconsistent (step {state.step}, "
+                             f"{len(state.history)} values); remove it (mlvjax optimize --fresh)")
+        return state
 
-            def restore(prefix, like):
-                leaves, treedef = jax.tree_util.tree_flatten(like)
-                return jax.tree_util.tree_unflatten(
-                    treedef, [jnp.asarray(z[f"{prefix}/{i}"], dtype=jnp.asarray(leaf).dtype)
-                              for i, leaf in enumerate(leaves)])
 
-            return _LoopState(step=int(z["step"]), params=restore("params", fresh.params),
-                              opt_state=restore("state", fresh.opt_state),
-                              best=restore("best", fresh.params), best_value=float(z["best_value"]),
-                              history=list(z["history"]), grad_norm=list(z["grad_norm"]))
+class _OtherProblem(Exception):
+    pass
+
+
+def _restore(z, prefix: str, like):
+    """The pytree ``like`` with its leaves read from z[prefix/i] (shapes must match)."""
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    out = []
+    for i, leaf in enumerate(leaves):
+        saved = z[f"{prefix}/{i}"]
+        if saved.shape != np.shape(leaf):
+            raise ValueError(f"{prefix}/{i} has shape {saved.shape}, expected {np.shape(leaf)}")
+        out.append(jnp.asarray(saved, dtype=jnp.asarray(leaf).dtype))
+    if f"{prefix}/{len(leaves)}" in z.files:
+        raise ValueError(f"{prefix} has more leaves than the problem's {len(leaves)}")
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def problem_fingerprint(objective, optimizer, params0, opt_state0, tag: str = "") -> str:
+    """What identifies an optimisation problem, for its checkpoint: the jaxprs of the
+    objective and of the optimiser's update (their constants included: the initial states,
+    tolerances, horizons the objective closes over), the parameters' shapes and dtypes, and
+    a user's ``tag``. It costs one trace of the objective, no solve."""
+    def traced(fn, *args):
+        closed = jax.make_jaxpr(fn)(*args)
+        return str(closed.jaxpr), [np.asarray(c).tolist() for c in closed.consts]
+
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, params0)
+    loss = lambda p: -objective(p)[0]  # noqa: E731
+    if _uses_line_search(opt_state0):
+        update = lambda p, s: optimizer.update(zeros, s, p, value=jnp.zeros(()), grad=zeros,  # noqa: E731
+                                                value_fn=loss)
+    else:
+        update = lambda p, s: optimizer.update(zeros, s, p)  # noqa: E731
+    shapes = [(np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree_util.tree_leaves(params0)]
+    return fingerprint(traced(loss, params0), traced(update, params0, opt_state0), shapes, tag)
 
 
 def _uses_line_search(opt_state) -> bool:
@@ -174,25 +222,27 @@ def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransform
     ``optax.lbfgs()`` works too (its line search needs a smooth objective). steps: at most
     this many updates; patience, tol: stop when the best value has not improved by a
     relative tol for patience steps. checkpoint: a .npz path written after every step
-    (atomically); when it exists (and its ``fingerprint`` matches), the run continues from
-    it, so an interrupted run loses at most one step and ends where an uninterrupted one
-    would. A failed solve (non-finite value) stops the loop with the diffrax result codes in
+    (atomically); when it exists and holds the same problem (``problem_fingerprint``: the
+    objective's and the optimiser's jaxprs with their constants, the parameters' shapes, and
+    the optional ``fingerprint`` tag), the run continues from it, so an interrupted run loses
+    at most one step and ends where an uninterrupted one would; a checkpoint of another
+    problem or a damaged one is a ValueError naming the file, and a non-finite value or
+    gradient is never checkpointed. A failed solve (non-finite value) stops the loop with the diffrax result codes in
     ``message``, the best so far kept. callback(step, value, params): called after each step
     (and its checkpoint); a KeyboardInterrupt there or anywhere in the loop ends it as
     "interrupted". gradient: params -> ((value, aux), grad of value), used instead of
     ``jax.value_and_grad`` of the objective: e.g. ``parallel_value_and_grad`` to spread a
     batch over devices.
     """
-    for name, v in (("steps", steps), ("patience", patience)):
-        if not isinstance(v, int) or v < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    steps, patience = as_count("steps", steps), as_count("patience", patience)
     check_bound("tol", as_float_array("tol", tol), ge=0)
     optimizer = adam_cosine(steps=steps) if optimizer is None else optimizer
     if not isinstance(optimizer, optax.GradientTransformation):
         raise ValueError(f"optimizer must be an optax GradientTransformation, got {optimizer!r}")
     opt_state0 = optimizer.init(params0)
     step_fn = _step_function(objective, optimizer, opt_state0, gradient)
-    store = _Checkpoint(checkpoint, fingerprint)
+    store = _Checkpoint(checkpoint, None if checkpoint is None else
+                        problem_fingerprint(objective, optimizer, params0, opt_state0, fingerprint))
     s = store.load(_LoopState(0, params0, opt_state0, params0, -np.inf, [], []))
     start, stopped, message = s.step, "max_steps", ""
     bar = tqdm(total=steps, initial=start, desc="optimize", disable=not progress)
@@ -202,15 +252,17 @@ def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransform
                 stopped = "converged"
                 break
             new_params, new_state, value, g = step_fn(s.params, s.opt_state)  # value at params
-            value = float(value)
-            if not np.isfinite(value):
-                failed = count_failures(objective(s.params)[1].result)
+            value, g = float(value), float(g)
+            if not (np.isfinite(value) and np.isfinite(g)):  # never committed to the checkpoint
+                aux = objective(s.params)[1]
+                failed = count_failures(aux.result) if hasattr(aux, "result") else {}
                 stopped = "solve_failed"
-                message = (f"step {s.step}: the objective is not finite; failed trajectories by "
+                what = "objective" if not np.isfinite(value) else "gradient"
+                message = (f"step {s.step}: the {what} is not finite; failed trajectories by "
                            f"diffrax result: {failed or 'none (non-finite state)'}")
                 break
             s.history.append(value)
-            s.grad_norm.append(float(g))
+            s.grad_norm.append(g)
             if value > s.best_value:
                 s.best, s.best_value = s.params, value
             s.params, s.opt_state, s.step = new_params, new_state, s.step + 1

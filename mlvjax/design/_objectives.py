@@ -72,8 +72,10 @@ class CubeRate(AbstractMeasure):
         # final states only (SaveAt(t1=True)): diffrax checks SaveAt(ts=...) with a host
         # callback, which makes every call wait for the device (no parallel dispatch)
         t_a, t_b = self._window(T)
+        y0 = jnp.asarray(y0)
         first = simulate(vehicle, rotor, y0, t_a, settings=settings) if t_a > 0 else None
-        start = jnp.asarray(y0) if first is None else first.ys[..., -1, :]
+        # a trajectory that failed before t_a restarts from y0 (its value is NaN'd below)
+        start = y0 if first is None else jnp.where(first.success[..., None], first.ys[..., -1, :], y0)
         sol = simulate(vehicle, rotor, start, t_b, t0=t_a, settings=settings)
         per = (sol.v1[..., -1] ** 3 - start[..., 0] ** 3) / (t_b - t_a)
         if first is None:
@@ -133,6 +135,7 @@ def speed_objective(vehicle, rotor, y0, T, *, measure: AbstractMeasure = FinalSp
     T = float(T)
     measure.check(T)
     per, result, steps = measure(vehicle, rotor, y0, T, settings)
-    # a failed trajectory never reached its save times: make that loud, not a number
-    per = jnp.where(result == 0, per, jnp.nan)
+    # a failed trajectory never reached its save times: make that loud, not a number (its
+    # value and its gradient are NaN)
+    per = per * jnp.where(result == 0, 1.0, jnp.nan)
     return aggregate(per), ObjectiveAux(per_trajectory=per, result=result, num_steps=steps)

@@ -12,6 +12,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._batching import batch_shape
 from .._checks import as_float_array, check_bound, check_finite
@@ -36,6 +37,11 @@ class AbstractRotor(eqx.Module):
     def mean_kdot_sq(self) -> jax.Array:
         """Period mean <kdot^2> (eq.appr)."""
         return _periodic_mean(lambda t: self.kdot(t) ** 2, self.period_of())
+
+    def check_at(self, t) -> None:
+        """A ValueError when k or kdot is not finite at time t (called by ``simulate`` at
+        t0, before compiling: a non-finite torque would otherwise surface as a million
+        rejected steps). Rotors made of checked coefficients have nothing to check."""
 
     def period_of(self) -> jax.Array:
         period = getattr(self, "period", None)
@@ -188,6 +194,14 @@ class FunctionRotor(AbstractRotor):
     def __init__(self, fn: Callable, period=None):
         if not callable(fn):
             raise ValueError(f"FunctionRotor: fn must be callable, got {fn!r}")
+        try:
+            out = jax.eval_shape(fn, jax.ShapeDtypeStruct((), jnp.float64))
+        except Exception as e:  # noqa: BLE001  (any failure of the user's function)
+            raise ValueError(f"FunctionRotor: fn(t) fails for a scalar float t: "
+                             f"{type(e).__name__}: {e}") from None
+        if getattr(out, "shape", None) != ():
+            raise ValueError(f"FunctionRotor: fn must return a scalar k(t) for a scalar t, got "
+                             f"{getattr(out, 'shape', type(out).__name__)}")
         self.fn = fn
         if period is not None:
             period = as_float_array("period", period)
@@ -196,6 +210,13 @@ class FunctionRotor(AbstractRotor):
 
     def k(self, t):
         return jnp.asarray(self.fn(t), dtype=jnp.float64)
+
+    def check_at(self, t) -> None:
+        t = jnp.asarray(t, dtype=jnp.float64)
+        k, kdot = self.k(t), self.kdot(t)
+        if not (np.isfinite(k) and np.isfinite(kdot)):
+            raise ValueError(f"FunctionRotor: k or kdot is not finite at t = {float(t)} "
+                             f"(k = {float(k)}, kdot = {float(kdot)})")
 
 
 def kdot_max(rotor: AbstractRotor, n: int = 4096) -> jax.Array:

@@ -46,6 +46,29 @@ class ReducedVehicle(_VehicleParameters):
 
     _event_ndim: ClassVar[dict[str, int]] = {"b": 0, "mass": 0, "J": 0, "mu": 1, "c": 1}
 
+    def __init__(self, b, mass, J, mu, c):
+        self.b = as_float_array("b", b)
+        self.mass = as_float_array("m", mass)
+        self.J = as_float_array("J", J)
+        self.c = as_float_array("c", c, ndim_min=1)
+        self.mu = as_float_array("mu", mu, ndim_min=1)
+        if self.mu.shape[-1] != self.c.shape[-1]:
+            raise ValueError(
+                f"ReducedVehicle: mu and c must have the same length N, got "
+                f"len(mu)={self.mu.shape[-1]}, len(c)={self.c.shape[-1]}")
+        check_bound("b", self.b, ge=0)
+        check_bound("m", self.mass, gt=0)
+        check_bound("J", self.J, gt=0)
+        check_bound("c", self.c, gt=0)
+        check_finite("mu", self.mu)
+        if is_concrete(self.mass, self.mu):
+            phi0_min = np.asarray(self.mass) - np.sum(np.maximum(0.0, -np.asarray(self.mu)), axis=-1)
+            if not np.all(phi0_min > 0):
+                raise ValueError(
+                    "ReducedVehicle: m + sum(negative mu_i) must be > 0 so that Phi0 > 0 "
+                    f"(eq_TC), got {phi0_min.flat[int(np.argmin(phi0_min))]}")
+        batch_shape(self)
+
     def reduced(self) -> "ReducedVehicle":
         return self
 
@@ -100,6 +123,13 @@ class Vehicle(_VehicleParameters):
         check_finite("a", self.a)
         check_bound("c", self.c, gt=0)
         batch_shape(self)  # raises if the batch axes of the fields do not broadcast
+        if is_concrete(self.m0, self.I0, self.a0, self.m, self.I, self.a, self.c):
+            for name in ("J", "mass", "b", "mu"):  # e.g. I0 = 1e308 and a0 = 1e200: J = inf
+                value = np.asarray(getattr(self, name))
+                if not np.all(np.isfinite(value)):
+                    raise ValueError(f"Vehicle: the derived parameter {name} (eq_J_m) overflows "
+                                     f"to {value.flat[int(np.argmax(~np.isfinite(value)))]}: "
+                                     "scale the parameters down")
 
     @property
     def J(self) -> jax.Array:
@@ -142,28 +172,10 @@ class Vehicle(_VehicleParameters):
         (b^2 / J >= m - sum max(0, -mu_i), which forces m0 a0^2 >= J).
         """
         c = as_float_array("c", c, ndim_min=1)
-        mu = jnp.zeros_like(c) if mu is None else as_float_array("mu", mu, ndim_min=1)
-        if mu.shape[-1] != c.shape[-1]:
-            raise ValueError(
-                f"Vehicle.from_reduced: mu and c must have the same length N, got "
-                f"len(mu)={mu.shape[-1]}, len(c)={c.shape[-1]}"
-            )
-        b = as_float_array("b", b)
-        m = as_float_array("m", m)
-        J = as_float_array("J", J)
-        check_bound("b", b, ge=0)
-        check_bound("m", m, gt=0)
-        check_bound("J", J, gt=0)
-        check_bound("c", c, gt=0)
-        check_finite("mu", mu)
+        mu = jnp.zeros_like(c) if mu is None else mu
+        red = ReducedVehicle(b=b, mass=m, J=J, mu=mu, c=c)  # checks every bound
+        b, m, J, mu = red.b, red.mass, red.J, red.mu
         deficit = jnp.sum(jnp.maximum(0.0, -mu), axis=-1)
-        if is_concrete(m, mu):
-            phi0_min = np.asarray(m) - np.asarray(deficit)
-            if not np.all(phi0_min > 0):
-                raise ValueError(
-                    "Vehicle.from_reduced: m + sum(negative mu_i) must be > 0 so that "
-                    f"Phi0 > 0 (eq_TC), got {phi0_min.flat[int(np.argmin(phi0_min))]}"
-                )
         N = c.shape[-1]
         free = m - deficit  # mass not needed to keep every I_i > 0
         bound = b**2 / J  # m0 must exceed this so that I0 = J - m0 a0^2 > 0

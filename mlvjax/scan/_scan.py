@@ -34,13 +34,7 @@ from .._io import describe
 from ..solve import BatchSettings, SolverSettings, check_settings, simulate
 from ._classify import Classifier, classify, labels_for
 from ._sampling import Sample, apply_points
-from ._store import (
-    ScanResult,
-    check_or_write_metadata,
-    chunk_path,
-    load_scan,
-    write_chunk,
-)
+from ._store import ScanResult, check_or_write_metadata, load_scan, read_chunk, read_metadata, write_chunk
 
 
 def auto_points_per_chunk(n_points: int, n_save: int, n_state: int, n_devices: int,
@@ -98,10 +92,11 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
         "points_per_chunk": points_per_chunk, "settings": settings.describe(),
         "labels": labels_for(rotor, vehicle.N),
     }
-    check_or_write_metadata(store, definition)
+    scan_id = check_or_write_metadata(store, definition)
+    meta = read_metadata(store)
     n_chunks = math.ceil(sample.n_points / points_per_chunk)
     mine = [c for c in range(n_chunks) if c % process_count == process_index
-            and not chunk_path(store, c).exists()]
+            and not _chunk_done(store, c, meta)]
     saveat = np.linspace(0.0, T, classifier.n_save)
     todo = sum(min(points_per_chunk, sample.n_points - c * points_per_chunk) for c in mine)
     bar = tqdm(total=todo, desc="scan", unit="pt", disable=not progress, smoothing=0.1)
@@ -116,7 +111,7 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
             sol = simulate(veh, rot, y, T, saveat=saveat, settings=settings, batch=batch)
             out = {k: v[: stop - start] for k, v in classify(sol, veh, rot, classifier).items()}
             out.update(index=np.arange(start, stop), points=points,
-                       seconds=np.array(time.perf_counter() - tic))
+                       seconds=np.array(time.perf_counter() - tic), fingerprint=np.array(scan_id))
             write_chunk(store, c, out)
             bar.update(stop - start)
     finally:
@@ -124,3 +119,9 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
     return load_scan(store)
 
 
+def _chunk_done(store: Path, c: int, meta: dict) -> bool:
+    """Chunk c is written and sound (a damaged or foreign one is recomputed)."""
+    try:
+        return read_chunk(store, c, meta) is not None
+    except ValueError:
+        return False

@@ -11,27 +11,13 @@ once; three named levels cover what the package needs:
 """
 
 import dataclasses
-import operator
 from typing import Any
 
 import diffrax
 import equinox as eqx
 import jax
 
-from .._checks import as_float_array, check_bound
-
-
-def _as_count(name: str, value: Any, minimum: int = 1) -> int:
-    """An integer >= minimum (numpy integers too); a ValueError naming ``name`` otherwise."""
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    try:
-        n = operator.index(value)
-    except TypeError:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from None
-    if n < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {n}")
-    return n
+from .._checks import as_count, as_float_array, check_bound
 
 
 def _as_tolerance(name: str, value: Any) -> jax.Array:
@@ -75,7 +61,7 @@ class SolverSettings(eqx.Module):
         self.rtol = _as_tolerance("rtol", rtol)
         self.atol = _as_tolerance("atol", atol)
         self.dt0 = None if dt0 is None else _as_tolerance("dt0", dt0)
-        self.max_steps = _as_count("max_steps", max_steps)
+        self.max_steps = as_count("max_steps", max_steps)
         self.adjoint = adjoint
 
     def replace(self, **changes) -> "SolverSettings":
@@ -132,9 +118,9 @@ class BatchSettings:
 
     def __post_init__(self):
         if self.chunk_size is not None:
-            object.__setattr__(self, "chunk_size", _as_count("chunk_size", self.chunk_size))
+            object.__setattr__(self, "chunk_size", as_count("chunk_size", self.chunk_size))
         object.__setattr__(self, "max_batch_per_call",
-                           _as_count("max_batch_per_call", self.max_batch_per_call))
+                           as_count("max_batch_per_call", self.max_batch_per_call))
         if self.devices is not None:
             devices = tuple(self.devices)
             if not devices:

@@ -28,7 +28,7 @@ from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_c
 from ..model import AbstractRotor, ZeroRotor, with_kinematics
 from ._forms import AbstractForm, PhiForm
 from ._settings import BatchSettings, SolverSettings, check_settings
-from ._solution import Solution, SolveFailedWarning, result_code
+from ._solution import Solution, SolveFailedWarning, mark_unreached, result_code
 
 
 def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
@@ -39,12 +39,20 @@ def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
 
 
 def _solve_one(form, kinematics, settings: SolverSettings, params, rotor, y0, t0, t1, saveat):
-    """One trajectory: its save times, states, result code and step counts."""
+    """One trajectory: its save times, states (inf where the solve did not reach them, with
+    non-finite derivatives), result code and step counts."""
     sol = settings.diffeqsolve(ode_term(form, kinematics), t0, t1, y0, args=(params, rotor),
                                saveat=saveat)
     stats = sol.stats
-    return (sol.ts, sol.ys, result_code(sol.result), stats["num_steps"],
-            stats["num_accepted_steps"], stats["num_rejected_steps"])
+    code = result_code(sol.result)
+    # a failed solve stops before t1: diffrax marks the requested times past the stop with
+    # inf, but puts the state where it stopped at a t1 save; neither was reached
+    unreached = ~jnp.isfinite(sol.ts)
+    if saveat.subs.t1:
+        unreached = unreached.at[-1].set(True)
+    ys = mark_unreached(sol.ys, (unreached & (code != 0))[..., None])
+    return (sol.ts, ys, code, stats["num_steps"], stats["num_accepted_steps"],
+            stats["num_rejected_steps"])
 
 
 @eqx.filter_jit
@@ -85,14 +93,20 @@ def _solve_chunked(form, kinematics, mesh, n_chunks, in_axes, args, shared):
     return fn(arrays)
 
 
+_SAVE_STATE = diffrax.SaveAt(t1=True).subs.fn  # diffrax's default: save the state y
+
+
 def _as_saveat(saveat, t0, t1) -> diffrax.SaveAt:
     if saveat is None:
         return diffrax.SaveAt(t1=True)
     if isinstance(saveat, diffrax.SaveAt):
+        if not isinstance(saveat.subs, diffrax.SubSaveAt) or saveat.subs.fn is not _SAVE_STATE:
+            raise ValueError("saveat: a diffrax.SaveAt must save the state at times (ts, t0, t1, "
+                             "steps), without subs lists or fn=")
         return saveat
     ts = as_float_array("saveat", saveat, ndim_min=1)
-    if ts.ndim != 1:
-        raise ValueError(f"saveat times must be 1-D, got shape {ts.shape}")
+    if ts.ndim != 1 or ts.shape[0] == 0:
+        raise ValueError(f"saveat times must be a non-empty 1-D array, got shape {ts.shape}")
     check_finite("saveat", ts)
     if is_concrete(ts, t0, t1):
         arr = np.asarray(ts)
@@ -116,6 +130,8 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
         )
     if not isinstance(rotor, AbstractRotor):
         raise ValueError(f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}")
+    if is_concrete(rotor, t0) and batch_shape(rotor) == ():
+        rotor.check_at(t0)
     if kinematics and form.pose(jnp.zeros(form.state_size(vehicle.N))) is not None:
         raise ValueError(f"form {form.name} holds x, y, psi in its state: leave kinematics off")
     if form.inertial and not isinstance(rotor, ZeroRotor):

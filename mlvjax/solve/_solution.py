@@ -5,6 +5,7 @@ from typing import Any
 import diffrax
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ..model import theta_from_phi
@@ -16,6 +17,19 @@ _DIFFRAX_RESULTS = (
     "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
     "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error",
 )
+
+
+@jax.custom_jvp
+def mark_unreached(x: jax.Array, unreached: jax.Array) -> jax.Array:
+    """x with inf where ``unreached`` (states a failed solve never reached), and a NaN
+    derivative there: a gradient through a failed solve is never a finite number."""
+    return jnp.where(unreached, jnp.inf, x)
+
+
+@mark_unreached.defjvp
+def _mark_unreached_jvp(primals, tangents):
+    x, unreached = primals
+    return mark_unreached(x, unreached), tangents[0] * jnp.where(unreached, jnp.nan, 1.0)
 
 
 def result_code(item) -> jax.Array:
@@ -68,8 +82,11 @@ class Solution(eqx.Module):
 
     @property
     def canonical(self) -> jax.Array:
-        """The states as [v1, omega, phi_1..phi_N], shape (*batch, n_save, N+2)."""
-        return self._per_trajectory(self.form.to_phi, self.ys[..., : self.form.state_size(self.N)])
+        """The states as [v1, omega, phi_1..phi_N], shape (*batch, n_save, N+2); inf where the
+        solve did not reach a save (as in ``ys``)."""
+        core = self.ys[..., : self.form.state_size(self.N)]
+        phi = self._per_trajectory(self.form.to_phi, core)
+        return mark_unreached(phi, jnp.any(jnp.isinf(core), axis=-1, keepdims=True))
 
     def _per_trajectory(self, fn, ys):
         """fn(ys of one trajectory, its params), mapped over the batch axes."""
@@ -94,8 +111,9 @@ class Solution(eqx.Module):
 
     @property
     def theta(self) -> jax.Array:
-        """theta_i of eq_theta_i, shape (*batch, n_save, N)."""
-        return theta_from_phi(self.phi)
+        """theta_i of eq_theta_i, shape (*batch, n_save, N) (inf where unreached)."""
+        phi = self.phi
+        return mark_unreached(theta_from_phi(phi), jnp.isinf(phi))
 
     def _pose(self, i: int) -> jax.Array:
         pose = self.form.pose(self.ys)

@@ -1,0 +1,339 @@
+"""Reliability: generated bad inputs name the parameter they break (hypothesis), failed solves
+are loud everywhere (inf states, non-finite gradients), checkpoints and stores refuse other
+problems and damaged files, and every CLI user error is one line with its exit code."""
+
+import json
+import os
+import subprocess
+import sys
+import warnings
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import mlvjax
+from mlvjax.app import cli, config
+from mlvjax.design import CubeRate, FourierWaveform, MotorLimits, maximize, speed_objective
+from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle
+from mlvjax.scan import Sample, load_scan, scan
+
+FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+BAD_NUMBERS = st.sampled_from([-1.0, 0.0, np.nan, np.inf, -np.inf, "x", None, 1j, [[1.0]]])
+VEHICLE = dict(m0=1.0, I0=1.5, a0=0.7, m=[1.2, 1.2], I=[2.0, 2.0], a=[0.1, 0.2], c=[1.05, 1.10])
+
+
+# ------------------------------------------------------------------------------------------
+# generated bad inputs
+
+
+@FAST
+@given(field=st.sampled_from(["m0", "I0", "m", "I", "c"]), bad=BAD_NUMBERS)
+def test_bad_vehicle_fields_name_the_field(field, bad):
+    value = [1.0, bad]  # a batch (m0, I0) or a per-trailer array with one bad entry
+    with pytest.raises(ValueError, match=rf"\b{field}\b"):
+        mlvjax.Vehicle(**{**VEHICLE, field: value})
+
+
+@FAST
+@given(field=st.sampled_from(["b", "J", "m", "c"]),
+       bad=st.sampled_from([-1.0, np.nan, np.inf, "x"]) | st.floats(max_value=-1e-9))
+def test_bad_reduced_vehicle_names_the_field(field, bad):
+    kw = dict(b=0.5, mass=3.0, J=1.0, mu=[0.0, 0.0], c=[1.0, 1.5])
+    key = "mass" if field == "m" else field
+    kw[key] = [1.0, bad] if field == "c" else bad
+    with pytest.raises(ValueError, match=rf"\b{field}\b"):
+        mlvjax.ReducedVehicle(**kw)
+
+
+@FAST
+@given(field=st.sampled_from(["rtol", "atol", "dt0", "max_steps"]), bad=BAD_NUMBERS)
+def test_bad_solver_settings_name_the_field(field, bad):
+    if field == "dt0" and bad is None:
+        return  # dt0 = None is diffrax's heuristic
+    with pytest.raises(ValueError, match=field):
+        mlvjax.SolverSettings(**{field: bad})
+
+
+@FAST
+@given(length=st.integers(0, 7).filter(lambda n: n != 4),
+       bad_entry=st.sampled_from([np.nan, np.inf]), where=st.integers(0, 3),
+       t1=st.sampled_from([0.0, -1.0, np.nan, np.inf]))
+def test_bad_simulate_input_names_the_argument(fig9, length, bad_entry, where, t1):
+    vehicle, rotor, y0 = fig9
+    with pytest.raises(ValueError, match="y0 must have 4 entries"):
+        mlvjax.simulate(vehicle, rotor, np.ones(length), 1.0)
+    y = y0.copy()
+    y[where] = bad_entry
+    with pytest.raises(ValueError, match="y0 must be finite"):
+        mlvjax.simulate(vehicle, rotor, y, 1.0)
+    with pytest.raises(ValueError, match="t1"):
+        mlvjax.simulate(vehicle, rotor, y0, t1)
+
+
+SOLVE_KEYS = {"t0": float, "t1": float, "n_save": int, "rtol": float, "atol": float,
+              "solver": str, "max_steps": int}
+
+
+@FAST
+@given(key=st.sampled_from(sorted(SOLVE_KEYS)),
+       bad=st.sampled_from(["5", [1.0], {"a": 1}, True, 2.5, -3]))
+def test_mistyped_config_values_name_the_key(key, bad):
+    expected = SOLVE_KEYS[key]
+    ok = (isinstance(bad, expected) and not isinstance(bad, bool)) or (expected is float and type(bad) is int)
+    if ok and not (key in ("n_save", "max_steps") and bad < 1):
+        return  # a valid value of the right type
+    with pytest.raises(ValueError, match=rf"\[solve\] {key}"):
+        config.parse(config.RunConfig, {"solve": {key: bad}}, "run.toml")
+
+
+@FAST
+@given(section=st.sampled_from(["solve", "rotor", "initial", "vehicle"]),
+       key=st.text("abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=8))
+def test_unknown_config_keys_name_the_key(section, key):
+    known = {"solve": SOLVE_KEYS, "rotor": {"kind", "period", "cos", "sin"},
+             "initial": {"v1", "omega", "phi"}, "vehicle": set(VEHICLE) | {"reduced"}}[section]
+    if key in known:
+        return
+    with pytest.raises(ValueError, match=rf"\[{section}\] {key}"):
+        config.parse(config.RunConfig, {section: {key: 1.0}}, "run.toml")
+
+
+def test_inputs_accepted_or_refused_rightly():
+    assert mlvjax.SolverSettings(max_steps=np.int64(7)).max_steps == 7
+    assert maximize(lambda x: (-jnp.sum(x**2), {}), jnp.ones(2), steps=np.int64(2),
+                    progress=False).steps == 2
+    with pytest.raises(ValueError, match="saveat times must be a non-empty"):
+        mlvjax.simulate(fig9_vehicle(), fig9_rotor(), fig9_initial(), 1.0, saveat=[])
+    with pytest.raises(ValueError, match="FunctionRotor: fn must return a scalar"):
+        mlvjax.FunctionRotor(lambda t: jnp.stack([t, t]))
+    with pytest.raises(ValueError, match="FunctionRotor: fn\\(t\\) fails"):
+        mlvjax.FunctionRotor(lambda t: t.undefined_attribute)
+    with pytest.raises(ValueError, match="derived parameter J"):
+        mlvjax.Vehicle(**{**VEHICLE, "m0": 1e200, "a0": 1e200})
+    bad_torque = mlvjax.FunctionRotor(lambda t: jnp.sqrt(t - 5.0))  # nan at t0 = 0
+    with pytest.raises(ValueError, match="not finite at t = 0"):
+        mlvjax.simulate(fig9_vehicle(), bad_torque, fig9_initial(), 10.0)
+
+
+def test_cpu_devices_variable_that_is_not_a_number_is_a_warning():
+    env = dict(os.environ, MLVJAX_CPU_DEVICES="abc")
+    out = subprocess.run([sys.executable, "-W", "always", "-c", "import mlvjax, jax; print(len(jax.devices()))"],
+                         capture_output=True, text=True, env=env, check=True)
+    assert "MLVJAX_CPU_DEVICES='abc' ignored" in out.stderr
+    assert int(out.stdout) == len(os.sched_getaffinity(0))
+
+
+# ------------------------------------------------------------------------------------------
+# failed solves are loud
+
+
+def _failing_batch():
+    y0 = np.tile(fig9_initial(), (3, 1))
+    y0[1, 0] = 60.0  # needs many more steps than the others
+    return y0
+
+
+@pytest.mark.parametrize("form", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
+def test_unreached_states_are_inf_everywhere(form):
+    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    with pytest.warns(mlvjax.SolveFailedWarning):
+        final = mlvjax.simulate(vehicle, rotor, _failing_batch(), 200.0, form=form,
+                                settings=mlvjax.SolverSettings(max_steps=6000))
+        kin = mlvjax.simulate(vehicle, rotor, _failing_batch(), 200.0, kinematics=True,
+                              settings=mlvjax.SolverSettings(max_steps=6000))
+    assert list(np.asarray(final.success)) == [True, False, True]
+    for arr in (final.ys, final.canonical, final.v1, final.phi, final.theta, kin.x, kin.psi):
+        arr = np.asarray(arr)
+        assert np.all(np.isposinf(arr[1])) and np.all(np.isfinite(arr[[0, 2]]))
+
+
+def test_gradient_through_a_failed_solve_is_not_finite():
+    vehicle = fig9_vehicle()
+
+    def final_speed(s, max_steps):
+        rotor = mlvjax.FourierRotor(2 * np.pi, sin=jnp.stack([s]))
+        return mlvjax.simulate(vehicle, rotor, fig9_initial(), 50.0,
+                               settings=mlvjax.SolverSettings(max_steps=max_steps)).v1[-1]
+
+    assert np.isfinite(float(jax.grad(final_speed)(1.0, 100_000)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = jax.grad(final_speed)(1.0, 50)
+    assert not np.isfinite(float(g))
+
+
+# ------------------------------------------------------------------------------------------
+# checkpoints
+
+
+def _objective(y0, T=4 * np.pi, n=4):
+    waveform = FourierWaveform(2 * np.pi, MotorLimits(1.0), n)
+    fn = lambda raw: speed_objective(fig9_vehicle(), waveform.rotor(raw), y0, T,  # noqa: E731
+                                     measure=CubeRate((2 * np.pi, T)))
+    return fn, waveform.sinusoid()
+
+
+def test_checkpoint_of_another_problem_is_refused_without_a_fingerprint(tmp_path):
+    path = tmp_path / "ck.npz"
+    fn, raw = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]))
+    maximize(fn, raw, steps=2, checkpoint=path, progress=False)
+    again = maximize(fn, raw, steps=2, checkpoint=path, progress=False)  # the same problem
+    assert again.resumed_from == 2 and again.steps == 2
+    other_state, _ = _objective(jnp.array([60.0, 0.0, 0.0, 0.0]))  # another initial state
+    other_shape, raw5 = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]), n=5)  # another parameter shape
+    other_horizon, _ = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]), T=6 * np.pi)
+    import optax
+
+    for f, r, opt in ((other_state, raw, None), (other_shape, raw5, None), (other_horizon, raw, None),
+                      (fn, raw, optax.sgd(0.1))):
+        with pytest.raises(ValueError, match="belongs to another problem"):
+            maximize(f, r, steps=2, checkpoint=path, progress=False, optimizer=opt)
+
+
+def test_damaged_checkpoint_names_the_file(tmp_path):
+    path = tmp_path / "ck.npz"
+    fn, raw = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]))
+    maximize(fn, raw, steps=2, checkpoint=path, progress=False)
+    data = path.read_bytes()
+    for damaged in (data[: len(data) // 2], b"", b"x" * 100):  # truncated, empty, not a .npz
+        path.write_bytes(damaged)
+        with pytest.raises(ValueError, match=rf"checkpoint {path} is damaged.*--fresh"):
+            maximize(fn, raw, steps=2, checkpoint=path, progress=False)
+
+
+def test_non_finite_gradient_is_never_checkpointed(tmp_path):
+    path = tmp_path / "ck.npz"
+
+    def fn(x):  # finite everywhere; the gradient is NaN once x0 < 0.95 (after the first step)
+        return -jnp.sum(x**2) - jnp.sqrt(jnp.maximum(x[0] - 0.95, 0.0)), {}
+
+    import optax
+
+    result = maximize(fn, jnp.ones(2), steps=5, checkpoint=path, progress=False,
+                      optimizer=optax.sgd(0.1))
+    assert result.stopped == "solve_failed" and "gradient is not finite" in result.message
+    with np.load(path) as z:
+        assert int(z["step"]) == result.steps and np.all(np.isfinite(z["grad_norm"]))
+
+
+# ------------------------------------------------------------------------------------------
+# scan stores
+
+
+def _small_scan(store):
+    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
+    return scan(fig9_vehicle(), fig9_rotor(), fig9_initial(), 5.0, s, store, points_per_chunk=2,
+                progress=False)
+
+
+def test_damaged_copied_or_foreign_chunks_are_named_and_recomputed(tmp_path):
+    store = tmp_path / "s"
+    ref = _small_scan(store)
+    chunks = store / "chunks"
+    other = tmp_path / "other"  # another scan: the same shape, another range
+    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(4.0,), shape=(6,))
+    scan(fig9_vehicle(), fig9_rotor(), fig9_initial(), 5.0, s, other, points_per_chunk=2,
+         progress=False)
+    (chunks / "chunk_000000.npz").write_bytes((chunks / "chunk_000000.npz").read_bytes()[:100])
+    (chunks / "chunk_000001.npz").write_bytes((chunks / "chunk_000002.npz").read_bytes())
+    (chunks / "chunk_000002.npz").write_bytes((other / "chunks" / "chunk_000002.npz").read_bytes())
+    with pytest.raises(ValueError, match=r"3 chunk file\(s\).*chunk_000000.npz is damaged"):
+        load_scan(store)
+    for c, why in ((1, "other points than chunk 1"), (2, "belongs to another scan")):
+        meta = json.loads((store / "metadata.json").read_text())
+        with pytest.raises(ValueError, match=why):
+            mlvjax.scan._store.read_chunk(store, c, meta)
+    again = _small_scan(store)  # recomputes the bad chunks
+    for k in ("fate", "v1_final", "num_steps"):
+        np.testing.assert_array_equal(again.outputs[k], ref.outputs[k])
+
+
+def test_damaged_metadata_names_the_file(tmp_path):
+    store = tmp_path / "s"
+    _small_scan(store)
+    (store / "metadata.json").write_text("{not json")
+    with pytest.raises(ValueError, match="metadata.json is damaged"):
+        load_scan(store)
+
+
+# ------------------------------------------------------------------------------------------
+# the command line
+
+
+def _run_cli(args, capsys):
+    code = cli.main(args)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return code, err
+
+
+@pytest.mark.parametrize("command, text, key", [
+    ("simulate", "[vehicle]\nm0 = 1.0\nI0 = 1.0\n", "missing ['a0']"),
+    ("simulate", "[rotor]\nkind = 'fourier'\nperiod = -1.0\nsin = [1.0]\n", "period must be > 0"),
+    ("optimize", "[waveform]\nfamily = 'piecewise_linear'\nharmonics = 4\n", "[waveform] harmonics"),
+    ("optimize", "[objective]\nkind = 'final_speed'\nwindow = [1.0, 2.0]\n", "window applies"),
+    ("optimize", "[objective]\naggregate = 'softmin'\n", "needs a temperature"),
+    ("optimize", "[optimizer]\nsteps = 0\n", "[optimizer] steps"),
+    ("basin", "[scan]\nnames = ['speed']\nlo = [0.0]\nhi = [1.0]\nshape = [2]\n", "speed"),
+    ("basin", "[classify]\nn_save = 2\n", "[classify] n_save"),
+    ("basin", "[scan]\nT = '100'\n", "[scan] T"),
+])
+def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command, text, key):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    code, err = _run_cli([command, "--config", str(cfg), "--out", str(tmp_path / "out")], capsys)
+    assert code == cli.EXIT_USER_ERROR and key in err and len(err.strip().splitlines()) == 1
+
+
+def test_bad_paths_are_one_line(tmp_path, capsys):
+    a_file = tmp_path / "file"
+    a_file.write_text("")
+    for args in (["simulate", "--config", str(tmp_path)],                 # a folder
+                 ["simulate", "--out", str(a_file), "--t1", "1"],          # --out is a file
+                 ["basin", "--maps-only", "--out", str(tmp_path / "none")]):  # no store there
+        code, err = _run_cli(args, capsys)
+        assert code == cli.EXIT_USER_ERROR and len(err.strip().splitlines()) == 1, err
+
+
+def test_failed_solve_writes_what_it_reached(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    cfg = tmp_path / "short.toml"
+    cfg.write_text("[solve]\nt1 = 100.0\nn_save = 101\nmax_steps = 500\n")
+    code, err = _run_cli(["simulate", "--config", str(cfg), "--out", str(tmp_path)], capsys)
+    assert code == cli.EXIT_SOLVE_FAILED and "max_steps_reached" in err
+    data = np.load(tmp_path / "short.npz")
+    summary = json.loads((tmp_path / "short.json").read_text())  # valid JSON: no Infinity
+    assert summary["failed"] == "max_steps_reached" and summary["v1_final"] is None
+    reached = np.all(np.isfinite(data["ys"]), axis=-1)
+    assert 0 < reached.sum() < 101 and np.all(np.isposinf(data["ys"][~reached]))
+    assert np.all(reached[: reached.sum()])  # reached saves first, then the unreached ones
+
+
+def test_optimize_failing_at_the_first_step(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    cfg = tmp_path / "rotor.toml"
+    cfg.write_text("[objective]\nmax_steps = 10\n[optimizer]\nsteps = 2\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        code, err = _run_cli(["optimize", "--config", str(cfg), "--out", str(tmp_path), "--quiet"], capsys)
+    assert code == cli.EXIT_SOLVE_FAILED and "max_steps_reached" in err
+    summary = json.loads((tmp_path / "waveform.json").read_text())
+    assert summary["steps"] == 0 and summary["objective_best"] is None
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"mlvjax {mlvjax.__version__}"
+
+
+def test_solver_names_only_at_the_edge():
+    with pytest.raises(ValueError, match="solver must be a diffrax solver instance"):
+        mlvjax.SolverSettings(solver="Tsit5")
+    assert isinstance(config.parse(config.RunConfig, {"solve": {"solver": "Dopri8"}}).solve.settings().solver,
+                      diffrax.Dopri8)
