@@ -282,6 +282,9 @@ def _run_cli(args, capsys):
     ("basin", "[scan]\nnames = ['speed']\nlo = [0.0]\nhi = [1.0]\nshape = [2]\n", "speed"),
     ("basin", "[classify]\nn_save = 2\n", "[classify] n_save"),
     ("basin", "[scan]\nT = '100'\n", "[scan] T"),
+    ("basin", "[scan]\nkind = 'grid'\nn = 100\n", "n and seed apply to a random"),
+    ("basin", "[scan]\nkind = 'random'\nn = 10\nshape = [4, 4]\n", "shape applies to a grid"),
+    ("optimize", "[optimizer]\nname = 'lbfgs'\nlearning_rate = 0.1\n", "apply to name = 'adam' only"),
 ])
 def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command, text, key):
     cfg = tmp_path / "bad.toml"
@@ -295,7 +298,8 @@ def test_bad_paths_are_one_line(tmp_path, capsys):
     a_file.write_text("")
     for args in (["simulate", "--config", str(tmp_path)],                 # a folder
                  ["simulate", "--out", str(a_file), "--t1", "1"],          # --out is a file
-                 ["basin", "--maps-only", "--out", str(tmp_path / "none")]):  # no store there
+                 ["basin", "--maps-only", "--out", str(tmp_path / "none")],  # no store there
+                 ["simulate", "--out", str(a_file / "sub"), "--t1", "1"]):  # under a file
         code, err = _run_cli(args, capsys)
         assert code == cli.EXIT_USER_ERROR and len(err.strip().splitlines()) == 1, err
 

@@ -331,6 +331,14 @@ class OptimizerSection(_Section):
     patience: Annotated[int, Field(ge=1)] = 30
     tol: Annotated[float, Field(ge=0)] = 1e-6
 
+    @pydantic.model_validator(mode="after")
+    def _no_ignored_keys(self):
+        ignored = {"learning_rate", "schedule"} & self.model_fields_set
+        if self.name == "lbfgs" and ignored:
+            raise ValueError(f"{sorted(ignored)} apply to name = 'adam' only (L-BFGS sets its "
+                             "steps by a line search)")
+        return self
+
     def build(self) -> optax.GradientTransformation:
         if self.name == "lbfgs":
             return optax.lbfgs()
@@ -379,6 +387,14 @@ class SampleSection(SolverSection):
     seed: int = 0
     T: float = 100.0
     points_per_chunk: Annotated[int, Field(ge=1)] | None = None
+
+    @pydantic.model_validator(mode="after")
+    def _no_ignored_keys(self):
+        if self.kind == "grid" and {"n", "seed"} & self.model_fields_set:
+            raise ValueError("n and seed apply to a random or lowdiscrepancy sample, not a grid")
+        if self.kind != "grid" and "shape" in self.model_fields_set:
+            raise ValueError(f"shape applies to a grid, not a {self.kind} sample (give n)")
+        return self
 
     def sample(self) -> Sample:
         shape = self.shape if self.shape is not None else ([64, 64] if self.kind == "grid" else ())
