@@ -76,6 +76,7 @@ def test_multipliers_are_the_lateral_wheel_forces():
     np.testing.assert_allclose(jnp.sum(lam[:, None] * n, 0), jnp.sum(masses[:, None] * acc, 0), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_general_form_batches_and_differentiates():
     g = mlvjax.GeneralVehicle.from_vehicle(random_vehicle(1, seed=2), d0=0.4, L=[2.5])
     y0 = np.array([[1.0, 0.2, 0.3], [2.0, -0.1, -0.4]])
@@ -161,7 +162,9 @@ def kane_rates(N, params, state, kdot_value):
     return np.array([ud[u[0]]*np.cos(psiv) + ud[u[1]]*np.sin(psiv), ud[u[2]], *rates[3:n_q]])
 
 
-@pytest.mark.parametrize("N, d0, stretch", [(1, 0.0, 2.0), (2, 0.0, 2.0), (2, 0.35, 2.6)])
+@pytest.mark.parametrize("N, d0, stretch", [pytest.param(1, 0.0, 2.0, marks=pytest.mark.slow),
+                                             pytest.param(2, 0.0, 2.0, marks=pytest.mark.slow),
+                                             (2, 0.35, 2.6)])
 def test_sympy_kanes_method_agrees(N, d0, stretch):
     """KanesMethod with dependent speeds, from the same geometry written in sympy's
     vector language, against the reduced equations (paper geometry) and the autodiff

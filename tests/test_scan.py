@@ -85,6 +85,7 @@ def _same(a, b, exact=True):
             np.testing.assert_allclose(a.outputs[k], b.outputs[k], rtol=1e-9, err_msg=k)
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_chunk_size(tmp_path):
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     s = Sample(names=("v1", "phi1"), kind="random", lo=(0.5, -2.0), hi=(4.0, 2.0), n=90, seed=1)

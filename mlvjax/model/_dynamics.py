@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._trig import sin, sincos
+
 
 def alternating_sign(N: int) -> np.ndarray:
     """(-1)^(i+1) for i = 1..N: [1, -1, 1, ...]."""
@@ -76,8 +78,8 @@ def Phi_functions(theta: jax.Array, vehicle) -> tuple[jax.Array, jax.Array, jax.
     Phi1 = sum mu_i sin 2theta_i [sin theta_i / (2 c_i) + sum_{j<i} sin theta_j / c_j],
     Phi2 = (1/2) sum mu_i sin 2theta_i.
     """
-    s = jnp.sin(theta)
-    mu_s2 = vehicle.mu * jnp.sin(2 * theta)
+    s, c = sincos(theta)
+    mu_s2 = vehicle.mu * (2 * s * c)  # sin 2theta
     r = s / vehicle.c
     Phi0 = vehicle.mass + jnp.sum(vehicle.mu * s**2, axis=-1)
     Phi1 = jnp.sum(mu_s2 * (0.5 * r + exclusive_cumsum(r)), axis=-1)
@@ -99,7 +101,7 @@ def reduced_vector_field(t, y, vehicle, rotor) -> jax.Array:
     theta = theta_from_phi(phi)
     v1_dot, omega_dot = _velocity_rates(t, v1, omega, theta, vehicle, rotor)
     sign = alternating_sign(phi.shape[-1])
-    phi_dot = -sign * v1 * jnp.sin(theta) / vehicle.c - omega  # eq_dphi: (-1)^i = -(-1)^(i+1)
+    phi_dot = -sign * v1 * sin(theta) / vehicle.c - omega  # eq_dphi: (-1)^i = -(-1)^(i+1)
     return jnp.concatenate([jnp.stack([v1_dot, omega_dot]), phi_dot])
 
 
@@ -107,14 +109,15 @@ def theta_vector_field(t, y, vehicle, rotor) -> jax.Array:
     """dy/dt for y = [v1, omega, theta_1..theta_N] (eq_dvdwk)."""
     v1, omega, theta = y[0], y[1], y[2:]
     v1_dot, omega_dot = _velocity_rates(t, v1, omega, theta, vehicle, rotor)
-    r = v1 * jnp.sin(theta) / vehicle.c
+    r = v1 * sin(theta) / vehicle.c
     theta_dot = -r - 2 * exclusive_cumsum(r) - omega  # eq_dvdwk
     return jnp.concatenate([jnp.stack([v1_dot, omega_dot]), theta_dot])
 
 
 def kinematics_rates(v1, omega, psi) -> jax.Array:
     """(x', y', psi') of point C in the fixed frame (eq_kin)."""
-    return jnp.stack([v1 * jnp.cos(psi), v1 * jnp.sin(psi), omega])
+    s, c = sincos(psi)
+    return jnp.stack([v1 * c, v1 * s, omega])
 
 
 def with_kinematics(vector_field):

@@ -16,6 +16,7 @@ import numpy as np
 
 from .._batching import batch_shape
 from .._checks import as_float_array, check_bound, check_finite
+from ._trig import sincos
 
 
 class AbstractRotor(eqx.Module):
@@ -117,14 +118,20 @@ class FourierRotor(AbstractRotor):
         n = jnp.arange(1, self.cos.shape[-1] + 1)
         return 2 * jnp.pi * n / self.period[..., None]
 
+    def _phases(self, t):
+        """(sin, cos) of 2 pi n t / P, with t reduced by the period first, so the arguments
+        stay below 2 pi M at any time (rotor times beyond 1e6 included)."""
+        t = jnp.asarray(t)
+        t = t - self.period * jnp.floor(t / self.period)
+        return sincos(self._frequencies() * t[..., None])
+
     def k(self, t):
-        wt = self._frequencies() * jnp.asarray(t)[..., None]
-        return jnp.sum(self.cos * jnp.cos(wt) + self.sin * jnp.sin(wt), axis=-1)
+        s, c = self._phases(t)
+        return jnp.sum(self.cos * c + self.sin * s, axis=-1)
 
     def kdot(self, t):
-        w = self._frequencies()
-        wt = w * jnp.asarray(t)[..., None]
-        return jnp.sum(w * (self.sin * jnp.cos(wt) - self.cos * jnp.sin(wt)), axis=-1)
+        s, c = self._phases(t)
+        return jnp.sum(self._frequencies() * (self.sin * c - self.cos * s), axis=-1)
 
     def mean_kdot_sq(self):
         w = self._frequencies()

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from ._dynamics import Phi_functions, alternating_sign, energy, theta_from_phi
+from ._trig import sin, sincos
 
 
 def _Phi0(phi, vehicle):
@@ -29,12 +30,13 @@ def energy_level_vector_field(tau, y, vehicle, rotor=None) -> jax.Array:
     N = vehicle.c.shape[-1]
     vt, phi, h = y[0], y[1 : 1 + N], y[-1]
     Phi0 = _Phi0(phi, vehicle)
-    vt_dot = -vehicle.b / vehicle.J * jnp.sin(vt)  # eq_vartheta
+    s_vt, c_vt = sincos(vt)
+    vt_dot = -vehicle.b / vehicle.J * s_vt  # eq_vartheta
     sign = -alternating_sign(N)  # (-1)^i
     theta = theta_from_phi(phi)
-    phi_dot = sign / vehicle.c * jnp.cos(vt) * jnp.sin(theta) - jnp.sqrt(
+    phi_dot = sign / vehicle.c * c_vt * sin(theta) - jnp.sqrt(
         Phi0 / vehicle.J
-    ) * jnp.sin(vt)  # eq_vartheta2
+    ) * s_vt  # eq_vartheta2
     t_dot = jnp.sqrt(Phi0 / (2 * h))  # dt = sqrt(Phi0) / sqrt(2h) dtau
     return jnp.concatenate([vt_dot[None], phi_dot, t_dot[None], jnp.zeros(1)])
 
@@ -63,4 +65,4 @@ def manifold_vector_field(tau, phi, vehicle, sign=1) -> jax.Array:
     """phi' = +-(-1)^i sin(theta_i) / c_i on M_+ (sign = +1) or M_- (sign = -1)
     (eqInvariant): the flow on M_- is the flow on M_+ with tau -> -tau."""
     N = phi.shape[-1]
-    return sign * (-alternating_sign(N)) / vehicle.c * jnp.sin(theta_from_phi(phi))
+    return sign * (-alternating_sign(N)) / vehicle.c * sin(theta_from_phi(phi))

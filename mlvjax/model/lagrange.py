@@ -24,12 +24,14 @@ import jax
 import jax.numpy as jnp
 
 from ._general import GeneralVehicle
+from ._trig import sincos
 
 
 def _frames(psi, phi):
     ang = jnp.concatenate([psi[None], psi + phi])
-    tau = jnp.stack([jnp.cos(ang), jnp.sin(ang)], axis=-1)
-    n = jnp.stack([-jnp.sin(ang), jnp.cos(ang)], axis=-1)
+    s, c = sincos(ang)
+    tau = jnp.stack([c, s], axis=-1)
+    n = jnp.stack([-s, c], axis=-1)
     return tau, n
 
 
@@ -109,7 +111,8 @@ def constrained_velocities(q, v1, omega, vehicle: GeneralVehicle) -> jax.Array:
     block of A is lower triangular with diagonal -c_i, so always solvable)."""
     N = vehicle.N
     psi = q[2]
-    base = jnp.stack([v1 * jnp.cos(psi), v1 * jnp.sin(psi), omega])
+    s, c = sincos(psi)
+    base = jnp.stack([v1 * c, v1 * s, omega])
     A = constraint_matrix(q, vehicle)
     phi_dot = jnp.linalg.solve(A[1:, 3:].reshape(N, N), -A[1:, :3] @ base) if N else jnp.zeros(0)
     return jnp.concatenate([base, phi_dot])
