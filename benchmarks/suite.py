@@ -74,7 +74,7 @@ def standard_batch(n, repeat):
     ratio = t_nb / t_mx
     row("(a) numba DP5(4) prange, 4096 trajectories", f"{n / t_nb:.0f} traj/s, err {err(y_nb):.1e}")
     row("(a) mlvjax Tsit5, same batch", f"{n / t_mx:.0f} traj/s, err {err(np.asarray(sol.ys[:, -1])):.1e}",
-        ">= 1.0x numba", ratio >= 1.0, f"{ratio:.2f}x numba (stretch 2x)")
+        ">= 3x numba", ratio >= 3.0, f"{ratio:.2f}x numba (stretch 4x)")
     from scipy.integrate import solve_ivp
 
     from mlvjax.model import reduced_vector_field
