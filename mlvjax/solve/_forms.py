@@ -41,15 +41,16 @@ class AbstractForm(eqx.Module):
     ``vector_field(t, y, params, rotor)`` is dy/dt of the core state (no kinematics), with
     params = ``vehicle.reduced()``; ``state_size(N)`` its length; ``to_phi(ys, params)``
     maps core states (leading time axis, one unbatched params) to [v1, omega, phi].
-    ``pose(ys)`` gives (x, y, psi) for a form whose state holds them (else None: then
-    ``kinematics=True`` appends them, eq_kin); ``physical_time(ts, ys, params)`` the time t
-    of each save (ts itself unless the form runs in a rescaled time).
+    ``pose(ys)`` gives (x, y, psi) for a form whose state holds them (``holds_pose``; for
+    the others ``kinematics=True`` appends them, eq_kin); ``physical_time(ts, ys, params)``
+    the time t of each save (ts itself unless the form runs in a rescaled time).
     """
 
     vehicle_types: ClassVar[tuple[type, ...]]
     layout: ClassVar[str]
     inertial: ClassVar[bool] = False  # holds for k = 0 only
     rescaled_time: ClassVar[bool] = False  # the independent variable is not t
+    holds_pose: ClassVar[bool] = False  # the state holds (x, y, psi)
 
     @abc.abstractmethod
     def vector_field(self, t, y, params, rotor) -> jax.Array:
@@ -61,8 +62,8 @@ class AbstractForm(eqx.Module):
     def to_phi(self, ys, params) -> jax.Array:
         return ys
 
-    def pose(self, ys) -> tuple[jax.Array, jax.Array, jax.Array] | None:
-        return None
+    def pose(self, ys) -> tuple[jax.Array, jax.Array, jax.Array]:
+        raise ValueError(f"form {self.name} does not hold x, y, psi in its state")
 
     def physical_time(self, ts, ys, params) -> jax.Array:
         return ts
@@ -115,6 +116,7 @@ class FullForm(AbstractForm):
     alpha: float = eqx.field(static=True, default=0.0)
     vehicle_types: ClassVar[tuple[type, ...]] = (GeneralVehicle,)
     layout: ClassVar[str] = "x, y, psi, phi_1..phi_N and their rates"
+    holds_pose: ClassVar[bool] = True
 
     def __check_init__(self):
         if not (isinstance(self.alpha, (int, float)) and self.alpha >= 0):

@@ -132,7 +132,7 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
         raise ValueError(f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}")
     if is_concrete(rotor, t0) and batch_shape(rotor) == ():
         rotor.check_at(t0)
-    if kinematics and form.pose(jnp.zeros(form.state_size(vehicle.N))) is not None:
+    if kinematics and form.holds_pose:
         raise ValueError(f"form {form.name} holds x, y, psi in its state: leave kinematics off")
     if form.inertial and not isinstance(rotor, ZeroRotor):
         raise ValueError(f"form {form.name} holds for k = 0 only: rotor must be a ZeroRotor")

@@ -116,9 +116,8 @@ class Solution(eqx.Module):
         return mark_unreached(theta_from_phi(phi), jnp.isinf(phi))
 
     def _pose(self, i: int) -> jax.Array:
-        pose = self.form.pose(self.ys)
-        if pose is not None:
-            return pose[i]
+        if self.form.holds_pose:
+            return self.form.pose(self.ys)[i]
         if not self.kinematics:
             raise ValueError("x, y, psi were not solved: call simulate(..., kinematics=True)")
         return self.ys[..., self.form.state_size(self.N) + i]
