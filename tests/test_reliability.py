@@ -341,3 +341,60 @@ def test_solver_names_only_at_the_edge():
         mlvjax.SolverSettings(solver="Tsit5")
     assert isinstance(config.parse(config.RunConfig, {"solve": {"solver": "Dopri8"}}).solve.settings().solver,
                       diffrax.Dopri8)
+
+
+def test_two_definitions_started_at_the_same_instant_one_is_refused(tmp_path):
+    """metadata.json is created exclusively: of two scans of different definitions started
+    into one folder at the same instant, exactly one proceeds, every time."""
+    import threading
+
+    from mlvjax.scan._store import check_or_write_metadata
+
+    for trial in range(25):
+        store = tmp_path / f"s{trial}"
+        store.mkdir()
+        barrier, outcome = threading.Barrier(2), {}
+
+        def start(T):
+            barrier.wait()
+            try:
+                check_or_write_metadata(store, {"sample": {"names": ["v1"]}, "points_per_chunk": 2, "T": T})
+                outcome[T] = "ran"
+            except ValueError as e:
+                outcome[T] = "refused" if "holds another scan" in str(e) else repr(e)
+
+        threads = [threading.Thread(target=start, args=(T,)) for T in (1.0, 2.0)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert sorted(outcome.values()) == ["ran", "refused"], outcome
+        assert json.loads((store / "metadata.json").read_text())["definition"]["T"] in (1.0, 2.0)
+        assert [p.name for p in store.iterdir()] == ["metadata.json"]  # no temporary files left
+
+
+def test_a_derived_vehicle_coordinate_is_refused_or_scanned_through_the_reduced_parameters(tmp_path):
+    s = Sample(names=("vehicle.mu[0]",), kind="grid", lo=(0.0,), hi=(2.0,), shape=(2,))
+    with pytest.raises(ValueError, match="'mu' of Vehicle is derived"):
+        scan(fig9_vehicle(), fig9_rotor(), fig9_initial(), 5.0, s, tmp_path / "a", progress=False)
+    res = scan(fig9_vehicle().reduced(), fig9_rotor(), fig9_initial(), 5.0, s, tmp_path / "b",
+               progress=False)
+    v1 = res.outputs["v1_final"]
+    assert v1[0] != v1[1]  # the coordinate changes the trajectory
+    base = fig9_vehicle().reduced()
+    one = mlvjax.simulate(mlvjax.ReducedVehicle(b=base.b, mass=base.mass, J=base.J,
+                                                mu=jnp.array([2.0, base.mu[1]]), c=base.c),
+                          fig9_rotor(), fig9_initial(), 5.0)
+    np.testing.assert_allclose(v1[1], float(one.v1[-1]), rtol=1e-12)
+
+
+def test_a_function_rotor_is_fingerprinted_by_what_it_computes(tmp_path):
+    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(2.0,), shape=(2,))
+    store = tmp_path / "f"
+    scan(fig9_vehicle(), mlvjax.FunctionRotor(jnp.sin, 2 * np.pi), fig9_initial(), 3.0, s, store,
+         progress=False)
+    scan(fig9_vehicle(), mlvjax.FunctionRotor(jnp.sin, 2 * np.pi), fig9_initial(), 3.0, s, store,
+         progress=False)  # the same function: the same scan, resumed
+    with pytest.raises(ValueError, match=r"differs in \['rotor'\]"):
+        scan(fig9_vehicle(), mlvjax.FunctionRotor(lambda t: 0.5 * jnp.sin(t), 2 * np.pi),
+             fig9_initial(), 3.0, s, store, progress=False)

@@ -136,9 +136,16 @@ def apply_points(names, values, vehicle, rotor, y0):
                 raise ValueError(f"coordinate {name!r}: the vehicle has phi1..phi{N}")
             y[:, col] = values[:, j]
             continue
-        base = getattr(objects[owner], field, None)
-        if base is None or not hasattr(base, "shape"):
-            raise ValueError(f"coordinate {name!r}: {type(objects[owner]).__name__} has no array field {field!r}")
+        obj = objects[owner]
+        own = [f for f in type(obj).__dataclass_fields__ if not f.startswith("_")
+               and hasattr(getattr(obj, f), "shape")]
+        if field not in own:
+            derived = " is derived from the others (eq_J_m)" if hasattr(obj, field) else " is not a field"
+            raise ValueError(
+                f"coordinate {name!r}: {field!r} of {type(obj).__name__}{derived}; scan one of its "
+                f"array fields {own}" + (" (or scan a ReducedVehicle base for b, mass, J, mu, c)"
+                                         if owner == "vehicle" else ""))
+        base = getattr(obj, field)
         key = (owner, field)
         if key not in fields:
             fields[key] = np.array(np.broadcast_to(np.asarray(base), (n,) + np.shape(base)))

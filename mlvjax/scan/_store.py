@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .._io import fingerprint, versions, write_atomic
+from .._io import create_exclusive, fingerprint, versions, write_atomic
 from ._classify import OUTPUTS
 from ._sampling import Sample
 
@@ -105,17 +105,17 @@ def check_or_write_metadata(store: Path, definition: dict) -> str:
     scan; returns the scan's fingerprint (stored in every chunk too)."""
     path = store / "metadata.json"
     fingerprint_ = fingerprint(definition)
-    if path.exists():
+    meta = {"fingerprint": fingerprint_, "definition": definition, "versions": versions(),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    # created once, exclusively: of two scans started into one folder at the same instant,
+    # one creates it and the other compares against it
+    if not create_exclusive(path, json.dumps(meta, indent=1).encode()):
         meta = read_metadata(store)
         if meta.get("fingerprint") != fingerprint_:
             changed = sorted(k for k in definition if meta.get("definition", {}).get(k) != json.loads(json.dumps(definition[k])))
             raise ValueError(
                 f"store {store} holds another scan (differs in {changed}): use another folder "
                 "or remove it")
-        return fingerprint_
-    meta = {"fingerprint": fingerprint_, "definition": definition, "versions": versions(),
-            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    write_atomic(path, lambda f: f.write(json.dumps(meta, indent=1).encode()))
     return fingerprint_
 
 
