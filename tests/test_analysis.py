@@ -154,3 +154,13 @@ def test_attractor_search_small():
     row = analysis.attractor_search(vs, 100, tau_max=200.0)
     assert row["trajectories"] == 300 and row["failed"] == 0
     assert row["fraction_at_node"] == 1.0 and row["max_distance"] < 1e-6
+
+
+def test_fixed_points_print_as_a_compact_table():
+    fp = analysis.fixed_points(random_vehicle(2, seed=3))
+    text = repr(fp)
+    lines = text.splitlines()
+    assert len(lines) == 2 + 8 and "Sigma_+^(0,0)" in text and "stable node" in text
+    assert "[[" not in text  # no Jacobian dumps
+    row = lines[2 + fp.index("Sigma_-^(0,0)")].split()
+    assert [float(x) for x in row[-3:]] == pytest.approx(fp.eigenvalues[fp.index("Sigma_-^(0,0)")], rel=1e-3)

@@ -113,3 +113,13 @@ def test_bad_configs_are_one_line_naming_the_key(tmp_path, capsys, text, key):
 def test_missing_config_file_is_one_line(tmp_path, capsys):
     assert cli.main(["simulate", "--config", str(tmp_path / "nope.toml")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_custom_runs_are_titled_from_what_was_run():
+    import mlvjax
+    from mlvjax.app.figures import describe_rotor
+
+    assert describe_rotor(mlvjax.ZeroRotor()) == "k = 0"
+    assert describe_rotor(fig9_rotor()) == "k = sin t"
+    assert describe_rotor(mlvjax.FourierRotor(3.0, sin=[1.0, 0.5])) == "k: Fourier, 2 harmonics, P = 3"
+    assert describe_rotor(mlvjax.PiecewiseLinearRotor(2.0, [0.0, 1.0])) == "k: PiecewiseLinearRotor, P = 2"

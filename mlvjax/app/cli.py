@@ -13,6 +13,7 @@ from pathlib import Path
 
 from .._version import __version__
 from . import config, jobs
+from .figures import FIG9_11_TITLES
 
 
 def _print_trajectory(s: dict, out_dir: Path) -> int:
@@ -34,7 +35,8 @@ def _print_trajectory(s: dict, out_dir: Path) -> int:
 def cmd_demo(args) -> int:
     cfg = config.parse(config.RunConfig, {"solve": {"t1": args.t1, "n_save": args.n_save}}, "demo")
     out = Path(args.out)
-    return _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem="fig9"), out), out)
+    job = jobs.SimulateJob(cfg, stem="fig9", titles=FIG9_11_TITLES)  # the paper's setup
+    return _print_trajectory(jobs.run_job(job, out), out)
 
 
 def cmd_simulate(args) -> int:

@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import theory
-from ..model import Vehicle, ZeroRotor, wheel_points
+from ..model import FourierRotor, Vehicle, ZeroRotor, wheel_points
 from ..model.energy_level import from_energy_level, manifold_vector_field
 from ..model.presets import fig9_initial, fig9_rotor, fig9_vehicle
 from ..solve import REFERENCE, EnergyForm, SolveFailedWarning, SolverSettings, simulate
@@ -194,11 +194,13 @@ def fig2_to_4(out: Path) -> list[Path]:
 
 
 def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
-                      settings: SolverSettings = SolverSettings()) -> dict:
+                      settings: SolverSettings = SolverSettings(),
+                      titles: tuple[str, str] | None = None) -> dict:
     """Solve one trajectory with kinematics over the save times ``saveat`` (from saveat[0]
     to saveat[-1]) and write <stem>.png (the Fig. 9 panels with Proposition 2's amplitudes
     where they apply, and the Fig. 11 wheel-pair paths) and <stem>.npz (states, paths,
-    curves); returns the headline numbers. A failed solve (``summary["failed"]``, its
+    curves); returns the headline numbers. titles: the two panels' titles (default: the run
+    described: N, the rotor, v1(0), the time span). A failed solve (``summary["failed"]``, its
     diffrax result name) writes what it reached: the saves up to the failure (the rest are
     inf in the .npz, and the figure shows the reached part)."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -220,8 +222,14 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
         **{f"series_{k}": v for k, v in series.items()},
     )
     files = [f"{stem}.npz"]
+    if titles is None:
+        y = np.asarray(y0, dtype=float)
+        run = (f"N = {vehicle.N}, {describe_rotor(rotor)}, v1(0) = {y[0]:g}, "
+               f"t in [{t0:g}, {t1:g}]")
+        titles = (run + ("; red: Proposition 2" if "env_omega" in series else ""),
+                  "wheel-pair paths (sleigh red, trailers blue, black)")
     if len(series["t"]) >= 2:
-        save_demo_figure(out_dir / f"{stem}.png", series, paths)
+        save_demo_figure(out_dir / f"{stem}.png", series, paths, titles)
         files.append(f"{stem}.png")
     red = vehicle.reduced()
     failed = sol.failures()
@@ -241,6 +249,23 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
     return summary
 
 
+FIG9_11_TITLES = ("Fig. 9: speedup, k = sin t; red: Proposition 2", "Fig. 11: wheel-pair paths")
+
+
+def describe_rotor(rotor) -> str:
+    """A short name of a rotor for titles: "k = 0", "k = sin t", "k: Fourier (3 harmonics,
+    P = 6.28)", ..."""
+    if isinstance(rotor, ZeroRotor):
+        return "k = 0"
+    if isinstance(rotor, FourierRotor) and rotor.batch_shape == ():
+        cos, sin = np.asarray(rotor.cos), np.asarray(rotor.sin)
+        if len(sin) == 1 and cos[0] == 0 and float(rotor.period) == 2 * np.pi:
+            return "k = sin t" if sin[0] == 1 else f"k = {sin[0]:g} sin t"
+        return f"k: Fourier, {len(sin)} harmonics, P = {float(rotor.period):.3g}"
+    period = getattr(rotor, "period", None)
+    return f"k: {type(rotor).__name__}" + (f", P = {float(period):.3g}" if period is not None and np.ndim(period) == 0 else "")
+
+
 def _finite_or_none(x) -> float | None:
     """A JSON-safe number: None for inf or NaN (which JSON cannot hold)."""
     x = float(x)
@@ -258,7 +283,7 @@ def fig9_11(out: Path) -> list[Path]:
     (written to fig10_phi1_late.json)."""
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     summary = trajectory_figure(vehicle, rotor, fig9_initial(), np.linspace(0.0, 2000.0, 20001),
-                                out, "fig9_11")  # the Fig. 9 setup to 2000
+                                out, "fig9_11", titles=FIG9_11_TITLES)  # the Fig. 9 setup to 2000
     (out / "fig9_11.json").write_text(json.dumps(summary, indent=2))
     npz, png = (out / f for f in summary["files"])
 

@@ -53,6 +53,7 @@ class SimulateJob:
 
     config: RunConfig
     stem: str = "simulate"
+    titles: tuple[str, str] | None = None  # default: the run described
 
     @property
     def summary_name(self) -> str:
@@ -62,7 +63,8 @@ class SimulateJob:
         cfg = self.config
         vehicle = cfg.build_vehicle()
         return trajectory_figure(vehicle, cfg.build_rotor(), cfg.build_initial(vehicle.N),
-                                 cfg.solve.saveat(), out, self.stem, settings=cfg.solve.settings())
+                                 cfg.solve.saveat(), out, self.stem, settings=cfg.solve.settings(),
+                                 titles=self.titles)
 
 
 @dataclasses.dataclass

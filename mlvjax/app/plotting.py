@@ -109,14 +109,20 @@ def plot_wheel_paths(ax, paths: np.ndarray) -> None:
     ax.legend(loc="best", fontsize="small")
 
 
-def save_demo_figure(path, series, paths) -> None:
-    """Fig. 9 and Fig. 11 side by side."""
+def save_demo_figure(path, series, paths, titles: tuple[str, str] | None = None) -> None:
+    """The speedup panels (Fig. 9's layout) and the wheel-pair paths (Fig. 11's) side by
+    side. titles: (left, right); default: what the panels show, without figure numbers
+    (those belong to the paper's setups only)."""
+    laws = "env_omega" in series
+    if titles is None:
+        titles = ("velocities and angles" + ("; red: the amplitudes of Proposition 2" if laws else ""),
+                  "wheel-pair paths")
     fig = Figure(figsize=(14, 6.5), layout="constrained")
     left, right = fig.subfigures(1, 2, width_ratios=[1.6, 1])
     plot_speedup(left, series)
-    left.suptitle("Fig. 9: speedup; red: Proposition 2" if "env_omega" in series else "Velocities and angles")
+    left.suptitle(titles[0])
     plot_wheel_paths(right.subplots(), paths)
-    right.suptitle("Fig. 11: wheel-pair paths")
+    right.suptitle(titles[1])
     fig.savefig(path, dpi=130)
 
 

@@ -63,6 +63,17 @@ class FixedPoints:
     def index(self, label: str) -> int:
         return self.labels.index(label)
 
+    def __repr__(self) -> str:
+        """A compact table: label, kind and the real parts of the eigenvalues (the
+        Jacobians and the paper's A are in the fields)."""
+        width = max(len(s) for s in self.labels)
+        kind_w = max(len(k) for k in self.kinds)
+        rows = [f"FixedPoints: {len(self.labels)} points, N = {self.states.shape[-1] - 1}",
+                f"  {'label':{width}s}  {'kind':{kind_w}s}  eigenvalues (real parts)"]
+        for lab, kind, eig in zip(self.labels, self.kinds, self.eigenvalues):
+            rows.append(f"  {lab:{width}s}  {kind:{kind_w}s}  " + " ".join(f"{e:+.4g}" for e in eig))
+        return "\n".join(rows)
+
 
 def _kind(eigenvalues: np.ndarray, tol: float) -> str:
     n = len(eigenvalues)
