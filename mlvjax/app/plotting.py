@@ -67,9 +67,10 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
     t = series["t"]
     ax = axes[0, 0]
     if laws:
-        ax.plot(t, series["v1_scaled"], "k", lw=0.8)
-        ax.plot(t, series["env_v1_scaled"], "r", lw=1, label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$")
-        ax.plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$")
+        ax.plot(t, series["v1_scaled"], "k", lw=0.8, label="numerical solution")
+        ax.plot(t, series["env_v1_scaled"], "r", lw=1,
+                label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$ (averaged law, effective time)")
+        ax.plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's limit)")
         ax.set_ylim(0, 2 * series["env_v1_limit"][0])
         ax.legend(fontsize="small")
         ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
