@@ -100,6 +100,9 @@ def test_written_config_reads_back_to_the_same_run(tmp_path, monkeypatch):
     ("[rotor]\nkind = 'square'\n", "[rotor]"),
     ("[solve]\nsolver = 'Euler2'\n", "[solve] solver: must name a diffrax solver"),
     ("[extra]\nx = 1\n", "[extra]"),
+    ("[rotor]\nzero = 1.0\n", "[rotor] zero"),                 # a key named like a kind
+    ("[initial]\nv1 = 'fast'\n", "[initial] v1:"),             # a union: float | list
+    ("[vehicle]\nreduced = { b = 'x', m = 3.0, J = 1.0, c = [] }\n", "[vehicle] reduced.b"),
     ("[solve\n", "not valid TOML"),
 ])
 def test_bad_configs_are_one_line_naming_the_key(tmp_path, capsys, text, key):

@@ -22,7 +22,7 @@ from mlvjax.design import CubeRate, FourierWaveform, MotorLimits, maximize, spee
 from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle
 from mlvjax.scan import Sample, load_scan, scan
 
-FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FAST = settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 BAD_NUMBERS = st.sampled_from([-1.0, 0.0, np.nan, np.inf, -np.inf, "x", None, 1j, [[1.0]]])
 VEHICLE = dict(m0=1.0, I0=1.5, a0=0.7, m=[1.2, 1.2], I=[2.0, 2.0], a=[0.1, 0.2], c=[1.05, 1.10])
 

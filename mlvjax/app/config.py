@@ -428,12 +428,28 @@ class ScanConfig(_Problem):
 # reading
 
 
+_TAGGED_TABLES = ("rotor", "waveform")  # discriminated: pydantic puts the kind in the path
+_UNION_MEMBERS = ("float", "int", "str", "bool", "list", "dict", "none", "tuple")
+
+
+def _key(err: dict) -> str:
+    """"[table] key" of a pydantic error, without the parts that pydantic adds to the path
+    (the tag of a discriminated table, the member of a union such as float | list[float])."""
+    loc = [str(x) for x in err["loc"]]
+    if len(loc) > 2 and loc[0] in _TAGGED_TABLES:
+        loc = [loc[0]] + loc[2:]
+    if err["type"] != "extra_forbidden":  # there the last part is the user's unknown key
+        while len(loc) > 2 and (loc[-1] in _UNION_MEMBERS or "[" in loc[-1]):
+            loc.pop()
+    if not loc:
+        return ""
+    return f"[{loc[0]}] {'.'.join(loc[1:])}" if len(loc) > 1 else f"[{loc[0]}]"
+
+
 def _message(e: pydantic.ValidationError, source: str) -> str:
     """One line naming the key of the first error (and how many more there are)."""
     err = e.errors()[0]
-    loc = [str(x) for x in err["loc"] if not str(x).endswith("Section")
-           and str(x) not in ("zero", "fourier", "piecewise_linear")]
-    key = f"[{loc[0]}] {'.'.join(loc[1:])}" if len(loc) > 1 else (f"[{loc[0]}]" if loc else "")
+    key = _key(err)
     msg = err["msg"].removeprefix("Value error, ")
     given = f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
     more = f" (and {e.error_count() - 1} more)" if e.error_count() > 1 else ""
