@@ -1,6 +1,6 @@
 """Basin-of-attraction scans: many trajectories, classified, stored chunk by chunk, resumable.
 
-``scan`` solves one trajectory per point of a ``mlvjax.sampling.Sample`` (initial states
+``scan`` solves one trajectory per point of a ``mlvjax.scan.Sample`` (initial states
 and/or vehicle and rotor parameters), a chunk of points at a time (each chunk a batched,
 sharded ``simulate``), classifies every trajectory (``Classifier``) and writes each finished
 chunk at once to ``store/chunks/chunk_NNNNNN.npz`` (atomically: a temporary file, fsync,
