@@ -239,12 +239,6 @@ class _Problem(_Section):
     def fill_rotor_kind(cls, data):
         return _with_default(data, "rotor", "kind", "fourier")
 
-    def build_vehicle(self) -> Vehicle:
-        return self.vehicle.build()
-
-    def build_rotor(self):
-        return self.rotor.build()
-
     def build_initial(self, N: int) -> np.ndarray:
         if "initial" not in self.model_fields_set and N != 2:
             raise ValueError(f"[initial] is missing for a vehicle with N = {N} (the default "
@@ -363,9 +357,6 @@ class OptimizeConfig(_Section):
     @classmethod
     def fill_family(cls, data):
         return _with_default(data, "waveform", "family", "piecewise_linear")
-
-    def build_vehicle(self) -> Vehicle:
-        return self.vehicle.build()
 
     def build_waveform(self):
         return self.waveform.build(self.motor.build())

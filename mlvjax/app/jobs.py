@@ -61,8 +61,8 @@ class SimulateJob:
 
     def run(self, out: Path) -> dict:
         cfg = self.config
-        vehicle = cfg.build_vehicle()
-        return trajectory_figure(vehicle, cfg.build_rotor(), cfg.build_initial(vehicle.N),
+        vehicle = cfg.vehicle.build()
+        return trajectory_figure(vehicle, cfg.rotor.build(), cfg.build_initial(vehicle.N),
                                  cfg.solve.saveat(), out, self.stem, settings=cfg.solve.settings(),
                                  titles=self.titles)
 
@@ -107,7 +107,7 @@ class OptimizeJob:
 
     def run(self, out: Path) -> dict:
         cfg = self.config
-        vehicle, waveform = cfg.build_vehicle(), cfg.build_waveform()
+        vehicle, waveform = cfg.vehicle.build(), cfg.build_waveform()
         y0 = cfg.initial.build(vehicle.N, batch=True)
         checkpoint = out / "checkpoint.npz"
         if self.fresh:
@@ -163,8 +163,8 @@ class BasinJob:
         if self.maps_only:
             result = load_scan(out)
         else:
-            vehicle = cfg.build_vehicle()
-            result = scan(vehicle, cfg.build_rotor(), cfg.build_initial(vehicle.N), cfg.scan.T,
+            vehicle = cfg.vehicle.build()
+            result = scan(vehicle, cfg.rotor.build(), cfg.build_initial(vehicle.N), cfg.scan.T,
                           cfg.scan.sample(), out, classifier=cfg.classify.build(),
                           points_per_chunk=cfg.scan.points_per_chunk,
                           process_index=self.process_index, process_count=self.process_count,

@@ -2,6 +2,7 @@
 interrupted run resumes from; ``optimize_design`` for vehicles and rotor waveforms."""
 
 import dataclasses
+import functools
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -304,10 +305,7 @@ def optimize_design(build: Callable, raw0, y0, T, *, objective: dict | None = No
     gradient = None
     if parallel:
         aggregate = objective.get("aggregate", Mean())
-
-        def gradient(raw):
-            (value, per), g = parallel_value_and_grad(fn, raw, y0, aggregate=aggregate)
-            return (value, per), g
+        gradient = functools.partial(parallel_value_and_grad, fn, y0=y0, aggregate=aggregate)
 
     result = maximize(fn, raw0, gradient=gradient, **maximize_kwargs)
     vehicle, rotor = build(result.params)
