@@ -48,6 +48,7 @@ from .solve import (
     AbstractForm,
     BatchSettings,
     EnergyForm,
+    Engine,
     FullForm,
     GeneralForm,
     PhiForm,
@@ -63,7 +64,7 @@ from ._version import __version__
 
 __all__ = [
     "AbstractForm", "AbstractRotor", "B_inverse", "B_matrix", "BatchSettings", "EnergyForm",
-    "FourierRotor", "FullForm", "FunctionRotor", "GeneralForm", "GeneralVehicle", "PRECISE",
+    "Engine", "FourierRotor", "FullForm", "FunctionRotor", "GeneralForm", "GeneralVehicle", "PRECISE",
     "PhiForm", "PiecewiseLinearRotor", "Phi_functions", "REFERENCE", "RESULT_NAMES",
     "ReducedVehicle", "Solution", "SolveFailedWarning", "SolverSettings", "ThetaForm", "Vehicle",
     "ZeroRotor", "asymptotics", "centres_of_mass", "design", "energy", "energy_level",

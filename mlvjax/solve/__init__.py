@@ -7,7 +7,14 @@ Everything that integrates the equations of motion goes through here: ``SolverSe
 """
 
 from ._forms import AbstractForm, EnergyForm, FullForm, GeneralForm, PhiForm, ThetaForm
-from ._settings import PRECISE, REFERENCE, BatchSettings, SolverSettings, check_settings
+from ._settings import (
+    PRECISE,
+    REFERENCE,
+    BatchSettings,
+    Engine,
+    SolverSettings,
+    check_settings,
+)
 from ._simulate import ode_term, simulate
 from ._solution import (
     RESULT_NAMES,
@@ -18,7 +25,7 @@ from ._solution import (
 )
 
 __all__ = [
-    "AbstractForm", "BatchSettings", "EnergyForm", "FullForm", "GeneralForm", "PRECISE",
+    "AbstractForm", "BatchSettings", "Engine", "EnergyForm", "FullForm", "GeneralForm", "PRECISE",
     "PhiForm", "REFERENCE", "RESULT_NAMES", "Solution", "SolveFailedWarning", "SolverSettings",
     "ThetaForm", "check_settings", "count_failures", "ode_term", "result_code", "simulate",
 ]

@@ -11,6 +11,7 @@ once; three named levels cover what the package needs:
 """
 
 import dataclasses
+import enum
 from typing import Any
 
 import diffrax
@@ -99,22 +100,38 @@ PRECISE = SolverSettings(rtol=1e-10, atol=1e-12, max_steps=10_000_000)
 REFERENCE = SolverSettings(rtol=1e-12, atol=1e-14)
 
 
+class Engine(enum.Enum):
+    """Which engine ``simulate`` solves a batch with (``BatchSettings.engine``).
+
+    AUTO: the ensemble engine for concrete forward batches it applies to, diffrax otherwise;
+    ENSEMBLE: the ensemble engine (a ValueError says why when it does not apply);
+    DIFFRAX: ``diffrax.diffeqsolve`` under ``vmap``, always.
+    """
+
+    AUTO = "auto"
+    ENSEMBLE = "ensemble"
+    DIFFRAX = "diffrax"
+
+
 @dataclasses.dataclass(frozen=True)
 class BatchSettings:
     """How a batch of trajectories is spread over the hardware.
 
-    chunk_size: trajectories solved in lockstep by one vmap (default min(256, batch per
-        device)); smaller chunks waste less on lockstep, larger ones less on dispatch.
+    chunk_size: trajectories solved in lockstep (default: see ``default_chunk``, at most
+        the batch per device); smaller chunks waste less on lockstep, larger ones less on
+        dispatch.
     max_batch_per_call: larger batches are solved in several compiled calls of this size,
         so memory stays bounded.
     devices: the JAX devices to spread a batch over (default: all of the default backend).
     progress: a progress bar over the calls of a large batch.
+    engine: ``Engine.AUTO`` (default), ``Engine.ENSEMBLE`` or ``Engine.DIFFRAX``.
     """
 
     chunk_size: int | None = None
     max_batch_per_call: int = 65536
     devices: tuple | None = None
     progress: bool = False
+    engine: Engine = Engine.AUTO
 
     def __post_init__(self):
         if self.chunk_size is not None:
@@ -126,6 +143,18 @@ class BatchSettings:
             if not devices:
                 raise ValueError("devices must name at least one JAX device (or be None)")
             object.__setattr__(self, "devices", devices)
+        if not isinstance(self.engine, Engine):
+            raise ValueError(f"engine must be an mlvjax Engine (Engine.AUTO, Engine.ENSEMBLE, "
+                             f"Engine.DIFFRAX), got {self.engine!r}")
+
+    def default_chunk(self, ensemble: bool) -> int:
+        """The chunk size when none is given: 256 for vmapped diffrax; for the ensemble
+        engine 512 lanes on a CPU (measured: benchmarks/suite.py) and 16384 on an
+        accelerator, where lanes are nearly free until the device is full."""
+        if not ensemble:
+            return 256
+        on_cpu = all(d.platform == "cpu" for d in self.device_list())
+        return 512 if on_cpu else 16384
 
     def device_list(self) -> list:
         return list(jax.devices() if self.devices is None else self.devices)

@@ -1,9 +1,12 @@
-"""Solving the equations of motion with diffrax, for one trajectory or a batch.
+"""Solving the equations of motion, for one trajectory or a batch.
 
 A batch (leading axes on y0, on the vehicle's leaves and/or on the rotor's leaves, broadcast
 together) is flattened, padded, cut into chunks of ``BatchSettings.chunk_size``
 trajectories, and spread over every JAX device with ``shard_map``; on each device
-``lax.map`` walks over its chunks and ``vmap`` solves a chunk in lockstep. Under a JAX
+``lax.map`` walks over its chunks, and each chunk is solved in lockstep, by the ensemble
+engine (``_ensemble``; the points sorted by a cheap difficulty predictor first, so that a
+chunk's lanes take similar numbers of steps) or by ``vmap`` of ``diffrax.diffeqsolve``
+(``BatchSettings.engine``; a single trajectory is always diffrax's). Under a JAX
 transformation (grad, jit, vmap of ``simulate``) the same chunks run on the default device
 only: reverse-mode autodiff cannot pass through ``shard_map`` around diffrax's checkpointed
 loop. Very large batches are split further into calls of at most ``max_batch_per_call``
@@ -26,15 +29,21 @@ from tqdm.auto import tqdm
 from .._batching import batch_shape, broadcast_batch, reshape_batch
 from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_concrete
 from ..model import AbstractRotor, ZeroRotor, with_kinematics
+from ._ensemble import initial_difficulty, solve_lanes, unsupported_reason
 from ._forms import AbstractForm, PhiForm
-from ._settings import BatchSettings, SolverSettings, check_settings
+from ._settings import BatchSettings, Engine, SolverSettings, check_settings
 from ._solution import Solution, SolveFailedWarning, mark_unreached, result_code
+
+
+def _vector_field(form: AbstractForm, kinematics: bool):
+    """vf(t, y, params, rotor) of a form, with (x, y, psi) appended when ``kinematics``."""
+    return with_kinematics(form.vector_field) if kinematics else form.vector_field
 
 
 def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
     """The diffrax term of a form (args = (params, rotor)), with (x, y, psi) appended to the
     state when ``kinematics`` (eq_kin)."""
-    vf = with_kinematics(form.vector_field) if kinematics else form.vector_field
+    vf = _vector_field(form, kinematics)
     return diffrax.ODETerm(lambda t, y, args: vf(t, y, *args))
 
 
@@ -61,12 +70,12 @@ def _solve_single(form, kinematics, settings, params, rotor, y0, t0, t1, saveat)
 
 
 @eqx.filter_jit
-def _solve_chunked(form, kinematics, mesh, n_chunks, in_axes, args, shared):
+def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, shared):
     """Solve ``args`` = (params, rotor, y0), batched along the leading axis
     (n_devices * n_chunks * chunk) where ``in_axes`` says so (the rotor may be shared):
-    ``vmap`` over a chunk, ``lax.map`` over the chunks of a device, ``shard_map`` over the
-    devices of ``mesh`` (``mesh=None``: all on the default device). ``shared`` =
-    (settings, t0, t1, saveat)."""
+    a chunk in lockstep (the ensemble engine, or ``vmap`` of a diffrax solve), ``lax.map``
+    over the chunks of a device, ``shard_map`` over the devices of ``mesh`` (``mesh=None``:
+    all on the default device). ``shared`` = (settings, t0, t1, saveat)."""
     arrays, static = eqx.partition((args, shared), eqx.is_array)
 
     def per_device(arrays):
@@ -74,9 +83,14 @@ def _solve_chunked(form, kinematics, mesh, n_chunks, in_axes, args, shared):
         local = args[-1].shape[0]
         chunks = reshape_batch(tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
                                1, (n_chunks, local // n_chunks))
-        solve = eqx.filter_vmap(
-            lambda p, r, y: _solve_one(form, kinematics, settings, p, r, y, t0, t1, saveat),
-            in_axes=in_axes)
+        if ensemble:
+            def solve(p, r, y):
+                return solve_lanes(_vector_field(form, kinematics), settings, (p, r),
+                                   in_axes[:2], y, t0, t1, saveat)
+        else:
+            solve = eqx.filter_vmap(
+                lambda p, r, y: _solve_one(form, kinematics, settings, p, r, y, t0, t1, saveat),
+                in_axes=in_axes)
 
         def solve_chunk(chunk):  # the chunk's batched parts, the shared ones from args
             return solve(*(a if ax is None else c for ax, a, c in zip(in_axes, args, chunk)))
@@ -193,11 +207,15 @@ def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
     shape = broadcast_batch_shapes(
         {"y0": y0.shape[:-1], "vehicle": params.batch_shape, "rotor": batch_shape(rotor)}
     )
-    if shape == ():
+    shared = (settings, t0, t1, saveat)
+    # one engine for a concrete solve whatever its batch size, so that a batch gives what
+    # its trajectories give one by one
+    ensemble = _use_ensemble(batch.engine, settings, saveat,
+                             concrete=is_concrete(params, rotor, y0, shared))
+    if shape == () and not ensemble:
         out = _solve_single(form, kinematics, settings, params, rotor, y0, t0, t1, saveat)
     else:
-        out = _solve_batch(form, kinematics, settings, batch, params, rotor, y0, shape,
-                           (settings, t0, t1, saveat))
+        out = _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, shared)
     ts, ys, result, n_steps, n_acc, n_rej = out
     sol = Solution(
         ts=ts, ys=ys, params=broadcast_batch(params, shape) if shape else params,
@@ -216,16 +234,18 @@ def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
     return sol
 
 
-def _layout(n_total: int, n_dev: int, batch: BatchSettings) -> tuple[int, int, int]:
+def _layout(n_total: int, n_dev: int, batch: BatchSettings,
+            ensemble: bool) -> tuple[int, int, int]:
     """(calls, chunks per device per call, trajectories per call) for a batch."""
-    chunk_size = batch.chunk_size or min(256, math.ceil(n_total / n_dev))
+    default = batch.default_chunk(ensemble)
+    chunk_size = batch.chunk_size or min(default, math.ceil(n_total / n_dev))
     per_dev_chunk = n_dev * chunk_size
     n_calls = math.ceil(n_total / max(batch.max_batch_per_call, per_dev_chunk))
     n_chunks = math.ceil(n_total / (n_calls * per_dev_chunk))
     return n_calls, n_chunks, n_chunks * per_dev_chunk
 
 
-def _solve_batch(form, kinematics, settings, batch, params, rotor, y0, shape, shared):
+def _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, shared):
     """Flatten the batch, pad it, and solve it in calls of at most max_batch_per_call."""
     n_total = math.prod(shape)
     devices = batch.device_list()
@@ -236,10 +256,10 @@ def _solve_batch(form, kinematics, settings, batch, params, rotor, y0, shape, sh
         n_dev = 1
     # lineax's linear solves inside diffrax's implicit solvers fail under shard_map
     # ("pytree does not match out_structure", diffrax 0.7.2 / lineax 0.1.1): one device
-    if settings.is_implicit:
+    if shared[0].is_implicit:
         n_dev = 1
     mesh = Mesh(np.asarray(devices[:n_dev]), ("batch",)) if n_dev > 1 else None
-    n_calls, n_chunks, per_call = _layout(n_total, n_dev, batch)
+    n_calls, n_chunks, per_call = _layout(n_total, n_dev, batch, ensemble)
 
     rotor_batched = batch_shape(rotor) != ()
     if rotor_batched:
@@ -248,20 +268,61 @@ def _solve_batch(form, kinematics, settings, batch, params, rotor, y0, shape, sh
     y0 = jnp.broadcast_to(y0, tuple(shape) + y0.shape[-1:]).reshape(n_total, -1)
     in_axes = (eqx.if_array(0), eqx.if_array(0) if rotor_batched else None, eqx.if_array(0))
     args = (params, rotor, y0)
-    n_padded = n_calls * per_call
-    if n_padded > n_total:  # pad by repeating the last trajectory: no spurious failures
-        args = _map_batched(
-            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], n_padded - n_total, axis=0)]),
-            args, in_axes)
+    chunk = per_call // (n_chunks * n_dev)
+    order = None
+    if ensemble and n_total > chunk:  # more than one chunk: similar lanes together
+        order = np.argsort(np.asarray(_difficulty(form, in_axes, args)), kind="stable")
+    placed = _placement(n_total, n_calls * per_call, chunk, n_dev, n_chunks, order)
+    args = _map_batched(lambda x: x[placed], args, in_axes)
     outs = []
     calls = range(n_calls)
     if batch.progress:
         calls = tqdm(calls, desc="simulate", unit="call", total=n_calls)
     for i in calls:
         part = _map_batched(lambda x: x[i * per_call : (i + 1) * per_call], args, in_axes)
-        outs.append(_solve_chunked(form, kinematics, mesh, n_chunks, in_axes, part, shared))
+        outs.append(_solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, part,
+                                   shared))
     out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
-    return reshape_batch(jax.tree.map(lambda x: x[:n_total], out), 1, tuple(shape))
+    where = np.empty(n_total, dtype=np.int64)
+    where[placed] = np.arange(placed.size)  # a padding copy gives the same answer
+    return reshape_batch(jax.tree.map(lambda x: x[where], out), 1, tuple(shape))
+
+
+def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None) -> np.ndarray:
+    """Which trajectory goes to each slot of the padded batch (calls of n_dev devices of
+    n_chunks chunks). Without ``order``: in turn, the last repeated as padding (a copy, so
+    no spurious failure). With ``order`` (easiest first): the sorted chunks dealt to the
+    devices in turn, so every device gets a like share of easy and hard chunks."""
+    if order is None:
+        return np.minimum(np.arange(n_padded), n_total - 1)
+    ranked = np.concatenate([order, np.repeat(order[-1:], n_padded - n_total)])
+    j, lane = np.divmod(np.arange(n_padded), chunk)  # sorted chunk j, its lane
+    per_call = n_dev * n_chunks
+    call, w = np.divmod(j, per_call)
+    device, slot = w % n_dev, w // n_dev
+    position = ((call * n_dev + device) * n_chunks + slot) * chunk + lane
+    placed = np.empty(n_padded, dtype=np.int64)
+    placed[position] = ranked
+    return placed
+
+
+def _use_ensemble(engine: Engine, settings, saveat, concrete: bool) -> bool:
+    """Whether a batch runs on the ensemble engine (see ``Engine``)."""
+    if engine is Engine.DIFFRAX:
+        return False
+    reason = unsupported_reason(settings, saveat)
+    if engine is Engine.ENSEMBLE and reason is not None:
+        raise ValueError(f"engine=Engine.ENSEMBLE cannot run this solve: {reason}; "
+                         "use Engine.AUTO or Engine.DIFFRAX")
+    # AUTO: forward solves of concrete batches only; under grad/jit/vmap, diffrax (its
+    # checkpointed loop is what reverse-mode differentiation needs)
+    return reason is None and (engine is Engine.ENSEMBLE or concrete)
+
+
+@eqx.filter_jit
+def _difficulty(form, in_axes, args):
+    params, _, y0 = args
+    return initial_difficulty(form, params, y0, in_axes[0])
 
 
 def _map_batched(fn, args: tuple, in_axes: tuple) -> tuple:

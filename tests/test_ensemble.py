@@ -1,0 +1,155 @@
+"""The ensemble engine against diffrax's vmapped solve: same tableau, same controller rule,
+so the same answers to the tolerance, the same result codes and (nearly) the same steps."""
+
+import warnings
+
+import diffrax
+import jax
+import numpy as np
+import pytest
+
+import mlvjax
+from mlvjax import Engine
+from mlvjax.model import energy_level, lagrange
+from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.solve._simulate import _use_ensemble
+
+from helpers import random_vehicle
+
+ENSEMBLE = mlvjax.BatchSettings(engine=Engine.ENSEMBLE, chunk_size=32)
+DIFFRAX = mlvjax.BatchSettings(engine=Engine.DIFFRAX, chunk_size=32)
+
+
+def _states(n, seed=0, v_max=6.0):
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(0.5, v_max, n), rng.uniform(-1, 1, n),
+                            rng.uniform(-1, 1, (n, 2))])
+
+
+def _both(vehicle, rotor, y0, t1, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", mlvjax.SolveFailedWarning)
+        return (mlvjax.simulate(vehicle, rotor, y0, t1, batch=ENSEMBLE, **kw),
+                mlvjax.simulate(vehicle, rotor, y0, t1, batch=DIFFRAX, **kw))
+
+
+def _assert_agree(a, b, v1_rtol=1e-7, atol=1e-7):
+    np.testing.assert_array_equal(np.asarray(a.result), np.asarray(b.result))
+    reached_a, reached_b = np.isfinite(np.asarray(a.v1)), np.isfinite(np.asarray(b.v1))
+    if np.all(np.asarray(b.result) == 0):
+        np.testing.assert_array_equal(np.asarray(a.ts), np.asarray(b.ts))
+    else:  # a lane stopped by max_steps next to a save time may reach it in one engine only
+        differs = np.any(reached_a != reached_b, axis=-1)
+        assert np.count_nonzero(differs) <= max(2, 0.05 * differs.size)
+        assert np.all(np.abs(reached_a.sum(-1) - reached_b.sum(-1)) <= 1)
+    both = reached_a & reached_b
+    np.testing.assert_array_equal(np.asarray(a.ts)[both], np.asarray(b.ts)[both])
+    ya, yb = np.asarray(a.v1), np.asarray(b.v1)
+    np.testing.assert_allclose(ya[both], yb[both], rtol=v1_rtol)
+    sa, sb = np.asarray(a.ys), np.asarray(b.ys)
+    assert np.all(np.isinf(sa[~reached_a])) and np.all(np.isfinite(sa[reached_a]))
+    np.testing.assert_allclose(sa[both], sb[both], rtol=1e-6, atol=atol)
+    # the same steps up to rounding in the stage sums
+    steps_a, steps_b = np.asarray(a.num_steps), np.asarray(b.num_steps)
+    assert np.all(np.abs(steps_a - steps_b) <= 0.01 * steps_b + 3)
+
+
+@pytest.mark.parametrize("form", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
+def test_reduced_forms_agree(form):
+    vehicle = fig9_vehicle()
+    y0 = _states(64)
+    if isinstance(form, mlvjax.ThetaForm):
+        y0 = np.concatenate([y0[:, :2], np.asarray(mlvjax.theta_from_phi(y0[:, 2:]))], axis=1)
+    a, b = _both(vehicle, fig9_rotor(), y0, 60.0, form=form,
+                 saveat=np.linspace(0.0, 60.0, 9))
+    _assert_agree(a, b)
+    assert np.all(np.asarray(a.result) == 0)
+
+
+@pytest.mark.slow
+def test_general_and_full_forms_agree():
+    g = mlvjax.GeneralVehicle.from_vehicle(random_vehicle(2, seed=3), d0=0.3)
+    y0 = _states(24, seed=1, v_max=2.0)
+    rotor = mlvjax.FourierRotor(period=3.0, sin=[0.4])
+    _assert_agree(*_both(g, rotor, y0, 20.0, form=mlvjax.GeneralForm(), saveat=[5.0, 20.0]))
+    full0 = np.stack([np.asarray(lagrange.full_from_reduced(y, g)) for y in y0[:8]])
+    _assert_agree(*_both(g, rotor, full0, 5.0, form=mlvjax.FullForm(alpha=1.0)), atol=1e-6)
+
+
+def test_energy_form_agrees():
+    v = fig9_vehicle()
+    el0 = np.stack([np.asarray(energy_level.to_energy_level(y, v)) for y in _states(32, seed=2)])
+    _assert_agree(*_both(v, mlvjax.ZeroRotor(), el0, 30.0, form=mlvjax.EnergyForm(),
+                         saveat=np.linspace(0.0, 30.0, 4)))
+
+
+def test_failures_agree_and_are_marked():
+    """A batch where max_steps stops some lanes: the same lanes fail with the same code,
+    unreached saves are inf in both, the reached ones agree."""
+    a, b = _both(fig9_vehicle(), fig9_rotor(), _states(128, seed=4, v_max=10.0), 50.0,
+                 saveat=np.linspace(0.0, 50.0, 6), settings=mlvjax.SolverSettings(max_steps=900))
+    codes = np.asarray(a.result)
+    assert 0 < np.count_nonzero(codes) < codes.size
+    _assert_agree(a, b)
+    assert np.all(np.isinf(np.asarray(a.ys)[codes != 0, -1]))
+
+
+def test_kinematics_t0_and_batched_rotor_and_vehicle():
+    vehicles = mlvjax.Vehicle(m0=[1.0, 1.5], I0=1.0, a0=0.5, m=[1.0, 1.0], I=[0.5, 0.5],
+                              a=[0.4, 0.4], c=[1.0, 1.2])
+    rotor = mlvjax.FourierRotor(period=[2.0, 3.0, 4.0], sin=[[1.0], [0.5], [0.2]])
+    y0 = _states(3 * 2, seed=5).reshape(3, 2, 4)
+    save = diffrax.SaveAt(t0=True, ts=np.array([1.0, 7.5]), t1=True)
+    a, b = _both(vehicles, _column(rotor), y0, 15.0,
+                 saveat=save, kinematics=True)
+    assert a.ys.shape == (3, 2, 4, 7)
+    _assert_agree(a, b)
+
+
+def _column(rotor):
+    """A (3,) batched rotor as shape (3, 1), broadcasting against a (2,) vehicle batch."""
+    return jax.tree.map(lambda x: x[:, None] if x.ndim == 1 else x[:, None, :], rotor)
+
+
+def test_dopri5_runs_on_the_engine():
+    settings = mlvjax.SolverSettings(solver=diffrax.Dopri5())
+    _assert_agree(*_both(fig9_vehicle(), fig9_rotor(), _states(40, seed=6), 60.0,
+                         settings=settings, saveat=[10.0, 60.0]))
+
+
+def test_sorting_and_chunking_do_not_change_results():
+    """The engine sorts a batch by initial speed before chunking: a permuted batch gives the
+    permuted answers, and another chunk size the same answers (lanes are independent)."""
+    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    y0 = _states(200, seed=7, v_max=10.0)
+    perm = np.random.default_rng(0).permutation(200)
+    a = mlvjax.simulate(vehicle, rotor, y0, 40.0, batch=ENSEMBLE)
+    b = mlvjax.simulate(vehicle, rotor, y0[perm], 40.0,
+                        batch=mlvjax.BatchSettings(engine=Engine.ENSEMBLE, chunk_size=48))
+    np.testing.assert_allclose(np.asarray(a.ys)[perm], np.asarray(b.ys), rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(np.asarray(a.num_steps)[perm], np.asarray(b.num_steps))
+
+
+def test_auto_engine_gives_way_to_diffrax_where_needed():
+    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    y0 = _states(8)
+
+    def final_speed(amplitude):
+        r = mlvjax.FourierRotor(period=2 * np.pi, sin=amplitude[None])
+        return mlvjax.simulate(vehicle, r, y0, 10.0).v1[:, -1].sum()
+
+    g = jax.grad(final_speed)(np.float64(1.0))  # reverse mode: diffrax under AUTO
+    h = 1e-5
+    fd = (final_speed(np.float64(1.0 + h)) - final_speed(np.float64(1.0 - h))) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-5)
+    implicit = mlvjax.SolverSettings(solver=diffrax.Kvaerno5())
+    assert not _use_ensemble(Engine.AUTO, implicit, diffrax.SaveAt(t1=True), concrete=True)
+    assert _use_ensemble(Engine.AUTO, mlvjax.SolverSettings(), diffrax.SaveAt(t1=True),
+                         concrete=True)
+    with pytest.raises(ValueError, match="not an explicit Runge-Kutta"):
+        mlvjax.simulate(vehicle, rotor, y0, 1.0, settings=implicit, batch=ENSEMBLE)
+    with pytest.raises(ValueError, match="saves at given times only"):
+        mlvjax.simulate(vehicle, rotor, y0, 1.0, saveat=diffrax.SaveAt(steps=True),
+                        batch=ENSEMBLE)
+    with pytest.raises(ValueError, match="engine must be an mlvjax Engine"):
+        mlvjax.BatchSettings(engine="ensemble")
