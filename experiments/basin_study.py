@@ -8,9 +8,11 @@
 3. Inertial motion (k = 0): (phi1(0), phi2(0)) in [-pi, pi]^2 from v1 = 1, omega = 0,
    128 x 128 to T = 300: which fixed point each reaches.
 
-Each scan is a resumable store under --out (rerun to continue an interrupted one).
+Each scan is a resumable store under --out (rerun to continue an interrupted one), opened
+by ``mlvjax.scan.open_scan(out / name)`` as an xarray Dataset; --workers K runs the chunks on
+a Dask LocalCluster of K processes.
 
-    python experiments/basin_study.py [--n 512] [--out out/basin_study]
+    python experiments/basin_study.py [--n 512] [--out out/basin_study] [--workers 2]
 """
 
 import argparse
@@ -22,7 +24,7 @@ from pathlib import Path
 import mlvjax
 from mlvjax.app.plotting import plot_basin, plot_scan_histograms
 from mlvjax.model.presets import fig9_rotor, fig9_vehicle
-from mlvjax.scan import Sample, scan
+from mlvjax.scan import Sample, chunk_seconds, fate_counts, scan
 
 
 def main(argv=None):
@@ -30,7 +32,9 @@ def main(argv=None):
     p.add_argument("--n", type=int, default=512, help="grid points per axis of study 1")
     p.add_argument("--n-params", type=int, default=128, help="grid points per axis of 2 and 3")
     p.add_argument("--out", default="out/basin_study")
+    p.add_argument("--workers", type=int, help="a Dask LocalCluster of this many processes")
     args = p.parse_args(argv)
+    client = mlvjax.scan.local_client(args.workers) if args.workers else None
     out = Path(args.out)
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     studies = {
@@ -47,22 +51,24 @@ def main(argv=None):
     report = {}
     for name, (r, y0, T, sample) in studies.items():
         start = time.perf_counter()
-        res = scan(vehicle, r, y0, T, sample, out / name)
+        ds = scan(vehicle, r, y0, T, sample, out / name, client=client).load()
         wall = time.perf_counter() - start
-        o = res.outputs
+        solve_s = float(chunk_seconds(out / name).sum())
+        u_turns = [k for k in ds.data_vars if k.startswith("u_turns_")]
         report[name] = {
-            "points": sample.n_points, "T": T, "wall_s_this_run": wall,
-            "solve_s": float(o["seconds"].sum()),
-            "points_per_s": sample.n_points / float(o["seconds"].sum()),
-            "fates": res.counts(), "failed": int((o["result"] != 0).sum()),
-            "u_turns_max": o["u_turns"].max(axis=0).tolist(),
-            "u_turns_mean": o["u_turns"].mean(axis=0).tolist(),
-            "jackknife_fraction": float(o["jackknife"].mean()),
-            "v1_final_range": [float(o["v1_final"].min()), float(o["v1_final"].max())],
+            "points": sample.n_points, "T": T, "wall_s_this_run": wall, "solve_s": solve_s,
+            "points_per_s": sample.n_points / solve_s,
+            "fates": fate_counts(ds), "failed": int((ds.result != 0).sum()),
+            "u_turns_max": {k: int(ds[k].max()) for k in u_turns},
+            "u_turns_mean": {k: float(ds[k].mean()) for k in u_turns},
+            "jackknife_fraction": float(ds.jackknife.mean()),
+            "v1_final_range": [float(ds.v1_final.min()), float(ds.v1_final.max())],
         }
         print(name, json.dumps(report[name]))
-        plot_basin(res, out / f"{name}.png")
-        plot_scan_histograms(res, out / f"{name}_histograms.png")
+        plot_basin(ds, out / f"{name}.png")
+        plot_scan_histograms(ds, out / f"{name}_histograms.png")
+    if client is not None:
+        client.close()
     (out / "basin_study.json").write_text(json.dumps(report, indent=1))
     print(f"wrote {out}/*.png and {out / 'basin_study.json'}")
 

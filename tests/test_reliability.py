@@ -20,7 +20,7 @@ import mlvjax
 from mlvjax.app import cli, config
 from mlvjax.design import CubeRate, FourierWaveform, MotorLimits, maximize, speed_objective
 from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle
-from mlvjax.scan import Sample, load_scan, scan
+from mlvjax.scan import Sample, open_scan, scan
 
 FAST = settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 BAD_NUMBERS = st.sampled_from([-1.0, 0.0, np.nan, np.inf, -np.inf, "x", None, 1j, [[1.0]]])
@@ -231,34 +231,42 @@ def _small_scan(store):
                 progress=False)
 
 
+def _chunk_file(store, var, c):
+    """The zarr (format 3) file of chunk c of a 1-D variable (default chunk key encoding)."""
+    return store / "scan.zarr" / var / "c" / str(c)
+
+
 def test_damaged_copied_or_foreign_chunks_are_named_and_recomputed(tmp_path):
     store = tmp_path / "s"
-    ref = _small_scan(store)
-    chunks = store / "chunks"
+    ref = _small_scan(store).load()
     other = tmp_path / "other"  # another scan: the same shape, another range
     s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(4.0,), shape=(6,))
     scan(fig9_vehicle(), fig9_rotor(), fig9_initial(), 5.0, s, other, points_per_chunk=2,
          progress=False)
-    (chunks / "chunk_000000.npz").write_bytes((chunks / "chunk_000000.npz").read_bytes()[:100])
-    (chunks / "chunk_000001.npz").write_bytes((chunks / "chunk_000002.npz").read_bytes())
-    (chunks / "chunk_000002.npz").write_bytes((other / "chunks" / "chunk_000002.npz").read_bytes())
-    with pytest.raises(ValueError, match=r"3 chunk file\(s\).*chunk_000000.npz is damaged"):
-        load_scan(store)
-    for c, why in ((1, "other points than chunk 1"), (2, "belongs to another scan")):
-        meta = json.loads((store / "metadata.json").read_text())
-        with pytest.raises(ValueError, match=why):
-            mlvjax.scan._store.read_chunk(store, c, meta)
-    again = _small_scan(store)  # recomputes the bad chunks
-    for k in ("fate", "v1_final", "num_steps"):
-        np.testing.assert_array_equal(again.outputs[k], ref.outputs[k])
+    v1 = _chunk_file(store, "v1_final", 0)
+    v1.write_bytes(v1.read_bytes()[:10])  # truncated
+    index = _chunk_file(store, "point_index", 1)
+    index.write_bytes(_chunk_file(store, "point_index", 2).read_bytes())  # copied over another
+    rate = _chunk_file(store, "rate", 2)
+    rate.write_bytes(_chunk_file(other, "rate", 2).read_bytes())  # from another scan
+    with pytest.raises(ValueError, match=r"3 chunk\(s\) of .* chunk 0 unreadable"):
+        open_scan(store)
+    from mlvjax.scan._store import check_store, read_claim
+
+    damaged = check_store(store, read_claim(store)).damaged
+    assert "other points than chunk 1" in damaged[1]
+    assert "does not match its checksum" in damaged[2]
+    again = _small_scan(store).load()  # recomputes the bad chunks
+    for k in ref.data_vars:
+        np.testing.assert_array_equal(again[k].values, ref[k].values, err_msg=k)
 
 
-def test_damaged_metadata_names_the_file(tmp_path):
+def test_damaged_claim_names_the_file(tmp_path):
     store = tmp_path / "s"
     _small_scan(store)
-    (store / "metadata.json").write_text("{not json")
-    with pytest.raises(ValueError, match="metadata.json is damaged"):
-        load_scan(store)
+    (store / "mlvjax-scan.json").write_text("{not json")
+    with pytest.raises(ValueError, match="mlvjax-scan.json is damaged"):
+        open_scan(store)
 
 
 # ------------------------------------------------------------------------------------------
@@ -344,11 +352,11 @@ def test_solver_names_only_at_the_edge():
 
 
 def test_two_definitions_started_at_the_same_instant_one_is_refused(tmp_path):
-    """metadata.json is created exclusively: of two scans of different definitions started
+    """The claim is created exclusively: of two scans of different definitions started
     into one folder at the same instant, exactly one proceeds, every time."""
     import threading
 
-    from mlvjax.scan._store import check_or_write_metadata
+    from mlvjax.scan._store import claim
 
     for trial in range(25):
         store = tmp_path / f"s{trial}"
@@ -358,7 +366,7 @@ def test_two_definitions_started_at_the_same_instant_one_is_refused(tmp_path):
         def start(T):
             barrier.wait()
             try:
-                check_or_write_metadata(store, {"sample": {"names": ["v1"]}, "points_per_chunk": 2, "T": T})
+                claim(store, {"sample": {"names": ["v1"]}, "points_per_chunk": 2, "T": T})
                 outcome[T] = "ran"
             except ValueError as e:
                 outcome[T] = "refused" if "holds another scan" in str(e) else repr(e)
@@ -369,8 +377,8 @@ def test_two_definitions_started_at_the_same_instant_one_is_refused(tmp_path):
         for t in threads:
             t.join()
         assert sorted(outcome.values()) == ["ran", "refused"], outcome
-        assert json.loads((store / "metadata.json").read_text())["definition"]["T"] in (1.0, 2.0)
-        assert [p.name for p in store.iterdir()] == ["metadata.json"]  # no temporary files left
+        assert json.loads((store / "mlvjax-scan.json").read_text())["definition"]["T"] in (1.0, 2.0)
+        assert [p.name for p in store.iterdir()] == ["mlvjax-scan.json"]  # no temporary files
 
 
 def test_a_derived_vehicle_coordinate_is_refused_or_scanned_through_the_reduced_parameters(tmp_path):
@@ -379,7 +387,7 @@ def test_a_derived_vehicle_coordinate_is_refused_or_scanned_through_the_reduced_
         scan(fig9_vehicle(), fig9_rotor(), fig9_initial(), 5.0, s, tmp_path / "a", progress=False)
     res = scan(fig9_vehicle().reduced(), fig9_rotor(), fig9_initial(), 5.0, s, tmp_path / "b",
                progress=False)
-    v1 = res.outputs["v1_final"]
+    v1 = res["v1_final"].values
     assert v1[0] != v1[1]  # the coordinate changes the trajectory
     base = fig9_vehicle().reduced()
     one = mlvjax.simulate(mlvjax.ReducedVehicle(b=base.b, mass=base.mass, J=base.J,

@@ -1,5 +1,5 @@
-"""Basin scans: indexable samples, classification against independent references, resume
-after SIGKILL, independence of chunk size and device count, two processes into one store."""
+"""Basin scans: indexable samples, classification against independent references, the zarr
+store read as an xarray Dataset, serial / Dask cluster / killed-and-resumed runs equal."""
 
 import os
 import signal
@@ -14,12 +14,10 @@ import pytest
 import mlvjax
 from mlvjax.app import cli
 from mlvjax.model.presets import fig9_rotor, fig9_vehicle
-from mlvjax.scan import Classifier, Sample, load_scan, scan
+from mlvjax.scan import Classifier, Layout, Sample, fate_counts, local_client, open_scan, scan
 from mlvjax.theory import fixed_point_label
 
 Y0 = [1.0, 0.0, 0.5, 0.5]
-EXACT = ("result", "num_steps", "fate", "u_turns", "jackknife", "v1_final", "rate", "entry_time",
-         "omega_max", "points")
 
 
 @pytest.mark.parametrize("kind, extra", [("grid", {"shape": (7, 5)}), ("random", {"n": 9000}),
@@ -44,45 +42,69 @@ def test_sample_points_do_not_depend_on_chunking(kind, extra):
 def test_scan_equals_one_by_one_and_classifies(tmp_path):
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(4, 3))
-    res = scan(vehicle, rotor, Y0, 40.0, s, tmp_path / "s", points_per_chunk=5, progress=False,
-               classifier=Classifier(n_save=401))
-    assert res.complete and len(res.index) == 12 and np.all(res.outputs["result"] == 0)
+    ds = scan(vehicle, rotor, Y0, 40.0, s, tmp_path / "s", points_per_chunk=5, progress=False,
+              classifier=Classifier(n_save=401))
+    assert ds.attrs["complete"] and dict(ds.sizes) == {"v1": 4, "omega": 3}
+    assert np.all(ds.result.values == 0)
+    np.testing.assert_array_equal(ds.point_index.values.reshape(-1), np.arange(12))
     ts = np.linspace(0, 40, 401)
-    for i in (0, 5, 11):
-        v1, om = res.outputs["points"][i]
+    for i, j in ((0, 0), (1, 2), (3, 2)):
+        v1, om = float(ds.v1[i]), float(ds.omega[j])
         sol = mlvjax.simulate(vehicle, rotor, [v1, om, 0.5, 0.5], 40.0, saveat=ts)
-        assert res.outputs["v1_final"][i] == pytest.approx(float(sol.v1[-1]), rel=1e-9)
+        point = ds.sel(v1=v1, omega=om)
+        assert float(point.v1_final) == pytest.approx(float(sol.v1[-1]), rel=1e-9)
         # U-turns of the sleigh: sign changes of v1; the trailers: of v1 cos theta_i
         speeds = np.asarray(mlvjax.theory.platform_speeds(sol.ys, vehicle))
         turns = np.sum(np.sign(speeds[1:]) != np.sign(speeds[:-1]), axis=0)
-        np.testing.assert_array_equal(res.outputs["u_turns"][i], turns)
+        got = [int(point[f"u_turns_{n}"]) for n in ("sleigh", "trailer1", "trailer2")]
+        np.testing.assert_array_equal(got, turns)
     # starting backwards the sleigh turns around once before it accelerates
-    v1_0 = res.outputs["points"][:, 0]
-    assert np.all(res.outputs["u_turns"][v1_0 < 0, 0] >= 1)
-    assert res.grid("u_turns").shape == (4, 3, 3)
+    assert np.all(ds.u_turns_sleigh.where(ds.v1 < 0, drop=True).values >= 1)
+    table = ds.to_dataframe()  # a flat table, one row per point, no manual step
+    assert len(table) == 12 and {"fate", "v1_final", "u_turns_trailer2"} <= set(table.columns)
+    assert ds.fate.attrs["flag_meanings"].split() == ["failed", "accelerating", "not_accelerating"]
 
 
 def test_inertial_scan_labels_the_fixed_points(tmp_path):
     vehicle = fig9_vehicle()
     s = Sample(names=("phi1", "phi2"), kind="lowdiscrepancy", lo=(-3.0, -3.0), hi=(3.0, 3.0), n=64)
-    res = scan(vehicle, mlvjax.ZeroRotor(), Y0, 300.0, s, tmp_path / "k0", progress=False)
-    assert res.labels[:2] == ["failed", "unsettled"] and len(res.labels) == 2 + 2**3
+    ds = scan(vehicle, mlvjax.ZeroRotor(), Y0, 300.0, s, tmp_path / "k0", progress=False)
+    labels = ds.attrs["labels"]
+    assert labels[:2] == ["failed", "unsettled"] and len(labels) == 2 + 2**3
+    assert list(ds.dims) == ["point"] and {"phi1", "phi2"} <= set(ds.coords)
+    np.testing.assert_array_equal(np.column_stack([ds.phi1, ds.phi2]), s.points(0, 64))
     for i in range(0, 64, 9):
-        phi0 = res.outputs["points"][i]
+        phi0 = [float(ds.phi1[i]), float(ds.phi2[i])]
         sol = mlvjax.simulate(vehicle, mlvjax.ZeroRotor(), [1.0, 0.0, *phi0], 300.0)
         y = np.asarray(sol.ys[-1])
         # an independent labelling (analysis.fixed_point_label, vartheta = 0 for v1 > 0)
         expected = fixed_point_label(0.0 if y[0] > 0 else np.pi, y[2:])
-        assert res.labels[res.outputs["fate"][i]] == expected
-    assert res.counts() == {"Sigma_+^(0,0)": 64}  # the stable node (open question: no other)
+        assert labels[int(ds.fate[i])] == expected
+    assert fate_counts(ds) == {"Sigma_+^(0,0)": 64}  # the stable node (open question: no other)
 
 
 def _same(a, b, exact=True):
-    for k in EXACT:
-        if exact or k in ("result", "fate", "u_turns", "jackknife", "points"):
-            np.testing.assert_array_equal(a.outputs[k], b.outputs[k], err_msg=k)
+    a, b = a.load(), b.load()
+    assert list(a.data_vars) == list(b.data_vars)
+    for k in a.data_vars:
+        if exact or a[k].dtype.kind in "iub":
+            np.testing.assert_array_equal(a[k].values, b[k].values, err_msg=k)
         else:  # vmap widths may change the last bits of a step
-            np.testing.assert_allclose(a.outputs[k], b.outputs[k], rtol=1e-9, err_msg=k)
+            np.testing.assert_allclose(a[k].values, b[k].values, rtol=1e-9, err_msg=k)
+
+
+def test_grid_chunks_are_blocks_of_whole_rows():
+    layout = Layout(Sample(names=("v1", "omega", "phi1"), kind="grid", lo=(0, 0, 0), hi=(1, 1, 1),
+                           shape=(3, 5, 4)), points_per_chunk=10)
+    assert layout.chunk_shape == (1, 2, 4) and layout.n_chunks == 3 * 3
+    covered = []
+    for c in range(layout.n_chunks):
+        start, stop = layout.point_range(c)
+        region = layout.region(c)
+        idx = np.arange(60).reshape(3, 5, 4)[tuple(region.values())]
+        np.testing.assert_array_equal(idx.reshape(-1), np.arange(start, stop))
+        covered += list(range(start, stop))
+    assert sorted(covered) == list(range(60))
 
 
 @pytest.mark.slow
@@ -100,58 +122,104 @@ SCRIPT = textwrap.dedent(
     import sys
     import mlvjax
     from mlvjax.model.presets import fig9_rotor, fig9_vehicle
-    from mlvjax.scan import Sample, scan
-    store, index, count, T = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+    from mlvjax.scan import Sample, local_client, scan
+    store, workers, T = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
-    scan(fig9_vehicle(), fig9_rotor(), [1.0, 0.0, 0.5, 0.5], T, s, store, points_per_chunk=8,
-         process_index=index, process_count=count, progress=False)
+    if __name__ == "__main__":
+        client = local_client(workers) if workers else None
+        scan(fig9_vehicle(), fig9_rotor(), [1.0, 0.0, 0.5, 0.5], T, s, store, points_per_chunk=24,
+             progress=False, client=client)
     """
 )
 
 
-def _run(store, index=0, count=1, T=30.0, devices=2, wait=True):
-    env = dict(os.environ, MLVJAX_CPU_DEVICES=str(devices))
-    cmd = [sys.executable, "-c", SCRIPT, str(store), str(index), str(count), str(T)]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def _run(tmp_path, store, workers=0, T=30.0, wait=True):
+    script = tmp_path / "run_scan.py"
+    script.write_text(SCRIPT)
+    env = dict(os.environ, MLVJAX_CPU_DEVICES="2")
+    cmd = [sys.executable, str(script), str(store), str(workers), str(T)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
     if wait:
         _, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, err
     return proc
 
 
-def test_resume_after_sigkill_ends_identical(tmp_path):
-    whole = tmp_path / "whole"
-    _run(whole, T=60.0)
-    cut = tmp_path / "cut"
-    proc = _run(cut, T=60.0, wait=False)
-    deadline = time.time() + 300
-    while len(list((cut / "chunks").glob("chunk_*.npz"))) < 3 and time.time() < deadline:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    done = {p.name: p.stat().st_mtime_ns for p in (cut / "chunks").glob("chunk_*.npz")}
-    partial = load_scan(cut)
-    assert not partial.complete and len(done) >= 3, "the scan finished before it was killed"
-    _run(cut, T=60.0)
-    for name, mtime in done.items():  # finished chunks were kept, not computed again
-        assert (cut / "chunks" / name).stat().st_mtime_ns == mtime
-    a, b = load_scan(whole), load_scan(cut)
-    assert b.complete and np.array_equal(a.index, b.index)
-    _same(a, b, exact=True)
+def _done(store) -> np.ndarray:
+    import xarray as xr
+
+    try:
+        return xr.open_zarr(store / "scan.zarr", group="chunks", consolidated=False)["done"].values
+    except Exception:  # noqa: BLE001 - not created yet
+        return np.zeros(0, bool)
 
 
 @pytest.mark.slow
-def test_two_processes_with_other_device_counts_merge_to_one_run(tmp_path):
-    one = tmp_path / "one"
-    _run(one, devices=2)
-    shared = tmp_path / "shared"
-    procs = [_run(shared, index=i, count=2, devices=d, wait=False) for i, d in ((0, 1), (1, 3))]
-    for p in procs:
-        _, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err
-    a, b = load_scan(one), load_scan(shared)
-    assert b.complete
-    _same(a, b, exact=False)
+def test_serial_and_two_worker_cluster_runs_are_equal(tmp_path):
+    serial = tmp_path / "serial"
+    _run(tmp_path, serial)
+    cluster = tmp_path / "cluster"
+    _run(tmp_path, cluster, workers=2)
+    _same(open_scan(serial), open_scan(cluster), exact=False)
+
+
+@pytest.mark.parametrize("workers", [0, pytest.param(2, marks=pytest.mark.slow)])
+def test_killed_then_resumed_run_equals_an_uninterrupted_one(tmp_path, workers):
+    """SIGKILL of the whole run (its process group: a LocalCluster's workers too) part way,
+    then a rerun: the same arrays (integers exactly, floats to 1e-12), finished chunks kept,
+    and the partial store opens with fill values where nothing was computed."""
+    cut = tmp_path / "cut"
+    proc = _run(tmp_path, cut, workers=workers, T=60.0, wait=False)
+    deadline = time.time() + 300
+    while _done(cut).sum() < 2 and time.time() < deadline:
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = open_scan(cut)
+    done = _done(cut)
+    assert not partial.attrs["complete"] and done.sum() >= 2, "the scan finished before it was killed"
+    kept = {c: _chunk_mtime(cut, c) for c in np.flatnonzero(done)}
+    assert np.all(partial.fate.values[~np.repeat(done, 24).reshape(16, 12)] == -1)  # fill values
+    _run(tmp_path, cut, workers=workers, T=60.0)
+    for c, mtime in kept.items():  # finished chunks were kept, not computed again
+        assert _chunk_mtime(cut, c) == mtime
+    s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
+    whole = scan(fig9_vehicle(), fig9_rotor(), Y0, 60.0, s, tmp_path / "whole",
+                 points_per_chunk=24, progress=False)  # here: 2 devices too, as the script
+    _same(whole, open_scan(cut), exact=False)
+
+
+def _chunk_mtime(store, c):
+    return (store / "scan.zarr" / "chunks" / "done" / "c" / str(c)).stat().st_mtime_ns
+
+
+@pytest.mark.slow
+def test_killing_a_worker_mid_scan_still_completes_every_point_once(tmp_path):
+    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
+    serial = scan(vehicle, rotor, Y0, 60.0, s, tmp_path / "serial", points_per_chunk=24,
+                  progress=False)
+    import threading
+
+    with local_client(2) as client:
+        pids = list(client.run(os.getpid).values())
+        store = tmp_path / "killed"
+
+        def kill_one():
+            deadline = time.time() + 300
+            while _done(store).sum() < 1 and time.time() < deadline:
+                time.sleep(0.02)
+            os.kill(pids[0], signal.SIGKILL)
+
+        killer = threading.Thread(target=kill_one)
+        killer.start()
+        ds = scan(vehicle, rotor, Y0, 60.0, s, store, points_per_chunk=24, client=client,
+                  progress=False)
+        killer.join()
+    assert ds.attrs["complete"]
+    np.testing.assert_array_equal(np.sort(ds.point_index.values.reshape(-1)), np.arange(16 * 12))
+    _same(serial, ds, exact=False)
 
 
 def test_bad_scan_input_is_a_clear_error(tmp_path):
@@ -179,10 +247,11 @@ def test_bad_scan_input_is_a_clear_error(tmp_path):
 def test_scan_of_rotor_and_vehicle_parameters(tmp_path):
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     s = Sample(names=("vehicle.c[0]", "rotor.sin[0]"), kind="grid", lo=(0.6, 0.5), hi=(1.4, 2.0), shape=(3, 2))
-    res = scan(vehicle, rotor, Y0, 20.0, s, tmp_path / "vp", progress=False)
-    c0, amp = res.outputs["points"][4]
+    ds = scan(vehicle, rotor, Y0, 20.0, s, tmp_path / "vp", progress=False)
+    point = ds.isel({"vehicle.c[0]": 2, "rotor.sin[0]": 0})
+    c0, amp = float(point["vehicle.c[0]"]), float(point["rotor.sin[0]"])
     one = mlvjax.simulate(eqx_c0(vehicle, c0), mlvjax.FourierRotor(2 * np.pi, sin=[amp]), Y0, 20.0)
-    assert res.outputs["v1_final"][4] == pytest.approx(float(one.v1[-1]), rel=1e-9)
+    assert float(point.v1_final) == pytest.approx(float(one.v1[-1]), rel=1e-9)
 
 
 def eqx_c0(vehicle, c0):
@@ -190,15 +259,15 @@ def eqx_c0(vehicle, c0):
                           a=vehicle.a, c=np.array([c0, float(vehicle.c[1])]))
 
 
-def test_cli_basin_two_processes_and_maps(tmp_path, monkeypatch, capsys):
+def test_cli_basin_and_maps(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     cfg = tmp_path / "scan.toml"
-    cfg.write_text("[scan]\nshape = [6, 5]\nT = 20.0\npoints_per_chunk = 8\n[classify]\nn_save = 101\n")
-    base = ["basin", "--config", str(cfg), "--out", str(tmp_path / "store"), "--quiet",
-            "--process-count", "2"]
-    assert cli.main(base + ["--process-index", "0"]) == 0
-    assert "incomplete" in capsys.readouterr().out
-    assert cli.main(base + ["--process-index", "1"]) == 0
+    cfg.write_text("[scan]\nshape = [6, 5]\nT = 20.0\npoints_per_chunk = 10\n[classify]\nn_save = 101\n")
+    base = ["basin", "--config", str(cfg), "--out", str(tmp_path / "store"), "--quiet"]
+    assert cli.main(base) == 0
     assert "fates:" in capsys.readouterr().out
-    for f in ("basin.png", "histograms.png", "summary.json"):
+    for f in ("basin.png", "histograms.png", "summary.json", "config.toml"):
         assert (tmp_path / "store" / f).stat().st_size > 100
+    assert open_scan(tmp_path / "store").attrs["complete"]
+    assert cli.main(base + ["--workers", "2", "--scheduler", "tcp://nowhere:1"]) == 2
+    assert "give one" in capsys.readouterr().err

@@ -80,13 +80,17 @@ def cmd_optimize(args) -> int:
 def cmd_basin(args) -> int:
     cfg = config.load(config.ScanConfig, args.config) if args.config else config.parse(config.ScanConfig, {})
     out = Path(args.out)
-    s = jobs.run_job(jobs.BasinJob(cfg, process_index=args.process_index,
-                                   process_count=args.process_count, maps_only=args.maps_only,
-                                   progress=not args.quiet), out)
+    if args.workers is not None and args.scheduler is not None:
+        raise ValueError("--workers and --scheduler: give one (a local cluster, or the address "
+                         "of a running one)")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    s = jobs.run_job(jobs.BasinJob(cfg, workers=args.workers, scheduler=args.scheduler,
+                                   maps_only=args.maps_only, progress=not args.quiet), out)
     print(f"{s['points']} of {s['of']} points in {out} ({s['wall_seconds']:.1f} s this run)")
     if not s["complete"]:
-        print(f"incomplete: {s['chunks_to_go']} chunks to go (other processes, or "
-              "rerun to continue); maps are drawn when all chunks are there")
+        print(f"incomplete: {s['chunks_to_go']} chunks to go (rerun to continue); maps are "
+              "drawn when all chunks are there")
         return 0
     print(f"fates: {s['fates']}; failed solves: {s['failed']}")
     print(f"wrote {', '.join(str(out / f) for f in s['files'])}")
@@ -133,9 +137,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--config", help="TOML file (see mlvjax.app.config.ScanConfig); default: "
                    "Fig. 9 setup over (v1(0), omega(0)) on a 64 x 64 grid to T = 100")
     b.add_argument("--out", default="out/basin", help="the scan's store (default: out/basin)")
-    b.add_argument("--process-index", type=int, default=0,
-                   help="this process's share: chunks c with c %% count == index")
-    b.add_argument("--process-count", type=int, default=1, help="processes sharing the scan")
+    b.add_argument("--workers", type=int, help="run the chunks on a Dask LocalCluster of this "
+                   "many worker processes (the cores shared among them)")
+    b.add_argument("--scheduler", help="run the chunks on the Dask cluster at this address "
+                   "(e.g. tcp://host:8786; see docs/scans.md for SLURM and GPU clusters)")
     b.add_argument("--maps-only", action="store_true", help="only draw the maps of a finished scan")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_basin)

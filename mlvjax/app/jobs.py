@@ -22,7 +22,7 @@ from ..design import (
     optimize_design,
     optimum_mean_kdot_sq,
 )
-from ..scan import load_scan, scan
+from ..scan import chunk_seconds, fate_counts, local_client, open_scan, scan
 from .config import OptimizeConfig, RunConfig, ScanConfig, to_toml
 from .figures import FIGURES, trajectory_figure
 from .plotting import plot_basin, plot_rotor_designs, plot_scan_histograms
@@ -147,35 +147,51 @@ class OptimizeJob:
 
 @dataclasses.dataclass
 class BasinJob:
-    """A basin scan (``mlvjax basin``) into its store ``out``, then its maps (basin.png,
-    histograms.png) once every chunk is there; ``maps_only`` draws the maps of a finished
-    scan."""
+    """A basin scan (``mlvjax basin``) into its store ``out`` (``out/scan.zarr``, opened by
+    ``mlvjax.scan.open_scan(out)``), then its maps (basin.png, histograms.png) once every
+    chunk is there; ``maps_only`` draws the maps of a finished scan. ``workers``: run the
+    chunks on a Dask LocalCluster of that many processes; ``scheduler``: on the Dask
+    cluster at that address (None, None: in this process)."""
 
     config: ScanConfig
-    process_index: int = 0
-    process_count: int = 1
+    workers: int | None = None
+    scheduler: str | None = None
     maps_only: bool = False
     progress: bool = True
     summary_name: str = "summary.json"
 
     def run(self, out: Path) -> dict:
-        cfg = self.config
         if self.maps_only:
-            result = load_scan(out)
+            ds = open_scan(out)
+        elif self.workers is None and self.scheduler is None:
+            ds = self._scan(out, None)
         else:
-            vehicle = cfg.vehicle.build()
-            result = scan(vehicle, cfg.rotor.build(), cfg.build_initial(vehicle.N), cfg.scan.T,
-                          cfg.scan.sample(), out, classifier=cfg.classify.build(),
-                          points_per_chunk=cfg.scan.points_per_chunk,
-                          process_index=self.process_index, process_count=self.process_count,
-                          progress=self.progress, settings=cfg.scan.settings())
-        summary = {"points": len(result.index), "of": result.sample.n_points,
-                   "complete": result.complete, "chunks_to_go": len(result.missing_chunks)}
-        if not result.complete:
+            with self._client() as client:
+                ds = self._scan(out, client)
+        n_points = int(np.prod([ds.sizes[d] for d in ds["fate"].dims]))
+        done = int((np.asarray(ds["point_index"].values) >= 0).sum())
+        summary = {"points": done, "of": n_points, "complete": bool(ds.attrs["complete"]),
+                   "chunks_to_go": ds.attrs["chunks_total"] - ds.attrs["chunks_done"]}
+        if not ds.attrs["complete"]:
             return {**summary, "files": []}
-        plot_basin(result, out / "basin.png")
-        plot_scan_histograms(result, out / "histograms.png")
-        return {**summary, "fates": result.counts(),
-                "failed": int((result.outputs["result"] != 0).sum()),
-                "solve_seconds": float(result.outputs["seconds"].sum()),
+        plot_basin(ds, out / "basin.png")
+        plot_scan_histograms(ds, out / "histograms.png")
+        return {**summary, "fates": fate_counts(ds),
+                "failed": int((np.asarray(ds["result"].values) != 0).sum()),
+                "solve_seconds": float(np.nansum(chunk_seconds(out))),
                 "files": ["basin.png", "histograms.png", "summary.json"]}
+
+    def _scan(self, out: Path, client):
+        cfg = self.config
+        vehicle = cfg.vehicle.build()
+        return scan(vehicle, cfg.rotor.build(), cfg.build_initial(vehicle.N), cfg.scan.T,
+                    cfg.scan.sample(), out, classifier=cfg.classify.build(),
+                    points_per_chunk=cfg.scan.points_per_chunk, client=client,
+                    progress=self.progress, settings=cfg.scan.settings())
+
+    def _client(self):
+        if self.scheduler is not None:
+            from distributed import Client
+
+            return Client(self.scheduler)
+        return local_client(self.workers)

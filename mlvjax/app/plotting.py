@@ -171,60 +171,110 @@ def _fate_colours(labels):
     return ListedColormap(palette[: len(labels)])
 
 
-def plot_basin(result, path) -> None:
-    """Basin maps of a scan over two coordinates: the fate (a colour legend of the classes),
-    the U-turns of the sleigh and of the trailers, jackknifes, and the final speed v1(T). A grid is drawn as images; a random or
-    low-discrepancy sample as scatter plots over its first two coordinates."""
+def _basin_panels(ds) -> tuple[list, list[str]]:
+    """The maps worth drawing: (title, values, kind) with kind "classes" (categorical,
+    with the labels), "counts" (integers, a discrete colour bar), "binary" or "field";
+    and the names of the outputs left out because they are the same at every point."""
+    u_turns = [k for k in ds.data_vars if k.startswith("u_turns_")]
+    trailers = sum(np.asarray(ds[k].values) for k in u_turns[1:]) if len(u_turns) > 1 else None
+    v1 = np.asarray(ds["v1_final"].values)
+    candidates = [("fate", np.asarray(ds["fate"].values), "classes"),
+                  ("U-turns of the sleigh", np.asarray(ds[u_turns[0]].values), "counts")]
+    if trailers is not None:
+        candidates.append(("U-turns of the trailers (sum)", trailers, "counts"))
+    candidates += [("jackknifed", np.asarray(ds["jackknife"].values).astype(int), "binary"),
+                   ("v1(T)", np.where(np.isfinite(v1), v1, np.nan), "field")]
+    shown, constant = [], []
+    for title, values, kind in candidates:
+        finite = values[np.isfinite(values)] if kind == "field" else values
+        if finite.size and np.all(finite == finite.reshape(-1)[0]):
+            constant.append(f"{title} = {finite.reshape(-1)[0]:g}")
+        else:
+            shown.append((title, values, kind))
+    return shown, constant
+
+
+def plot_basin(ds, path) -> None:
+    """Basin maps of a scan (its Dataset, ``mlvjax.scan.open_scan``) over its first two
+    coordinates: the fate (categorical, a legend of the classes present), the U-turns of the
+    sleigh and of the trailers (discrete colour bars), jackknifes (two classes) and the final
+    speed v1(T); a map that would show one value everywhere is left out and named in the
+    figure's note. A 2-D grid is drawn as images, a sample as scatter plots."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
     from matplotlib.patches import Patch
 
-    s = result.sample
-    names = s.names
-    out = result.outputs
-    panels = [("fate", out["fate"], "fate"), ("U-turns of the sleigh", out["u_turns"][:, 0], "viridis"),
-              ("U-turns of the trailers (sum)", out["u_turns"][:, 1:].sum(axis=1), "viridis"),
-              ("jackknifed (1) or not (0)", out["jackknife"].astype(int), "cividis"),
-              ("v1(T)", np.where(np.isfinite(out["v1_final"]), out["v1_final"], np.nan), "magma")]
-    fig, axes = subplots(1, 5, figsize=(25, 4.4))
-    labels = result.labels
-    for ax, (title, values, cmap) in zip(axes, panels):
-        is_fate = cmap == "fate"
-        kw = {"cmap": _fate_colours(labels), "vmin": -0.5, "vmax": len(labels) - 0.5} if is_fate else {"cmap": cmap}
-        if s.kind == "grid" and len(names) == 2:
-            img = values.reshape(s.shape).T
-            im = ax.imshow(img, origin="lower", aspect="auto", interpolation="nearest",
-                           extent=(s.lo[0], s.hi[0], s.lo[1], s.hi[1]), **kw)
+    labels = list(ds.attrs["labels"])
+    grid = "point" not in ds.dims
+    names = list(ds["fate"].dims) if grid else [k for k in ds.coords if k != "point"]
+    panels, constant = _basin_panels(ds)
+    fig, axes = subplots(1, max(1, len(panels)), figsize=(5 * max(1, len(panels)), 4.6),
+                         squeeze=False)
+    for ax, (title, values, kind) in zip(axes[0], panels):
+        if kind == "classes":
+            kw = {"cmap": _fate_colours(labels), "norm": BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))}
+        elif kind == "counts":
+            top = int(values.max())
+            bounds = np.arange(min(0, int(values.min())), top + 2) - 0.5
+            cmap = matplotlib.colormaps["viridis"].resampled(len(bounds) - 1)
+            kw = {"cmap": cmap, "norm": BoundaryNorm(bounds, len(bounds) - 1)}
+        elif kind == "binary":
+            kw = {"cmap": ListedColormap(["0.85", "tab:red"]), "norm": BoundaryNorm([-0.5, 0.5, 1.5], 2)}
         else:
-            pts = out["points"]
-            y = pts[:, 1] if pts.shape[1] > 1 else np.zeros(len(pts))
-            im = ax.scatter(pts[:, 0], y, c=values, s=4, **kw)
+            kw = {"cmap": "magma"}
+        if grid and len(names) == 2:
+            x, y = (np.asarray(ds[n].values) for n in names)
+            im = ax.imshow(values.T, origin="lower", aspect="auto", interpolation="nearest",
+                           extent=(x[0], x[-1], y[0], y[-1]), **kw)
+        else:  # a sample, or a grid of another dimension: its points over two coordinates
+            coords = [np.asarray(ds[n].values) for n in names]
+            if grid:
+                coords = np.meshgrid(*coords, indexing="ij")
+            x = coords[0].reshape(-1)
+            y = coords[1].reshape(-1) if len(coords) > 1 else np.zeros_like(x)
+            im = ax.scatter(x, y, c=values.reshape(-1), s=4, **kw)
         ax.set_xlabel(names[0])
         ax.set_ylabel(names[1] if len(names) > 1 else "")
         ax.set_title(title)
-        if is_fate:
+        if kind in ("classes", "binary"):
+            names_of = labels if kind == "classes" else ["no", "yes"]
             present = sorted(set(np.unique(values).tolist()))
-            ax.legend(handles=[Patch(color=_fate_colours(labels)(c), label=labels[c]) for c in present],
+            ax.legend(handles=[Patch(color=kw["cmap"](kw["norm"](c)), label=names_of[c]) for c in present],
                       fontsize=7, loc="upper right", framealpha=0.85)
+        elif kind == "counts":
+            fig.colorbar(im, ax=ax, ticks=np.arange(int(values.min()), int(values.max()) + 1))
         else:
             fig.colorbar(im, ax=ax)
-    fig.tight_layout()
+    if constant:
+        fig.text(0.01, 0.01, "the same at every point (not drawn): " + "; ".join(constant),
+                 fontsize=8, color="0.3")
+    fig.tight_layout(rect=(0, 0.04 if constant else 0, 1, 1))
     fig.savefig(path, dpi=130)
 
 
-def plot_scan_histograms(result, path) -> None:
-    """Histograms of a scan's scalar outputs (finite values; failures left out)."""
-    out = result.outputs
+def plot_scan_histograms(ds, path) -> None:
+    """Histograms of a scan's scalar outputs (finite values; failures left out); an output
+    with no finite value is named instead of drawn empty."""
     keys = [("v1_final", "v1(T)"), ("rate", "rate of v1^3 / Delta"),
             ("entry_time", "entry time (b v1 / J >= threshold)"), ("omega_max", "max |omega|")]
-    fig, axes = subplots(1, len(keys) + 1, figsize=(4 * (len(keys) + 1), 3.4))
-    for ax, (k, title) in zip(axes, keys):
-        x = out[k][np.isfinite(out[k])]
+    values = {k: np.asarray(ds[k].values).reshape(-1) for k, _ in keys}
+    drawn = [(k, t) for k, t in keys if np.isfinite(values[k]).any()]
+    empty = [t for k, t in keys if (k, t) not in drawn]
+    fig, axes = subplots(1, len(drawn) + 1, figsize=(4 * (len(drawn) + 1), 3.6), squeeze=False)
+    axes = axes[0]
+    for ax, (k, title) in zip(axes, drawn):
+        x = values[k][np.isfinite(values[k])]
         ax.hist(x, bins=60, color="tab:blue")
-        ax.set_title(f"{title}\n({len(x)} of {len(out[k])} finite)", fontsize=9)
-    turns = out["u_turns"]
-    for i in range(turns.shape[1]):
-        axes[-1].hist(turns[:, i], bins=np.arange(turns.max() + 2) - 0.5, histtype="step",
-                      color=PLATFORM_COLOURS[i % len(PLATFORM_COLOURS)], label=f"platform {i}")
+        ax.set_title(f"{title}\n({len(x)} of {len(values[k])} finite)", fontsize=9)
+    u_turns = [k for k in ds.data_vars if k.startswith("u_turns_")]
+    top = max(int(np.asarray(ds[k].values).max()) for k in u_turns)
+    for i, k in enumerate(u_turns):
+        axes[-1].hist(np.asarray(ds[k].values).reshape(-1), bins=np.arange(top + 2) - 0.5,
+                      histtype="step", color=PLATFORM_COLOURS[i % len(PLATFORM_COLOURS)],
+                      label=k.removeprefix("u_turns_"))
     axes[-1].set_title("U-turns per platform", fontsize=9)
     axes[-1].legend(fontsize=7)
-    fig.tight_layout()
+    if empty:
+        fig.text(0.01, 0.01, "no finite value at any point (not drawn): " + "; ".join(empty),
+                 fontsize=8, color="0.3")
+    fig.tight_layout(rect=(0, 0.05 if empty else 0, 1, 1))
     fig.savefig(path, dpi=120)

@@ -1,14 +1,16 @@
 """The scan layer: basin-of-attraction and parameter scans. Indexable samples over named
-coordinates (``Sample``), per-trajectory classes (``Classifier``, ``classify``), a store
-written chunk by chunk (``load_scan``, ``ScanResult``) and ``scan`` itself, resumable and
-shared between processes."""
+coordinates (``Sample``), per-trajectory classes (``Classifier``, ``classify``), a zarr store
+written chunk by chunk and read as an xarray Dataset (``open_scan``), ``scan`` itself
+(resumable; in-process or on a Dask cluster: ``local_client``)."""
 
-from ._classify import OUTPUTS, Classifier, classify, labels_for
+from ._classify import Classifier, classify, labels_for, output_spec, platform_names
+from ._executor import local_client
 from ._sampling import KINDS, Sample, apply_points
 from ._scan import auto_points_per_chunk, scan
-from ._store import ScanResult, load_scan
+from ._store import Layout, chunk_seconds, fate_counts, open_scan
 
 __all__ = [
-    "Classifier", "KINDS", "OUTPUTS", "Sample", "ScanResult", "apply_points",
-    "auto_points_per_chunk", "classify", "labels_for", "load_scan", "scan",
+    "Classifier", "KINDS", "Layout", "Sample", "apply_points", "auto_points_per_chunk",
+    "chunk_seconds", "classify", "fate_counts", "labels_for", "local_client", "open_scan",
+    "output_spec", "platform_names", "scan",
 ]

@@ -10,8 +10,36 @@ from .._batching import broadcast_batch
 from ..model import ZeroRotor
 from ..theory import asymptotics, fixed_point_label, platform_speeds, wrap_angle
 
-OUTPUTS = ("result", "num_steps", "fate", "u_turns", "jackknife", "v1_final", "rate",
-           "entry_time", "omega_max")
+def platform_names(N: int) -> list[str]:
+    """"sleigh", "trailer1", .., "trailerN": the platforms, in the order of u_turns."""
+    return ["sleigh"] + [f"trailer{i}" for i in range(1, N + 1)]
+
+
+def output_spec(N: int, labels: list[str]) -> dict[str, tuple]:
+    """Every per-point output of a scan: {name: (dtype, fill value, attributes)}. One
+    variable per platform for the U-turns (no extra dimension, so a scan's Dataset turns
+    into a flat table by ``to_dataframe()``)."""
+    spec = {
+        "point_index": (np.int64, -1, {"long_name": "index of the point in the sample"}),
+        "result": (np.int32, -1, {"long_name": "diffrax result code (0: reached T)"}),
+        "num_steps": (np.int64, -1, {"long_name": "integrator steps, rejected ones included"}),
+        "fate": (np.int32, -1, {"long_name": "fate", "flag_values": list(range(len(labels))),
+                                "flag_meanings": " ".join(s.replace(" ", "_") for s in labels)}),
+    }
+    for name in platform_names(N):
+        spec[f"u_turns_{name}"] = (np.int32, -1, {"long_name": f"U-turns of the {name} on the "
+                                                               "save grid"})
+    spec.update({
+        "jackknife": (bool, False, {"long_name": "some neighbouring platforms folded"}),
+        "v1_final": (np.float64, np.nan, {"long_name": "v1(T)", "units": "length / time"}),
+        "rate": (np.float64, np.nan, {"long_name": "growth rate of v1^3 over the window (with a "
+                                                   "rotor: over Delta)"}),
+        "entry_time": (np.float64, np.nan, {"long_name": "first save with b v1 / J >= "
+                                                         "entry_bv_over_J", "units": "time"}),
+        "omega_max": (np.float64, np.nan, {"long_name": "max |omega| over the saves",
+                                           "units": "1 / time"}),
+    })
+    return spec
 
 
 @dataclass(frozen=True)
@@ -87,7 +115,8 @@ def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarra
         "result": np.asarray(sol.result).astype(np.int32),
         "num_steps": np.asarray(sol.num_steps).astype(np.int64),
         "fate": fate.astype(np.int32),
-        "u_turns": u_turns.astype(np.int32),
+        **{f"u_turns_{name}": u_turns[:, i].astype(np.int32)
+           for i, name in enumerate(platform_names(u_turns.shape[1] - 1))},
         "jackknife": jackknife & ok,
         "v1_final": v1[:, -1],
         "rate": rate,

@@ -1,154 +1,313 @@
-"""The scan's store: ``metadata.json`` (definition, versions, fingerprint) and one atomic
-``chunks/chunk_NNNNNN.npz`` per finished chunk; ``load_scan`` reads whatever is there."""
+"""The scan's store: one zarr (format 3) store per scan, written and read through xarray.
 
+Layout of the folder ``path``:
+
+- ``mlvjax-scan.json``: the scan's claim, created once and exclusively (hard-linked into
+  place): the definition, its fingerprint, the package versions. Of two scans started into
+  one folder at the same instant one creates it; the other compares its definition against
+  it and is refused with the keys that differ.
+- ``scan.zarr``, the zarr store; its root group: one variable per output over the scan's dimensions (a grid: its named
+  coordinates, last name fastest; a sample: ``point``, each coordinate a variable over it),
+  chunked as the scan's work chunks, so concurrent writers never share a zarr chunk.
+  Attributes: the definition, fingerprint, versions and the fate labels (also on ``fate``,
+  as CF ``flag_values`` / ``flag_meanings``).
+- the group ``chunks``: per work chunk ``done`` (written last), ``checksum`` (a hash of the
+  fingerprint, the chunk number and the chunk's data as written) and ``seconds``.
+  Completion is the flag, never "a chunk file exists" (zarr skips chunks equal to the fill
+  value); on load every done chunk is read back, its ``point_index`` compared with the
+  points it should hold and its checksum recomputed, so a truncated, copied or foreign chunk
+  file is named, and recomputed by the next run.
+- ``mlvjax-ready``: written once the empty store (metadata and coordinates) exists.
+
+Chunks not yet computed read as the fill values (NaN, -1), so a partial scan opens and maps.
+"""
+
+import hashlib
 import json
 import math
 import time
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from .._io import create_exclusive, fingerprint, versions, write_atomic
-from ._classify import OUTPUTS
+from ._classify import output_spec
 from ._sampling import Sample
 
+CLAIM = "mlvjax-scan.json"
+READY = "mlvjax-ready"
+ZARR = "scan.zarr"
+CHUNKS_GROUP = "chunks"
+STORE_FORMAT = 2  # 1: the .npz chunks of mlvjax 0.2; 2: zarr through xarray
+_READY_WAIT_S = 120.0
 
-def chunk_path(store: Path, c: int) -> Path:
-    return Path(store) / "chunks" / f"chunk_{c:06d}.npz"
 
+@dataclass(frozen=True)
+class Layout:
+    """How a sample's points map to work chunks and to the store's dimensions.
 
-def write_chunk(store: Path, c: int, out: dict) -> None:
-    write_atomic(chunk_path(store, c), lambda f: np.savez(f, **out))
-
-
-@dataclass
-class ScanResult:
-    """A scan read back from its store.
-
-    sample: the Sample; labels: fate names (index = fate code); metadata: metadata.json;
-    outputs: {name: array over the points in index order} (chunks not yet written are
-    missing from ``index``); index: the point indices present; complete: all chunks there;
-    missing_chunks: the chunk numbers still to run.
+    A random or low-discrepancy sample: dimension ``point``, chunks of ``points_per_chunk``.
+    A grid: its dimensions; a chunk is a block of whole trailing sub-grids (the leading
+    dimensions one index at a time, the next one ``rows`` at a time, the others whole), so
+    every chunk is a contiguous range of point indices and one zarr chunk.
     """
 
     sample: Sample
-    labels: list[str]
-    metadata: dict
-    outputs: dict[str, np.ndarray]
-    index: np.ndarray
-    complete: bool
-    missing_chunks: list[int]
+    points_per_chunk: int
 
-    def grid(self, name: str) -> np.ndarray:
-        """An output reshaped to the grid (a complete grid scan); u_turns gets a last axis."""
-        if not self.complete:
-            raise ValueError(f"the scan is incomplete: chunks {self.missing_chunks[:10]} missing")
-        if self.sample.kind != "grid":
-            raise ValueError("ScanResult.grid: the scan is not a grid")
-        x = self.outputs[name]
-        return x.reshape(self.sample.shape + x.shape[1:])
+    @property
+    def dims(self) -> tuple[str, ...]:
+        return self.sample.names if self.sample.kind == "grid" else ("point",)
 
-    def counts(self) -> dict[str, int]:
-        """How many points ended in each fate."""
-        codes, n = np.unique(self.outputs["fate"], return_counts=True)
-        return {self.labels[int(c)]: int(k) for c, k in zip(codes, n)}
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.sample.grid_shape
+
+    @property
+    def chunk_shape(self) -> tuple[int, ...]:
+        shape, per = self.shape, self.points_per_chunk
+        k = next(k for k in range(len(shape) + 1) if math.prod(shape[k:]) <= per)
+        if k == 0:
+            return shape
+        rows = max(1, min(shape[k - 1], per // math.prod(shape[k:])))
+        return (1,) * (k - 1) + (rows,) + shape[k:]
+
+    @property
+    def counts(self) -> tuple[int, ...]:
+        return tuple(math.ceil(s / c) for s, c in zip(self.shape, self.chunk_shape))
+
+    @property
+    def n_chunks(self) -> int:
+        return math.prod(self.counts)
+
+    def region(self, c: int) -> dict[str, slice]:
+        block = np.unravel_index(c, self.counts)
+        return {d: slice(int(b) * n, min((int(b) + 1) * n, s))
+                for d, b, n, s in zip(self.dims, block, self.chunk_shape, self.shape)}
+
+    def block_shape(self, c: int) -> tuple[int, ...]:
+        return tuple(r.stop - r.start for r in self.region(c).values())
+
+    def point_range(self, c: int) -> tuple[int, int]:
+        """The chunk's points: indices start..stop-1 (C order over the grid)."""
+        first = np.ravel_multi_index([r.start for r in self.region(c).values()], self.shape)
+        return int(first), int(first) + math.prod(self.block_shape(c))
 
 
-def read_metadata(store: Path) -> dict:
-    """metadata.json of a store; a ValueError naming the file when it is missing or damaged."""
-    path = Path(store) / "metadata.json"
-    if not path.exists():
-        raise ValueError(f"{store} is not a scan store (no metadata.json)")
+def checksum(fingerprint_: str, c: int, block: dict[str, np.ndarray]) -> int:
+    """A 63-bit hash of chunk c's data (every output in name order, as stored)."""
+    h = hashlib.blake2b(f"{fingerprint_}:{c}".encode(), digest_size=8)
+    for name in sorted(block):
+        a = np.ascontiguousarray(block[name])
+        h.update(name.encode() + str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
+    return int.from_bytes(h.digest(), "little") >> 1
+
+
+def claim(path: Path, definition: dict) -> tuple[dict, bool]:
+    """Create the store's claim, or check that the one there describes the same scan;
+    returns the claim (definition, fingerprint, versions, created) and whether this call
+    created it."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    fp = fingerprint(definition)
+    meta = {"format": STORE_FORMAT, "fingerprint": fp, "definition": definition,
+            "versions": versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    created = create_exclusive(path / CLAIM, json.dumps(meta, indent=1).encode())
+    if not created:
+        meta = read_claim(path)
+        if meta["fingerprint"] != fp:
+            theirs = meta["definition"]
+            changed = sorted(k for k in set(definition) | set(theirs)
+                             if theirs.get(k) != json.loads(json.dumps(definition.get(k))))
+            raise ValueError(f"store {path} holds another scan (differs in {changed}): use "
+                             "another folder or remove it")
+    return meta, created
+
+
+def read_claim(path: Path) -> dict:
+    """The claim of a store; a ValueError naming the file when it is missing or damaged."""
+    f = Path(path) / CLAIM
+    if not f.exists():
+        old = (Path(path) / "metadata.json").exists()
+        raise ValueError(f"{path} is not a scan store (no {CLAIM})" + (
+            "; it is a store of mlvjax 0.2 (.npz chunks): rerun the scan into a new folder"
+            if old else ""))
     try:
-        meta = json.loads(path.read_text())
+        meta = json.loads(f.read_text())
         meta["definition"]["sample"], meta["definition"]["points_per_chunk"], meta["fingerprint"]
     except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{path} is damaged ({type(e).__name__}: {e}); the store cannot be "
+        raise ValueError(f"{f} is damaged ({type(e).__name__}: {e}); the store cannot be "
                          "read: remove the folder and rerun the scan") from None
     return meta
 
 
-def read_chunk(store: Path, c: int, meta: dict) -> dict | None:
-    """Chunk c's arrays, None when it has not been written; a ValueError naming the file
-    when it is damaged (unreadable, truncated), belongs to another scan, or holds other
-    points than chunk c's."""
-    f = chunk_path(store, c)
-    if not f.exists():
-        return None
-    per = meta["definition"]["points_per_chunk"]
-    try:
-        with np.load(f) as z:
-            part = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise ValueError(f"{f} is damaged ({type(e).__name__}: {e})") from None
-    if str(part.get("fingerprint", "")) != meta["fingerprint"]:
-        raise ValueError(f"{f} belongs to another scan (its fingerprint differs)")
-    index = part.get("index")
-    expected = np.arange(c * per, min((c + 1) * per, Sample(**_sample_args(meta)).n_points))
-    if index is None or not np.array_equal(index, expected):
-        raise ValueError(f"{f} holds other points than chunk {c}")
-    if any(k not in part or len(part[k]) != len(expected) for k in OUTPUTS):
-        raise ValueError(f"{f} is incomplete (outputs missing or of the wrong length)")
-    return part
-
-
-def _sample_args(meta: dict) -> dict:
-    s = meta["definition"]["sample"]
-    return {**s, "names": tuple(s["names"])}
-
-
-def check_or_write_metadata(store: Path, definition: dict) -> str:
-    """Write the store's metadata.json, or check that the one there describes the same
-    scan; returns the scan's fingerprint (stored in every chunk too)."""
-    path = store / "metadata.json"
-    fingerprint_ = fingerprint(definition)
-    meta = {"fingerprint": fingerprint_, "definition": definition, "versions": versions(),
-            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    # created once, exclusively: of two scans started into one folder at the same instant,
-    # one creates it and the other compares against it
-    if not create_exclusive(path, json.dumps(meta, indent=1).encode()):
-        meta = read_metadata(store)
-        if meta.get("fingerprint") != fingerprint_:
-            changed = sorted(k for k in definition if meta.get("definition", {}).get(k) != json.loads(json.dumps(definition[k])))
-            raise ValueError(
-                f"store {store} holds another scan (differs in {changed}): use another folder "
-                "or remove it")
-    return fingerprint_
-
-
-def load_scan(store) -> ScanResult:
-    """Read a scan's store (complete or not; temporary files of interrupted writes are
-    ignored). Every chunk is checked against its point indices and the scan's fingerprint:
-    a damaged or foreign chunk is a ValueError naming the files (rerunning the scan
-    recomputes them)."""
-    store = Path(store)
-    meta = read_metadata(store)
+def layout_of(meta: dict) -> Layout:
     d = meta["definition"]
-    sample = Sample(**_sample_args(meta))
-    n_chunks = math.ceil(sample.n_points / d["points_per_chunk"])
-    parts, missing, damaged = [], [], []
-    for c in range(n_chunks):
-        try:
-            part = read_chunk(store, c, meta)
-        except ValueError as e:
-            damaged.append(str(e))
-            continue
-        if part is None:
+    s = d["sample"]
+    return Layout(Sample(**{**s, "names": tuple(s["names"])}), d["points_per_chunk"])
+
+
+def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
+    """The empty store (metadata, coordinates, fill values; no data chunks), then the ready
+    marker. Called by the process that created the claim; the others wait for the marker
+    (``wait_ready``)."""
+    import dask.array as da
+    import xarray as xr
+
+    layout = layout_of(meta)
+    dims, shape, chunks = layout.dims, layout.shape, layout.chunk_shape
+    data, encoding = {}, {}
+    for name, (dtype, fill, attrs) in output_spec(N, meta["definition"]["labels"]).items():
+        data[name] = (dims, da.full(shape, fill, dtype=dtype, chunks=chunks), attrs)
+        encoding[name] = {"chunks": chunks, "fill_value": fill}
+    sample = layout.sample
+    if sample.kind == "grid":
+        coords = {n: (n, ax) for n, ax in zip(sample.names, sample.axes())}
+    else:
+        pts = sample.points(0, sample.n_points)
+        coords = {n: ("point", pts[:, j]) for j, n in enumerate(sample.names)}
+        coords["point"] = ("point", np.arange(sample.n_points))
+    attrs = {"mlvjax_fingerprint": meta["fingerprint"], "mlvjax_format": STORE_FORMAT,
+             "labels": meta["definition"]["labels"], "definition": json.dumps(meta["definition"]),
+             "versions": json.dumps(meta["versions"]), "created": meta["created"],
+             "variables": list(data)}
+    ds = xr.Dataset(data, coords=coords, attrs=attrs)
+    ds.to_zarr(Path(path) / ZARR, mode=mode, compute=False, zarr_format=3, consolidated=False,
+               encoding=encoding)
+    n = layout.n_chunks
+    per_chunk = xr.Dataset({
+        "done": ("chunk", da.zeros(n, dtype=bool, chunks=1)),
+        "checksum": ("chunk", da.full(n, -1, dtype=np.int64, chunks=1)),
+        "seconds": ("chunk", da.full(n, np.nan, dtype=np.float64, chunks=1)),
+    })
+    per_chunk.to_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, mode="a", compute=False, zarr_format=3,
+                      consolidated=False, encoding={k: {"chunks": (1,)} for k in per_chunk})
+    write_atomic(Path(path) / READY, lambda f: f.write(meta["fingerprint"].encode()))
+
+
+def wait_ready(path: Path, meta: dict, N: int) -> None:
+    """Wait until the store's creator has made the empty store; create it here when the
+    creator seems to have died before (no marker after two minutes)."""
+    deadline = time.monotonic() + _READY_WAIT_S
+    while not (Path(path) / READY).exists():
+        if time.monotonic() > deadline:  # nothing is done without the marker: start over
+            create_store(path, meta, N, mode="w")
+            return
+        time.sleep(0.1)
+
+
+def write_chunk(path: Path, layout: Layout, fingerprint_: str, c: int,
+                outputs: dict[str, np.ndarray], seconds: float) -> None:
+    """Write chunk c's outputs (flat over its points) into its region, then its checksum
+    and time, then its done flag."""
+    import xarray as xr
+
+    shape = layout.block_shape(c)
+    block = {k: np.asarray(v).reshape(shape) for k, v in outputs.items()}
+    dims = layout.dims
+    region = layout.region(c)
+    xr.Dataset({k: (dims, v) for k, v in block.items()}).to_zarr(
+        Path(path) / ZARR, region=region, mode="r+", consolidated=False)
+    one = {"chunk": slice(c, c + 1)}
+    xr.Dataset({"checksum": ("chunk", [checksum(fingerprint_, c, block)]),
+                "seconds": ("chunk", [float(seconds)])}).to_zarr(
+        Path(path) / ZARR, group=CHUNKS_GROUP, region=one, mode="r+", consolidated=False)
+    xr.Dataset({"done": ("chunk", [True])}).to_zarr(
+        Path(path) / ZARR, group=CHUNKS_GROUP, region=one, mode="r+", consolidated=False)
+
+
+@dataclass
+class StoreStatus:
+    """What a store holds: ``sound`` (done chunks that passed the checks), ``damaged``
+    ({chunk: why}) and ``missing`` (not done) chunk numbers."""
+
+    sound: list[int]
+    damaged: dict[int, str]
+    missing: list[int]
+
+
+def check_store(path: Path, meta: dict) -> StoreStatus:
+    """Read every done chunk back and check its points and checksum."""
+    import xarray as xr
+
+    layout = layout_of(meta)
+    try:
+        ds = xr.open_zarr(Path(path) / ZARR, consolidated=False)
+        per = xr.open_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False).load()
+    except Exception as e:  # noqa: BLE001 - zarr raises many kinds for damaged metadata
+        raise ValueError(f"the zarr store {path} cannot be opened ({type(e).__name__}: {e}); "
+                         "remove the folder and rerun the scan") from None
+    if ds.attrs.get("mlvjax_fingerprint") != meta["fingerprint"]:
+        raise ValueError(f"the zarr store in {path} belongs to another scan than its {CLAIM}")
+    done = np.asarray(per["done"].values)
+    sums = np.asarray(per["checksum"].values)
+    names = list(ds.data_vars)
+    sound, damaged, missing = [], {}, []
+    for c in range(layout.n_chunks):
+        if not done[c]:
             missing.append(c)
+            continue
+        start, stop = layout.point_range(c)
+        try:
+            block = {k: np.asarray(ds[k].isel(layout.region(c)).values) for k in names}
+        except Exception as e:  # noqa: BLE001 - a truncated chunk file fails to decode
+            damaged[c] = f"unreadable ({type(e).__name__}: {e})"
+            continue
+        index = block["point_index"].reshape(-1)
+        if not np.array_equal(index, np.arange(start, stop)):
+            damaged[c] = f"holds other points than chunk {c}"
+        elif checksum(meta["fingerprint"], c, block) != int(sums[c]):
+            damaged[c] = "its data does not match its checksum (copied from another store?)"
         else:
-            parts.append(part)
-    if damaged:
-        raise ValueError(f"{len(damaged)} chunk file(s) of {store} cannot be used: {damaged[0]}"
-                         + (f" (and {len(damaged) - 1} more)" if len(damaged) > 1 else "")
-                         + "; rerun the scan to recompute them")
-    keys = OUTPUTS + ("index", "points")
-    outputs: dict[str, Any] = {k: (np.concatenate([p[k] for p in parts]) if parts else np.zeros(0))
-                               for k in keys}
-    index = outputs.pop("index")
-    if parts:
-        outputs["seconds"] = np.array([float(p["seconds"]) for p in parts])
-    return ScanResult(sample=sample, labels=d["labels"], metadata=meta, outputs=outputs,
-                      index=index, complete=not missing, missing_chunks=missing)
+            sound.append(c)
+    return StoreStatus(sound=sound, damaged=damaged, missing=missing)
+
+
+def open_scan(path, *, check: bool = True):
+    """A scan's store as an ``xarray.Dataset`` (lazy, dask-backed), complete or not.
+
+    Dimensions: a grid's named coordinates, or ``point`` for a sample (each sampled
+    coordinate a variable over it). Variables: ``output_spec`` (see ``mlvjax.scan``); chunks not
+    yet computed hold the fill values (NaN, -1). Attributes: the definition, fingerprint,
+    versions and labels as stored, and ``complete`` / ``chunks_done`` / ``chunks_total``
+    as of this call. ``check`` reads every done chunk back and raises a ValueError naming
+    the damaged ones (a rerun of the scan recomputes them).
+    """
+    import xarray as xr
+
+    path = Path(path)
+    meta = read_claim(path)
+    if not (path / READY).exists():
+        raise ValueError(f"the store {path} is still being created (no {READY} yet)")
+    if check:
+        status = check_store(path, meta)
+        if status.damaged:
+            (c, why), more = next(iter(status.damaged.items())), len(status.damaged) - 1
+            raise ValueError(f"{len(status.damaged)} chunk(s) of {path} cannot be used: chunk {c} "
+                             f"{why}" + (f" (and {more} more)" if more else "")
+                             + "; rerun the scan to recompute them")
+        n_done = len(status.sound)
+    else:
+        per = xr.open_zarr(path / ZARR, group=CHUNKS_GROUP, consolidated=False)
+        n_done = int(per["done"].values.sum())
+    ds = xr.open_zarr(path / ZARR, consolidated=False)
+    ds = ds[list(ds.attrs.get("variables", ds.data_vars))]  # in the order of output_spec
+    n_chunks = layout_of(meta).n_chunks
+    ds.attrs.update(complete=n_done == n_chunks, chunks_done=n_done, chunks_total=n_chunks)
+    return ds
+
+
+def chunk_seconds(path) -> np.ndarray:
+    """The solve time of each finished chunk (NaN for the others)."""
+    import xarray as xr
+
+    return np.asarray(xr.open_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False)["seconds"].values)
+
+
+def fate_counts(ds) -> dict[str, int]:
+    """How many points of a scan ended in each fate (chunks not yet computed left out)."""
+    fate = np.asarray(ds["fate"].values).reshape(-1)
+    codes, n = np.unique(fate[fate >= 0], return_counts=True)
+    labels = list(ds.attrs["labels"])
+    return {labels[int(c)]: int(k) for c, k in zip(codes, n)}

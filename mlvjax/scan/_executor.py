@@ -1,0 +1,28 @@
+"""Where a scan's chunks run: a Dask distributed cluster on this machine.
+
+``local_client(K)`` starts a ``distributed.LocalCluster`` of K worker processes, one thread
+each, and gives each worker its share of the cores as JAX CPU devices (cores // K, at least
+one), so the workers together never oversubscribe the machine. Any other cluster (a
+scheduler address, dask-jobqueue on SLURM, dask-cuda on GPUs) is used through its own
+``distributed.Client``; see docs/scans.md.
+"""
+
+import os
+
+from .._jax_setup import CPU_DEVICES_ENV
+
+
+def local_client(n_workers: int, cores: int | None = None):
+    """A ``distributed.Client`` of a new ``LocalCluster`` of ``n_workers`` processes sharing
+    ``cores`` (default: this machine's); close it (``with`` or ``.close()``) to stop it."""
+    from distributed import Client, LocalCluster
+
+    if not (isinstance(n_workers, int) and n_workers >= 1):
+        raise ValueError(f"workers must be an integer >= 1, got {n_workers!r}")
+    cores = cores or os.cpu_count() or 1
+    share = max(1, cores // n_workers)
+    env = {CPU_DEVICES_ENV: str(share), "OMP_NUM_THREADS": "1",
+           "XLA_FLAGS": f"--xla_force_host_platform_device_count={share}"}
+    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                           memory_limit=0, dashboard_address=None, env=env)
+    return Client(cluster)
