@@ -89,9 +89,8 @@ def _warm(task):
 
     from mlvjax.scan._scan import scan
 
-    sample = _sample(256)
-    scan(task[0], task[1], task[2], task[3], sample, task[4] + f"-{os.getpid()}",
-         points_per_chunk=256, progress=False)
+    scan(task[0], task[1], task[2], task[3], _sample(1024), task[4] + f"-{os.getpid()}",
+         points_per_chunk=1024, progress=False)
     return os.getpid()
 
 
@@ -104,7 +103,7 @@ def workers(n: int, tmp: Path) -> None:
         with local_client(k, cores=k) as client:
             client.run(_warm, (vehicle, rotor, y0, T, str(tmp / f"warm{k}")))
             t = time.perf_counter()
-            scan(vehicle, rotor, y0, T, _sample(n), tmp / f"workers{k}", points_per_chunk=256,
+            scan(vehicle, rotor, y0, T, _sample(n), tmp / f"workers{k}", points_per_chunk=1024,
                  client=client, progress=False)
             times[k] = time.perf_counter() - t
         print(f"(2) {k} worker(s), one core each: {n / times[k]:.0f} pt/s", flush=True)

@@ -118,9 +118,10 @@ def gradient(batch):
     y0 = initial_conditions(batch)
     coef = jnp.zeros(32).at[16].set(1.0).at[17:20].set(0.05)
 
-    def total(c, adjoint=None):
+    def total(c, adjoint=None, engine=mlvjax.Engine.AUTO):
         rotor = mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:])
-        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 200.0, settings=mlvjax.SolverSettings(adjoint=adjoint)).v1[..., -1])
+        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 200.0, settings=mlvjax.SolverSettings(adjoint=adjoint),
+                                       batch=mlvjax.BatchSettings(engine=engine)).v1[..., -1])
 
     fwd_plain = lambda: jax.block_until_ready(total(coef))  # noqa: E731  (sharded, not traced)
     fwd_plain()
@@ -128,32 +129,26 @@ def gradient(batch):
     fwd_jit = jax.jit(total)
     jax.block_until_ready(fwd_jit(coef))
     t_fwd1, _ = best_of(lambda: jax.block_until_ready(fwd_jit(coef)), 2)
-    rev = jax.jit(jax.grad(total))
+    rev = jax.jit(jax.grad(lambda c: total(c, engine=mlvjax.Engine.ENSEMBLE)))
     jax.block_until_ready(rev(coef))
     t_rev, g_rev = best_of(lambda: jax.block_until_ready(rev(coef)), 2)
-    from mlvjax.design import parallel_value_and_grad, speed_objective
-
-    def objective(c, y):
-        return speed_objective(vehicle, mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:]), y, 200.0)
-
-    par = lambda: jax.block_until_ready(parallel_value_and_grad(objective, coef, y0))  # noqa: E731
-    par()
-    t_par, (_, g_par) = best_of(par, 2)
+    rev_dfx = jax.jit(jax.grad(total))  # AUTO under grad: diffrax, one device
+    jax.block_until_ready(rev_dfx(coef))
+    t_dfx, g_dfx = best_of(lambda: jax.block_until_ready(rev_dfx(coef)), 2)
     fm = jax.jit(jax.jacfwd(lambda c: total(c, diffrax.ForwardMode())))
     jax.block_until_ready(fm(coef))
     t_fm, g_fm = best_of(lambda: jax.block_until_ready(fm(coef)), 2)
     agree = float(jnp.max(jnp.abs(g_rev - g_fm)) / jnp.max(jnp.abs(g_rev)))
-    agree_par = float(jnp.max(jnp.abs(g_rev / y0.shape[0] - g_par)) / jnp.max(jnp.abs(g_par)))
-    best = min(t_rev, t_fm, t_par)
-    row(f"(c) forward solve, batch {batch}, T = 200 (sharded / 1 device)", f"{t_fwd:.2f} s / {t_fwd1:.2f} s")
-    row("(c) gradient, 32 coefficients, reverse mode", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
-        "<= 3x forward", t_rev / t_fwd <= 3, f"{t_rev / t_fwd1:.1f}x the 1-device forward")
+    row(f"(c) forward solve, batch {batch}, T = 200 (plain / under jit)", f"{t_fwd:.2f} s / {t_fwd1:.2f} s")
+    row("(c) gradient, 32 coefficients, reverse mode, Engine.ENSEMBLE", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
+        "<= 3x forward", t_rev / t_fwd <= 3, "the ensemble engine's discrete adjoint, sharded")
+    agree_dfx = float(jnp.max(jnp.abs(g_rev - g_dfx)) / jnp.max(jnp.abs(g_dfx)))
+    row("(c) gradient, reverse mode, diffrax (Engine.AUTO under grad)", f"{t_dfx:.2f} s = {t_dfx / t_fwd:.1f}x fwd",
+        note=f"one device; agrees with the ensemble adjoint to {agree_dfx:.1e}")
     row("(c) gradient, 32 coefficients, forward mode (jacfwd)", f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
         "<= 3x forward", t_fm / t_fwd <= 3, f"modes agree to {agree:.1e}")
-    row("(c) gradient, reverse mode, batch split over devices", f"{t_par:.2f} s = {t_par / t_fwd:.1f}x fwd",
-        "<= 3x forward", best / t_fwd <= 3, f"parallel_value_and_grad; agrees to {agree_par:.1e}")
-    return {"forward_s": t_fwd, "forward_1dev_s": t_fwd1, "reverse_s": t_rev, "forward_mode_s": t_fm,
-            "parallel_s": t_par}
+    return {"forward_s": t_fwd, "forward_jit_s": t_fwd1, "reverse_s": t_rev, "reverse_diffrax_s": t_dfx,
+            "forward_mode_s": t_fm}
 
 
 def n_scaling(batch):

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import xarray as xr
 
 from mlvjax import asymptotics
 from mlvjax.app import cli
@@ -15,9 +16,12 @@ def test_demo_writes_figure_and_numbers(tmp_path, monkeypatch):
     assert cli.main(["demo", "--out", str(tmp_path), "--t1", "100", "--n-save", "1001"]) == 0
     summary = json.loads((tmp_path / "fig9.json").read_text())
     assert (tmp_path / "fig9.png").stat().st_size > 10_000
-    data = np.load(tmp_path / "fig9.npz")
-    assert data["ys"].shape == (1001, 7) and data["wheel_points"].shape == (1001, 3, 2)
-    assert summary["v1_final"] == data["ys"][-1, 0]
+    ds = xr.open_zarr(tmp_path / "fig9.zarr")  # the labelled run, in one line
+    assert dict(ds.sizes) == {"time": 1001, "trailer": 2, "platform": 3}
+    assert ds.wheel_x.dims == ("time", "platform") and ds.phi.dims == ("time", "trailer")
+    assert summary["v1_final"] == float(ds.v1[-1])
+    np.testing.assert_array_equal(ds.wheel_x.sel(platform="sleigh"), ds.x)  # point C
+    assert len(ds.to_dataframe()) == 1001 * 2 * 3
     D = float(asymptotics.Delta(fig9_vehicle(), fig9_rotor()))
     assert summary["Delta"] == np.float64(D)
     # v1 grows from 10 (the speedup), at a rate bounded by the averaged law's
@@ -33,8 +37,8 @@ def test_simulate_with_config(tmp_path, monkeypatch, capsys):
         "[solve]\nt1 = 10.0\nn_save = 101\n"
     )
     assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path)]) == 0
-    data = np.load(tmp_path / "sleigh.npz")
-    E = 0.5 * 3.0 * data["ys"][:, 0] ** 2 + 0.5 * 1.0 * data["ys"][:, 1] ** 2
+    ds = xr.open_zarr(tmp_path / "sleigh.zarr")
+    E = 0.5 * 3.0 * ds.v1.values ** 2 + 0.5 * 1.0 * ds.omega.values ** 2
     assert np.max(np.abs(E / E[0] - 1)) < 1e-6
 
 
@@ -87,8 +91,9 @@ def test_written_config_reads_back_to_the_same_run(tmp_path, monkeypatch):
     written = tmp_path / "a" / "config.toml"
     assert config.load(config.RunConfig, written) == config.load(config.RunConfig, src)
     assert cli.main(["simulate", "--config", str(written), "--out", str(tmp_path / "b")]) == 0
-    a, b = np.load(tmp_path / "a" / "run.npz"), np.load(tmp_path / "b" / "config.npz")
-    np.testing.assert_array_equal(a["ys"], b["ys"])
+    a, b = xr.open_zarr(tmp_path / "a" / "run.zarr"), xr.open_zarr(tmp_path / "b" / "config.zarr")
+    for k in ("v1", "omega", "phi", "x", "y", "psi", "wheel_x"):
+        np.testing.assert_array_equal(a[k].values, b[k].values)
 
 
 @pytest.mark.parametrize("text, key", [

@@ -134,14 +134,21 @@ def test_auto_engine_gives_way_to_diffrax_where_needed():
     vehicle, rotor = fig9_vehicle(), fig9_rotor()
     y0 = _states(8)
 
-    def final_speed(amplitude):
+    def final_speed(amplitude, engine=Engine.AUTO, saveat=None):
         r = mlvjax.FourierRotor(period=2 * np.pi, sin=amplitude[None])
-        return mlvjax.simulate(vehicle, r, y0, 10.0).v1[:, -1].sum()
+        sol = mlvjax.simulate(vehicle, r, y0, 10.0, saveat=saveat,
+                              batch=mlvjax.BatchSettings(engine=engine))
+        return sol.v1[:, -1].sum()
 
-    g = jax.grad(final_speed)(np.float64(1.0))  # reverse mode: diffrax under AUTO
-    h = 1e-5
-    fd = (final_speed(np.float64(1.0 + h)) - final_speed(np.float64(1.0 - h))) / (2 * h)
-    np.testing.assert_allclose(g, fd, rtol=1e-5)
+    # reverse mode: diffrax under AUTO; the ensemble engine's discrete adjoint when asked
+    # for, equal to it
+    g = jax.grad(final_speed)(np.float64(1.0))
+    g_ensemble = jax.grad(lambda a: final_speed(a, Engine.ENSEMBLE))(np.float64(1.0))
+    np.testing.assert_allclose(g_ensemble, g, rtol=1e-7)
+    assert not _use_ensemble(Engine.AUTO, mlvjax.SolverSettings(), diffrax.SaveAt(t1=True),
+                             concrete=False)
+    assert _use_ensemble(Engine.ENSEMBLE, mlvjax.SolverSettings(), diffrax.SaveAt(t1=True),
+                         concrete=False)
     implicit = mlvjax.SolverSettings(solver=diffrax.Kvaerno5())
     assert not _use_ensemble(Engine.AUTO, implicit, diffrax.SaveAt(t1=True), concrete=True)
     assert _use_ensemble(Engine.AUTO, mlvjax.SolverSettings(), diffrax.SaveAt(t1=True),
@@ -153,3 +160,50 @@ def test_auto_engine_gives_way_to_diffrax_where_needed():
                         batch=ENSEMBLE)
     with pytest.raises(ValueError, match="engine must be an mlvjax Engine"):
         mlvjax.BatchSettings(engine="ensemble")
+
+
+def test_solution_to_xarray_labels_a_batch():
+    y0 = _states(3, seed=8)
+    sol = mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 5.0, saveat=[0.0, 2.5, 5.0],
+                          kinematics=True)
+    ds = sol.to_xarray()
+    assert dict(ds.sizes) == {"trajectory": 3, "time": 3, "trailer": 2}
+    np.testing.assert_array_equal(ds.time, [0.0, 2.5, 5.0])
+    np.testing.assert_array_equal(ds.phi.values, np.asarray(sol.phi))
+    np.testing.assert_array_equal(ds.psi.values, np.asarray(sol.psi))
+    assert ds.phi.sel(trailer=2).dims == ("trajectory", "time")
+    assert len(ds.to_dataframe()) == 3 * 3 * 2
+
+
+@pytest.mark.slow
+def test_discrete_adjoint_matches_diffrax_and_central_differences():
+    """jax.grad of a function of simulate's final states with Engine.ENSEMBLE runs the
+    ensemble engine's discrete adjoint (sharded over the devices): it equals diffrax's
+    reverse-mode gradient
+    and central differences (at tight tolerances, so that the differences are accurate to
+    1e-6), for rotor coefficients, the initial states and t1."""
+    vehicle = fig9_vehicle()
+    y0 = _states(8, seed=9, v_max=3.0)
+    tight = mlvjax.SolverSettings(rtol=1e-12, atol=1e-14)
+
+    def loss(coef, y0=y0, t1=20.0, engine=Engine.ENSEMBLE):
+        rotor = mlvjax.FourierRotor(2 * np.pi, sin=coef[:2], cos=coef[2:])
+        sol = mlvjax.simulate(vehicle, rotor, y0, t1, settings=tight,
+                              batch=mlvjax.BatchSettings(engine=engine))
+        return (sol.v1[:, -1] ** 2).sum()
+
+    coef = np.array([1.0, 0.3, 0.2, -0.1])
+    g = jax.grad(loss)(coef)
+    g_diffrax = jax.grad(lambda c: loss(c, engine=Engine.DIFFRAX))(coef)
+    np.testing.assert_allclose(g, g_diffrax, rtol=1e-6)
+    h = 1e-5
+    fd = [(loss(coef + h * e) - loss(coef - h * e)) / (2 * h) for e in np.eye(4)]
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8)
+    g_y0 = jax.grad(lambda y: loss(coef, y0=y))(y0)
+    e = np.zeros_like(y0)
+    e[3, 0] = 1.0
+    fd_y0 = (loss(coef, y0=y0 + h * e) - loss(coef, y0=y0 - h * e)) / (2 * h)
+    assert float(g_y0[3, 0]) == pytest.approx(float(fd_y0), rel=1e-6)
+    g_t1 = jax.grad(lambda t: loss(coef, t1=t))(20.0)  # the continuous cotangent
+    fd_t1 = (loss(coef, t1=20.0 + 1e-4) - loss(coef, t1=20.0 - 1e-4)) / 2e-4
+    assert float(g_t1) == pytest.approx(float(fd_t1), rel=1e-5)

@@ -164,7 +164,7 @@ def kane_rates(N, params, state, kdot_value):
 
 @pytest.mark.parametrize("N, d0, stretch", [pytest.param(1, 0.0, 2.0, marks=pytest.mark.slow),
                                              pytest.param(2, 0.0, 2.0, marks=pytest.mark.slow),
-                                             (2, 0.35, 2.6)])
+                                             pytest.param(2, 0.35, 2.6, marks=pytest.mark.slow)])
 def test_sympy_kanes_method_agrees(N, d0, stretch):
     """KanesMethod with dependent speeds, from the same geometry written in sympy's
     vector language, against the reduced equations (paper geometry) and the autodiff

@@ -21,7 +21,6 @@ from mlvjax.design import (
     family_optimum,
     maximize,
     optimize_design,
-    parallel_value_and_grad,
     speed_objective,
     value_and_grad,
 )
@@ -260,23 +259,29 @@ def test_optimiser_reaches_bang_bang_and_doubles_the_rate():
     assert rate(rotor) / rate(motor.sinusoid_rotor(P, limits)) >= 1.9
 
 
-def test_parallel_gradient_equals_the_one_device_gradient():
+@pytest.mark.slow
+def test_sharded_batch_gradient_equals_the_one_device_gradient():
+    """jax.grad of a batch objective by the ensemble engine's discrete adjoint, sharded over
+    the devices, equals the gradient on one device and diffrax's (mean and soft minimum);
+    optimize_design takes steps with it."""
     vehicle = fig9_vehicle()
     waveform = motor.FourierWaveform(P, motor.MotorLimits(1.0), 2)
     y0 = jnp.asarray(np.column_stack([np.linspace(1, 4, 7), np.zeros(7), np.full((7, 2), 0.3)]))
     raw = waveform.sinusoid() + 0.1
+    sharded = mlvjax.BatchSettings(engine=mlvjax.Engine.ENSEMBLE)
+    one = mlvjax.BatchSettings(engine=mlvjax.Engine.ENSEMBLE, devices=jax.devices()[:1])
 
-    def fn(r, y):
-        return speed_objective(vehicle, waveform.rotor(r), y, 15.0)
+    def loss(r, batch, agg):
+        sol = mlvjax.simulate(vehicle, waveform.rotor(r), y0, 15.0, batch=batch)
+        return agg(sol.v1[:, -1])
 
     for agg in (mlvjax.design.Mean(), SoftMin(0.3)):
-        (value, per), grad = parallel_value_and_grad(fn, raw, y0, aggregate=agg)
-        (v_ref, aux), g_ref = value_and_grad(
-            lambda r, adjoint: speed_objective(vehicle, waveform.rotor(r), y0, 15.0,
-                                               settings=mlvjax.SolverSettings(adjoint=adjoint), aggregate=agg), raw)
-        assert float(value) == pytest.approx(float(v_ref), rel=1e-12)
-        np.testing.assert_allclose(np.asarray(per), np.asarray(aux.per_trajectory), rtol=1e-12)
-        np.testing.assert_allclose(np.asarray(grad), np.asarray(g_ref), rtol=1e-9, atol=1e-12)
-    result = optimize_design(lambda r: (vehicle, waveform.rotor(r)), raw, y0, 15.0, parallel=True,
-                             steps=3, progress=False)
+        v, g = jax.value_and_grad(loss)(raw, sharded, agg)
+        v_one, g_one = jax.value_and_grad(loss)(raw, one, agg)
+        v_dfx, g_dfx = jax.value_and_grad(loss)(raw, mlvjax.BatchSettings(), agg)
+        assert float(v) == pytest.approx(float(v_one), rel=1e-12)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(g_one), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(g_dfx), rtol=1e-6, atol=1e-10)
+    result = optimize_design(lambda r: (vehicle, waveform.rotor(r)), raw, y0, 15.0, steps=3,
+                             progress=False, objective={"batch": sharded})
     assert result.steps == 3 and np.isfinite(result.value)

@@ -318,11 +318,14 @@ def test_failed_solve_writes_what_it_reached(tmp_path, capsys, monkeypatch):
     cfg.write_text("[solve]\nt1 = 100.0\nn_save = 101\nmax_steps = 500\n")
     code, err = _run_cli(["simulate", "--config", str(cfg), "--out", str(tmp_path)], capsys)
     assert code == cli.EXIT_SOLVE_FAILED and "max_steps_reached" in err
-    data = np.load(tmp_path / "short.npz")
+    import xarray as xr
+
+    ds = xr.open_zarr(tmp_path / "short.zarr")
     summary = json.loads((tmp_path / "short.json").read_text())  # valid JSON: no Infinity
     assert summary["failed"] == "max_steps_reached" and summary["v1_final"] is None
-    reached = np.all(np.isfinite(data["ys"]), axis=-1)
-    assert 0 < reached.sum() < 101 and np.all(np.isposinf(data["ys"][~reached]))
+    states = np.column_stack([ds[k].values for k in ("v1", "omega", "x", "y", "psi")] + [ds.phi.values])
+    reached = np.all(np.isfinite(states), axis=-1)
+    assert 0 < reached.sum() < 101 and np.all(np.isposinf(states[~reached]))
     assert np.all(reached[: reached.sum()])  # reached saves first, then the unreached ones
 
 

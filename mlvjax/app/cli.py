@@ -1,7 +1,7 @@
 """The ``mlvjax`` command line.
 
     mlvjax demo [--out DIR]                   Fig. 9 setup to t = 2000: figure and numbers
-    mlvjax simulate [--config FILE.toml] ...  one trajectory to an .npz and a figure
+    mlvjax simulate [--config FILE.toml] ...  one trajectory to a labelled .zarr and a figure
     mlvjax figures [--only NAME ...]          the paper's figures built so far
     mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits (resumable)
     mlvjax basin [--config FILE.toml]         basin-of-attraction scan (resumable, multi-process)

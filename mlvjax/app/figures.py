@@ -13,7 +13,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import theory
-from ..model import FourierRotor, Vehicle, ZeroRotor, wheel_points
+from .._io import versions
+from ..model import FourierRotor, Vehicle, ZeroRotor, hinges, tangents, wheel_points
 from ..model.energy_level import from_energy_level, manifold_vector_field
 from ..model.presets import fig9_initial, fig9_rotor, fig9_vehicle
 from ..solve import REFERENCE, EnergyForm, SolveFailedWarning, SolverSettings, simulate
@@ -33,12 +34,14 @@ KIND_STYLE = {  # marker, colour
     "unstable node": ("o", "red"),
 }
 
-# Fig. 2: b = 0.5, m = 3, J = 1, c = (1, 1.5), from (vartheta, phi1, phi2) near Sigma_-^(pi,pi)
-FIG2_INITIAL = {
-    "a": np.array([3.143592654, 3.143902055, 3.147201199]),
-    "b": np.array([3.141602654, 3.141604201, 3.141620697]),
+# Fig. 2: b = 0.5, m = 3, J = 1, c = (1, 1.5), from (vartheta, phi1, phi2) near Sigma_-^(pi,pi).
+# Each panel has its own mu and initial condition: (a) the case eq_mu (mu = 0), as the paper's
+# text says; (b) "different mu_1 and mu_2", which the paper does not give: ours is (0.5, 1).
+FIG2_PANELS = {
+    "a": ("mu = 0 (eq_mu)", (0.0, 0.0), np.array([3.143592654, 3.143902055, 3.147201199])),
+    "b": ("mu = (0.5, 1) (not given in the paper)", (0.5, 1.0),
+          np.array([3.141602654, 3.141604201, 3.141620697])),
 }
-FIG2_MU = {"mu = 0": (0.0, 0.0), "mu = (0.5, 1)": (0.5, 1.0)}
 FIG2_H = 0.5  # the energy level: it sets the time unit only (eq_vartheta has no h)
 FIG2_TAU = 60.0
 
@@ -118,79 +121,90 @@ def _turns_wheel_paths(turns, vehicle) -> np.ndarray:
 
 
 def fig2_runs():
-    """The Fig. 2 runs: for each mu and each initial condition, the energy-level solve in
-    tau (vartheta, phi) and, over the same physical time, the U-turn search (with its
+    """The Fig. 2 runs, one a panel (``FIG2_PANELS``): the energy-level solve in tau
+    (vartheta, phi) and, over the same physical time, the U-turn search (with its
     trajectory and kinematics)."""
     runs = {}
     taus = np.linspace(0.0, FIG2_TAU, 3001)
-    for mu_name, mu in FIG2_MU.items():
+    for case, (_, mu, x0) in FIG2_PANELS.items():
         vehicle = fig2_vehicle(mu)
-        for case, x0 in FIG2_INITIAL.items():
-            y0 = np.concatenate([x0, [0.0, FIG2_H]])
-            el = simulate(vehicle, ZeroRotor(), y0, FIG2_TAU, saveat=taus, form=EnergyForm(),
-                          settings=REFERENCE)
-            t1 = float(el.t[-1])
-            y0_t = np.asarray(from_energy_level(y0, vehicle.reduced()))
-            turns = theory.u_turns(vehicle, ZeroRotor(), y0_t, t1, settings=REFERENCE)
-            runs[(mu_name, case)] = (vehicle, el, turns)
+        y0 = np.concatenate([x0, [0.0, FIG2_H]])
+        el = simulate(vehicle, ZeroRotor(), y0, FIG2_TAU, saveat=taus, form=EnergyForm(),
+                      settings=REFERENCE)
+        t1 = float(el.t[-1])
+        y0_t = np.asarray(from_energy_level(y0, vehicle.reduced()))
+        turns = theory.u_turns(vehicle, ZeroRotor(), y0_t, t1, settings=REFERENCE)
+        runs[case] = (vehicle, el, turns)
     return runs
 
 
 def fig2_to_4(out: Path) -> list[Path]:
-    """Fig. 2: the separatrix of Sigma_-^(pi,pi) in (vartheta, phi1, phi2) from the paper's
-    initial conditions (a) and (b), for mu = 0 and a second mu; Figs. 3 and 4: the
-    wheel-pair paths of those runs (psi = x = y = 0 at t = 0), U-turns marked."""
+    """Fig. 2: the separatrix of Sigma_-^(pi,pi) in (vartheta, phi1, phi2), panel (a) mu = 0
+    from the paper's initial condition (a), panel (b) mu = (0.5, 1) (ours: the paper gives
+    none) from (b); Figs. 3 and 4: the wheel-pair paths of runs (a) and (b)
+    (psi = x = y = 0 at t = 0), U-turns marked."""
     runs = fig2_runs()
     out.mkdir(parents=True, exist_ok=True)
     fig = Figure(figsize=(12, 5.5), layout="constrained")
-    for k, mu_name in enumerate(FIG2_MU):
+    for k, (case, (mu_name, _, _)) in enumerate(FIG2_PANELS.items()):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        marks = set()
-        for case, colour, ls in (("a", "tab:blue", "-"), ("b", "tab:red", "--")):
-            _, el, _ = runs[(mu_name, case)]
-            ys = np.asarray(el.ys)[:, :3]
-            ax.plot(ys[:, 0], ys[:, 1], ys[:, 2], color=colour, ls=ls, lw=1.4, label=f"({case})")
-            # fixed points the run passes (its start, and lattice points it comes near)
-            near = np.round(ys / np.pi) * np.pi
-            close = np.max(np.abs(ys - near), axis=-1) < 0.05
-            marks.update(tuple(p) for p in near[close])
-        for p in sorted(marks):
+        _, el, _ = runs[case]
+        ys = np.asarray(el.ys)[:, :3]
+        ax.plot(ys[:, 0], ys[:, 1], ys[:, 2], color="tab:blue", lw=1.4)
+        # fixed points the run passes (its start, and lattice points it comes near)
+        near = np.round(ys / np.pi) * np.pi
+        close = np.max(np.abs(ys - near), axis=-1) < 0.05
+        for p in sorted({tuple(p) for p in near[close]}):
             ax.scatter(*p, s=40, color="k")
             ax.text(*p, _tex_label(p), fontsize=8)
-        ax.set(xlabel=r"$\vartheta$", ylabel=r"$\varphi_1$", zlabel=r"$\varphi_2$", title=mu_name)
-        ax.legend()
+        ax.set(xlabel=r"$\vartheta$", ylabel=r"$\varphi_1$", zlabel=r"$\varphi_2$",
+               title=f"({case}) {mu_name}")
     fig.suptitle(r"Fig. 2: separatrix of $\Sigma_-^{(\pi,\pi)}$, $b = 0.5$, $m = 3$, $J = 1$, "
                  r"$c = (1, 1.5)$")
     paths = [out / "fig2_separatrix.png"]
     fig.savefig(paths[0], dpi=130)
 
     for fig_no, case in ((3, "a"), (4, "b")):
-        fig, axes = subplots(1, 2, figsize=(12, 5.5), layout="constrained")
-        for ax, mu_name in zip(axes, FIG2_MU):
-            vehicle, _, turns = runs[(mu_name, case)]
-            plot_wheel_paths(ax, _turns_wheel_paths(turns, vehicle))
-            for i, pos in enumerate(turns.positions):
-                if len(pos):
-                    ax.plot(pos[:, 0], pos[:, 1], "x", color=PLATFORM_COLOURS[i], ms=9, mew=2)
-            n_turns = ", ".join(str(len(t)) for t in turns.times)
-            ax.set_title(f"{mu_name}: U-turns (x) per platform: {n_turns}")
+        fig, ax = subplots(1, 1, figsize=(7, 5.5), layout="constrained")
+        vehicle, _, turns = runs[case]
+        plot_wheel_paths(ax, _turns_wheel_paths(turns, vehicle))
+        for i, pos in enumerate(turns.positions):
+            if len(pos):
+                ax.plot(pos[:, 0], pos[:, 1], "x", color=PLATFORM_COLOURS[i], ms=9, mew=2)
+        n_turns = ", ".join(str(len(t)) for t in turns.times)
+        ax.set_title(f"{FIG2_PANELS[case][0]}: U-turns (x) per platform: {n_turns}", fontsize=9)
         fig.suptitle(f"Fig. {fig_no}: wheel-pair paths for the trajectory of Fig. 2{case}")
         paths.append(out / f"fig{fig_no}_wheel_paths.png")
         fig.savefig(paths[-1], dpi=130)
 
     data = {}
-    for (mu_name, case), (vehicle, el, turns) in runs.items():
-        key = f"{case}_mu{list(FIG2_MU).index(mu_name)}"
-        data[f"{key}_tau"] = np.asarray(el.ts)
-        data[f"{key}_energy_level"] = np.asarray(el.ys)
-        data[f"{key}_t"] = turns.ts
-        data[f"{key}_wheel_points"] = _turns_wheel_paths(turns, vehicle)
+    for case, (vehicle, el, turns) in runs.items():
+        data[f"{case}_tau"] = np.asarray(el.ts)
+        data[f"{case}_energy_level"] = np.asarray(el.ys)
+        data[f"{case}_t"] = turns.ts
+        data[f"{case}_wheel_points"] = _turns_wheel_paths(turns, vehicle)
         for i, t in enumerate(turns.times):
-            data[f"{key}_uturn_times_{i}"] = t
-            data[f"{key}_uturn_positions_{i}"] = turns.positions[i]
+            data[f"{case}_uturn_times_{i}"] = t
+            data[f"{case}_uturn_positions_{i}"] = turns.positions[i]
     paths.append(out / "fig2_4.npz")
     np.savez(paths[-1], **data)
     return paths
+
+
+def write_dataset(sol, vehicle, path: Path) -> None:
+    """One trajectory with kinematics as a labelled zarr store (``Solution.to_xarray`` and
+    the wheel-pair paths over (time, platform), platform "sleigh", "trailer1", ..); opens
+    with ``xarray.open_zarr(path)``."""
+    ds = sol.to_xarray()
+    paths = np.asarray(wheel_paths(sol, vehicle))  # (time, platform, 2)
+    platforms = ["sleigh"] + [f"trailer{i}" for i in range(1, vehicle.N + 1)]
+    ds = ds.assign_coords(platform=("platform", np.array(platforms, dtype=object)))
+    ds["wheel_x"] = (("time", "platform"), paths[..., 0], {"long_name": "x of the platform's wheel pair"})
+    ds["wheel_y"] = (("time", "platform"), paths[..., 1], {"long_name": "y of the platform's wheel pair"})
+    ds.attrs["versions"] = json.dumps(versions())
+    # zarr format 2 with consolidated metadata: opens in one line, without warnings, in any
+    # zarr reader (format 3 has no consolidated metadata in its specification yet)
+    ds.to_zarr(path, mode="w", zarr_format=2, consolidated=True)
 
 
 def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
@@ -198,11 +212,11 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
                       titles: tuple[str, str] | None = None) -> dict:
     """Solve one trajectory with kinematics over the save times ``saveat`` (from saveat[0]
     to saveat[-1]) and write <stem>.png (the Fig. 9 panels with Proposition 2's amplitudes
-    where they apply, and the Fig. 11 wheel-pair paths) and <stem>.npz (states, paths,
-    curves); returns the headline numbers. titles: the two panels' titles (default: the run
+    where they apply, and the Fig. 11 wheel-pair paths) and <stem>.zarr (the labelled states
+    and paths, ``write_dataset``); returns the headline numbers. titles: the two panels' titles (default: the run
     described: N, the rotor, v1(0), the time span). A failed solve (``summary["failed"]``, its
     diffrax result name) writes what it reached: the saves up to the failure (the rest are
-    inf in the .npz, and the figure shows the reached part)."""
+    inf in the dataset, and the figure shows the reached part)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     saveat = np.asarray(saveat, dtype=float)
     t0, t1 = float(saveat[0]), float(saveat[-1])
@@ -216,12 +230,8 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
     shown = sol.select_saves(reached)
     series = speedup_series(shown, vehicle, rotor, v1_0=np.asarray(sol.v1)[0])
     paths = wheel_paths(shown, vehicle)
-    np.savez(
-        out_dir / f"{stem}.npz", ts=np.asarray(sol.ts), ys=np.asarray(sol.ys),
-        result=np.asarray(sol.result), wheel_points=np.asarray(wheel_paths(sol, vehicle)),
-        **{f"series_{k}": v for k, v in series.items()},
-    )
-    files = [f"{stem}.npz"]
+    write_dataset(sol, vehicle, out_dir / f"{stem}.zarr")
+    files = [f"{stem}.zarr"]
     if titles is None:
         y = np.asarray(y0, dtype=float)
         run = (f"N = {vehicle.N}, {describe_rotor(rotor)}, v1(0) = {y[0]:g}, "
@@ -229,7 +239,9 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
         titles = (run + ("; red: Proposition 2" if "env_omega" in series else ""),
                   "wheel-pair paths (sleigh red, trailers blue, black)")
     if len(series["t"]) >= 2:
-        save_demo_figure(out_dir / f"{stem}.png", series, paths, titles)
+        window = (np.asarray(hinges(shown.x, shown.y, shown.psi, shown.phi, vehicle.c)),
+                  np.asarray(tangents(shown.psi, shown.phi))[:, 0])
+        save_demo_figure(out_dir / f"{stem}.png", series, paths, titles, window=window)
         files.append(f"{stem}.png")
     red = vehicle.reduced()
     failed = sol.failures()
@@ -285,7 +297,7 @@ def fig9_11(out: Path) -> list[Path]:
     summary = trajectory_figure(vehicle, rotor, fig9_initial(), np.linspace(0.0, 2000.0, 20001),
                                 out, "fig9_11", titles=FIG9_11_TITLES)  # the Fig. 9 setup to 2000
     (out / "fig9_11.json").write_text(json.dumps(summary, indent=2))
-    npz, png = (out / f for f in summary["files"])
+    dataset, png = (out / f for f in summary["files"])
 
     late = np.linspace(FIG10_T1 - FIG10_WINDOW, FIG10_T1, 3001)
     log = np.geomspace(FIG10_T1 / 100, FIG10_T1 - FIG10_WINDOW, 500, endpoint=False)
@@ -318,7 +330,7 @@ def fig9_11(out: Path) -> list[Path]:
     np.savez(npz10, t=late, phi=s10["phi"], law=law, envelope=s10["env_phi"])
     json10 = out / "fig10_phi1_late.json"
     json10.write_text(json.dumps(numbers, indent=2))
-    return [png, npz, out / "fig9_11.json", png10, npz10, json10]
+    return [png, dataset, out / "fig9_11.json", png10, npz10, json10]
 
 
 

@@ -49,7 +49,7 @@ def run_job(job, out) -> dict:
 @dataclasses.dataclass
 class SimulateJob:
     """One trajectory with kinematics (``mlvjax simulate``, ``mlvjax demo``): the Fig. 9
-    panels and the wheel-pair paths as <stem>.png, the states as <stem>.npz."""
+    panels and the wheel-pair paths as <stem>.png, the labelled states as <stem>.zarr."""
 
     config: RunConfig
     stem: str = "simulate"

@@ -110,10 +110,41 @@ def plot_wheel_paths(ax, paths: np.ndarray) -> None:
     ax.legend(loc="best", fontsize="small")
 
 
-def save_demo_figure(path, series, paths, titles: tuple[str, str] | None = None) -> None:
+def plot_vehicle_window(ax, paths: np.ndarray, hinge_points: np.ndarray, heading: np.ndarray,
+                        n_instants: int = 4, lengths: float = 10.0) -> None:
+    """Fig. 11's close view: the first stretch of the motion (``lengths`` vehicle lengths of
+    the sleigh's path: there the angles are largest and the wheel-pair paths distinct; later
+    they decay and the paths merge at the scale of the whole run), with the vehicle drawn at
+    ``n_instants`` instants: trailers as bars between their hinges (hinge_points: (n_save,
+    N+1, 2), ``mlvjax.hinges``), wheel pairs as dots, the sleigh as an arrow from C along
+    its axis (heading: (n_save, 2), its unit tangent)."""
+    n_platforms = paths.shape[1]
+    length = float(np.max(np.linalg.norm(hinge_points[:, -1] - hinge_points[:, 0], axis=-1)))
+    length = length if length > 0 else 1.0
+    step = np.linalg.norm(np.diff(paths[:, 0], axis=0), axis=-1)
+    arc = np.concatenate([[0.0], np.cumsum(step)])
+    window = np.flatnonzero(arc <= lengths * length)
+    for i in range(n_platforms):
+        ax.plot(paths[window, i, 0], paths[window, i, 1], color=PLATFORM_COLOURS[i % 6], lw=1.0,
+                label="sleigh" if i == 0 else f"trailer {i}")
+    for idx in np.linspace(window[0], window[-1], n_instants).astype(int):
+        chain = hinge_points[idx]
+        ax.plot(chain[:, 0], chain[:, 1], color="0.35", lw=3, solid_capstyle="round", zorder=3)
+        for i in range(n_platforms):
+            ax.plot(*paths[idx, i], "o", color=PLATFORM_COLOURS[i % 6], ms=5, zorder=4)
+        tip = paths[idx, 0] + 0.5 * length / max(1, n_platforms - 1) * heading[idx]
+        ax.annotate("", xy=tip, xytext=paths[idx, 0], zorder=4,
+                    arrowprops={"arrowstyle": "-|>", "color": "red", "lw": 2})
+    ax.set(xlabel="x", ylabel="y")
+    ax.legend(loc="best", fontsize="small")
+
+
+def save_demo_figure(path, series, paths, titles: tuple[str, str] | None = None,
+                     window: tuple[np.ndarray, np.ndarray] | None = None) -> None:
     """The speedup panels (Fig. 9's layout) and the wheel-pair paths (Fig. 11's) side by
-    side. titles: (left, right); default: what the panels show, without figure numbers
-    (those belong to the paper's setups only)."""
+    side; with ``window`` = (hinge points, sleigh heading) the paths get a second panel, the
+    close view of ``plot_vehicle_window``. titles: (left, right); default: what the panels
+    show, without figure numbers (those belong to the paper's setups only)."""
     laws = "env_omega" in series
     if titles is None:
         titles = ("velocities and angles" + ("; red: the amplitudes of Proposition 2" if laws else ""),
@@ -122,7 +153,14 @@ def save_demo_figure(path, series, paths, titles: tuple[str, str] | None = None)
     left, right = fig.subfigures(1, 2, width_ratios=[1.6, 1])
     plot_speedup(left, series)
     left.suptitle(titles[0])
-    plot_wheel_paths(right.subplots(), paths)
+    if window is None:
+        plot_wheel_paths(right.subplots(), paths)
+    else:
+        whole, close = right.subplots(2, 1, height_ratios=[1, 1.4])
+        plot_wheel_paths(whole, paths)
+        whole.set_title("the whole path", fontsize=9)
+        plot_vehicle_window(close, paths, *window)
+        close.set_title("the start, the vehicle drawn at four instants (y stretched)", fontsize=9)
     right.suptitle(titles[1])
     fig.savefig(path, dpi=130)
 

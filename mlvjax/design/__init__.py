@@ -2,7 +2,7 @@
 merit of the speedup, their gradients through diffrax, the optax loop that maximises them,
 and vehicle design within bounds."""
 
-from ._gradients import parallel_value_and_grad, value_and_grad
+from ._gradients import value_and_grad
 from ._maximize import (
     DesignResult,
     OptimizeResult,
@@ -38,5 +38,5 @@ __all__ = [
     "FinalSpeed", "FourierWaveform", "Mean", "MotorLimits", "ObjectiveAux", "OptimizeResult",
     "PiecewiseLinearWaveform", "SoftMin", "VehicleDesign", "adam_cosine", "bang_bang_rotor",
     "family_optimum", "limit_usage", "maximize", "optimize_design", "optimum_mean_kdot_sq",
-    "parallel_value_and_grad", "sinusoid_rotor", "speed_objective", "value_and_grad",
+    "sinusoid_rotor", "speed_objective", "value_and_grad",
 ]

@@ -2,7 +2,6 @@
 interrupted run resumes from; ``optimize_design`` for vehicles and rotor waveforms."""
 
 import dataclasses
-import functools
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -18,8 +17,7 @@ from tqdm.auto import tqdm
 from .._checks import as_count, as_float_array, check_bound
 from .._io import fingerprint, write_atomic
 from ..solve import count_failures
-from ._gradients import parallel_value_and_grad
-from ._objectives import Mean, speed_objective
+from ._objectives import speed_objective
 
 
 @dataclasses.dataclass
@@ -232,8 +230,7 @@ def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransform
     ``message``, the best so far kept. callback(step, value, params): called after each step
     (and its checkpoint); a KeyboardInterrupt there or anywhere in the loop ends it as
     "interrupted". gradient: params -> ((value, aux), grad of value), used instead of
-    ``jax.value_and_grad`` of the objective: e.g. ``parallel_value_and_grad`` to spread a
-    batch over devices.
+    ``jax.value_and_grad`` of the objective.
     """
     steps, patience = as_count("steps", steps), as_count("patience", patience)
     check_bound("tol", as_float_array("tol", tol), ge=0)
@@ -285,16 +282,16 @@ def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransform
 
 
 def optimize_design(build: Callable, raw0, y0, T, *, objective: dict | None = None,
-                    parallel: bool = False, **maximize_kwargs) -> DesignResult:
+                    **maximize_kwargs) -> DesignResult:
     """Maximise ``speed_objective`` over raw design parameters.
 
     build: raw -> (vehicle, rotor), e.g. ``lambda raw: (vehicle, waveform.rotor(raw))`` for
     a rotor waveform (``mlvjax.design.FourierWaveform``, ...) or
     ``lambda raw: (design.vehicle(raw), rotor)`` for a vehicle (``VehicleDesign``).
     raw0: the start (a waveform's ``sinusoid()``, a design's ``initial()``). objective:
-    keyword arguments of ``speed_objective`` (measure, aggregate, settings). parallel: for a
-    batch of initial states y0 (leading axis), spread each gradient over the devices
-    (``parallel_value_and_grad``). The rest goes to ``maximize``.
+    keyword arguments of ``speed_objective`` (measure, aggregate, settings, batch; for a
+    batch of initial states y0, ``batch=BatchSettings(engine=Engine.ENSEMBLE)`` spreads each
+    gradient over the devices). The rest goes to ``maximize``.
     """
     objective = dict(objective or {})
 
@@ -302,12 +299,7 @@ def optimize_design(build: Callable, raw0, y0, T, *, objective: dict | None = No
         vehicle, rotor = build(raw)
         return speed_objective(vehicle, rotor, y, T, **objective)
 
-    gradient = None
-    if parallel:
-        aggregate = objective.get("aggregate", Mean())
-        gradient = functools.partial(parallel_value_and_grad, fn, y0=y0, aggregate=aggregate)
-
-    result = maximize(fn, raw0, gradient=gradient, **maximize_kwargs)
+    result = maximize(fn, raw0, **maximize_kwargs)
     vehicle, rotor = build(result.params)
     fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
     return DesignResult(**fields, vehicle=vehicle, rotor=rotor)

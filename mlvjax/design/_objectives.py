@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from .._checks import as_float_array, check_bound
-from ..solve import SolverSettings, check_settings, simulate
+from ..solve import BatchSettings, SolverSettings, check_settings, simulate
 
 
 class ObjectiveAux(eqx.Module):
@@ -35,11 +35,12 @@ class ObjectiveAux(eqx.Module):
 
 
 class AbstractMeasure(eqx.Module):
-    """What one trajectory contributes: ``measure(vehicle, rotor, y0, T, settings)``
+    """What one trajectory contributes: ``measure(vehicle, rotor, y0, T, settings, batch)``
     returns (values, result codes, step counts) over the batch of y0."""
 
     @abc.abstractmethod
-    def __call__(self, vehicle, rotor, y0, T: float, settings: SolverSettings):
+    def __call__(self, vehicle, rotor, y0, T: float, settings: SolverSettings,
+                 batch: BatchSettings):
         ...
 
     def check(self, T: float) -> None:
@@ -49,8 +50,8 @@ class AbstractMeasure(eqx.Module):
 class FinalSpeed(AbstractMeasure):
     """v1(T)."""
 
-    def __call__(self, vehicle, rotor, y0, T, settings):
-        sol = simulate(vehicle, rotor, y0, T, settings=settings)
+    def __call__(self, vehicle, rotor, y0, T, settings, batch):
+        sol = simulate(vehicle, rotor, y0, T, settings=settings, batch=batch)
         return sol.v1[..., -1], sol.result, sol.num_steps
 
 
@@ -68,15 +69,15 @@ class CubeRate(AbstractMeasure):
         if not 0.0 <= t_a < t_b <= T:
             raise ValueError(f"window must satisfy 0 <= t_a < t_b <= T = {T}, got ({t_a}, {t_b})")
 
-    def __call__(self, vehicle, rotor, y0, T, settings):
+    def __call__(self, vehicle, rotor, y0, T, settings, batch):
         # final states only (SaveAt(t1=True)): diffrax checks SaveAt(ts=...) with a host
         # callback, which makes every call wait for the device (no parallel dispatch)
         t_a, t_b = self._window(T)
         y0 = jnp.asarray(y0)
-        first = simulate(vehicle, rotor, y0, t_a, settings=settings) if t_a > 0 else None
+        first = simulate(vehicle, rotor, y0, t_a, settings=settings, batch=batch) if t_a > 0 else None
         # a trajectory that failed before t_a restarts from y0 (its value is NaN'd below)
         start = y0 if first is None else jnp.where(first.success[..., None], first.ys[..., -1, :], y0)
-        sol = simulate(vehicle, rotor, start, t_b, t0=t_a, settings=settings)
+        sol = simulate(vehicle, rotor, start, t_b, t0=t_a, settings=settings, batch=batch)
         per = (sol.v1[..., -1] ** 3 - start[..., 0] ** 3) / (t_b - t_a)
         if first is None:
             return per, sol.result, sol.num_steps
@@ -118,23 +119,25 @@ class SoftMin(AbstractAggregate):
 
 def speed_objective(vehicle, rotor, y0, T, *, measure: AbstractMeasure = FinalSpeed(),
                     aggregate: AbstractAggregate = Mean(),
-                    settings: SolverSettings = SolverSettings()) -> tuple[jax.Array, ObjectiveAux]:
+                    settings: SolverSettings = SolverSettings(),
+                    batch: BatchSettings = BatchSettings()) -> tuple[jax.Array, ObjectiveAux]:
     """The figure of merit of a rotor and vehicle, to maximise; returns (value, aux).
 
     y0: shape (*batch, N+2) initial states (and/or a batch of vehicles or rotors).
     T: final time. measure: ``FinalSpeed()`` or ``CubeRate(window)``. aggregate: ``Mean()``
     or ``SoftMin(temperature)``. settings: the integrator (its adjoint sets how gradients
-    are taken). aux: an ``ObjectiveAux``. A failed solve makes the value non-finite (never a
+    are taken). batch: how the batch is solved (``BatchSettings(engine=Engine.ENSEMBLE)``:
+    gradients by the ensemble engine's discrete adjoint, sharded over the devices). aux: an ``ObjectiveAux``. A failed solve makes the value non-finite (never a
     silent number).
     """
     if not isinstance(measure, AbstractMeasure):
         raise ValueError(f"measure must be a mlvjax measure such as FinalSpeed(), got {measure!r}")
     if not isinstance(aggregate, AbstractAggregate):
         raise ValueError(f"aggregate must be Mean() or SoftMin(temperature), got {aggregate!r}")
-    check_settings(settings)
+    check_settings(settings, batch)
     T = float(T)
     measure.check(T)
-    per, result, steps = measure(vehicle, rotor, y0, T, settings)
+    per, result, steps = measure(vehicle, rotor, y0, T, settings, batch)
     # a failed trajectory never reached its save times: make that loud, not a number (its
     # value and its gradient are NaN)
     per = per * jnp.where(result == 0, 1.0, jnp.nan)

@@ -7,6 +7,7 @@ scheduler address, dask-jobqueue on SLURM, dask-cuda on GPUs) is used through it
 ``distributed.Client``; see docs/scans.md.
 """
 
+import logging
 import os
 
 from .._jax_setup import CPU_DEVICES_ENV
@@ -24,5 +25,6 @@ def local_client(n_workers: int, cores: int | None = None):
     env = {CPU_DEVICES_ENV: str(share), "OMP_NUM_THREADS": "1",
            "XLA_FLAGS": f"--xla_force_host_platform_device_count={share}"}
     cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                           memory_limit=0, dashboard_address=None, env=env)
+                           memory_limit=0, dashboard_address=None, env=env,
+                           silence_logs=logging.ERROR)
     return Client(cluster)

@@ -155,7 +155,8 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
                 bar.update(task(c)["points"])
         else:
             _run_on_cluster(client, task, todo, bar)
-    return open_scan(store)
+    # every chunk was checked above or written now: no second read of the whole store
+    return open_scan(store, check=False)
 
 
 def _as_numpy(module):

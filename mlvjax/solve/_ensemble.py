@@ -14,11 +14,14 @@ a rejected step never grows, the RMS norm of the error scaled by atol + rtol max
 a non-finite error rejects the step, the end clipped within 100 ulp of t1). Result codes are
 diffrax's (successful, max_steps_reached) and the step counts count the same steps.
 
-It serves forward solves of explicit FSAL Runge-Kutta methods (Tsit5, Dopri5, ...) saved at
-given times (``SaveAt(t0=, ts=, t1=)``); diffrax stays the engine for single solves, implicit
-solvers, dense or per-step saves, events, and under JAX transformations (reverse-mode
-gradients need diffrax's checkpointed loop).
+It serves solves of explicit FSAL Runge-Kutta methods (Tsit5, Dopri5, ...) saved at given
+times (``SaveAt(t0=, ts=, t1=)``); final states are differentiable in reverse mode by a
+discrete adjoint (``solve_final``). diffrax stays the engine for implicit solvers, dense or
+per-step saves, events, forward-mode derivatives and, by default, under JAX
+transformations.
 """
+
+import math
 
 import diffrax
 import equinox as eqx
@@ -71,6 +74,96 @@ def _t1_clip_floor(t1):
     return floor
 
 
+class _Lockstep:
+    """The pieces of a lockstep solve of C lanes: the vector field on rows, the first
+    step, and one loop iteration (an RK step per lane, accepted or rejected by diffrax's
+    controller rule). The lane state is a dict: tprev, tnext (C,), y, f (n, C: the state
+    and its rate, first same as last), n_steps, n_acc (C,)."""
+
+    def __init__(self, vf, settings: SolverSettings, lane_axes, t0, t1, dtype):
+        solver = settings.solver
+        self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
+        self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
+        self.error_order = solver.error_order(diffrax.ODETerm(lambda t, y, args: y))
+        self.rows = eqx.filter_vmap(vf, in_axes=(0, 1) + self.lane_axes, out_axes=1)
+        self.t0 = jnp.asarray(t0, dtype)
+        self.t1 = jnp.asarray(t1, dtype)
+        self.clip_floor = _t1_clip_floor(self.t1)
+
+    def f(self, t, y, args):
+        return self.rows(t, y, *args)
+
+    def init(self, y0, args) -> dict:
+        settings, solver = self.settings, self.settings.solver
+        n_lanes = y0.shape[0]
+        t0, t1 = self.t0, self.t1
+        if settings.dt0 is None:  # diffrax's own initial step, lane by lane
+            term = diffrax.ODETerm(lambda t, y, args: self.vf(t, y, *args))
+            controller = settings.controller()
+
+            def first_step(y0_lane, *lane_args):
+                return controller.init(term, t0, t1, y0_lane, None, lane_args, solver.func,
+                                       self.error_order)[0]
+
+            tnext = eqx.filter_vmap(first_step, in_axes=(0,) + self.lane_axes)(y0, *args)
+        else:
+            tnext = jnp.full((n_lanes,), t0 + settings.dt0)
+        tprev = jnp.full((n_lanes,), t0)
+        zeros = jnp.zeros((n_lanes,), jnp.int32)
+        y = y0.T
+        return dict(tprev=tprev, tnext=jnp.minimum(tnext, t1), y=y, f=self.f(tprev, y, args),
+                    n_steps=zeros, n_acc=zeros)
+
+    def active(self, s):
+        return (s["tprev"] < self.t1) & (s["n_steps"] < self.settings.max_steps)
+
+    def stages(self, tp, dt, y, f1, args):
+        """The RK stages of a step from (tp, y) of size dt, f1 = f(tp, y) given."""
+        fs = [f1]
+        for row, ci in zip(self.a, self.c):
+            fs.append(self.f(tp + ci * dt, y + dt * _weighted(fs, row), args))
+        return fs
+
+    def step_state(self, tp, dt, y, args):
+        """y after an RK step from (tp, y): the map the discrete adjoint differentiates."""
+        fs = self.stages(tp, dt, y, self.f(tp, y, args), args)
+        return y + dt * _weighted(fs, self.b_sol)
+
+    def advance(self, s, args):
+        """One loop iteration; returns the new lane state, the accepted lanes, the step's
+        (tp, tn) and its stages."""
+        rtol, atol, t1 = self.settings.rtol, self.settings.atol, self.t1
+        active = self.active(s)
+        tp, tn, y, f1 = s["tprev"], s["tnext"], s["y"], s["f"]
+        dt = tn - tp
+        fs = self.stages(tp, dt, y, f1, args)
+        y_new = y + dt * _weighted(fs, self.b_sol)  # the last stage is f(tn, y_new): FSAL
+        y_err = dt * _weighted(fs, self.b_err)
+        # diffrax's PIDController (icoeff 1, pcoeff = dcoeff = 0) and _integrate's clip
+        y_err = jnp.where(jnp.isnan(y_err), jnp.inf, y_err)
+        y_scale = jnp.where(jnp.any(jnp.isnan(y_new), axis=0), y, y_new)
+        scale = atol + jnp.maximum(jnp.abs(y), jnp.abs(y_scale)) * rtol
+        scaled_error = jnp.sqrt(jnp.mean((y_err / scale) ** 2, axis=0))
+        keep = scaled_error < 1
+        factor = jnp.clip(0.9 * (1 / scaled_error) ** (1 / self.error_order),
+                          jnp.where(keep, 1.0, 0.2), jnp.where(keep, 10.0, 0.9))
+        next_t0 = jnp.where(keep, tn, tp)
+        new_tprev = jnp.minimum(next_t0, t1)
+        new_tnext = next_t0 + dt * factor
+        new_tnext = jnp.where(new_tnext > self.clip_floor,
+                              jnp.where(keep, t1, new_tprev + 0.5 * (t1 - new_tprev)), new_tnext)
+        accept = active & keep
+        out = dict(tprev=jnp.where(active, new_tprev, tp), tnext=jnp.where(active, new_tnext, tn),
+                   y=jnp.where(accept, y_new, y), f=jnp.where(accept, fs[-1], f1),
+                   n_steps=s["n_steps"] + active, n_acc=s["n_acc"] + accept)
+        return out, accept, (tp, tn, y, y_new, fs)
+
+    def outcome(self, s):
+        """(result code, num_steps, num_accepted, num_rejected) per lane."""
+        result = jnp.where(s["tprev"] >= self.t1, _SUCCESS, _MAX_STEPS).astype(jnp.int32)
+        return result, s["n_steps"], s["n_acc"], s["n_steps"] - s["n_acc"]
+
+
 def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat):
     """Solve a chunk of lanes in lockstep.
 
@@ -80,90 +173,17 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
     Returns (ts (C, n_save), ys (C, n_save, n), result (C,), num_steps, num_accepted,
     num_rejected), like ``vmap`` of one diffrax solve, unreached saves inf.
     """
-    solver = settings.solver
-    a, b_sol, b_err, c = _stages(solver.tableau)
-    error_order = solver.error_order(diffrax.ODETerm(lambda t, y, args: y))
     n_lanes, n = y0.shape
-    dtype = y0.dtype
-    rows = eqx.filter_vmap(vf, in_axes=(0, 1) + tuple(lane_axes), out_axes=1)
-
-    def f(t, y):
-        return rows(t, y, *args)
-
-    t0 = jnp.asarray(t0, dtype)
-    t1 = jnp.asarray(t1, dtype)
-    clip_floor = _t1_clip_floor(t1)
-    rtol, atol = settings.rtol, settings.atol
-    y = y0.T
-    tprev = jnp.full((n_lanes,), t0)
-    if settings.dt0 is None:  # diffrax's own initial step, lane by lane
-        term = diffrax.ODETerm(lambda t, y, args: vf(t, y, *args))
-        controller = settings.controller()
-
-        def first_step(y0_lane, *lane_args):
-            return controller.init(term, t0, t1, y0_lane, None, lane_args, solver.func,
-                                   error_order)[0]
-
-        tnext = eqx.filter_vmap(first_step, in_axes=(0,) + tuple(lane_axes))(y0, *args)
-    else:
-        tnext = jnp.full((n_lanes,), t0 + settings.dt0)
-    tnext = jnp.minimum(tnext, t1)
-    f0 = f(tprev, y)
-
+    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype)
+    t0, t1 = engine.t0, engine.t1
     ts_req = saveat.subs.ts
     n_ts = 0 if ts_req is None else ts_req.shape[0]
-    interp_cls = solver.interpolation_cls
+    interp_cls = settings.solver.interpolation_cls
 
     def interpolate(t_left, t_right, y_left, y_right, ks, t):
         lane = lambda tl, tr, yl, yr, k, tq: interp_cls(t0=tl, t1=tr, y0=yl, y1=yr, k=k).evaluate(tq)
         return jax.vmap(lane, in_axes=(0, 0, 1, 1, 2, 0), out_axes=1)(
             t_left, t_right, y_left, y_right, ks, t)
-
-    zeros = jnp.zeros((n_lanes,), jnp.int32)
-    carry = dict(tprev=tprev, tnext=tnext, y=y, f=f0, n_steps=zeros, n_acc=zeros,
-                 saved=jnp.full((max(n_ts, 1), n, n_lanes), jnp.inf, dtype),
-                 save_index=zeros)
-
-    def active_lanes(s):
-        return (s["tprev"] < t1) & (s["n_steps"] < settings.max_steps)
-
-    def cond(s):
-        return jnp.any(active_lanes(s))
-
-    def body(s):
-        active = active_lanes(s)
-        tp, tn, y, f1 = s["tprev"], s["tnext"], s["y"], s["f"]
-        dt = tn - tp
-        fs = [f1]
-        for row, ci in zip(a, c):
-            fs.append(f(tp + ci * dt, y + dt * _weighted(fs, row)))
-        y_new = y + dt * _weighted(fs, b_sol)  # the last stage is f(tn, y_new): FSAL
-        y_err = dt * _weighted(fs, b_err)
-        # diffrax's PIDController (icoeff 1, pcoeff = dcoeff = 0) and _integrate's clip
-        y_err = jnp.where(jnp.isnan(y_err), jnp.inf, y_err)
-        y_scale = jnp.where(jnp.any(jnp.isnan(y_new), axis=0), y, y_new)
-        scale = atol + jnp.maximum(jnp.abs(y), jnp.abs(y_scale)) * rtol
-        scaled_error = jnp.sqrt(jnp.mean((y_err / scale) ** 2, axis=0))
-        keep = scaled_error < 1
-        factor = jnp.clip(0.9 * (1 / scaled_error) ** (1 / error_order),
-                          jnp.where(keep, 1.0, 0.2), jnp.where(keep, 10.0, 0.9))
-        next_t0 = jnp.where(keep, tn, tp)
-        new_tprev = jnp.minimum(next_t0, t1)
-        new_tnext = next_t0 + dt * factor
-        new_tnext = jnp.where(new_tnext > clip_floor,
-                              jnp.where(keep, t1, new_tprev + 0.5 * (t1 - new_tprev)), new_tnext)
-        accept = active & keep
-        out = dict(s)
-        if n_ts:
-            out["saved"], out["save_index"] = _save(
-                s["saved"], s["save_index"], accept, tp, tn, y, y_new, jnp.stack(fs) * dt)
-        out["tprev"] = jnp.where(active, new_tprev, tp)
-        out["tnext"] = jnp.where(active, new_tnext, tn)
-        out["y"] = jnp.where(accept, y_new, y)
-        out["f"] = jnp.where(accept, fs[-1], f1)
-        out["n_steps"] = s["n_steps"] + active
-        out["n_acc"] = s["n_acc"] + accept
-        return out
 
     def _save(saved, index, accept, tp, tn, y, y_new, ks):
         lanes = jnp.arange(n_lanes)
@@ -184,9 +204,19 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
 
         return jax.lax.while_loop(lambda st: jnp.any(pending(st)), save_one, (saved, index))
 
-    s = jax.lax.while_loop(cond, body, carry)
-    reached = s["tprev"] >= t1
-    result = jnp.where(reached, _SUCCESS, _MAX_STEPS).astype(jnp.int32)
+    def body(carry):
+        s, saved, index = carry
+        s_new, accept, (tp, tn, y, y_new, fs) = engine.advance(s, args)
+        if n_ts:
+            dt = tn - tp
+            saved, index = _save(saved, index, accept, tp, tn, y, y_new, jnp.stack(fs) * dt)
+        return s_new, saved, index
+
+    carry = (engine.init(y0, args), jnp.full((max(n_ts, 1), n, n_lanes), jnp.inf, y0.dtype),
+             jnp.zeros((n_lanes,), jnp.int32))
+    s, saved, save_index = jax.lax.while_loop(lambda c: jnp.any(engine.active(c[0])), body, carry)
+    result, n_steps, n_acc, n_rej = engine.outcome(s)
+    reached = result == _SUCCESS
     parts_t, parts_y, parts_reached = [], [], []
     subs = saveat.subs
     if subs.t0:
@@ -194,10 +224,10 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
         parts_y.append(y0[:, None, :])
         parts_reached.append(jnp.ones((n_lanes, 1), bool))
     if n_ts:
-        saved = jnp.arange(n_ts) < s["save_index"][:, None]
-        parts_t.append(jnp.where(saved, ts_req, jnp.inf))
-        parts_y.append(jnp.moveaxis(s["saved"], 2, 0))  # (C, n_ts, n)
-        parts_reached.append(saved)
+        done = jnp.arange(n_ts) < save_index[:, None]
+        parts_t.append(jnp.where(done, ts_req, jnp.inf))
+        parts_y.append(jnp.moveaxis(saved, 2, 0))  # (C, n_ts, n)
+        parts_reached.append(done)
     if subs.t1:
         parts_t.append(s["tprev"][:, None])  # where a failed lane stopped, as diffrax
         parts_y.append(s["y"].T[:, None, :])
@@ -205,7 +235,107 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
     ts = jnp.concatenate(parts_t, axis=1)
     ys = jnp.concatenate(parts_y, axis=1)
     ys = mark_unreached(ys, ~jnp.concatenate(parts_reached, axis=1)[..., None])
-    return ts, ys, result, s["n_steps"], s["n_acc"], s["n_steps"] - s["n_acc"]
+    return ts, ys, result, n_steps, n_acc, n_rej
+
+
+def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1):
+    """The final states of a chunk of lanes, as ``solve_lanes`` with ``SaveAt(t1=True)``
+    (same steps, same numbers), differentiable in reverse mode by a discrete adjoint.
+
+    The backward pass is itself a lockstep loop: the forward pass keeps the lane state every
+    K iterations (K ~ sqrt(max_steps)); the backward pass replays each segment, last first,
+    recording its steps, and walks them back with ``jax.vjp`` of one Runge-Kutta step of the
+    accepted lanes. Step sizes and accept decisions are held fixed, as diffrax's controller
+    does (its step factor is under ``stop_gradient``), so the gradient is that of the
+    computed map, the one diffrax's ``RecursiveCheckpointAdjoint`` gives. Cotangents for t0
+    and t1 are the continuous ones (-lambda(t0) . f(t0, y0), g . f(t1, y1)); none for the
+    tolerances. Forward mode (``jax.jvp``) is not supported: use
+    ``SolverSettings(adjoint=diffrax.ForwardMode())``, which ``simulate`` solves with diffrax.
+    Returns (ts (C, 1), ys (C, 1, n) with failed lanes inf, result, num_steps,
+    num_accepted, num_rejected), as ``solve_lanes``.
+    """
+    dyn, static = eqx.partition(args, eqx.is_inexact_array)
+    consts = (settings, jnp.asarray(t0, y0.dtype), jnp.asarray(t1, y0.dtype))
+    cdyn, cstatic = eqx.partition(consts, eqx.is_inexact_array)
+    K = max(16, math.isqrt(settings.max_steps) + 1)
+    n_ck = -(-settings.max_steps // K) + 1
+
+    def engine(cdyn):
+        settings_, t0_, t1_ = eqx.combine(cdyn, cstatic)
+        return _Lockstep(vf, settings_, lane_axes, t0_, t1_, y0.dtype)
+
+    def forward(dyn, y0, cdyn, record):
+        eng, args_ = engine(cdyn), eqx.combine(dyn, static)
+        s0 = eng.init(y0, args_)
+        ck = jax.tree.map(lambda x: jnp.zeros((n_ck,) + x.shape, x.dtype), s0) if record else None
+
+        def body(c):
+            s, it, ck = c
+            if record:
+                ck = jax.lax.cond(it % K == 0, lambda: jax.tree.map(
+                    lambda b, x: b.at[it // K].set(x), ck, s), lambda: ck)
+            return eng.advance(s, args_)[0], it + 1, ck
+
+        s, n_it, ck = jax.lax.while_loop(lambda c: jnp.any(eng.active(c[0])), body,
+                                         (s0, jnp.asarray(0, jnp.int32), ck))
+        return (s["y"].T, s["tprev"], *eng.outcome(s)), (ck, n_it)
+
+    @jax.custom_vjp
+    def run(dyn, y0, cdyn):
+        return forward(dyn, y0, cdyn, record=False)[0]
+
+    def run_fwd(dyn, y0, cdyn):
+        out, (ck, n_it) = forward(dyn, y0, cdyn, record=True)
+        return out, (dyn, y0, cdyn, ck, n_it, out[0])
+
+    def run_bwd(res, g):
+        dyn, y0_, cdyn, ck, n_it, y1 = res
+        eng, args_ = engine(cdyn), eqx.combine(dyn, static)
+        n_lanes, n = y0_.shape
+        lam = g[0].T
+        lam_dyn = jax.tree.map(jnp.zeros_like, dyn)
+
+        def segment(c):
+            k, lam, lam_dyn = c
+            m = jnp.minimum(K, n_it - k * K)
+            bufs = (jnp.zeros((K, n_lanes), y0_.dtype), jnp.zeros((K, n_lanes), y0_.dtype),
+                    jnp.zeros((K, n, n_lanes), y0_.dtype), jnp.zeros((K, n_lanes), bool))
+
+            def replay(j, c):
+                s, (tps, dts, ys, accs) = c
+                s_new, accept, (tp, tn, y, _, _) = eng.advance(s, args_)
+                return s_new, (tps.at[j].set(tp), dts.at[j].set(tn - tp), ys.at[j].set(y),
+                               accs.at[j].set(accept))
+
+            _, (tps, dts, ys, accs) = jax.lax.fori_loop(
+                0, m, replay, (jax.tree.map(lambda b: b[k], ck), bufs))
+
+            def back(i, c):
+                lam, lam_dyn = c
+                j = m - 1 - i
+                acc = accs[j]
+                _, vjp = jax.vjp(lambda y, d: eng.step_state(tps[j], dts[j], y, eqx.combine(d, static)),
+                                 ys[j], dyn)
+                dy, dd = vjp(jnp.where(acc, lam, 0.0))
+                return jnp.where(acc, dy, lam), jax.tree.map(jnp.add, lam_dyn, dd)
+
+            lam, lam_dyn = jax.lax.fori_loop(0, m, back, (lam, lam_dyn))
+            return k - 1, lam, lam_dyn
+
+        n_seg = (n_it + K - 1) // K
+        _, lam, lam_dyn = jax.lax.while_loop(lambda c: c[0] >= 0, segment,
+                                             (n_seg - 1, lam, lam_dyn))
+        # t0, t1: the continuous cotangents; the tolerances and dt0: none
+        g_t0 = -jnp.sum(lam * eng.f(jnp.full((n_lanes,), eng.t0), y0_.T, args_))
+        g_t1 = jnp.sum(g[0].T * eng.f(jnp.full((n_lanes,), eng.t1), y1.T, args_))
+        g_settings = jax.tree.map(jnp.zeros_like, cdyn[0])
+        return lam_dyn, lam.T, (g_settings, g_t0, g_t1)
+
+    run.defvjp(run_fwd, run_bwd)
+    y1, t_end, result, n_steps, n_acc, n_rej = run(dyn, y0, cdyn)
+    ys = mark_unreached(y1[:, None, :], (result != _SUCCESS)[:, None, None])
+    # the save time: t1, or where a failed lane stopped (as diffrax)
+    return jax.lax.stop_gradient(t_end)[:, None], ys, result, n_steps, n_acc, n_rej
 
 
 def initial_difficulty(form, params, y0, params_axis):

@@ -103,8 +103,12 @@ REFERENCE = SolverSettings(rtol=1e-12, atol=1e-14)
 class Engine(enum.Enum):
     """Which engine ``simulate`` solves a batch with (``BatchSettings.engine``).
 
-    AUTO: the ensemble engine for concrete forward batches it applies to, diffrax otherwise;
-    ENSEMBLE: the ensemble engine (a ValueError says why when it does not apply);
+    AUTO: the ensemble engine for concrete solves it applies to, diffrax otherwise (under
+    grad, jit and vmap of ``simulate`` too);
+    ENSEMBLE: the ensemble engine (a ValueError says why when it does not apply), also under
+    JAX transformations: reverse-mode gradients of final states by its discrete adjoint,
+    sharded over the devices (5.5x a forward solve against diffrax's 25x; it compiles
+    slower, 14 s against 4-5 s);
     DIFFRAX: ``diffrax.diffeqsolve`` under ``vmap``, always.
     """
 
@@ -147,14 +151,18 @@ class BatchSettings:
             raise ValueError(f"engine must be an mlvjax Engine (Engine.AUTO, Engine.ENSEMBLE, "
                              f"Engine.DIFFRAX), got {self.engine!r}")
 
-    def default_chunk(self, ensemble: bool) -> int:
-        """The chunk size when none is given: 256 for vmapped diffrax; for the ensemble
-        engine 512 lanes on a CPU (measured: benchmarks/suite.py) and 16384 on an
+    def default_chunk(self, ensemble: bool, per_device: int) -> int:
+        """The chunk size when none is given, for ``per_device`` trajectories a device:
+        256 for vmapped diffrax; for the ensemble engine on a CPU 512 lanes, down to 256 so
+        that a device gets two chunks (sorted chunks then balance the devices; measured:
+        4096 trajectories 1926 traj/s at 512 against 1631-1758 at 256-1024; 1024
+        trajectories 1707 at 256 against 1238 at 512 and 1016 at 128), and 16384 on an
         accelerator, where lanes are nearly free until the device is full."""
         if not ensemble:
-            return 256
-        on_cpu = all(d.platform == "cpu" for d in self.device_list())
-        return 512 if on_cpu else 16384
+            return min(256, per_device)
+        if all(d.platform == "cpu" for d in self.device_list()):
+            return min(per_device, max(256, min(512, -(-per_device // 2))))
+        return min(16384, per_device)
 
     def device_list(self) -> list:
         return list(jax.devices() if self.devices is None else self.devices)

@@ -6,11 +6,14 @@ trajectories, and spread over every JAX device with ``shard_map``; on each devic
 ``lax.map`` walks over its chunks, and each chunk is solved in lockstep, by the ensemble
 engine (``_ensemble``; the points sorted by a cheap difficulty predictor first, so that a
 chunk's lanes take similar numbers of steps) or by ``vmap`` of ``diffrax.diffeqsolve``
-(``BatchSettings.engine``; a single trajectory is always diffrax's). Under a JAX
-transformation (grad, jit, vmap of ``simulate``) the same chunks run on the default device
-only: reverse-mode autodiff cannot pass through ``shard_map`` around diffrax's checkpointed
-loop. Very large batches are split further into calls of at most ``max_batch_per_call``
-trajectories, so device memory stays bounded. Every trajectory's diffrax result code and
+(``BatchSettings.engine``: by default the ensemble engine for every concrete solve, single
+ones too, so a batch gives what its trajectories give one by one). Under a JAX
+transformation (grad, jit, vmap of ``simulate``) the default is diffrax, on the default
+device only (reverse-mode autodiff cannot pass through ``shard_map`` around diffrax's
+checkpointed loop); ``Engine.ENSEMBLE`` keeps the ensemble engine there, sharded, its
+final states differentiated by a discrete adjoint (``_ensemble.solve_final``). Very large
+batches are split further into calls of at most ``max_batch_per_call`` trajectories, so
+device memory stays bounded. Every trajectory's diffrax result code and
 step counts are returned: a failed trajectory is flagged (and warned about), never raised
 for the whole batch.
 """
@@ -29,7 +32,7 @@ from tqdm.auto import tqdm
 from .._batching import batch_shape, broadcast_batch, reshape_batch
 from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_concrete
 from ..model import AbstractRotor, ZeroRotor, with_kinematics
-from ._ensemble import initial_difficulty, solve_lanes, unsupported_reason
+from ._ensemble import initial_difficulty, solve_final, solve_lanes, unsupported_reason
 from ._forms import AbstractForm, PhiForm
 from ._settings import BatchSettings, Engine, SolverSettings, check_settings
 from ._solution import Solution, SolveFailedWarning, mark_unreached, result_code
@@ -83,7 +86,11 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
         local = args[-1].shape[0]
         chunks = reshape_batch(tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
                                1, (n_chunks, local // n_chunks))
-        if ensemble:
+        if ensemble and _final_only(saveat):  # differentiable (discrete adjoint)
+            def solve(p, r, y):
+                return solve_final(_vector_field(form, kinematics), settings, (p, r),
+                                   in_axes[:2], y, t0, t1)
+        elif ensemble:
             def solve(p, r, y):
                 return solve_lanes(_vector_field(form, kinematics), settings, (p, r),
                                    in_axes[:2], y, t0, t1, saveat)
@@ -237,8 +244,7 @@ def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
 def _layout(n_total: int, n_dev: int, batch: BatchSettings,
             ensemble: bool) -> tuple[int, int, int]:
     """(calls, chunks per device per call, trajectories per call) for a batch."""
-    default = batch.default_chunk(ensemble)
-    chunk_size = batch.chunk_size or min(default, math.ceil(n_total / n_dev))
+    chunk_size = batch.chunk_size or batch.default_chunk(ensemble, math.ceil(n_total / n_dev))
     per_dev_chunk = n_dev * chunk_size
     n_calls = math.ceil(n_total / max(batch.max_batch_per_call, per_dev_chunk))
     n_chunks = math.ceil(n_total / (n_calls * per_dev_chunk))
@@ -251,8 +257,9 @@ def _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, sh
     devices = batch.device_list()
     n_dev = max(1, min(len(devices), n_total))
     # shard_map cannot be transposed through diffrax's checkpointed while loop (reverse-mode
-    # AD fails), so under any JAX transformation the batch runs on the default device.
-    if not is_concrete(params, rotor, y0, shared):
+    # AD fails), so under any JAX transformation a diffrax batch runs on the default device;
+    # the ensemble engine's discrete adjoint (a custom VJP) runs sharded
+    if not ensemble and not is_concrete(params, rotor, y0, shared):
         n_dev = 1
     # lineax's linear solves inside diffrax's implicit solvers fail under shard_map
     # ("pytree does not match out_structure", diffrax 0.7.2 / lineax 0.1.1): one device
@@ -270,7 +277,9 @@ def _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, sh
     args = (params, rotor, y0)
     chunk = per_call // (n_chunks * n_dev)
     order = None
-    if ensemble and n_total > chunk:  # more than one chunk: similar lanes together
+    # more than one chunk: similar lanes together (when the difficulty can be computed
+    # here: initial states and vehicles known, not traced)
+    if ensemble and n_total > chunk and is_concrete(params, y0):
         order = np.argsort(np.asarray(_difficulty(form, in_axes, args)), kind="stable")
     placed = _placement(n_total, n_calls * per_call, chunk, n_dev, n_chunks, order)
     args = _map_batched(lambda x: x[placed], args, in_axes)
@@ -306,6 +315,11 @@ def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None) -> np.ndar
     return placed
 
 
+def _final_only(saveat) -> bool:
+    subs = saveat.subs
+    return bool(subs.t1) and not subs.t0 and subs.ts is None
+
+
 def _use_ensemble(engine: Engine, settings, saveat, concrete: bool) -> bool:
     """Whether a batch runs on the ensemble engine (see ``Engine``)."""
     if engine is Engine.DIFFRAX:
@@ -314,8 +328,10 @@ def _use_ensemble(engine: Engine, settings, saveat, concrete: bool) -> bool:
     if engine is Engine.ENSEMBLE and reason is not None:
         raise ValueError(f"engine=Engine.ENSEMBLE cannot run this solve: {reason}; "
                          "use Engine.AUTO or Engine.DIFFRAX")
-    # AUTO: forward solves of concrete batches only; under grad/jit/vmap, diffrax (its
-    # checkpointed loop is what reverse-mode differentiation needs)
+    # AUTO: the ensemble engine for concrete solves; under grad/jit/vmap diffrax (its
+    # discrete adjoint compiles in a third of the time of the ensemble engine's, and it
+    # differentiates saves along the way); Engine.ENSEMBLE asks for the ensemble engine
+    # there too: its discrete adjoint for final states, sharded, 4.5x faster to run
     return reason is None and (engine is Engine.ENSEMBLE or concrete)
 
 

@@ -158,6 +158,41 @@ class Solution(eqx.Module):
         pick = (slice(None),) * k + (index,)
         return eqx.tree_at(lambda s: (s.ts, s.ys), self, (self.ts[pick], self.ys[pick]))
 
+    def to_xarray(self):
+        """The solution as a labelled ``xarray.Dataset``.
+
+        Dimensions: the batch axes (``trajectory`` for one batch axis, ``batch_0``, ... for
+        several), ``time`` (the saves; its coordinate the save times, the rescaled time tau
+        for ``EnergyForm``) and ``trailer`` (1..N). Variables: ``t`` (physical time), ``v1``,
+        ``omega``, ``phi``, ``theta`` and, when solved, ``x``, ``y``, ``psi`` (inf where a
+        failed solve did not reach a save), ``result``, ``num_steps``. Units: the paper's
+        (dimensionless; any consistent set of length, mass and time).
+        """
+        import xarray as xr
+
+        batch = self.ts.shape[:-1]
+        bdims = ("trajectory",) if len(batch) == 1 else tuple(f"batch_{i}" for i in range(len(batch)))
+        ts = np.asarray(self.ts, dtype=float)
+        finite = np.where(np.isfinite(ts), ts, np.nan).reshape(-1, ts.shape[-1])
+        with np.errstate(all="ignore"):
+            time = np.nanmax(finite, axis=0) if np.isfinite(finite).any(axis=0).all() else finite[0]
+        per_save, per_trailer = bdims + ("time",), bdims + ("time", "trailer")
+        data = {"t": (per_save, np.asarray(self.t), {"long_name": "physical time t"}),
+                "v1": (per_save, np.asarray(self.v1), {"long_name": "speed of the sleigh's wheel pair along its axis"}),
+                "omega": (per_save, np.asarray(self.omega), {"long_name": "angular velocity of the sleigh"}),
+                "phi": (per_trailer, np.asarray(self.phi), {"long_name": "angle of trailer i relative to the sleigh"}),
+                "theta": (per_trailer, np.asarray(self.theta), {"long_name": "theta_i of eq_theta_i"}),
+                "result": (bdims, np.asarray(self.result), {"long_name": "diffrax result code (0: reached t1)"}),
+                "num_steps": (bdims, np.asarray(self.num_steps), {"long_name": "integrator steps"})}
+        if self.kinematics or self.form.holds_pose:
+            for name, text in (("x", "x of the sleigh's wheel pair"), ("y", "y of the sleigh's wheel pair"),
+                               ("psi", "heading of the sleigh")):
+                data[name] = (per_save, np.asarray(getattr(self, name)), {"long_name": text})
+        coords = {"time": ("time", time), "trailer": ("trailer", np.arange(1, self.N + 1))}
+        return xr.Dataset(data, coords=coords, attrs={
+            "form": self.form.name, "N": self.N,
+            "units": "the paper's: dimensionless (any consistent set of length, mass, time)"})
+
     def raise_if_failed(self) -> "Solution":
         """Raise RuntimeError listing the failures, if any; else return self."""
         failed = self.failures()
