@@ -17,6 +17,7 @@ from .._io import versions
 from ..model import FourierRotor, Vehicle, ZeroRotor, hinges, tangents, wheel_points
 from ..model.energy_level import from_energy_level, manifold_vector_field
 from ..model.presets import fig9_initial, fig9_rotor, fig9_vehicle
+from ..scan import platform_names
 from ..solve import REFERENCE, EnergyForm, SolveFailedWarning, SolverSettings, simulate
 from ..theory import asymptotics
 from .plotting import (
@@ -197,8 +198,7 @@ def write_dataset(sol, vehicle, path: Path) -> None:
     with ``xarray.open_zarr(path)``."""
     ds = sol.to_xarray()
     paths = np.asarray(wheel_paths(sol, vehicle))  # (time, platform, 2)
-    platforms = ["sleigh"] + [f"trailer{i}" for i in range(1, vehicle.N + 1)]
-    ds = ds.assign_coords(platform=("platform", np.array(platforms, dtype=object)))
+    ds = ds.assign_coords(platform=("platform", np.array(platform_names(vehicle.N), dtype=object)))
     ds["wheel_x"] = (("time", "platform"), paths[..., 0], {"long_name": "x of the platform's wheel pair"})
     ds["wheel_y"] = (("time", "platform"), paths[..., 1], {"long_name": "y of the platform's wheel pair"})
     ds.attrs["versions"] = json.dumps(versions())
