@@ -1,6 +1,6 @@
-"""Core benchmark: a batch of the Fig. 9 vehicle against a numba Dormand-Prince loop.
+"""Core benchmark: a batch of the Fig. 7 vehicle against a numba Dormand-Prince loop.
 
-N = 2, the Fig. 9 vehicle (eq. param), k = sin t, 4096 random initial conditions
+N = 2, the Fig. 7 vehicle (eq. param), k = sin t, 4096 random initial conditions
 (v1 in [0.5, 10], omega in [-1, 1], phi in [-1, 1]^2), t in [0, 200], rtol 1e-8, atol 1e-10,
 final state only. Prints trajectories per second after compilation, the compile time, the
 ratio against the numba-parallel baseline run in the same process, and the accuracy of every
@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 import mlvjax
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 
 sys.path.insert(0, os.path.dirname(__file__))
 import numba_baseline  # noqa: E402
@@ -51,7 +51,7 @@ def main(argv=None):
     p.add_argument("--n-ref", type=int, default=64, help="trajectories checked against the reference")
     args = p.parse_args(argv)
 
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     y0 = initial_conditions(args.n)
     rtol, atol = 1e-8, 1e-10
     print(f"jax {jax.__version__}, diffrax {diffrax.__version__}, devices {jax.devices()}, "

@@ -1,6 +1,6 @@
 """Peak memory and cost of the gradient of the final speed, against the horizon T.
 
-Fig. 9 vehicle (N = 2), v1(0) = 10, a 16-harmonic Fourier rotor (32 coefficients, k = sin t
+Fig. 7 vehicle (N = 2), v1(0) = 10, a 16-harmonic Fourier rotor (32 coefficients, k = sin t
 plus small harmonics), d v1(T) / d coefficients by reverse mode (diffrax's
 RecursiveCheckpointAdjoint, the default) for T = 1e2, 1e3, 1e4, each in a fresh process:
 peak resident memory after the forward solve and after the gradient, the gradient's wall time
@@ -20,13 +20,13 @@ CHILD = r"""
 import json, resource, sys, time
 import jax, jax.numpy as jnp, numpy as np
 import mlvjax
-from mlvjax.model.presets import fig9_vehicle
+from mlvjax.model.presets import fig7_vehicle
 
 def rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 T = float(sys.argv[1])
-vehicle = fig9_vehicle()
+vehicle = fig7_vehicle()
 y0 = jnp.array([10.0, 0.0, 0.0, 0.0])
 coef = jnp.zeros(32).at[16].set(1.0).at[17:20].set(0.05)
 

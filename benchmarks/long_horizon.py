@@ -1,6 +1,6 @@
 """Long horizons: solver steps and wall time per rotor period against t1.
 
-The Fig. 9 vehicle, k = sin t, v1(0) = 10, omega(0) = 1, phi(0) = 0.5, rtol 1e-8,
+The Fig. 7 vehicle, k = sin t, v1(0) = 10, omega(0) = 1, phi(0) = 0.5, rtol 1e-8,
 atol 1e-10, one trajectory (and a batch of 16 with v1(0) in [5, 15] up to --batch-max), for
 explicit (Tsit5, Dopri5) and implicit (Kvaerno5) solvers at t1 = 1e2 .. 1e5 (1e6 with
 --t-max 1e6). As v1
@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 import mlvjax
-from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_initial, fig7_rotor, fig7_vehicle
 
 
 def timed(fn):
@@ -41,7 +41,7 @@ def main(argv=None):
     p.add_argument("--t-min", type=float, default=1e2)
     p.add_argument("--solvers", nargs="+", default=["Tsit5", "Dopri5", "Kvaerno5"])
     args = p.parse_args(argv)
-    vehicle, rotor, y0 = fig9_vehicle(), fig9_rotor(), fig9_initial()
+    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), fig7_initial()
     P = 2 * math.pi
     batch = np.tile(y0, (args.batch, 1))
     batch[:, 0] = np.linspace(5, 15, args.batch)

@@ -1,6 +1,6 @@
 """Scan benchmarks: the store's overhead, Dask workers, memory (ratios in one run).
 
-The standard batch as a scan: the Fig. 9 vehicle, k = sin t, random (v1, omega, phi1, phi2)
+The standard batch as a scan: the Fig. 7 vehicle, k = sin t, random (v1, omega, phi1, phi2)
 in [0.5, 10] x [-1, 1]^3, t in [0, 200], rtol 1e-8, atol 1e-10, the default classifier
 (201 saves a trajectory, every output computed, each chunk written to the zarr store).
 
@@ -28,13 +28,13 @@ import numpy as np
 
 CHILD = r"""
 import json, resource, sys, time
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 from mlvjax.scan import Sample, scan
 n, store = int(sys.argv[1]), sys.argv[2]
 s = Sample(names=("v1", "omega", "phi1", "phi2"), kind="random", lo=(0.5, -1, -1, -1),
            hi=(10, 1, 1, 1), n=n, seed=0)
 t = time.perf_counter()
-scan(fig9_vehicle(), fig9_rotor(), [1.0, 0.0, 0.0, 0.0], 200.0, s, store, progress=False)
+scan(fig7_vehicle(), fig7_rotor(), [1.0, 0.0, 0.0, 0.0], 200.0, s, store, progress=False)
 print(json.dumps({"n": n, "wall_s": time.perf_counter() - t,
                   "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
@@ -48,9 +48,9 @@ def _sample(n):
 
 
 def _problem():
-    from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+    from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 
-    return fig9_vehicle(), fig9_rotor(), np.array([1.0, 0.0, 0.0, 0.0]), 200.0
+    return fig7_vehicle(), fig7_rotor(), np.array([1.0, 0.0, 0.0, 0.0]), 200.0
 
 
 def overhead(n: int, tmp: Path) -> None:

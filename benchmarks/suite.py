@@ -2,7 +2,7 @@
 
     pip install -e '.[bench]' && python benchmarks/suite.py [--quick] [--json out.json]
 
-(a) the standard batch (Fig. 9 vehicle, k = sin t, 4096 random states, t in [0, 200], rtol
+(a) the standard batch (Fig. 7 vehicle, k = sin t, 4096 random states, t in [0, 200], rtol
     1e-8, atol 1e-10) against the numba-parallel Dormand-Prince loop and a scipy solve_ivp
     loop (same tolerances), each with its accuracy against Dopri8 at rtol 1e-12;
 (b) long horizon t1 = 1e5: cost per rotor period for one trajectory and a batch of 256,
@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mlvjax
-from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle, random_vehicles
+from mlvjax.model.presets import fig7_initial, fig7_rotor, fig7_vehicle, random_vehicles
 
 sys.path.insert(0, os.path.dirname(__file__))
 import numba_baseline  # noqa: E402
@@ -54,7 +54,7 @@ def peak_rss_mb():
 
 
 def standard_batch(n, repeat):
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     y0 = initial_conditions(n)
     ref = np.asarray(mlvjax.simulate(vehicle, rotor, y0[:32], 200.0, settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-14, solver=diffrax.Dopri8())).ys[:, -1])
 
@@ -93,7 +93,7 @@ def standard_batch(n, repeat):
 
 
 def long_horizon(t1_long, batch):
-    vehicle, rotor, y0 = fig9_vehicle(), fig9_rotor(), fig9_initial()
+    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), fig7_initial()
     out = {}
     ys = np.tile(y0, (batch, 1))
     ys[:, 0] = np.linspace(5, 15, batch)
@@ -114,7 +114,7 @@ def long_horizon(t1_long, batch):
 
 
 def gradient(batch):
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     y0 = initial_conditions(batch)
     coef = jnp.zeros(32).at[16].set(1.0).at[17:20].set(0.05)
 
@@ -153,7 +153,7 @@ def gradient(batch):
 
 def n_scaling(batch):
     rng = np.random.default_rng(3)
-    rotor = fig9_rotor()
+    rotor = fig7_rotor()
     out = {}
     for N in (1, 2, 4, 8, 16, 32):
         vehicle = random_vehicles(N, 1, rng)
@@ -176,7 +176,7 @@ def n_scaling(batch):
 
 
 def batch_sizes(sizes):
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     out = {}
     for n in sizes:
         y0 = initial_conditions(n, seed=5)
@@ -200,12 +200,12 @@ import jax
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 import mlvjax, numpy as np
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 t0 = time.perf_counter()
 y0 = np.tile([10.0, 1.0, 0.5, 0.5], (512, 1))
-jax.block_until_ready(mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 1.0))
+jax.block_until_ready(mlvjax.simulate(fig7_vehicle(), fig7_rotor(), y0, 1.0))
 t1 = time.perf_counter()
-jax.block_until_ready(mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 1.0))
+jax.block_until_ready(mlvjax.simulate(fig7_vehicle(), fig7_rotor(), y0, 1.0))
 print((t1 - t0) - (time.perf_counter() - t1))
 """
 

@@ -13,7 +13,7 @@ import numpy as np
 import mlvjax
 from mlvjax.design import CubeRate, speed_objective
 
-# The paper's Fig. 9 vehicle (eq. param) and rotor k(t) = sin t.
+# The paper's Fig. 7 vehicle (eq. param) and rotor k(t) = sin t.
 vehicle = mlvjax.Vehicle(m0=1.0, I0=1.5, a0=0.7, m=[1.2, 1.2], I=[2.0, 2.0], a=[0.1, 0.2],
                          c=[1.05, 1.10])
 rotor = mlvjax.FourierRotor(period=2 * np.pi, sin=[1.0])

@@ -1,4 +1,4 @@
-"""Basin study for N = 2: the Fig. 9 vehicle with k = sin t over two planes.
+"""Basin study for N = 2: the Fig. 7 vehicle with k = sin t over two planes.
 
 1. Initial states: (v1(0), omega(0)) in [-5, 5] x [-3, 3] with phi(0) = (0.5, 0.5), a
    512 x 512 grid to T = 100: fates, U-turns of each platform, jackknifes, v1(T), entry time
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import mlvjax
 from mlvjax.app.plotting import plot_basin, plot_scan_histograms
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 from mlvjax.scan import Sample, chunk_seconds, fate_counts, scan
 
 
@@ -36,7 +36,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     client = mlvjax.scan.local_client(args.workers) if args.workers else None
     out = Path(args.out)
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     studies = {
         "initial_states": (rotor, [1.0, 0.0, 0.5, 0.5], 100.0,
                            Sample(names=("v1", "omega"), kind="grid", lo=(-5.0, -3.0), hi=(5.0, 3.0),

@@ -1,7 +1,7 @@
 """Does the unbounded speedup survive without assumptions B1 and C1?
 
 A scan over the hitch offset d0 (B1: d0 = 0) and the position of every trailer's wheel pair
-between its hinges, c_i = r L_i with L_i = 2 c_i of the Fig. 9 vehicle (C1: r = 1/2), with
+between its hinges, c_i = r L_i with L_i = 2 c_i of the Fig. 7 vehicle (C1: r = 1/2), with
 k(t) = sin t and v1(0) = 3. The criterion is the growth rate of v1^3 over t in [T/2, T]
 against the paper's Delta = 3 <kdot^2> / (b m) (Proposition 2, exact for B1 and C1).
 The equations come from the Lagrange-d'Alembert model (``form=GeneralForm()``).
@@ -18,7 +18,7 @@ import numpy as np
 import mlvjax
 from mlvjax import asymptotics
 from mlvjax.app.plotting import subplots
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 
 
 def main(argv=None):
@@ -29,7 +29,7 @@ def main(argv=None):
     p.add_argument("--out", default="out/beyond_b1_c1")
     args = p.parse_args(argv)
 
-    base, rotor = fig9_vehicle(), fig9_rotor()
+    base, rotor = fig7_vehicle(), fig7_rotor()
     L = 2 * np.asarray(base.c)
     d0s = np.linspace(0.0, 1.0, args.n_d0)
     rs = np.linspace(0.1, 1.0, args.n_r)

@@ -1,6 +1,6 @@
 """Rotor waveform optimisation under motor limits, checked against the theory.
 
-Fig. 9 vehicle, period P = 2 pi, peak torque tau_max = 1. From a sinusoid, adam maximises
+Fig. 7 vehicle, period P = 2 pi, peak torque tau_max = 1. From a sinusoid, adam maximises
 the growth rate of v1^3 over [P, 6P] started at v1(0) = 300 (the asymptotic regime, where
 the rate tends to Delta = 3 <kdot^2> / (b m)), for:
   A  piecewise-linear k, 16 nodes, |kdot| <= tau_max            (optimum: triangle wave)
@@ -35,7 +35,7 @@ from mlvjax.design import (
     optimize_design,
     speed_objective,
 )
-from mlvjax.model.presets import fig9_vehicle
+from mlvjax.model.presets import fig7_vehicle
 
 P = 2 * math.pi
 
@@ -55,7 +55,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     torque = motor.MotorLimits(tau_max=1.0)
     both = motor.MotorLimits(tau_max=1.0, k_max=P / 8)
     asymptotic = {"measure": CubeRate((P, 6 * P))}

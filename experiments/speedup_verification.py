@@ -7,7 +7,7 @@ piecewise linear):
   regime B, v1(0) = 300 to t1 = 1e4: omega and theta_i against the laws of eq.appr over the
     last two periods, written in the measured v1 (the v1-based time shift).
 Then: the rate does not depend on mu (same b, m, J, c, three mu); and from small v1(0) in
-(0, 10] and omega(0) in [-2, 2] (Fig. 9 vehicle, k = sin t), which accelerate and when they
+(0, 10] and omega(0) in [-2, 2] (Fig. 7 vehicle, k = sin t), which accelerate and when they
 enter the regime b v1 / J >= 3.
 
     python experiments/speedup_verification.py [--vehicles 2] [--quick] [--out out/speedup]
@@ -22,7 +22,7 @@ import numpy as np
 
 import mlvjax
 from mlvjax import asymptotics
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle, random_vehicles, waveforms
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle, random_vehicles, waveforms
 
 
 def main(argv=None):
@@ -69,7 +69,7 @@ def main(argv=None):
     mus = np.array([[0.0, 0.0, 0.0], [1.0, -0.5, 0.8], [-0.5, 2.0, 0.3]])
     same = mlvjax.Vehicle.from_reduced(b=np.full(3, 0.7), m=np.full(3, 3.4), J=np.full(3, 2.0),
                                        mu=mus, c=np.tile([1.0, 1.2, 0.9], (3, 1)))
-    mu_rates = asymptotics.check_proposition2(same, fig9_rotor(), [10.0, 0.0, 0.0, 0.0, 0.0],
+    mu_rates = asymptotics.check_proposition2(same, fig7_rotor(), [10.0, 0.0, 0.0, 0.0, 0.0],
                                               1e5 * scale, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))["rate_last"]
     print(f"rate/Delta for three mu (same b, m, J, c): {np.round(mu_rates, 4).tolist()}")
 
@@ -77,7 +77,7 @@ def main(argv=None):
     v1s, oms = np.linspace(0.5, 10, 20), np.linspace(-2, 2, 21)
     V, W = np.meshgrid(v1s, oms, indexing="ij")
     y0 = np.stack([V, W, np.zeros_like(V), np.zeros_like(V)], -1)
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     ts = np.linspace(0, 2000 * max(scale, 0.5), 2001)
     sol = mlvjax.simulate(vehicle, rotor, y0, float(ts[-1]), saveat=ts)
     v1 = np.asarray(sol.v1)

@@ -1,6 +1,6 @@
 """Vehicle design for a fixed rotor: where should the mass and the wheels go?
 
-Fig. 9 vehicle and rotor (k = sin t). adam maximises v1(T) from v1(0) = 2 over the sleigh's
+Fig. 7 vehicle and rotor (k = sin t). adam maximises v1(T) from v1(0) = 2 over the sleigh's
 a0 (distance from its centre of mass to its wheels), the trailers' c_i (hinge to wheels) and
 a_i / (2 c_i) (centre of mass along the trailer), and the split of the total mass between
 the platforms (fixed total: a lighter vehicle is trivially faster, Delta = 3 <kdot^2> /
@@ -25,7 +25,7 @@ import numpy as np
 import mlvjax
 from mlvjax.app.plotting import subplots
 from mlvjax.design import VehicleDesign, adam_cosine, optimize_design
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 
 
 def main(argv=None):
@@ -36,7 +36,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base, rotor = fig9_vehicle(), fig9_rotor()
+    base, rotor = fig7_vehicle(), fig7_rotor()
     y0 = jnp.array([2.0, 0.0, 0.0, 0.0])
     design = VehicleDesign(base, {"a0": (0.1, 1.5), "c": (0.5, 1.5), "a_fraction": (0.05, 0.95)},
                            mass_shares=True)
@@ -65,7 +65,7 @@ def main(argv=None):
     print(json.dumps(report, indent=1))
     fig, (ax1, ax2) = subplots(1, 2, figsize=(10, 3.8))
     ax1.plot(result.history, color="tab:blue")
-    ax1.axhline(base_v1, color="0.5", ls=":", label="Fig. 9 vehicle")
+    ax1.axhline(base_v1, color="0.5", ls=":", label="Fig. 7 vehicle")
     ax1.set_xlabel("optimiser step")
     ax1.set_ylabel(f"v1(T = {args.T:g})")
     ax1.legend()

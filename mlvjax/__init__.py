@@ -58,7 +58,14 @@ from .solve import (
     ThetaForm,
     simulate,
 )
-from .theory import asymptotics, fixed_points, separatrices, u_turns
+from .theory import (
+    asymptotics,
+    fixed_points,
+    lyapunov_spectrum,
+    sensitivities,
+    separatrices,
+    u_turns,
+)
 
 from ._version import __version__
 
@@ -68,8 +75,9 @@ __all__ = [
     "PhiForm", "PiecewiseLinearRotor", "Phi_functions", "REFERENCE", "RESULT_NAMES",
     "ReducedVehicle", "Solution", "SolveFailedWarning", "SolverSettings", "ThetaForm", "Vehicle",
     "ZeroRotor", "asymptotics", "centres_of_mass", "design", "energy", "energy_level",
-    "fixed_points", "hinges", "kinematics_rates", "lagrange", "model", "normals",
-    "phi_from_theta", "presets", "reduced_vector_field", "scan", "separatrices",
+    "fixed_points", "hinges", "kinematics_rates", "lagrange", "lyapunov_spectrum", "model",
+    "normals", "phi_from_theta", "presets", "reduced_vector_field", "scan", "sensitivities",
+    "separatrices",
     "__version__", "set_cpu_devices", "simulate", "solve", "tangents", "theory", "theta_from_phi",
     "theta_vector_field", "u_turns", "wheel_points",
 ]

@@ -2,7 +2,7 @@ import pytest
 
 
 @pytest.fixture
-def fig9():
-    from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle
+def fig7():
+    from mlvjax.model.presets import fig7_initial, fig7_rotor, fig7_vehicle
 
-    return fig9_vehicle(), fig9_rotor(), fig9_initial()
+    return fig7_vehicle(), fig7_rotor(), fig7_initial()

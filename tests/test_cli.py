@@ -8,21 +8,21 @@ import xarray as xr
 
 from mlvjax import asymptotics
 from mlvjax.app import cli
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 
 
 def test_demo_writes_figure_and_numbers(tmp_path, monkeypatch):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     assert cli.main(["demo", "--out", str(tmp_path), "--t1", "100", "--n-save", "1001"]) == 0
-    summary = json.loads((tmp_path / "fig9.json").read_text())
-    assert (tmp_path / "fig9.png").stat().st_size > 10_000
-    ds = xr.open_zarr(tmp_path / "fig9.zarr")  # the labelled run, in one line
+    summary = json.loads((tmp_path / "fig7.json").read_text())
+    assert (tmp_path / "fig7.png").stat().st_size > 10_000
+    ds = xr.open_zarr(tmp_path / "fig7.zarr")  # the labelled run, in one line
     assert dict(ds.sizes) == {"time": 1001, "trailer": 2, "platform": 3}
     assert ds.wheel_x.dims == ("time", "platform") and ds.phi.dims == ("time", "trailer")
     assert summary["v1_final"] == float(ds.v1[-1])
     np.testing.assert_array_equal(ds.wheel_x.sel(platform="sleigh"), ds.x)  # point C
     assert len(ds.to_dataframe()) == 1001 * 2 * 3
-    D = float(asymptotics.Delta(fig9_vehicle(), fig9_rotor()))
+    D = float(asymptotics.Delta(fig7_vehicle(), fig7_rotor()))
     assert summary["Delta"] == np.float64(D)
     # v1 grows from 10 (the speedup), at a rate bounded by the averaged law's
     assert 10 < summary["v1_final"] < 1.2 * (10**3 + D * 100) ** (1 / 3)
@@ -51,9 +51,9 @@ def test_bad_config_is_a_clear_error(tmp_path, capsys):
 
 def test_figures_command_writes_fig1(tmp_path, monkeypatch):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
-    assert cli.main(["figures", "--only", "fig1", "--out", str(tmp_path)]) == 0
-    data = np.load(tmp_path / "fig1_phase_portrait.npz")
-    assert (tmp_path / "fig1_phase_portrait.png").stat().st_size > 10_000
+    assert cli.main(["figures", "--only", "fig3", "--out", str(tmp_path)]) == 0
+    data = np.load(tmp_path / "fig3_phase_portrait.npz")
+    assert (tmp_path / "fig3_phase_portrait.png").stat().st_size > 10_000
     assert sorted(set(data["kinds"])) == ["saddle (1 unstable)", "saddle (2 unstable)", "stable node"]
     assert cli.main(["figures", "--only", "fig99", "--out", str(tmp_path)]) == 2
 
@@ -128,6 +128,6 @@ def test_custom_runs_are_titled_from_what_was_run():
     from mlvjax.app.figures import describe_rotor
 
     assert describe_rotor(mlvjax.ZeroRotor()) == "k = 0"
-    assert describe_rotor(fig9_rotor()) == "k = sin t"
+    assert describe_rotor(fig7_rotor()) == "k = sin t"
     assert describe_rotor(mlvjax.FourierRotor(3.0, sin=[1.0, 0.5])) == "k: Fourier, 2 harmonics, P = 3"
     assert describe_rotor(mlvjax.PiecewiseLinearRotor(2.0, [0.0, 1.0])) == "k: PiecewiseLinearRotor, P = 2"

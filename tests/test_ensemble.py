@@ -11,7 +11,7 @@ import pytest
 import mlvjax
 from mlvjax import Engine
 from mlvjax.model import energy_level, lagrange
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 from mlvjax.solve._simulate import _use_ensemble
 
 from helpers import random_vehicle
@@ -56,11 +56,11 @@ def _assert_agree(a, b, v1_rtol=1e-7, atol=1e-7):
 
 @pytest.mark.parametrize("form", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
 def test_reduced_forms_agree(form):
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     y0 = _states(64)
     if isinstance(form, mlvjax.ThetaForm):
         y0 = np.concatenate([y0[:, :2], np.asarray(mlvjax.theta_from_phi(y0[:, 2:]))], axis=1)
-    a, b = _both(vehicle, fig9_rotor(), y0, 60.0, form=form,
+    a, b = _both(vehicle, fig7_rotor(), y0, 60.0, form=form,
                  saveat=np.linspace(0.0, 60.0, 9))
     _assert_agree(a, b)
     assert np.all(np.asarray(a.result) == 0)
@@ -77,7 +77,7 @@ def test_general_and_full_forms_agree():
 
 
 def test_energy_form_agrees():
-    v = fig9_vehicle()
+    v = fig7_vehicle()
     el0 = np.stack([np.asarray(energy_level.to_energy_level(y, v)) for y in _states(32, seed=2)])
     _assert_agree(*_both(v, mlvjax.ZeroRotor(), el0, 30.0, form=mlvjax.EnergyForm(),
                          saveat=np.linspace(0.0, 30.0, 4)))
@@ -86,7 +86,7 @@ def test_energy_form_agrees():
 def test_failures_agree_and_are_marked():
     """A batch where max_steps stops some lanes: the same lanes fail with the same code,
     unreached saves are inf in both, the reached ones agree."""
-    a, b = _both(fig9_vehicle(), fig9_rotor(), _states(128, seed=4, v_max=10.0), 50.0,
+    a, b = _both(fig7_vehicle(), fig7_rotor(), _states(128, seed=4, v_max=10.0), 50.0,
                  saveat=np.linspace(0.0, 50.0, 6), settings=mlvjax.SolverSettings(max_steps=900))
     codes = np.asarray(a.result)
     assert 0 < np.count_nonzero(codes) < codes.size
@@ -113,14 +113,14 @@ def _column(rotor):
 
 def test_dopri5_runs_on_the_engine():
     settings = mlvjax.SolverSettings(solver=diffrax.Dopri5())
-    _assert_agree(*_both(fig9_vehicle(), fig9_rotor(), _states(40, seed=6), 60.0,
+    _assert_agree(*_both(fig7_vehicle(), fig7_rotor(), _states(40, seed=6), 60.0,
                          settings=settings, saveat=[10.0, 60.0]))
 
 
 def test_sorting_and_chunking_do_not_change_results():
     """The engine sorts a batch by initial speed before chunking: a permuted batch gives the
     permuted answers, and another chunk size the same answers (lanes are independent)."""
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     y0 = _states(200, seed=7, v_max=10.0)
     perm = np.random.default_rng(0).permutation(200)
     a = mlvjax.simulate(vehicle, rotor, y0, 40.0, batch=ENSEMBLE)
@@ -131,7 +131,7 @@ def test_sorting_and_chunking_do_not_change_results():
 
 
 def test_auto_engine_gives_way_to_diffrax_where_needed():
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     y0 = _states(8)
 
     def final_speed(amplitude, engine=Engine.AUTO, saveat=None):
@@ -164,7 +164,7 @@ def test_auto_engine_gives_way_to_diffrax_where_needed():
 
 def test_solution_to_xarray_labels_a_batch():
     y0 = _states(3, seed=8)
-    sol = mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 5.0, saveat=[0.0, 2.5, 5.0],
+    sol = mlvjax.simulate(fig7_vehicle(), fig7_rotor(), y0, 5.0, saveat=[0.0, 2.5, 5.0],
                           kinematics=True)
     ds = sol.to_xarray()
     assert dict(ds.sizes) == {"trajectory": 3, "time": 3, "trailer": 2}
@@ -182,7 +182,7 @@ def test_discrete_adjoint_matches_diffrax_and_central_differences():
     reverse-mode gradient
     and central differences (at tight tolerances, so that the differences are accurate to
     1e-6), for rotor coefficients, the initial states and t1."""
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     y0 = _states(8, seed=9, v_max=3.0)
     tight = mlvjax.SolverSettings(rtol=1e-12, atol=1e-14)
 

@@ -24,7 +24,7 @@ from mlvjax.design import (
     speed_objective,
     value_and_grad,
 )
-from mlvjax.model.presets import fig9_vehicle
+from mlvjax.model.presets import fig7_vehicle
 
 P = 2 * math.pi
 TIGHT = mlvjax.SolverSettings(rtol=1e-12, atol=1e-14)
@@ -122,7 +122,7 @@ def test_gradient_matches_central_differences_to_t500(N, family):
 
 
 def test_batch_objectives_mean_and_softmin():
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     rotor = mlvjax.FourierRotor(P, sin=[1.0])
     y0 = jnp.array([[1.0, 0.0, 0.1, 0.1], [3.0, 0.5, -0.2, 0.3], [2.0, -1.0, 0.0, 0.0]])
     singles = [float(speed_objective(vehicle, rotor, y, 20.0)[0]) for y in y0]
@@ -140,7 +140,7 @@ def test_batch_objectives_mean_and_softmin():
 
 def _small_problem():
     """Growth rate of v1^3 at large v1 over one rotor period, for 8-node waveforms."""
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     waveform = motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 8)
     y0 = jnp.array([100.0, 0.0, 0.0, 0.0])
     window = CubeRate((P, 2 * P))
@@ -175,7 +175,7 @@ def test_maximize_improves_stops_early_and_reports_failures():
     flat = maximize(lambda x: (jnp.sum(0.0 * x), {}), raw0, steps=50, patience=5, progress=False)
     assert flat.stopped == "converged" and flat.steps == 6
 
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     waveform = motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 8)
     y0 = jnp.array([2.0, 0.0, 0.0, 0.0])
     failing = lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 50.0, settings=mlvjax.SolverSettings(max_steps=20))  # noqa: E731
@@ -201,7 +201,7 @@ def test_maximize_takes_any_optax_transformation_lbfgs_included():
 
 
 def test_vehicle_design_stays_in_bounds_and_keeps_the_mass():
-    base = fig9_vehicle()
+    base = fig7_vehicle()
     design = VehicleDesign(base, {"a0": (0.2, 1.5), "c": (0.5, 1.5), "a_fraction": (0.02, 0.95)},
                            mass_shares=True)
     raw0 = design.initial()
@@ -227,9 +227,9 @@ def test_vehicle_design_stays_in_bounds_and_keeps_the_mass():
     (lambda: motor.FourierWaveform(P, motor.MotorLimits(1.0), 0), "harmonics"),
     (lambda: motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 1), "nodes"),
     (lambda: motor.PiecewiseLinearWaveform(-1.0, motor.MotorLimits(1.0), 4), "period must be > 0"),
-    (lambda: VehicleDesign(fig9_vehicle(), {"a0": (1.0, 0.5)}), r"bounds\['a0'\]"),
-    (lambda: VehicleDesign(fig9_vehicle(), {"m0": (1.0, 2.0)}, mass_shares=True), "mass_shares"),
-    (lambda: speed_objective(fig9_vehicle(), mlvjax.ZeroRotor(), np.zeros(4), 10.0,
+    (lambda: VehicleDesign(fig7_vehicle(), {"a0": (1.0, 0.5)}), r"bounds\['a0'\]"),
+    (lambda: VehicleDesign(fig7_vehicle(), {"m0": (1.0, 2.0)}, mass_shares=True), "mass_shares"),
+    (lambda: speed_objective(fig7_vehicle(), mlvjax.ZeroRotor(), np.zeros(4), 10.0,
                              measure=CubeRate((5.0, 20.0))), "window"),
     (lambda: SoftMin(None), "temperature"),
     (lambda: SoftMin(0.0), "temperature must be > 0"),
@@ -246,7 +246,7 @@ def test_bad_design_input_raises(make, match):
 def test_optimiser_reaches_bang_bang_and_doubles_the_rate():
     """From a sinusoid at large v1, adam finds |kdot| = tau_max (<kdot^2> -> tau_max^2) and
     the growth rate of v1^3 doubles against the sinusoid of the same peak torque."""
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     limits = motor.MotorLimits(1.0)
     waveform = motor.PiecewiseLinearWaveform(P, limits, 8)
     y0 = jnp.array([300.0, 0.0, 0.0, 0.0])
@@ -264,7 +264,7 @@ def test_sharded_batch_gradient_equals_the_one_device_gradient():
     """jax.grad of a batch objective by the ensemble engine's discrete adjoint, sharded over
     the devices, equals the gradient on one device and diffrax's (mean and soft minimum);
     optimize_design takes steps with it."""
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     waveform = motor.FourierWaveform(P, motor.MotorLimits(1.0), 2)
     y0 = jnp.asarray(np.column_stack([np.linspace(1, 4, 7), np.zeros(7), np.full((7, 2), 0.3)]))
     raw = waveform.sinusoid() + 0.1

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 import mlvjax
 from mlvjax.app import cli, config
 from mlvjax.design import CubeRate, FourierWaveform, MotorLimits, maximize, speed_objective
-from mlvjax.model.presets import fig9_initial, fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_initial, fig7_rotor, fig7_vehicle
 from mlvjax.scan import Sample, open_scan, scan
 
 FAST = settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -63,8 +63,8 @@ def test_bad_solver_settings_name_the_field(field, bad):
 @given(length=st.integers(0, 7).filter(lambda n: n != 4),
        bad_entry=st.sampled_from([np.nan, np.inf]), where=st.integers(0, 3),
        t1=st.sampled_from([0.0, -1.0, np.nan, np.inf]))
-def test_bad_simulate_input_names_the_argument(fig9, length, bad_entry, where, t1):
-    vehicle, rotor, y0 = fig9
+def test_bad_simulate_input_names_the_argument(fig7, length, bad_entry, where, t1):
+    vehicle, rotor, y0 = fig7
     with pytest.raises(ValueError, match="y0 must have 4 entries"):
         mlvjax.simulate(vehicle, rotor, np.ones(length), 1.0)
     y = y0.copy()
@@ -108,7 +108,7 @@ def test_inputs_accepted_or_refused_rightly():
     assert maximize(lambda x: (-jnp.sum(x**2), {}), jnp.ones(2), steps=np.int64(2),
                     progress=False).steps == 2
     with pytest.raises(ValueError, match="saveat times must be a non-empty"):
-        mlvjax.simulate(fig9_vehicle(), fig9_rotor(), fig9_initial(), 1.0, saveat=[])
+        mlvjax.simulate(fig7_vehicle(), fig7_rotor(), fig7_initial(), 1.0, saveat=[])
     with pytest.raises(ValueError, match="FunctionRotor: fn must return a scalar"):
         mlvjax.FunctionRotor(lambda t: jnp.stack([t, t]))
     with pytest.raises(ValueError, match="FunctionRotor: fn\\(t\\) fails"):
@@ -117,7 +117,7 @@ def test_inputs_accepted_or_refused_rightly():
         mlvjax.Vehicle(**{**VEHICLE, "m0": 1e200, "a0": 1e200})
     bad_torque = mlvjax.FunctionRotor(lambda t: jnp.sqrt(t - 5.0))  # nan at t0 = 0
     with pytest.raises(ValueError, match="not finite at t = 0"):
-        mlvjax.simulate(fig9_vehicle(), bad_torque, fig9_initial(), 10.0)
+        mlvjax.simulate(fig7_vehicle(), bad_torque, fig7_initial(), 10.0)
 
 
 def test_cpu_devices_variable_that_is_not_a_number_is_a_warning():
@@ -133,14 +133,14 @@ def test_cpu_devices_variable_that_is_not_a_number_is_a_warning():
 
 
 def _failing_batch():
-    y0 = np.tile(fig9_initial(), (3, 1))
+    y0 = np.tile(fig7_initial(), (3, 1))
     y0[1, 0] = 60.0  # needs many more steps than the others
     return y0
 
 
 @pytest.mark.parametrize("form", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
 def test_unreached_states_are_inf_everywhere(form):
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     with pytest.warns(mlvjax.SolveFailedWarning):
         final = mlvjax.simulate(vehicle, rotor, _failing_batch(), 200.0, form=form,
                                 settings=mlvjax.SolverSettings(max_steps=6000))
@@ -153,11 +153,11 @@ def test_unreached_states_are_inf_everywhere(form):
 
 
 def test_gradient_through_a_failed_solve_is_not_finite():
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
 
     def final_speed(s, max_steps):
         rotor = mlvjax.FourierRotor(2 * np.pi, sin=jnp.stack([s]))
-        return mlvjax.simulate(vehicle, rotor, fig9_initial(), 50.0,
+        return mlvjax.simulate(vehicle, rotor, fig7_initial(), 50.0,
                                settings=mlvjax.SolverSettings(max_steps=max_steps)).v1[-1]
 
     assert np.isfinite(float(jax.grad(final_speed)(1.0, 100_000)))
@@ -173,7 +173,7 @@ def test_gradient_through_a_failed_solve_is_not_finite():
 
 def _objective(y0, T=4 * np.pi, n=4):
     waveform = FourierWaveform(2 * np.pi, MotorLimits(1.0), n)
-    fn = lambda raw: speed_objective(fig9_vehicle(), waveform.rotor(raw), y0, T,  # noqa: E731
+    fn = lambda raw: speed_objective(fig7_vehicle(), waveform.rotor(raw), y0, T,  # noqa: E731
                                      measure=CubeRate((2 * np.pi, T)))
     return fn, waveform.sinusoid()
 
@@ -227,7 +227,7 @@ def test_non_finite_gradient_is_never_checkpointed(tmp_path):
 
 def _small_scan(store):
     s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
-    return scan(fig9_vehicle(), fig9_rotor(), fig9_initial(), 5.0, s, store, points_per_chunk=2,
+    return scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, store, points_per_chunk=2,
                 progress=False)
 
 
@@ -241,7 +241,7 @@ def test_damaged_copied_or_foreign_chunks_are_named_and_recomputed(tmp_path):
     ref = _small_scan(store).load()
     other = tmp_path / "other"  # another scan: the same shape, another range
     s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(4.0,), shape=(6,))
-    scan(fig9_vehicle(), fig9_rotor(), fig9_initial(), 5.0, s, other, points_per_chunk=2,
+    scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, other, points_per_chunk=2,
          progress=False)
     v1 = _chunk_file(store, "v1_final", 0)
     v1.write_bytes(v1.read_bytes()[:10])  # truncated
@@ -387,25 +387,25 @@ def test_two_definitions_started_at_the_same_instant_one_is_refused(tmp_path):
 def test_a_derived_vehicle_coordinate_is_refused_or_scanned_through_the_reduced_parameters(tmp_path):
     s = Sample(names=("vehicle.mu[0]",), kind="grid", lo=(0.0,), hi=(2.0,), shape=(2,))
     with pytest.raises(ValueError, match="'mu' of Vehicle is derived"):
-        scan(fig9_vehicle(), fig9_rotor(), fig9_initial(), 5.0, s, tmp_path / "a", progress=False)
-    res = scan(fig9_vehicle().reduced(), fig9_rotor(), fig9_initial(), 5.0, s, tmp_path / "b",
+        scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, tmp_path / "a", progress=False)
+    res = scan(fig7_vehicle().reduced(), fig7_rotor(), fig7_initial(), 5.0, s, tmp_path / "b",
                progress=False)
     v1 = res["v1_final"].values
     assert v1[0] != v1[1]  # the coordinate changes the trajectory
-    base = fig9_vehicle().reduced()
+    base = fig7_vehicle().reduced()
     one = mlvjax.simulate(mlvjax.ReducedVehicle(b=base.b, mass=base.mass, J=base.J,
                                                 mu=jnp.array([2.0, base.mu[1]]), c=base.c),
-                          fig9_rotor(), fig9_initial(), 5.0)
+                          fig7_rotor(), fig7_initial(), 5.0)
     np.testing.assert_allclose(v1[1], float(one.v1[-1]), rtol=1e-12)
 
 
 def test_a_function_rotor_is_fingerprinted_by_what_it_computes(tmp_path):
     s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(2.0,), shape=(2,))
     store = tmp_path / "f"
-    scan(fig9_vehicle(), mlvjax.FunctionRotor(jnp.sin, 2 * np.pi), fig9_initial(), 3.0, s, store,
+    scan(fig7_vehicle(), mlvjax.FunctionRotor(jnp.sin, 2 * np.pi), fig7_initial(), 3.0, s, store,
          progress=False)
-    scan(fig9_vehicle(), mlvjax.FunctionRotor(jnp.sin, 2 * np.pi), fig9_initial(), 3.0, s, store,
+    scan(fig7_vehicle(), mlvjax.FunctionRotor(jnp.sin, 2 * np.pi), fig7_initial(), 3.0, s, store,
          progress=False)  # the same function: the same scan, resumed
     with pytest.raises(ValueError, match=r"differs in \['rotor'\]"):
-        scan(fig9_vehicle(), mlvjax.FunctionRotor(lambda t: 0.5 * jnp.sin(t), 2 * np.pi),
-             fig9_initial(), 3.0, s, store, progress=False)
+        scan(fig7_vehicle(), mlvjax.FunctionRotor(lambda t: 0.5 * jnp.sin(t), 2 * np.pi),
+             fig7_initial(), 3.0, s, store, progress=False)

@@ -13,7 +13,7 @@ import pytest
 
 import mlvjax
 from mlvjax.app import cli
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 from mlvjax.scan import Classifier, Layout, Sample, fate_counts, local_client, open_scan, scan
 from mlvjax.theory import fixed_point_label
 
@@ -40,7 +40,7 @@ def test_sample_points_do_not_depend_on_chunking(kind, extra):
 
 
 def test_scan_equals_one_by_one_and_classifies(tmp_path):
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(4, 3))
     ds = scan(vehicle, rotor, Y0, 40.0, s, tmp_path / "s", points_per_chunk=5, progress=False,
               classifier=Classifier(n_save=401))
@@ -66,7 +66,7 @@ def test_scan_equals_one_by_one_and_classifies(tmp_path):
 
 
 def test_inertial_scan_labels_the_fixed_points(tmp_path):
-    vehicle = fig9_vehicle()
+    vehicle = fig7_vehicle()
     s = Sample(names=("phi1", "phi2"), kind="lowdiscrepancy", lo=(-3.0, -3.0), hi=(3.0, 3.0), n=64)
     ds = scan(vehicle, mlvjax.ZeroRotor(), Y0, 300.0, s, tmp_path / "k0", progress=False)
     labels = ds.attrs["labels"]
@@ -109,7 +109,7 @@ def test_grid_chunks_are_blocks_of_whole_rows():
 
 @pytest.mark.slow
 def test_results_do_not_depend_on_chunk_size(tmp_path):
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     s = Sample(names=("v1", "phi1"), kind="random", lo=(0.5, -2.0), hi=(4.0, 2.0), n=90, seed=1)
     a = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "a", points_per_chunk=90, progress=False)
     b = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "b", points_per_chunk=16, batch=mlvjax.BatchSettings(chunk_size=3),
@@ -121,13 +121,13 @@ SCRIPT = textwrap.dedent(
     """
     import sys
     import mlvjax
-    from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+    from mlvjax.model.presets import fig7_rotor, fig7_vehicle
     from mlvjax.scan import Sample, local_client, scan
     store, workers, T = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
     if __name__ == "__main__":
         client = local_client(workers) if workers else None
-        scan(fig9_vehicle(), fig9_rotor(), [1.0, 0.0, 0.5, 0.5], T, s, store, points_per_chunk=24,
+        scan(fig7_vehicle(), fig7_rotor(), [1.0, 0.0, 0.5, 0.5], T, s, store, points_per_chunk=24,
              progress=False, client=client)
     """
 )
@@ -185,7 +185,7 @@ def test_killed_then_resumed_run_equals_an_uninterrupted_one(tmp_path, workers):
     for c, mtime in kept.items():  # finished chunks were kept, not computed again
         assert _chunk_mtime(cut, c) == mtime
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
-    whole = scan(fig9_vehicle(), fig9_rotor(), Y0, 60.0, s, tmp_path / "whole",
+    whole = scan(fig7_vehicle(), fig7_rotor(), Y0, 60.0, s, tmp_path / "whole",
                  points_per_chunk=24, progress=False)  # here: 2 devices too, as the script
     _same(whole, open_scan(cut), exact=False)
 
@@ -196,7 +196,7 @@ def _chunk_mtime(store, c):
 
 @pytest.mark.slow
 def test_killing_a_worker_mid_scan_still_completes_every_point_once(tmp_path):
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
     serial = scan(vehicle, rotor, Y0, 60.0, s, tmp_path / "serial", points_per_chunk=24,
                   progress=False)
@@ -223,7 +223,7 @@ def test_killing_a_worker_mid_scan_still_completes_every_point_once(tmp_path):
 
 
 def test_bad_scan_input_is_a_clear_error(tmp_path):
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     with pytest.raises(ValueError, match="cannot read coordinate"):
         Sample(names=("speed",), kind="grid", lo=(0,), hi=(1,), shape=(3,))
     with pytest.raises(ValueError, match="lo <= hi"):
@@ -245,7 +245,7 @@ def test_bad_scan_input_is_a_clear_error(tmp_path):
 
 
 def test_scan_of_rotor_and_vehicle_parameters(tmp_path):
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
     s = Sample(names=("vehicle.c[0]", "rotor.sin[0]"), kind="grid", lo=(0.6, 0.5), hi=(1.4, 2.0), shape=(3, 2))
     ds = scan(vehicle, rotor, Y0, 20.0, s, tmp_path / "vp", progress=False)
     point = ds.isel({"vehicle.c[0]": 2, "rotor.sin[0]": 0})
@@ -271,3 +271,29 @@ def test_cli_basin_and_maps(tmp_path, monkeypatch, capsys):
     assert open_scan(tmp_path / "store").attrs["complete"]
     assert cli.main(base + ["--workers", "2", "--scheduler", "tcp://nowhere:1"]) == 2
     assert "give one" in capsys.readouterr().err
+
+
+def test_tangent_outputs_equal_the_theory_functions(tmp_path):
+    """A scan with sensitivity and Lyapunov outputs stores what ``sensitivities`` and
+    ``lyapunov_spectrum`` give for its points, classifies as the plain scan does, and is
+    another scan than the plain one (its store refuses the plain definition)."""
+    from mlvjax.scan import TangentOutputs
+
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
+    s = Sample(names=("v1", "omega"), kind="grid", lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(4, 3))
+    base, T = [1.0, 0.0, 0.2, 0.2], 10.0
+    tangents = TangentOutputs(sensitivity=True, lyapunov=True, interval=2.0)
+    ds = scan(vehicle, rotor, base, T, s, tmp_path / "t", points_per_chunk=6, progress=False,
+              tangents=tangents).load()
+    plain = scan(vehicle, rotor, base, T, s, tmp_path / "p", points_per_chunk=6, progress=False).load()
+    y0 = np.array([[v, w, 0.2, 0.2] for v in ds.v1.values for w in ds.omega.values])
+    sens = mlvjax.sensitivities(vehicle, rotor, y0, T)
+    np.testing.assert_allclose(ds.d_v1_d_y0.values.reshape(-1, 4), sens.d_v1, rtol=1e-9)
+    assert list(ds.component.values) == ["v1", "omega", "phi1", "phi2"]
+    spectrum = mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=2.0)
+    np.testing.assert_allclose(ds.lyapunov.values.reshape(-1, 4), spectrum.exponents, rtol=1e-9)
+    np.testing.assert_allclose(ds.divergence_mean.values.reshape(-1), spectrum.divergence_mean, rtol=1e-9)
+    np.testing.assert_array_equal(ds.fate.values, plain.fate.values)
+    np.testing.assert_allclose(ds.v1_final.values, plain.v1_final.values, rtol=1e-6)
+    with pytest.raises(ValueError, match="tangents"):
+        scan(vehicle, rotor, base, T, s, tmp_path / "t", points_per_chunk=6, progress=False)

@@ -14,7 +14,7 @@ SCRIPT = textwrap.dedent(
     import numpy as np
     import jax
     import mlvjax
-    from mlvjax.model.presets import fig9_rotor, fig9_vehicle
+    from mlvjax.model.presets import fig7_rotor, fig7_vehicle
     assert len(jax.devices()) == 4, jax.devices()
     rng = np.random.default_rng(0)
     n = 37  # not a multiple of the devices or chunks: exercises the padding
@@ -27,7 +27,7 @@ SCRIPT = textwrap.dedent(
         "sharded_chunk4": mlvjax.BatchSettings(chunk_size=4),
         "sharded_chunk3_calls": mlvjax.BatchSettings(chunk_size=3, max_batch_per_call=10),
     }.items():
-        sol = mlvjax.simulate(fig9_vehicle(), fig9_rotor(), y0, 60.0, saveat=ts, settings=settings,
+        sol = mlvjax.simulate(fig7_vehicle(), fig7_rotor(), y0, 60.0, saveat=ts, settings=settings,
                               batch=batch)
         out[name] = {"ys": np.asarray(sol.ys).tolist(), "steps": np.asarray(sol.num_steps).tolist(),
                      "ok": bool(np.all(sol.success))}

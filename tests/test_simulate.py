@@ -67,11 +67,11 @@ def test_mu_zero_trailers_leave_the_sleigh_motion_unchanged():
     np.testing.assert_allclose(a.ys[:, :2], b.ys, rtol=1e-9, atol=1e-10)
 
 
-def test_wheel_points_satisfy_the_skate_constraints(fig9):
+def test_wheel_points_satisfy_the_skate_constraints(fig7):
     """Every wheel pair moves along its skate (eq_f): velocity of r_Ci (autodiff of the
     geometry, along the solved motion) . n_i = 0, and finite differences of the saved
     wheel-point paths agree with that velocity."""
-    vehicle, rotor, y0 = fig9
+    vehicle, rotor, y0 = fig7
     ts = np.linspace(0, 20, 4001)
     sol = mlvjax.simulate(vehicle, rotor, y0, 20.0, saveat=ts, kinematics=True, settings=TIGHT)
     N = vehicle.N
@@ -101,8 +101,8 @@ def _batch_inputs():
     return y0
 
 
-def test_batch_of_initial_conditions_equals_loop(fig9):
-    vehicle, rotor, _ = fig9
+def test_batch_of_initial_conditions_equals_loop(fig7):
+    vehicle, rotor, _ = fig7
     y0 = _batch_inputs().reshape(2, 3, 4)
     ts = np.linspace(0, 30, 7)
     batch = mlvjax.simulate(vehicle, rotor, y0, 30.0, saveat=ts, batch=mlvjax.BatchSettings(chunk_size=2))
@@ -127,8 +127,8 @@ def test_batch_of_vehicles_and_rotors_equals_loop():
         np.testing.assert_allclose(batch.ys[i], one.ys, rtol=1e-9, atol=1e-12)
 
 
-def test_failed_trajectory_is_flagged_not_raised(fig9):
-    vehicle, rotor, _ = fig9
+def test_failed_trajectory_is_flagged_not_raised(fig7):
+    vehicle, rotor, _ = fig7
     y0 = _batch_inputs()
     y0[2, 0] = 60.0  # much faster: needs many more steps than the others
     with pytest.warns(mlvjax.SolveFailedWarning, match="1 of 6"):
@@ -182,8 +182,8 @@ def eqx_replace(v, **fields):
     return eqx.tree_at(lambda m: [getattr(m, k) for k in fields], v, list(fields.values()))
 
 
-def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig9):
-    vehicle, _, _ = fig9
+def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig7):
+    vehicle, _, _ = fig7
     y0 = _batch_inputs()[:3]
 
     def total(s, y0):
@@ -211,8 +211,8 @@ def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig9):
         (dict(batch={"chunk_size": 4}), "batch must be a mlvjax BatchSettings"),
     ],
 )
-def test_bad_simulate_input_raises_before_compiling(fig9, kwargs, match):
-    vehicle, rotor, y0 = fig9
+def test_bad_simulate_input_raises_before_compiling(fig7, kwargs, match):
+    vehicle, rotor, y0 = fig7
     args = dict(vehicle=vehicle, rotor=rotor, y0=y0, t1=10.0)
     args.update(kwargs)
     with warnings.catch_warnings():
@@ -241,10 +241,10 @@ def test_bad_settings_raise(make, match):
         make()
 
 
-def test_settings_accept_numpy_integers_and_keep_tolerances_dynamic(fig9):
+def test_settings_accept_numpy_integers_and_keep_tolerances_dynamic(fig7):
     """np.int64 is an integer; changing a tolerance reuses the compiled solve (the
     tolerances are array leaves of the settings, not static values)."""
-    vehicle, rotor, y0 = fig9
+    vehicle, rotor, y0 = fig7
     assert mlvjax.SolverSettings(max_steps=np.int64(50)).max_steps == 50
     from mlvjax.solve._simulate import _solve_single
 
@@ -254,8 +254,8 @@ def test_settings_accept_numpy_integers_and_keep_tolerances_dynamic(fig9):
     assert _solve_single._cached._cache_size() == n
 
 
-def test_kinematics_extends_the_state(fig9):
-    vehicle, rotor, y0 = fig9
+def test_kinematics_extends_the_state(fig7):
+    vehicle, rotor, y0 = fig7
     sol = mlvjax.simulate(vehicle, rotor, y0, 5.0, kinematics=True)
     assert sol.ys.shape == (1, 7)
     plain = mlvjax.simulate(vehicle, rotor, y0, 5.0)
@@ -264,9 +264,9 @@ def test_kinematics_extends_the_state(fig9):
         plain.x
 
 
-def test_batch_with_an_implicit_solver_equals_loop(fig9):
+def test_batch_with_an_implicit_solver_equals_loop(fig7):
     """Implicit solvers run batched too (on one device: see _solve_batch)."""
-    vehicle, rotor, _ = fig9
+    vehicle, rotor, _ = fig7
     y0 = _batch_inputs()[:3]
     settings = mlvjax.SolverSettings(solver=diffrax.Kvaerno5(), rtol=1e-9, atol=1e-11)
     batch = mlvjax.simulate(vehicle, rotor, y0, 10.0, settings=settings)
@@ -275,8 +275,8 @@ def test_batch_with_an_implicit_solver_equals_loop(fig9):
         np.testing.assert_allclose(batch.ys[i], one.ys, rtol=1e-9)
 
 
-def test_select_saves(fig9):
-    vehicle, rotor, y0 = fig9
+def test_select_saves(fig7):
+    vehicle, rotor, y0 = fig7
     ts = np.linspace(0, 5, 11)
     sol = mlvjax.simulate(vehicle, rotor, np.stack([y0, y0]), 5.0, saveat=ts)
     part = sol.select_saves(slice(4, None))

@@ -6,11 +6,11 @@ import pytest
 
 import mlvjax
 from mlvjax import asymptotics
-from mlvjax.model.presets import fig9_rotor, fig9_vehicle, waveforms
+from mlvjax.model.presets import fig7_rotor, fig7_vehicle, waveforms
 
 
 def test_delta_and_coefficients():
-    v, r = fig9_vehicle(), fig9_rotor()
+    v, r = fig7_vehicle(), fig7_rotor()
     assert float(asymptotics.Delta(v, r)) == pytest.approx(3 * 0.5 / (0.7 * 3.4))
     alpha, beta = asymptotics.coefficients(jnp.array(0.3), v, r)
     assert float(alpha) == pytest.approx(-np.cos(0.3) / 0.7)
@@ -38,7 +38,7 @@ def test_rate_does_not_depend_on_mu():
     vehicles = mlvjax.Vehicle.from_reduced(b=np.full(3, 0.7), m=np.full(3, 3.4), J=np.full(3, 2.0),
                                            mu=mus, c=np.tile([1.05, 1.10], (3, 1)))
     ts = np.linspace(0, 3000, 301)
-    sol = mlvjax.simulate(vehicles, fig9_rotor(), [10.0, 0.0, 0.0, 0.0], 3000.0, saveat=ts)
+    sol = mlvjax.simulate(vehicles, fig7_rotor(), [10.0, 0.0, 0.0, 0.0], 3000.0, saveat=ts)
     rates = np.asarray(asymptotics.cube_growth_rate(ts, sol.v1, 1500.0))
     np.testing.assert_allclose(rates, rates[0], rtol=2e-3)
 
@@ -46,7 +46,7 @@ def test_rate_does_not_depend_on_mu():
 def test_finite_speed_factor():
     """Limits of the finite-speed correction: 1 as v1 -> infinity; for k = sin t exactly
     (b v1)^2 / ((b v1)^2 + J^2)."""
-    v, waves = fig9_vehicle(), waveforms()
+    v, waves = fig7_vehicle(), waveforms()
     b, J = 0.7, float(v.J)
     for v1 in (5.0, 40.0):
         assert float(asymptotics.finite_speed_factor(v1, v, waves["sin t"])) == pytest.approx(
@@ -65,7 +65,7 @@ def test_proposition_2_rate_over_the_last_decade(N, name):
     short at v1 ~ 40, as the finite-speed correction derived in
     ``asymptotics.finite_speed_factor`` says: against Delta times that factor every waveform
     is within 1 % (the derivation wins over the leading-order law)."""
-    vehicle = fig9_vehicle() if N == 2 else mlvjax.Vehicle(m0=1.0, I0=1.5, a0=0.7)
+    vehicle = fig7_vehicle() if N == 2 else mlvjax.Vehicle(m0=1.0, I0=1.5, a0=0.7)
     out = asymptotics.check_proposition2(vehicle, waveforms()[name], np.r_[10.0, 0.0, np.zeros(N)],
                                          1e5, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
     assert out["success"]
@@ -84,11 +84,11 @@ def test_proposition_2_laws_for_omega_and_theta(name):
     v1) for the smooth waveforms. Where kdot jumps, omega and theta (continuous) cannot
     follow the law's jump: there the RMS error is the measure, and it must shrink as v1
     grows (measured at v1 ~ 300: about 5 % for omega, 12 % for theta)."""
-    out = asymptotics.check_proposition2(fig9_vehicle(), waveforms()[name], [300.0, 0.0, 0.0, 0.0],
+    out = asymptotics.check_proposition2(fig7_vehicle(), waveforms()[name], [300.0, 0.0, 0.0, 0.0],
                                          1e4, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
     assert out["success"] and abs(out["rate_last"] - 1) < 0.02
     if name == "piecewise linear":
-        slower = asymptotics.check_proposition2(fig9_vehicle(), waveforms()[name],
+        slower = asymptotics.check_proposition2(fig7_vehicle(), waveforms()[name],
                                                 [100.0, 0.0, 0.0, 0.0], 1e4, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
         assert out["omega_rms_err"] < 0.10
         assert out["omega_rms_err"] < 0.8 * slower["omega_rms_err"]

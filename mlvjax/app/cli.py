@@ -1,7 +1,8 @@
 """The ``mlvjax`` command line.
 
-    mlvjax demo [--out DIR]                   Fig. 9 setup to t = 2000: figure and numbers
+    mlvjax demo [--out DIR]                   Fig. 7 setup to t = 2000: figure and numbers
     mlvjax simulate [--config FILE.toml] ...  one trajectory to a labelled .zarr and a figure
+    mlvjax animate [--config FILE.toml] ...   the vehicle moving, as a GIF (or MP4)
     mlvjax figures [--only NAME ...]          the paper's figures built so far
     mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits (resumable)
     mlvjax basin [--config FILE.toml]         basin-of-attraction scan (resumable, multi-process)
@@ -13,7 +14,8 @@ from pathlib import Path
 
 from .._version import __version__
 from . import config, jobs
-from .figures import FIG9_11_TITLES
+from .animation import FORMATS, check_clip
+from .figures import FIG7_9_TITLES
 
 
 def _print_trajectory(s: dict, out_dir: Path) -> int:
@@ -35,7 +37,7 @@ def _print_trajectory(s: dict, out_dir: Path) -> int:
 def cmd_demo(args) -> int:
     cfg = config.parse(config.RunConfig, {"solve": {"t1": args.t1, "n_save": args.n_save}}, "demo")
     out = Path(args.out)
-    job = jobs.SimulateJob(cfg, stem="fig9", titles=FIG9_11_TITLES)  # the paper's setup
+    job = jobs.SimulateJob(cfg, stem="fig7", titles=FIG7_9_TITLES)  # the paper's setup
     return _print_trajectory(jobs.run_job(job, out), out)
 
 
@@ -49,6 +51,27 @@ def cmd_simulate(args) -> int:
     out = Path(args.out)
     stem = Path(args.config).stem if args.config else "simulate"
     return _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem=stem), out), out)
+
+
+ANIMATE_T1 = 60.0  # the default time span of a clip: about ten periods of k = sin t
+
+
+def cmd_animate(args) -> int:
+    check_clip(args.duration, args.fps, args.format)  # a bad flag: one line, nothing solved
+    data = config.load(config.RunConfig, args.config).model_dump(exclude_unset=True) if args.config else {}
+    solve = data.get("solve", {})
+    t1 = args.t1 if args.t1 is not None else solve.get("t1", ANIMATE_T1)
+    data["solve"] = {**solve, "t1": t1, "n_save": max(2, round(args.duration * args.fps))}
+    cfg = config.parse(config.RunConfig, data, args.config or "animate")
+    out = Path(args.out)
+    stem = Path(args.config).stem if args.config else "animate"
+    s = jobs.run_job(jobs.AnimateJob(cfg, fps=args.fps, fmt=args.format, stem=stem), out)
+    if s["failed"]:
+        print(f"mlvjax: error: the solve failed ({s['failed']}) at t = {s['t1']:.6g}; the clip "
+              f"shows the part reached", file=sys.stderr)
+    print(f"{s['frames']} frames, t in [0, {s['t1']:.6g}], in {s['wall_seconds']:.1f} s: wrote "
+          f"{out / s['file']}, {out / 'config.toml'}")
+    return EXIT_SOLVE_FAILED if s["failed"] else 0
 
 
 def cmd_figures(args) -> int:
@@ -102,14 +125,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"mlvjax {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    d = sub.add_parser("demo", help="the paper's Fig. 9 setup to t = 2000: figure + numbers")
+    d = sub.add_parser("demo", help="the paper's Fig. 7 setup to t = 2000: figure + numbers")
     d.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     d.add_argument("--t1", type=float, default=2000.0, help="final time (default 2000)")
     d.add_argument("--n-save", type=int, default=20001, help="saved time points")
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("simulate", help="simulate one trajectory from a TOML config or flags")
-    s.add_argument("--config", help="TOML file (see mlvjax.app.config); default: Fig. 9 setup")
+    s.add_argument("--config", help="TOML file (see mlvjax.app.config); default: Fig. 7 setup")
     s.add_argument("--out", default="out/simulate", help="output folder (default: out/simulate)")
     s.add_argument("--t1", type=float)
     s.add_argument("--n-save", type=int)
@@ -118,14 +141,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--solver", help="diffrax solver class name, e.g. Tsit5, Dopri5, Dopri8")
     s.set_defaults(func=cmd_simulate)
 
+    a = sub.add_parser("animate", help="the vehicle moving: a GIF (or MP4) of one run")
+    a.add_argument("--config", help="TOML file as for simulate (its [solve] t1 and tolerances "
+                   "are used; n_save is set by the clip); default: the Fig. 7 setup")
+    a.add_argument("--out", default="out/animate", help="output folder (default: out/animate)")
+    a.add_argument("--t1", type=float, help=f"final time (default: the config's, else {ANIMATE_T1:g})")
+    a.add_argument("--duration", type=float, default=20.0, help="seconds of clip (default 20)")
+    a.add_argument("--fps", type=int, default=20, help="frames a second (default 20)")
+    a.add_argument("--format", default="gif", choices=FORMATS,
+                   help="gif (Pillow) or mp4 (needs imageio-ffmpeg)")
+    a.set_defaults(func=cmd_animate)
+
     f = sub.add_parser("figures", help="make the paper's figures built so far")
     f.add_argument("--out", default="out/figures", help="output folder (default: out/figures)")
-    f.add_argument("--only", nargs="+", metavar="NAME", help="some of: fig1 fig2-4 fig9-11")
+    f.add_argument("--only", nargs="+", metavar="NAME", help="some of: fig3 fig4-6 fig7-9")
     f.set_defaults(func=cmd_figures)
 
     o = sub.add_parser("optimize", help="optimise the rotor waveform under motor limits")
     o.add_argument("--config", help="TOML file (see mlvjax.app.config.OptimizeConfig); default: "
-                   "Fig. 9 vehicle from v1 = 300, 16-node piecewise-linear k, tau_max = 1")
+                   "Fig. 7 vehicle from v1 = 300, 16-node piecewise-linear k, tau_max = 1")
     o.add_argument("--out", default="out/optimize", help="output folder (default: out/optimize)")
     o.add_argument("--steps", type=int, help="optimiser steps (overrides the config)")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -135,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("basin", help="basin-of-attraction scan: classify many trajectories")
     b.add_argument("--config", help="TOML file (see mlvjax.app.config.ScanConfig); default: "
-                   "Fig. 9 setup over (v1(0), omega(0)) on a 64 x 64 grid to T = 100")
+                   "Fig. 7 setup over (v1(0), omega(0)) on a 64 x 64 grid to T = 100")
     b.add_argument("--out", default="out/basin", help="the scan's store (default: out/basin)")
     b.add_argument("--workers", type=int, help="run the chunks on a Dask LocalCluster of this "
                    "many worker processes (the cores shared among them)")

@@ -30,7 +30,7 @@ the library's objects (solvers, rotors, waveforms, measures, optimisers).
     solver = "Tsit5"           # any diffrax solver class name
     max_steps = 1000000
 
-Missing sections fall back to the paper's Fig. 9 setup. ``mlvjax optimize`` adds [motor],
+Missing sections fall back to the paper's Fig. 7 setup. ``mlvjax optimize`` adds [motor],
 [waveform], [objective], [optimizer] (``OptimizeConfig``); ``mlvjax basin`` adds [scan] and
 [classify] (``ScanConfig``).
 """
@@ -58,7 +58,7 @@ from ..design import (
 )
 from ..model import FourierRotor, PiecewiseLinearRotor, Vehicle, ZeroRotor
 from ..model import presets
-from ..scan import Classifier, Sample
+from ..scan import Classifier, Sample, TangentOutputs
 from ..solve import SolverSettings
 
 
@@ -209,30 +209,30 @@ class SolveSection(SolverSection):
         return np.linspace(self.t0, self.t1, self.n_save)
 
 
-def _fig9_vehicle() -> VehicleSection:
-    v = presets.fig9_vehicle()
+def _fig7_vehicle() -> VehicleSection:
+    v = presets.fig7_vehicle()
     return VehicleSection(**{k: np.asarray(getattr(v, k)).tolist()
                              for k in ("m0", "I0", "a0", "m", "I", "a", "c")})
 
 
-def _fig9_rotor() -> FourierRotorSection:
-    r = presets.fig9_rotor()
+def _fig7_rotor() -> FourierRotorSection:
+    r = presets.fig7_rotor()
     return FourierRotorSection(kind="fourier", period=float(r.period), cos=np.asarray(r.cos).tolist(),
                                sin=np.asarray(r.sin).tolist())
 
 
-def _fig9_initial() -> InitialSection:
-    y = presets.fig9_initial()
+def _fig7_initial() -> InitialSection:
+    y = presets.fig7_initial()
     return InitialSection(v1=float(y[0]), omega=float(y[1]), phi=y[2:].tolist())
 
 
 class _Problem(_Section):
-    """[vehicle], [rotor] and [initial]: the Fig. 9 setup (eq. param, k = sin t, init_v)
+    """[vehicle], [rotor] and [initial]: the Fig. 7 setup (eq. param, k = sin t, init_v)
     where they are missing."""
 
-    vehicle: VehicleSection = _fig9_vehicle()
-    rotor: RotorSection = _fig9_rotor()
-    initial: InitialSection = _fig9_initial()
+    vehicle: VehicleSection = _fig7_vehicle()
+    rotor: RotorSection = _fig7_rotor()
+    initial: InitialSection = _fig7_initial()
 
     @pydantic.model_validator(mode="before")
     @classmethod
@@ -242,7 +242,7 @@ class _Problem(_Section):
     def build_initial(self, N: int) -> np.ndarray:
         if "initial" not in self.model_fields_set and N != 2:
             raise ValueError(f"[initial] is missing for a vehicle with N = {N} (the default "
-                             "initial state is the Fig. 9 one, N = 2)")
+                             "initial state is the Fig. 7 one, N = 2)")
         return self.initial.build(N)
 
 
@@ -346,7 +346,7 @@ class OptimizeConfig(_Section):
     length: a batch of initial states, for robust design; default v1 = 300), then [motor],
     [waveform], [objective], [optimizer]."""
 
-    vehicle: VehicleSection = _fig9_vehicle()
+    vehicle: VehicleSection = _fig7_vehicle()
     initial: InitialSection = InitialSection(v1=300.0)
     motor: MotorSection = MotorSection()
     waveform: WaveformSection = PiecewiseLinearWaveformSection(family="piecewise_linear")
@@ -407,12 +407,27 @@ class ClassifySection(_Section):
         return Classifier(**self.model_dump())
 
 
+class TangentsSection(_Section):
+    """[tangents]: the fields of ``mlvjax.scan.TangentOutputs`` (sensitivity = true adds
+    d v1(T) / d y(0), lyapunov = true the Lyapunov spectrum, re-orthonormalised every
+    interval)."""
+
+    sensitivity: bool = False
+    lyapunov: bool = False
+    interval: Annotated[float, Field(gt=0)] = 1.0
+
+    def build(self) -> TangentOutputs:
+        return TangentOutputs(**self.model_dump())
+
+
 class ScanConfig(_Problem):
-    """``mlvjax basin``: [vehicle], [rotor], [initial] (the base point), [scan], [classify].
-    Coordinates: v1, omega, phiI, vehicle.FIELD[i], rotor.FIELD[i] (``mlvjax.scan``)."""
+    """``mlvjax basin``: [vehicle], [rotor], [initial] (the base point), [scan], [classify],
+    [tangents]. Coordinates: v1, omega, phiI, vehicle.FIELD[i], rotor.FIELD[i]
+    (``mlvjax.scan``)."""
 
     scan: SampleSection = SampleSection()
     classify: ClassifySection = ClassifySection()
+    tangents: TangentsSection = TangentsSection()
 
 
 # ------------------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from .. import theory
 from .._io import versions
 from ..model import FourierRotor, Vehicle, ZeroRotor, hinges, tangents, wheel_points
 from ..model.energy_level import from_energy_level, manifold_vector_field
-from ..model.presets import fig9_initial, fig9_rotor, fig9_vehicle
+from ..model.presets import fig7_initial, fig7_rotor, fig7_vehicle
 from ..scan import platform_names
 from ..solve import REFERENCE, EnergyForm, SolveFailedWarning, SolverSettings, simulate
 from ..theory import asymptotics
@@ -29,25 +29,26 @@ from .plotting import (
     subplots,
     wheel_paths,
 )
+from .schematic import draw_schematic
 
 KIND_STYLE = {  # marker, colour
     "stable node": ("o", "green"),
     "unstable node": ("o", "red"),
 }
 
-# Fig. 2: b = 0.5, m = 3, J = 1, c = (1, 1.5), from (vartheta, phi1, phi2) near Sigma_-^(pi,pi).
+# Fig. 4: b = 0.5, m = 3, J = 1, c = (1, 1.5), from (vartheta, phi1, phi2) near Sigma_-^(pi,pi).
 # Each panel has its own mu and initial condition: (a) the case eq_mu (mu = 0), as the paper's
 # text says; (b) "different mu_1 and mu_2", which the paper does not give: ours is (0.5, 1).
-FIG2_PANELS = {
-    "a": ("mu = 0 (eq_mu)", (0.0, 0.0), np.array([3.143592654, 3.143902055, 3.147201199])),
+FIG4_PANELS = {
+    "a": ("mu = 0 (eq. (15))", (0.0, 0.0), np.array([3.143592654, 3.143902055, 3.147201199])),
     "b": ("mu = (0.5, 1) (not given in the paper)", (0.5, 1.0),
           np.array([3.141602654, 3.141604201, 3.141620697])),
 }
-FIG2_H = 0.5  # the energy level: it sets the time unit only (eq_vartheta has no h)
-FIG2_TAU = 60.0
+FIG4_H = 0.5  # the energy level: it sets the time unit only (eq_vartheta has no h)
+FIG4_TAU = 60.0
 
 
-def fig2_vehicle(mu=(0.0, 0.0)) -> Vehicle:
+def fig4_vehicle(mu=(0.0, 0.0)) -> Vehicle:
     return Vehicle.from_reduced(b=0.5, m=3.0, J=1.0, mu=list(mu), c=[1.0, 1.5])
 
 
@@ -71,13 +72,13 @@ def _plot_wrapped(ax, x, y, **kw):
     ax.plot(x, y, **kw)
 
 
-def fig1(out: Path) -> list[Path]:
-    """Fig. 1: the phase portrait on M_+^2 (eqInvariant), c1 = 1, c2 = 1.5, with the fixed
+def fig3(out: Path) -> list[Path]:
+    """Fig. 3: the phase portrait on M_+^2 (eqInvariant), c1 = 1, c2 = 1.5, with the fixed
     points marked by kind and the separatrices (unstable manifolds of the saddles)."""
     import jax
     import jax.numpy as jnp
 
-    vehicle = fig2_vehicle()
+    vehicle = fig4_vehicle()
     red = vehicle.reduced()
     g = np.linspace(0, 2 * np.pi, 41)
     P1, P2 = np.meshgrid(g, g, indexing="xy")
@@ -101,10 +102,10 @@ def fig1(out: Path) -> list[Path]:
                         label=kinds[lab] if kinds[lab] not in shown else None)
                 shown.add(kinds[lab])
     ax.set(xlim=(0, 2 * np.pi), ylim=(0, 2 * np.pi), xlabel=r"$\varphi_1$", ylabel=r"$\varphi_2$",
-           title=r"Fig. 1: phase portrait on $\mathcal{M}_+^2$, $c_1 = 1$, $c_2 = 1.5$")
+           title=r"Fig. 3: phase portrait on $\mathcal{M}_+^2$, $c_1 = 1$, $c_2 = 1.5$")
     ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
     out.mkdir(parents=True, exist_ok=True)
-    png, npz = out / "fig1_phase_portrait.png", out / "fig1_phase_portrait.npz"
+    png, npz = out / "fig3_phase_portrait.png", out / "fig3_phase_portrait.npz"
     fig.savefig(png, dpi=130)
     np.savez(npz, grid=g, field=F, fixed_points=pts, labels=np.array(labels),
              kinds=np.array([kinds[lab] for lab in labels]),
@@ -121,16 +122,16 @@ def _turns_wheel_paths(turns, vehicle) -> np.ndarray:
     return np.asarray(wheel_points(y[:, -3], y[:, -2], y[:, -1], y[:, 2 : 2 + N], vehicle.c))
 
 
-def fig2_runs():
-    """The Fig. 2 runs, one a panel (``FIG2_PANELS``): the energy-level solve in tau
+def fig4_runs():
+    """The Fig. 4 runs, one a panel (``FIG4_PANELS``): the energy-level solve in tau
     (vartheta, phi) and, over the same physical time, the U-turn search (with its
     trajectory and kinematics)."""
     runs = {}
-    taus = np.linspace(0.0, FIG2_TAU, 3001)
-    for case, (_, mu, x0) in FIG2_PANELS.items():
-        vehicle = fig2_vehicle(mu)
-        y0 = np.concatenate([x0, [0.0, FIG2_H]])
-        el = simulate(vehicle, ZeroRotor(), y0, FIG2_TAU, saveat=taus, form=EnergyForm(),
+    taus = np.linspace(0.0, FIG4_TAU, 3001)
+    for case, (_, mu, x0) in FIG4_PANELS.items():
+        vehicle = fig4_vehicle(mu)
+        y0 = np.concatenate([x0, [0.0, FIG4_H]])
+        el = simulate(vehicle, ZeroRotor(), y0, FIG4_TAU, saveat=taus, form=EnergyForm(),
                       settings=REFERENCE)
         t1 = float(el.t[-1])
         y0_t = np.asarray(from_energy_level(y0, vehicle.reduced()))
@@ -139,15 +140,15 @@ def fig2_runs():
     return runs
 
 
-def fig2_to_4(out: Path) -> list[Path]:
-    """Fig. 2: the separatrix of Sigma_-^(pi,pi) in (vartheta, phi1, phi2), panel (a) mu = 0
+def fig4_to_6(out: Path) -> list[Path]:
+    """Fig. 4: the separatrix of Sigma_-^(pi,pi) in (vartheta, phi1, phi2), panel (a) mu = 0
     from the paper's initial condition (a), panel (b) mu = (0.5, 1) (ours: the paper gives
-    none) from (b); Figs. 3 and 4: the wheel-pair paths of runs (a) and (b)
+    none) from (b); Figs. 5 and 6: the wheel-pair paths of runs (a) and (b)
     (psi = x = y = 0 at t = 0), U-turns marked."""
-    runs = fig2_runs()
+    runs = fig4_runs()
     out.mkdir(parents=True, exist_ok=True)
     fig = Figure(figsize=(12, 5.5), layout="constrained")
-    for k, (case, (mu_name, _, _)) in enumerate(FIG2_PANELS.items()):
+    for k, (case, (mu_name, _, _)) in enumerate(FIG4_PANELS.items()):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         _, el, _ = runs[case]
         ys = np.asarray(el.ys)[:, :3]
@@ -160,12 +161,12 @@ def fig2_to_4(out: Path) -> list[Path]:
             ax.text(*p, _tex_label(p), fontsize=8)
         ax.set(xlabel=r"$\vartheta$", ylabel=r"$\varphi_1$", zlabel=r"$\varphi_2$",
                title=f"({case}) {mu_name}")
-    fig.suptitle(r"Fig. 2: separatrix of $\Sigma_-^{(\pi,\pi)}$, $b = 0.5$, $m = 3$, $J = 1$, "
+    fig.suptitle(r"Fig. 4: separatrix of $\Sigma_-^{(\pi,\pi)}$, $b = 0.5$, $m = 3$, $J = 1$, "
                  r"$c = (1, 1.5)$")
-    paths = [out / "fig2_separatrix.png"]
+    paths = [out / "fig4_separatrix.png"]
     fig.savefig(paths[0], dpi=130)
 
-    for fig_no, case in ((3, "a"), (4, "b")):
+    for fig_no, case in ((5, "a"), (6, "b")):
         fig, ax = subplots(1, 1, figsize=(7, 5.5), layout="constrained")
         vehicle, _, turns = runs[case]
         plot_wheel_paths(ax, _turns_wheel_paths(turns, vehicle))
@@ -173,8 +174,8 @@ def fig2_to_4(out: Path) -> list[Path]:
             if len(pos):
                 ax.plot(pos[:, 0], pos[:, 1], "x", color=PLATFORM_COLOURS[i], ms=9, mew=2)
         n_turns = ", ".join(str(len(t)) for t in turns.times)
-        ax.set_title(f"{FIG2_PANELS[case][0]}: U-turns (x) per platform: {n_turns}", fontsize=9)
-        fig.suptitle(f"Fig. {fig_no}: wheel-pair paths for the trajectory of Fig. 2{case}")
+        ax.set_title(f"{FIG4_PANELS[case][0]}: U-turns (x) per platform: {n_turns}", fontsize=9)
+        fig.suptitle(f"Fig. {fig_no}: wheel-pair paths for the trajectory of Fig. 4{case}")
         paths.append(out / f"fig{fig_no}_wheel_paths.png")
         fig.savefig(paths[-1], dpi=130)
 
@@ -187,7 +188,7 @@ def fig2_to_4(out: Path) -> list[Path]:
         for i, t in enumerate(turns.times):
             data[f"{case}_uturn_times_{i}"] = t
             data[f"{case}_uturn_positions_{i}"] = turns.positions[i]
-    paths.append(out / "fig2_4.npz")
+    paths.append(out / "fig4_6.npz")
     np.savez(paths[-1], **data)
     return paths
 
@@ -211,8 +212,8 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
                       settings: SolverSettings = SolverSettings(),
                       titles: tuple[str, str] | None = None) -> dict:
     """Solve one trajectory with kinematics over the save times ``saveat`` (from saveat[0]
-    to saveat[-1]) and write <stem>.png (the Fig. 9 panels with Proposition 2's amplitudes
-    where they apply, and the Fig. 11 wheel-pair paths) and <stem>.zarr (the labelled states
+    to saveat[-1]) and write <stem>.png (the Fig. 7 panels with Proposition 2's amplitudes
+    where they apply, and the Fig. 9 wheel-pair paths) and <stem>.zarr (the labelled states
     and paths, ``write_dataset``); returns the headline numbers. titles: the two panels' titles (default: the run
     described: N, the rotor, v1(0), the time span). A failed solve (``summary["failed"]``, its
     diffrax result name) writes what it reached: the saves up to the failure (the rest are
@@ -261,7 +262,7 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
     return summary
 
 
-FIG9_11_TITLES = ("Fig. 9: speedup, k = sin t; red: Proposition 2", "Fig. 11: wheel-pair paths")
+FIG7_9_TITLES = ("Fig. 7: speedup, k = sin t; red: Proposition 2", "Fig. 9: wheel-pair paths")
 
 
 def describe_rotor(rotor) -> str:
@@ -284,54 +285,81 @@ def _finite_or_none(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
-FIG10_T1 = 1e5  # "large times" for Fig. 10
-FIG10_WINDOW = 30.0
+FIG8_T1 = 1e5  # "large times" for Fig. 8
+FIG8_WINDOW = 30.0
 
 
-def fig9_11(out: Path) -> list[Path]:
-    """Figs. 9 and 11: the speedup with k = sin t for the Fig. 9 vehicle to t = 2000; Fig. 10:
+def fig7_9(out: Path) -> list[Path]:
+    """Figs. 7 and 9: the speedup with k = sin t for the Fig. 7 vehicle to t = 2000; Fig. 8:
     phi_1 over the last 30 time units of a run to t = 1e5, with the amplitude of ap_phi; the
-    same run gives the fitted exponent and prefactor of v1 ~ A t^gamma over [1e4, 1e5]
-    (written to fig10_phi1_late.json)."""
-    vehicle, rotor = fig9_vehicle(), fig9_rotor()
-    summary = trajectory_figure(vehicle, rotor, fig9_initial(), np.linspace(0.0, 2000.0, 20001),
-                                out, "fig9_11", titles=FIG9_11_TITLES)  # the Fig. 9 setup to 2000
-    (out / "fig9_11.json").write_text(json.dumps(summary, indent=2))
+    same run gives the long view of Fig. 7 (t^(-1/3) v1 from t = 1 to 1e5 against both
+    forms of the law, fig7_long_run.png) and the fitted exponent and prefactor of
+    v1 ~ A t^gamma over [1e4, 1e5] (written to fig8_phi1_late.json)."""
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
+    summary = trajectory_figure(vehicle, rotor, fig7_initial(), np.linspace(0.0, 2000.0, 20001),
+                                out, "fig7_9", titles=FIG7_9_TITLES)  # the Fig. 7 setup to 2000
+    (out / "fig7_9.json").write_text(json.dumps(summary, indent=2))
     dataset, png = (out / f for f in summary["files"])
 
-    late = np.linspace(FIG10_T1 - FIG10_WINDOW, FIG10_T1, 3001)
-    log = np.geomspace(FIG10_T1 / 100, FIG10_T1 - FIG10_WINDOW, 500, endpoint=False)
-    sol_all = simulate(vehicle, rotor, fig9_initial(), FIG10_T1, saveat=np.concatenate([log, late]),
+    late = np.linspace(FIG8_T1 - FIG8_WINDOW, FIG8_T1, 3001)
+    log = np.geomspace(1.0, FIG8_T1 - FIG8_WINDOW, 1000, endpoint=False)
+    sol_all = simulate(vehicle, rotor, fig7_initial(), FIG8_T1, saveat=np.concatenate([log, late]),
                        settings=SolverSettings(max_steps=10**7))
     sol_all.raise_if_failed()
-    fit = asymptotics.fit_power_law(sol_all.ts, sol_all.v1, FIG10_T1 / 10)
-    rate = asymptotics.cube_growth_rate(sol_all.ts, sol_all.v1, FIG10_T1 / 10)
+    fit = asymptotics.fit_power_law(sol_all.ts, sol_all.v1, FIG8_T1 / 10)
+    rate = asymptotics.cube_growth_rate(sol_all.ts, sol_all.v1, FIG8_T1 / 10)
     D = float(asymptotics.Delta(vehicle, rotor))
     numbers = {
-        "t_window": [FIG10_T1 / 10, FIG10_T1],
+        "t_window": [FIG8_T1 / 10, FIG8_T1],
         "exponent": float(fit["exponent"]), "exponent_err": float(fit["exponent_err"]),
         "prefactor": float(fit["prefactor"]), "prefactor_err": float(fit["prefactor_err"]),
         "Delta": D, "Delta_cbrt": D ** (1 / 3), "rate_of_v1_cubed_over_Delta": float(rate) / D,
-        # over the last 50 log-spaced saves (the dense window resolves the rotor's ripple)
+        # over the last 40 log-spaced saves, t in [6.3e4, 1e5] (the dense window resolves the
+        # rotor's ripple)
         "local_exponent_end": float(np.mean(asymptotics.local_exponent(
-            sol_all.ts[len(log) - 50 : len(log)], sol_all.v1[len(log) - 50 : len(log)]))),
+            sol_all.ts[len(log) - 40 : len(log)], sol_all.v1[len(log) - 40 : len(log)]))),
     }
-    sol10 = sol_all.select_saves(slice(len(log), None))
-    s10 = speedup_series(sol10, vehicle, rotor, v1_0=fig9_initial()[0])
-    law = np.asarray(asymptotics.phi_law(late, vehicle.reduced(), rotor, v1_0=fig9_initial()[0]))
+    sol8 = sol_all.select_saves(slice(len(log), None))
+    s8 = speedup_series(sol8, vehicle, rotor, v1_0=fig7_initial()[0])
+    law = np.asarray(asymptotics.phi_law(late, vehicle.reduced(), rotor, v1_0=fig7_initial()[0]))
     fig, ax = subplots(figsize=(9, 4), layout="constrained")
-    ax.plot(late, s10["phi"][:, 0], "k", lw=1, label=r"$\varphi_1(t)$")
-    ax.plot(late, law[:, 0], "r--", lw=1, label="ap_phi, $\\dot k(t)$ in effective time")
-    ax.plot(late, s10["env_phi"][:, 0], "r", late, -s10["env_phi"][:, 0], "r", lw=1)
-    ax.set(xlabel="t", ylabel=r"$\varphi_1$", title=f"Fig. 10: $\\varphi_1$ at large times (t near {FIG10_T1:.0f})")
+    ax.plot(late, s8["phi"][:, 0], "k", lw=1, label=r"$\varphi_1(t)$")
+    ax.plot(late, law[:, 0], "r--", lw=1, label="eq. (33) with $\\dot k(t)$, effective time")
+    ax.plot(late, s8["env_phi"][:, 0], "r", late, -s8["env_phi"][:, 0], "r", lw=1)
+    ax.set(xlabel="t", ylabel=r"$\varphi_1$", title=f"Fig. 8: $\\varphi_1$ at large times (t near {FIG8_T1:.0f})")
     ax.legend(loc="upper right", fontsize="small")
-    png10, npz10 = out / "fig10_phi1_late.png", out / "fig10_phi1_late.npz"
-    fig.savefig(png10, dpi=130)
-    np.savez(npz10, t=late, phi=s10["phi"], law=law, envelope=s10["env_phi"])
-    json10 = out / "fig10_phi1_late.json"
-    json10.write_text(json.dumps(numbers, indent=2))
-    return [png, dataset, out / "fig9_11.json", png10, npz10, json10]
+    png8, npz8 = out / "fig8_phi1_late.png", out / "fig8_phi1_late.npz"
+    fig.savefig(png8, dpi=130)
+    np.savez(npz8, t=late, phi=s8["phi"], law=law, envelope=s8["env_phi"])
+    json8 = out / "fig8_phi1_late.json"
+    json8.write_text(json.dumps(numbers, indent=2))
+    long_run = _long_run_figure(sol_all.select_saves(slice(0, len(log))), vehicle, rotor, numbers,
+                                out / "fig7_long_run.png")
+    return [png, dataset, out / "fig7_9.json", png8, npz8, json8, long_run]
+
+
+def _long_run_figure(sol, vehicle, rotor, numbers: dict, png: Path) -> Path:
+    """t^(-1/3) v1 over log-spaced saves to t = 1e5: the approach to Delta^(1/3)."""
+    s = speedup_series(sol, vehicle, rotor, v1_0=fig7_initial()[0])
+    fig, ax = subplots(figsize=(8, 4.6), layout="constrained")
+    ax.semilogx(s["t"], s["v1_scaled"], "k", lw=0.8, label="numerical solution")
+    ax.semilogx(s["t"], s["env_v1_scaled"], "r", lw=1,
+                label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$ (averaged law, effective time)")
+    ax.semilogx(s["t"], s["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's law, eq. (24))")
+    ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$", ylim=(0, 3 * numbers["Delta_cbrt"]),
+           title=rf"Fig. 7 continued to t = {FIG8_T1:.0f}: $t^{{-1/3}} v_1$ = {s['v1_scaled'][-1]:.3f} at "
+                 rf"the end, $\Delta^{{1/3}}$ = {numbers['Delta_cbrt']:.3f}" "\n"
+                 rf"fit $v_1 \sim A t^\gamma$ on [1e4, 1e5]: $\gamma$ = {numbers['exponent']:.4f}, "
+                 rf"A = {numbers['prefactor']:.3f}")
+    ax.legend(fontsize="small")
+    fig.savefig(png, dpi=130)
+    return png
 
 
 
-FIGURES = {"fig1": fig1, "fig2-4": fig2_to_4, "fig9-11": fig9_11}
+def fig1(out: Path) -> list[Path]:
+    """Fig. 1: the mechanism with its parameters (``schematic.draw_schematic``)."""
+    return [draw_schematic(out / "fig1_schematic.png")]
+
+
+FIGURES = {"fig1": fig1, "fig3": fig3, "fig4-6": fig4_to_6, "fig7-9": fig7_9}

@@ -3,7 +3,7 @@
 ``run_job(job, out)`` creates the folder, runs the job, and writes beside its files the
 resolved configuration (``config.toml``, where the job has one) and its summary (the job's
 numbers, the files it wrote, the package versions and the wall time) as JSON. A job is an
-object with ``summary_name`` and ``run(out) -> dict``: ``SimulateJob``, ``FiguresJob``,
+object with ``summary_name`` and ``run(out) -> dict``: ``SimulateJob``, ``AnimateJob``, ``FiguresJob``,
 ``OptimizeJob``, ``BasinJob``.
 """
 
@@ -23,8 +23,9 @@ from ..design import (
     optimum_mean_kdot_sq,
 )
 from ..scan import chunk_seconds, fate_counts, local_client, open_scan, scan
+from .animation import animate
 from .config import OptimizeConfig, RunConfig, ScanConfig, to_toml
-from .figures import FIGURES, trajectory_figure
+from .figures import FIGURES, describe_rotor, trajectory_figure
 from .plotting import plot_basin, plot_rotor_designs, plot_scan_histograms
 
 
@@ -48,7 +49,7 @@ def run_job(job, out) -> dict:
 
 @dataclasses.dataclass
 class SimulateJob:
-    """One trajectory with kinematics (``mlvjax simulate``, ``mlvjax demo``): the Fig. 9
+    """One trajectory with kinematics (``mlvjax simulate``, ``mlvjax demo``): the Fig. 7
     panels and the wheel-pair paths as <stem>.png, the labelled states as <stem>.zarr."""
 
     config: RunConfig
@@ -65,6 +66,31 @@ class SimulateJob:
         return trajectory_figure(vehicle, cfg.rotor.build(), cfg.build_initial(vehicle.N),
                                  cfg.solve.saveat(), out, self.stem, settings=cfg.solve.settings(),
                                  titles=self.titles)
+
+
+@dataclasses.dataclass
+class AnimateJob:
+    """The vehicle moving (``mlvjax animate``): <stem>.gif (or .mp4), one frame per save of
+    the configuration's [solve] grid (t0 = 0 to t1, n_save frames)."""
+
+    config: RunConfig
+    fps: int = 20
+    fmt: str = "gif"
+    stem: str = "animate"
+
+    @property
+    def summary_name(self) -> str:
+        return f"{self.stem}.json"
+
+    def run(self, out: Path) -> dict:
+        cfg = self.config
+        if cfg.solve.t0 != 0.0:
+            raise ValueError(f"[solve] t0 = {cfg.solve.t0}: an animation starts at t0 = 0")
+        vehicle, rotor = cfg.vehicle.build(), cfg.rotor.build()
+        return animate(vehicle, rotor, cfg.build_initial(vehicle.N), cfg.solve.t1,
+                       out / f"{self.stem}.{self.fmt}", duration=cfg.solve.n_save / self.fps,
+                       fps=self.fps, fmt=self.fmt, settings=cfg.solve.settings(),
+                       title=f"N = {vehicle.N}, {describe_rotor(rotor)}")
 
 
 @dataclasses.dataclass
@@ -186,7 +212,8 @@ class BasinJob:
         vehicle = cfg.vehicle.build()
         return scan(vehicle, cfg.rotor.build(), cfg.build_initial(vehicle.N), cfg.scan.T,
                     cfg.scan.sample(), out, classifier=cfg.classify.build(),
-                    points_per_chunk=cfg.scan.points_per_chunk, client=client,
+                    tangents=cfg.tangents.build(), points_per_chunk=cfg.scan.points_per_chunk,
+                    client=client,
                     progress=self.progress, settings=cfg.scan.settings())
 
     def _client(self):

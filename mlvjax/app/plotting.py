@@ -17,15 +17,16 @@ def subplots(nrows: int = 1, ncols: int = 1, *, squeeze: bool = True, **figure_k
     return fig, fig.subplots(nrows, ncols, squeeze=squeeze)
 
 
-# Sleigh red, first trailer blue, second black (the paper's Figs. 3, 4, 11); then a cycle.
+# Sleigh red, first trailer blue, second black (the paper's Figs. 5, 6, 9); then a cycle.
 PLATFORM_COLOURS = ["red", "blue", "black", "tab:green", "tab:purple", "tab:orange"]
 
 
 def speedup_series(sol, vehicle, rotor, v1_0=None) -> dict[str, np.ndarray]:
-    """The curves of Fig. 9 for one trajectory: t, t^(-1/3) v1, omega, phi and the
-    amplitudes predicted by Proposition 2 (eq.appr, ap_phi) at t > 0, in the effective time
-    t + v1(0)^3 / Delta of the trajectory (see ``mlvjax.asymptotics``); v1_0 defaults to the
-    first saved v1, which must then be at t = 0."""
+    """The curves of Fig. 7 for one trajectory: t, t^(-1/3) v1, omega, phi and the
+    amplitudes predicted by Proposition 2 (eq.appr, ap_phi) at t > 0, both as the paper
+    prints them (keys "paper_*": the leading terms in t) and in the effective time
+    t + v1(0)^3 / Delta of the trajectory ("env_*", see ``mlvjax.asymptotics``); v1_0
+    defaults to the first saved v1, which must then be at t = 0."""
     t = np.asarray(sol.ts)
     mask = t > 0
     t = t[mask]
@@ -44,6 +45,8 @@ def speedup_series(sol, vehicle, rotor, v1_0=None) -> dict[str, np.ndarray]:
             v1_0 = np.asarray(sol.v1)[0]
         env = asymptotics.envelopes(t, red, rotor, v1_0=v1_0)
         series.update({f"env_{k}": np.asarray(v) for k, v in env.items()})
+        paper = asymptotics.envelopes(t, red, rotor)
+        series.update({f"paper_{k}": np.asarray(paper[k]) for k in ("omega", "phi")})
     return series
 
 
@@ -58,8 +61,9 @@ def has_speedup_laws(vehicle, rotor) -> bool:
 
 
 def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
-    """Fig. 9: t^(-1/3) v1 and omega above, phi_1 and phi_2 (or more) below, with the
-    asymptotic amplitudes in red (when Proposition 2 applies; else v1, omega, phi alone)."""
+    """Fig. 7: t^(-1/3) v1 and omega above, phi_1 and phi_2 (or more) below, with the
+    asymptotic amplitudes in red (when Proposition 2 applies; else v1, omega, phi alone):
+    dashed as the paper prints them (in t), solid in the trajectory's effective time."""
     N = series["phi"].shape[-1]
     laws = "env_omega" in series
     n_rows = 1 + (N + 1) // 2
@@ -70,7 +74,7 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
         ax.plot(t, series["v1_scaled"], "k", lw=0.8, label="numerical solution")
         ax.plot(t, series["env_v1_scaled"], "r", lw=1,
                 label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$ (averaged law, effective time)")
-        ax.plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's limit)")
+        ax.plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's law, eq. (24))")
         ax.set_ylim(0, 2 * series["env_v1_limit"][0])
         ax.legend(fontsize="small")
         ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
@@ -78,9 +82,14 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
         ax.plot(t, series["v1"], "k", lw=0.8)
         ax.set(xlabel="t", ylabel=r"$v_1$")
     ax = axes[0, 1]
-    ax.plot(t, series["omega"], "k", lw=0.4)
+    ax.plot(t, series["omega"], "k", lw=0.4, label="numerical solution")
     if laws:
-        ax.plot(t, series["env_omega"], "r", t, -series["env_omega"], "r", lw=1)
+        ax.plot(t, series["env_omega"], "r", lw=1, label="amplitude of eq. (24), effective time")
+        ax.plot(t, -series["env_omega"], "r", lw=1)
+        ax.plot(t, series["paper_omega"], "r--", t, -series["paper_omega"], "r--", lw=0.8)
+        ax.plot([], [], "r--", lw=0.8, label="amplitude of eq. (24) as printed (in t)")
+        ax.set_ylim(-1.5 * series["env_omega"][len(t) // 10], 1.5 * series["env_omega"][len(t) // 10])
+        ax.legend(fontsize="small", loc="upper right")
     ax.set(xlabel="t", ylabel=r"$\omega$")
     for i in range(N):
         ax = axes[1 + i // 2, i % 2]
@@ -88,6 +97,7 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
         ax.set(xlabel="t", ylabel=rf"$\varphi_{i + 1}$")
         if laws:
             ax.plot(t, series["env_phi"][:, i], "r", t, -series["env_phi"][:, i], "r", lw=1)
+            ax.plot(t, series["paper_phi"][:, i], "r--", t, -series["paper_phi"][:, i], "r--", lw=0.8)
             scale = 1.5 * series["env_phi"][len(t) // 10, i]  # past the initial transient
             ax.set_ylim(-scale, scale)
     if N % 2:
@@ -101,7 +111,7 @@ def wheel_paths(sol, vehicle) -> np.ndarray:
 
 
 def plot_wheel_paths(ax, paths: np.ndarray) -> None:
-    """Figs. 3, 4, 11: the paths of the wheel-pair attachment points (sleigh red, trailers
+    """Figs. 5, 6, 9: the paths of the wheel-pair attachment points (sleigh red, trailers
     blue and black)."""
     for i in range(paths.shape[1]):
         label = "sleigh" if i == 0 else f"trailer {i}"
@@ -110,38 +120,66 @@ def plot_wheel_paths(ax, paths: np.ndarray) -> None:
     ax.legend(loc="best", fontsize="small")
 
 
+def moving_frame(points: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Points (..., 2) in the frame with its origin at ``origin`` and its first axis along the
+    unit vector ``direction``: (along-track, cross-track) coordinates."""
+    along = (points - origin) @ direction
+    across = (points - origin) @ np.array([-direction[1], direction[0]])
+    return np.stack([along, across], axis=-1)
+
+
 def plot_vehicle_window(ax, paths: np.ndarray, hinge_points: np.ndarray, heading: np.ndarray,
-                        n_instants: int = 4, lengths: float = 10.0) -> None:
-    """Fig. 11's close view: the first stretch of the motion (``lengths`` vehicle lengths of
-    the sleigh's path: there the angles are largest and the wheel-pair paths distinct; later
-    they decay and the paths merge at the scale of the whole run), with the vehicle drawn at
-    ``n_instants`` instants: trailers as bars between their hinges (hinge_points: (n_save,
-    N+1, 2), ``mlvjax.hinges``), wheel pairs as dots, the sleigh as an arrow from C along
-    its axis (heading: (n_save, 2), its unit tangent)."""
+                        n_instants: int = 4, lengths: float = 40.0, offsets_ax=None) -> None:
+    """Fig. 9's close view: the last ``lengths`` vehicle lengths of the sleigh's path in a
+    frame moving with the vehicle's mean motion (its first axis along the chord of that
+    stretch, so the straight drift of the whole path is taken out and the snaking of the
+    three wheel pairs, a fraction of a vehicle length apart, is seen; the cross-track axis
+    is stretched), with the vehicle drawn at ``n_instants`` instants: the platforms as bars
+    between their hinges (hinge_points: (n_save, N+1, 2), ``mlvjax.hinges``), the wheel
+    pairs as dots, the sleigh's axis as an arrow from C (heading: (n_save, 2), its unit
+    tangent). With ``offsets_ax``, that axis shows how far each trailer's wheel pair runs
+    off the sleigh's path over the same stretch (cross-track, at equal along-track
+    position): the paths' separation, which the snaking hides at any common scale."""
     n_platforms = paths.shape[1]
     length = float(np.max(np.linalg.norm(hinge_points[:, -1] - hinge_points[:, 0], axis=-1)))
     length = length if length > 0 else 1.0
     step = np.linalg.norm(np.diff(paths[:, 0], axis=0), axis=-1)
     arc = np.concatenate([[0.0], np.cumsum(step)])
-    window = np.flatnonzero(arc <= lengths * length)
+    window = np.flatnonzero(arc >= arc[-1] - lengths * length)
+    chord = paths[window[-1], 0] - paths[window[0], 0]
+    norm = float(np.linalg.norm(chord))
+    direction = chord / norm if norm > 0 else np.array([1.0, 0.0])
+    origin = paths[window[0], 0]
+    local = moving_frame(paths[window], origin, direction)
     for i in range(n_platforms):
-        ax.plot(paths[window, i, 0], paths[window, i, 1], color=PLATFORM_COLOURS[i % 6], lw=1.0,
+        ax.plot(local[:, i, 0], local[:, i, 1], color=PLATFORM_COLOURS[i % 6], lw=1.0,
                 label="sleigh" if i == 0 else f"trailer {i}")
-    for idx in np.linspace(window[0], window[-1], n_instants).astype(int):
-        chain = hinge_points[idx]
+    for idx in np.linspace(window[0] + len(window) // 8, window[-1], n_instants).astype(int):
+        chain = moving_frame(hinge_points[idx], origin, direction)
+        wheels = moving_frame(paths[idx], origin, direction)
         ax.plot(chain[:, 0], chain[:, 1], color="0.35", lw=3, solid_capstyle="round", zorder=3)
         for i in range(n_platforms):
-            ax.plot(*paths[idx, i], "o", color=PLATFORM_COLOURS[i % 6], ms=5, zorder=4)
-        tip = paths[idx, 0] + 0.5 * length / max(1, n_platforms - 1) * heading[idx]
-        ax.annotate("", xy=tip, xytext=paths[idx, 0], zorder=4,
+            ax.plot(*wheels[i], "o", color=PLATFORM_COLOURS[i % 6], ms=5, zorder=4)
+        tip = moving_frame(paths[idx, 0] + 0.5 * length * heading[idx], origin, direction)
+        ax.annotate("", xy=tip, xytext=wheels[0], zorder=4,
                     arrowprops={"arrowstyle": "-|>", "color": "red", "lw": 2})
-    ax.set(xlabel="x", ylabel="y")
+    ax.set(xlabel="along the mean motion", ylabel="across it (stretched)")
     ax.legend(loc="best", fontsize="small")
+    if offsets_ax is not None:
+        along = local[:, 0, 0]  # where every wheel pair has been (the trailers lag behind)
+        along = along[(along >= local[:, :, 0].min(axis=0).max())
+                      & (along <= local[:, :, 0].max(axis=0).min())]
+        for i in range(n_platforms):
+            order = np.argsort(local[:, i, 0])
+            n_i = np.interp(along, local[order, i, 0], local[order, i, 1])
+            n_0 = np.interp(along, local[:, 0, 0], local[:, 0, 1])
+            offsets_ax.plot(along, n_i - n_0, color=PLATFORM_COLOURS[i % 6], lw=1.0)
+        offsets_ax.set(xlabel="along the mean motion", ylabel="off the sleigh's path")
 
 
 def save_demo_figure(path, series, paths, titles: tuple[str, str] | None = None,
                      window: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-    """The speedup panels (Fig. 9's layout) and the wheel-pair paths (Fig. 11's) side by
+    """The speedup panels (Fig. 7's layout) and the wheel-pair paths (Fig. 9's) side by
     side; with ``window`` = (hinge points, sleigh heading) the paths get a second panel, the
     close view of ``plot_vehicle_window``. titles: (left, right); default: what the panels
     show, without figure numbers (those belong to the paper's setups only)."""
@@ -156,11 +194,13 @@ def save_demo_figure(path, series, paths, titles: tuple[str, str] | None = None,
     if window is None:
         plot_wheel_paths(right.subplots(), paths)
     else:
-        whole, close = right.subplots(2, 1, height_ratios=[1, 1.4])
+        whole, close, offsets = right.subplots(3, 1, height_ratios=[1, 1.5, 1])
         plot_wheel_paths(whole, paths)
         whole.set_title("the whole path", fontsize=9)
-        plot_vehicle_window(close, paths, *window)
-        close.set_title("the start, the vehicle drawn at four instants (y stretched)", fontsize=9)
+        plot_vehicle_window(close, paths, *window, offsets_ax=offsets)
+        close.set_title("the last 40 vehicle lengths, in a frame moving with the vehicle\n"
+                        "(the vehicle drawn at four instants)", fontsize=9)
+        offsets.set_title("each wheel pair off the sleigh's path, same stretch", fontsize=9)
     right.suptitle(titles[1])
     fig.savefig(path, dpi=130)
 
@@ -222,11 +262,21 @@ def _basin_panels(ds) -> tuple[list, list[str]]:
         candidates.append(("U-turns of the trailers (sum)", trailers, "counts"))
     candidates += [("jackknifed", np.asarray(ds["jackknife"].values).astype(int), "binary"),
                    ("v1(T)", np.where(np.isfinite(v1), v1, np.nan), "field")]
+    if "lyapunov" in ds:  # the scan's tangent outputs (TangentOutputs)
+        lam = np.asarray(ds["lyapunov"].isel(exponent=0).values)
+        candidates.append(("largest Lyapunov exponent", np.where(np.isfinite(lam), lam, np.nan), "field"))
+    if "d_v1_d_y0" in ds:
+        g = np.linalg.norm(np.asarray(ds["d_v1_d_y0"].values), axis=-1)
+        candidates.append(("log10 |d v1(T) / d y(0)|",
+                           np.where(np.isfinite(g) & (g > 0), np.log10(np.where(g > 0, g, 1.0)), np.nan), "field"))
     shown, constant = [], []
     for title, values, kind in candidates:
         finite = values[np.isfinite(values)] if kind == "field" else values
         if finite.size and np.all(finite == finite.reshape(-1)[0]):
-            constant.append(f"{title} = {finite.reshape(-1)[0]:g}")
+            value = finite.reshape(-1)[0]
+            named = {"classes": lambda v: ds.attrs["labels"][int(v)],
+                     "binary": lambda v: ["no", "yes"][int(v)]}.get(kind, lambda v: f"{v:g}")
+            constant.append(f"{title}: {named(value)}")
         else:
             shown.append((title, values, kind))
     return shown, constant
@@ -236,7 +286,8 @@ def plot_basin(ds, path) -> None:
     """Basin maps of a scan (its Dataset, ``mlvjax.scan.open_scan``) over its first two
     coordinates: the fate (categorical, a legend of the classes present), the U-turns of the
     sleigh and of the trailers (discrete colour bars), jackknifes (two classes) and the final
-    speed v1(T); a map that would show one value everywhere is left out and named in the
+    speed v1(T), and with tangent outputs the largest Lyapunov exponent and |d v1(T) / d y(0)|;
+    a map that would show one value everywhere is left out and named in the
     figure's note. A 2-D grid is drawn as images, a sample as scatter plots."""
     from matplotlib.colors import BoundaryNorm, ListedColormap
     from matplotlib.patches import Patch

@@ -87,7 +87,7 @@ class FourierRotor(AbstractRotor):
     """k(t) = sum_{n=1}^M cos[n-1] cos(2 pi n t / P) + sin[n-1] sin(2 pi n t / P).
 
     period: P > 0. cos, sin: shape (M,) coefficients (either may be omitted: zeros).
-    ``FourierRotor(period=2*pi, sin=[1.0])`` is the paper's k = sin t (Fig. 9).
+    ``FourierRotor(period=2*pi, sin=[1.0])`` is the paper's k = sin t (Fig. 7).
     """
 
     period: jax.Array

@@ -160,7 +160,7 @@ class Vehicle(_VehicleParameters):
         """A physical vehicle with the given reduced parameters (eq_J_m).
 
         The reduced equations depend on b, m (total mass), J, mu and c only; the paper's
-        Fig. 2 is given this way (b = 0.5, m = 3, J = 1). The realisation is one canonical
+        Fig. 4 is given this way (b = 0.5, m = 3, J = 1). The realisation is one canonical
         choice: each trailer's centre of mass at its wheel pair (a_i = c_i, so
         I_i = c_i^2 (mu_i + m_i)), trailer masses m_i = max(0, -mu_i) plus an equal share of
         the remaining mass, and the sleigh mass m0 halfway between b^2 / J and that remaining

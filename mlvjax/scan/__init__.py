@@ -1,9 +1,17 @@
 """The scan layer: basin-of-attraction and parameter scans. Indexable samples over named
 coordinates (``Sample``), per-trajectory classes (``Classifier``, ``classify``), a zarr store
 written chunk by chunk and read as an xarray Dataset (``open_scan``), ``scan`` itself
-(resumable; in-process or on a Dask cluster: ``local_client``)."""
+(resumable; in-process or on a Dask cluster: ``local_client``), with optional sensitivity
+and Lyapunov outputs (``TangentOutputs``)."""
 
-from ._classify import Classifier, classify, labels_for, output_spec, platform_names
+from ._classify import (
+    Classifier,
+    TangentOutputs,
+    classify,
+    labels_for,
+    output_spec,
+    platform_names,
+)
 from ._executor import local_client
 from ._sampling import KINDS, Sample, apply_points
 from ._scan import auto_points_per_chunk, scan
@@ -12,5 +20,5 @@ from ._store import Layout, chunk_seconds, fate_counts, open_scan
 __all__ = [
     "Classifier", "KINDS", "Layout", "Sample", "apply_points", "auto_points_per_chunk",
     "chunk_seconds", "classify", "fate_counts", "labels_for", "local_client", "open_scan",
-    "output_spec", "platform_names", "scan",
+    "output_spec", "platform_names", "scan", "TangentOutputs",
 ]

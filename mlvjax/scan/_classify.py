@@ -15,9 +15,39 @@ def platform_names(N: int) -> list[str]:
     return ["sleigh"] + [f"trailer{i}" for i in range(1, N + 1)]
 
 
-def output_spec(N: int, labels: list[str]) -> dict[str, tuple]:
-    """Every per-point output of a scan: {name: (dtype, fill value, attributes)}. One
-    variable per platform for the U-turns (no extra dimension, so a scan's Dataset turns
+@dataclass(frozen=True)
+class TangentOutputs:
+    """Optional per-point outputs from tangent vectors (``mlvjax.theory``), part of a scan's
+    definition.
+
+    sensitivity: d v1(T) / d y(0), the variable "d_v1_d_y0" over a "component" dimension
+        (v1, omega, phi1..phiN); one variational solve gives it and the classification's
+        saves (``TangentForm``), in place of the plain solve.
+    lyapunov: the finite-time Lyapunov spectrum over [0, T], "lyapunov" over an "exponent"
+        dimension (descending), and "divergence_mean" (their sum, by the phase-volume law),
+        re-orthonormalised every ``interval`` (``lyapunov_spectrum``).
+    """
+
+    sensitivity: bool = False
+    lyapunov: bool = False
+    interval: float = 1.0
+
+    def __post_init__(self):
+        for name in ("sensitivity", "lyapunov"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TangentOutputs: {name} must be True or False, got {getattr(self, name)!r}")
+        if not (np.isfinite(self.interval) and self.interval > 0):
+            raise ValueError(f"TangentOutputs: interval must be > 0, got {self.interval!r}")
+
+
+# the outputs with a dimension of their own after the points'
+TRAILING_DIMS = {"d_v1_d_y0": "component", "lyapunov": "exponent"}
+
+
+def output_spec(N: int, labels: list[str], tangents: TangentOutputs = TangentOutputs()) -> dict[str, tuple]:
+    """Every per-point output of a scan: {name: (dtype, fill value, attributes, trailing)},
+    trailing None or (dimension, its coordinate values) for the outputs of ``TangentOutputs``.
+    One variable per platform for the U-turns (no extra dimension, so a scan's Dataset turns
     into a flat table by ``to_dataframe()``)."""
     spec = {
         "point_index": (np.int64, -1, {"long_name": "index of the point in the sample"}),
@@ -39,6 +69,17 @@ def output_spec(N: int, labels: list[str]) -> dict[str, tuple]:
         "omega_max": (np.float64, np.nan, {"long_name": "max |omega| over the saves",
                                            "units": "1 / time"}),
     })
+    spec = {k: v + (None,) for k, v in spec.items()}
+    components = ["v1", "omega"] + [f"phi{i}" for i in range(1, N + 1)]
+    if tangents.sensitivity:
+        spec["d_v1_d_y0"] = (np.float64, np.nan, {"long_name": "d v1(T) / d y(0)"},
+                             ("component", components))
+    if tangents.lyapunov:
+        spec["lyapunov"] = (np.float64, np.nan, {"long_name": "finite-time Lyapunov exponents over "
+                                                              "[0, T], descending", "units": "1 / time"},
+                            ("exponent", list(range(1, N + 3))))
+        spec["divergence_mean"] = (np.float64, np.nan, {"long_name": "time average of the vector "
+                                                                     "field's divergence", "units": "1 / time"}, None)
     return spec
 
 

@@ -22,7 +22,9 @@ Sigma_s^(angles) of the paper's Sec. 3), "u_turns_sleigh", "u_turns_trailerI" (s
 of each platform's speed on the save grid), "jackknife" (some neighbouring platforms folded:
 |phi_i - phi_(i-1)| within ``jackknife_tol`` of pi at a save, phi_0 = 0), "v1_final",
 "rate" (growth rate of v1^3 over the classifier's window, over Delta with a rotor),
-"entry_time" (first save with b v1 / J >= ``entry_bv_over_J``, inf if none), "omega_max".
+"entry_time" (first save with b v1 / J >= ``entry_bv_over_J``, inf if none), "omega_max";
+with ``tangents=TangentOutputs(...)`` also "d_v1_d_y0" (over "component") and "lyapunov"
+(over "exponent") with "divergence_mean".
 """
 
 import math
@@ -37,8 +39,17 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .._io import describe
-from ..solve import BatchSettings, SolverSettings, check_settings, simulate
-from ._classify import Classifier, classify, labels_for
+from ..solve import (
+    BatchSettings,
+    SolverSettings,
+    TangentForm,
+    check_settings,
+    simulate,
+    split_tangent_state,
+    tangent_state,
+)
+from ..theory import lyapunov_spectrum
+from ._classify import Classifier, TangentOutputs, classify, labels_for
 from ._sampling import Sample, apply_points
 from ._store import (
     Layout,
@@ -76,6 +87,7 @@ class ChunkTask:
     batch: BatchSettings
     store: str
     fingerprint: str
+    tangents: TangentOutputs = TangentOutputs()
 
     def __call__(self, c: int) -> dict:
         """Compute chunk c, write it, return its summary."""
@@ -86,9 +98,21 @@ class ChunkTask:
         padded = np.concatenate([points, np.repeat(points[-1:], full - len(points), 0)])
         veh, rot, y = apply_points(sample.names, padded, self.vehicle, self.rotor, self.y0)
         tic = time.perf_counter()
-        sol = simulate(veh, rot, y, self.T, saveat=np.linspace(0.0, self.T, self.classifier.n_save),
-                       settings=self.settings, batch=self.batch)
-        out = {k: v[: stop - start] for k, v in classify(sol, veh, rot, self.classifier).items()}
+        saves = np.linspace(0.0, self.T, self.classifier.n_save)
+        n = y.shape[-1]
+        if self.tangents.sensitivity:  # one variational solve: the saves and d y(T) / d y(0)
+            sol = simulate(veh, rot, tangent_state(y), self.T, saveat=saves, form=TangentForm(),
+                           settings=self.settings, batch=self.batch)
+        else:
+            sol = simulate(veh, rot, y, self.T, saveat=saves, settings=self.settings, batch=self.batch)
+        out = classify(sol, veh, rot, self.classifier)
+        if self.tangents.sensitivity:
+            out["d_v1_d_y0"] = split_tangent_state(np.asarray(sol.ys[:, -1]), n, n)[1][:, 0, :]
+        if self.tangents.lyapunov:
+            spectrum = lyapunov_spectrum(veh, rot, y, self.T, interval=self.tangents.interval,
+                                         settings=self.settings, batch=self.batch)
+            out["lyapunov"], out["divergence_mean"] = spectrum.exponents, spectrum.divergence_mean
+        out = {k: v[: stop - start] for k, v in out.items()}
         out["point_index"] = np.arange(start, stop)
         seconds = time.perf_counter() - tic
         write_chunk(Path(self.store), self.layout, self.fingerprint, c, out, seconds)
@@ -99,7 +123,7 @@ class ChunkTask:
 def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
          classifier: Classifier = Classifier(), points_per_chunk: int | None = None,
          client=None, progress: bool = True, settings: SolverSettings = SolverSettings(),
-         batch: BatchSettings = BatchSettings()):
+         batch: BatchSettings = BatchSettings(), tangents: TangentOutputs = TangentOutputs()):
     """Run (or continue) a scan; returns its store as an ``xarray.Dataset`` (``open_scan``).
 
     vehicle, rotor, y0: the base (one vehicle, one rotor, one state [v1, omega, phi]);
@@ -109,7 +133,8 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
     chunks are blocks of whole rows, see ``Layout``). client: a ``distributed.Client`` to
     run the chunks on (None: in this process). settings, batch: passed to ``simulate``
     (the settings are part of the scan's definition; on a cluster the batch's devices are
-    each worker's own).
+    each worker's own). tangents: optional outputs from tangent vectors
+    (``TangentOutputs``: sensitivities, Lyapunov spectra), part of the definition.
     Raises ValueError (before any compilation) for a bad sample, a coordinate range that
     leaves the physical bounds, or a store that holds another scan.
     """
@@ -118,6 +143,8 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
     check_settings(settings, batch)
     if not isinstance(classifier, Classifier):
         raise ValueError(f"classifier must be a Classifier, got {type(classifier).__name__}")
+    if not isinstance(tangents, TangentOutputs):
+        raise ValueError(f"tangents must be a TangentOutputs, got {type(tangents).__name__}")
     T = float(T)
     if not T > 0:
         raise ValueError(f"T must be > 0, got {T}")
@@ -138,6 +165,8 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
         "points_per_chunk": points_per_chunk, "settings": settings.describe(),
         "labels": labels_for(rotor, vehicle.N),
     }
+    if tangents != TangentOutputs():  # (absent: the stores made before these outputs)
+        definition["tangents"] = asdict(tangents)
     meta, created = claim(store, definition)
     if created:
         create_store(store, meta, vehicle.N)
@@ -147,7 +176,7 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
     todo = status.missing + sorted(status.damaged)
     layout = Layout(sample, points_per_chunk)
     task = ChunkTask(_as_numpy(vehicle), _as_numpy(rotor), y0, T, layout, classifier, settings,
-                     batch, str(store), meta["fingerprint"])
+                     batch, str(store), meta["fingerprint"], tangents)
     total = sum(layout.point_range(c)[1] - layout.point_range(c)[0] for c in todo)
     with tqdm(total=total, desc="scan", unit="pt", disable=not progress, smoothing=0.1) as bar:
         if client is None:

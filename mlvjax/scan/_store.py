@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .._io import create_exclusive, fingerprint, versions, write_atomic
-from ._classify import output_spec
+from ._classify import TRAILING_DIMS, TangentOutputs, output_spec
 from ._sampling import Sample
 
 CLAIM = "mlvjax-scan.json"
@@ -158,9 +158,18 @@ def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
     layout = layout_of(meta)
     dims, shape, chunks = layout.dims, layout.shape, layout.chunk_shape
     data, encoding = {}, {}
-    for name, (dtype, fill, attrs) in output_spec(N, meta["definition"]["labels"]).items():
-        data[name] = (dims, da.full(shape, fill, dtype=dtype, chunks=chunks), attrs)
-        encoding[name] = {"chunks": chunks, "fill_value": fill}
+    tangents = TangentOutputs(**meta["definition"].get("tangents", {}))
+    extra_coords = {}
+    for name, (dtype, fill, attrs, trailing) in output_spec(N, meta["definition"]["labels"], tangents).items():
+        d, sh, ch = dims, shape, chunks
+        if trailing is not None:  # a dimension of its own after the points', one chunk
+            dim, values = trailing
+            d, sh, ch = dims + (dim,), shape + (len(values),), chunks + (len(values),)
+            # stored as indices, the names in an attribute (zarr format 3 has no string
+            # type in its specification yet); open_scan puts the names back
+            extra_coords[dim] = (dim, np.arange(len(values)), {"names": " ".join(map(str, values))})
+        data[name] = (d, da.full(sh, fill, dtype=dtype, chunks=ch), attrs)
+        encoding[name] = {"chunks": ch, "fill_value": fill}
     sample = layout.sample
     if sample.kind == "grid":
         coords = {n: (n, ax) for n, ax in zip(sample.names, sample.axes())}
@@ -168,6 +177,7 @@ def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
         pts = sample.points(0, sample.n_points)
         coords = {n: ("point", pts[:, j]) for j, n in enumerate(sample.names)}
         coords["point"] = ("point", np.arange(sample.n_points))
+    coords.update(extra_coords)
     attrs = {"mlvjax_fingerprint": meta["fingerprint"], "mlvjax_format": STORE_FORMAT,
              "labels": meta["definition"]["labels"], "definition": json.dumps(meta["definition"]),
              "versions": json.dumps(meta["versions"]), "created": meta["created"],
@@ -204,10 +214,11 @@ def write_chunk(path: Path, layout: Layout, fingerprint_: str, c: int,
     import xarray as xr
 
     shape = layout.block_shape(c)
-    block = {k: np.asarray(v).reshape(shape) for k, v in outputs.items()}
+    block = {k: np.asarray(v).reshape(shape + np.shape(v)[1:]) for k, v in outputs.items()}
     dims = layout.dims
     region = layout.region(c)
-    xr.Dataset({k: (dims, v) for k, v in block.items()}).to_zarr(
+    xr.Dataset({k: (dims + ((TRAILING_DIMS[k],) if k in TRAILING_DIMS else ()), v)
+                for k, v in block.items()}).to_zarr(
         Path(path) / ZARR, region=region, mode="r+", consolidated=False)
     one = {"chunk": slice(c, c + 1)}
     xr.Dataset({"checksum": ("chunk", [checksum(fingerprint_, c, block)]),
@@ -293,6 +304,9 @@ def open_scan(path, *, check: bool = True):
         n_done = int(per["done"].values.sum())
     ds = xr.open_zarr(path / ZARR, consolidated=False)
     ds = ds[list(ds.attrs.get("variables", ds.data_vars))]  # in the order of output_spec
+    for dim in set(TRAILING_DIMS.values()) & set(ds.dims):  # the names of their entries
+        names = ds[dim].attrs["names"].split()
+        ds = ds.assign_coords({dim: [int(x) if x.isdigit() else x for x in names]})
     n_chunks = layout_of(meta).n_chunks
     ds.attrs.update(complete=n_done == n_chunks, chunks_done=n_done, chunks_total=n_chunks)
     return ds

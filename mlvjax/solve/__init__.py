@@ -3,10 +3,21 @@
 Everything that integrates the equations of motion goes through here: ``SolverSettings``
 (solver, tolerances, max_steps, adjoint; the defaults defined once) and ``BatchSettings``
 (chunking, calls, devices), the forms (``PhiForm``, ``ThetaForm``, ``GeneralForm``,
-``FullForm``, ``EnergyForm``), ``simulate`` and its ``Solution``.
+``FullForm``, ``EnergyForm``; ``TangentForm`` adds the variational equations to any of
+them), ``simulate`` and its ``Solution``.
 """
 
-from ._forms import AbstractForm, EnergyForm, FullForm, GeneralForm, PhiForm, ThetaForm
+from ._forms import (
+    AbstractForm,
+    EnergyForm,
+    FullForm,
+    GeneralForm,
+    PhiForm,
+    TangentForm,
+    ThetaForm,
+    split_tangent_state,
+    tangent_state,
+)
 from ._settings import (
     PRECISE,
     REFERENCE,
@@ -27,5 +38,6 @@ from ._solution import (
 __all__ = [
     "AbstractForm", "BatchSettings", "Engine", "EnergyForm", "FullForm", "GeneralForm", "PRECISE",
     "PhiForm", "REFERENCE", "RESULT_NAMES", "Solution", "SolveFailedWarning", "SolverSettings",
-    "ThetaForm", "check_settings", "count_failures", "ode_term", "result_code", "simulate",
+    "TangentForm", "ThetaForm", "check_settings", "count_failures", "ode_term", "result_code",
+    "simulate", "split_tangent_state", "tangent_state",
 ]

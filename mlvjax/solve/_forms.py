@@ -154,3 +154,91 @@ class EnergyForm(AbstractForm):
 
     def physical_time(self, ts, ys, params):
         return ys[..., params.N + 1]
+
+
+class TangentForm(AbstractForm):
+    """A base form with its variational equations: [y, V, D], V the (n, k) tangent vectors
+    carried by the Jacobian J = d f / d y of the base's vector field f (dV/dt = J V, so
+    V(t) = (d y(t) / d y(t0)) V(t0)) and, when k = n, D = the integral of div f = trace J
+    along the trajectory (Liouville: log |det V(t)| - log |det V(t0)| = D(t) - D(t0)).
+
+    base: any form with a physical time (default ``PhiForm()``); n_tangents: k, 1..n (None:
+    n, every direction, which adds D). The state is y (n), then V column by column (n k),
+    then D: ``tangent_state(y0, V0)`` builds it, ``split_tangent_state`` takes it apart.
+    J comes from ``jax.jacfwd`` (k = n) or k Jacobian-vector products (``jax.linearize``).
+    """
+
+    base: AbstractForm = PhiForm()
+    n_tangents: int | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        if not isinstance(self.base, AbstractForm) or isinstance(self.base, TangentForm):
+            raise ValueError(f"TangentForm: base must be a form other than TangentForm, got {self.base!r}")
+        if self.base.rescaled_time:
+            raise ValueError(f"TangentForm: base {self.base.name} runs in a rescaled time; "
+                             "Lyapunov exponents and sensitivities need the physical time")
+        if self.n_tangents is not None and not (isinstance(self.n_tangents, int) and self.n_tangents >= 1):
+            raise ValueError(f"TangentForm: n_tangents must be an integer >= 1 or None, got {self.n_tangents!r}")
+
+    @property
+    def vehicle_types(self):
+        return self.base.vehicle_types
+
+    @property
+    def layout(self):
+        return f"{self.base.layout}, then V (n x k, by columns) and, for k = n, div integral"
+
+    @property
+    def inertial(self):
+        return self.base.inertial
+
+    def tangents(self, N: int) -> int:
+        n = self.base.state_size(N)
+        k = n if self.n_tangents is None else self.n_tangents
+        if k > n:
+            raise ValueError(f"TangentForm: n_tangents = {k} exceeds the state size {n}")
+        return k
+
+    def state_size(self, N: int) -> int:
+        n, k = self.base.state_size(N), self.tangents(N)
+        return n + n * k + (k == n)
+
+    def vector_field(self, t, y, params, rotor):
+        N = params.N
+        n, k = self.base.state_size(N), self.tangents(N)
+        x, V = y[:n], y[n : n + n * k].reshape(k, n).T
+
+        def f(z):
+            return self.base.vector_field(t, z, params, rotor)
+
+        if k == n:
+            J = jax.jacfwd(f)(x)
+            parts = [f(x), (J @ V).T.reshape(-1), jnp.trace(J)[None]]
+        else:
+            fx, lin = jax.linearize(f, x)
+            parts = [fx, jax.vmap(lin, in_axes=1, out_axes=1)(V).T.reshape(-1)]
+        return jnp.concatenate(parts)
+
+    def to_phi(self, ys, params):
+        return self.base.to_phi(ys[..., : self.base.state_size(params.N)], params)
+
+
+def tangent_state(y0, V0=None) -> jax.Array:
+    """[y0, V0 by columns, 0] for ``TangentForm``: y0 (..., n); V0 (..., n, k), default the
+    identity (k = n). The divergence integral D is appended (from 0) when k = n."""
+    y0 = jnp.asarray(y0, dtype=float)
+    n = y0.shape[-1]
+    V0 = jnp.broadcast_to(jnp.eye(n), y0.shape[:-1] + (n, n)) if V0 is None else jnp.asarray(V0, float)
+    k = V0.shape[-1]
+    cols = jnp.swapaxes(V0, -1, -2).reshape(V0.shape[:-2] + (n * k,))
+    parts = [y0, jnp.broadcast_to(cols, y0.shape[:-1] + cols.shape[-1:])]
+    if k == n:
+        parts.append(jnp.zeros(y0.shape[:-1] + (1,)))
+    return jnp.concatenate(parts, axis=-1)
+
+
+def split_tangent_state(ys, n: int, k: int):
+    """(y (..., n), V (..., n, k), D (...) or None) of ``TangentForm`` states."""
+    y = ys[..., :n]
+    V = jnp.swapaxes(ys[..., n : n + n * k].reshape(ys.shape[:-1] + (k, n)), -1, -2)
+    return y, V, (ys[..., n + n * k] if k == n else None)

@@ -1,7 +1,8 @@
 """The theory layer: what the paper derives, made computable. Fixed points and their
 stability (Proposition 1), separatrices and heteroclinic connections on M_+, the search
 for other attractors, U-turns of the wheel-pair paths (Sec. 3), and the asymptotics of the
-speedup (Proposition 2) in the public module ``asymptotics``."""
+speedup (Proposition 2) in the public module ``asymptotics``; sensitivities to the initial
+state and Lyapunov spectra by the variational equations."""
 
 from . import asymptotics
 from ._fixed_points import (
@@ -16,10 +17,12 @@ from ._fixed_points import (
     separatrices,
     wrap_angle,
 )
+from ._lyapunov import LyapunovSpectrum, Sensitivities, lyapunov_spectrum, sensitivities
 from ._uturns import UTurns, platform_speeds, u_turns
 
 __all__ = [
-    "FixedPoints", "Separatrix", "UTurns", "asymptotics", "attractor_search",
-    "fixed_point_label", "fixed_points", "heteroclinic_connections", "manifold_fixed_points",
-    "paper_A_matrix", "platform_speeds", "separatrices", "u_turns", "wrap_angle",
+    "FixedPoints", "LyapunovSpectrum", "Sensitivities", "Separatrix", "UTurns", "asymptotics",
+    "attractor_search", "fixed_point_label", "fixed_points", "heteroclinic_connections",
+    "lyapunov_spectrum", "manifold_fixed_points", "paper_A_matrix", "platform_speeds",
+    "sensitivities", "separatrices", "u_turns", "wrap_angle",
 ]

@@ -1,0 +1,59 @@
+"""Cost of sensitivities and Lyapunov spectra against the plain solve (ratios in one run).
+
+The standard batch (N = 2, the Fig. 7 vehicle, k = sin t, random (v1, omega, phi1, phi2) in
+[0.5, 10] x [-1, 1]^3, t in [0, 200], rtol 1e-8, atol 1e-10), each compiled first, then timed:
+the plain final-state solve (``simulate``), ``sensitivities`` (d y(T) / d y(0), 4 tangents),
+``lyapunov_spectrum`` with every exponent and with the largest only, re-orthonormalised
+every 1 and every 4 time units. Targets (issue 17): sensitivities <= 3x, full spectrum
+<= 6x the plain solve.
+
+    python benchmarks/tangent_cost.py [--n 2048]
+"""
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=2048, help="trajectories")
+    p.add_argument("--t1", type=float, default=200.0)
+    args = p.parse_args(argv)
+    import jax
+
+    import mlvjax
+    from mlvjax.model.presets import fig7_rotor, fig7_vehicle
+
+    print(f"mlvjax {mlvjax.__version__}, jax {jax.__version__}; {os.cpu_count()} CPUs "
+          f"({platform.processor() or platform.machine()}), devices {jax.devices()}")
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
+    rng = np.random.default_rng(0)
+    n, T = args.n, args.t1
+    y0 = np.column_stack([rng.uniform(0.5, 10, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))])
+    cases = {
+        "plain solve": lambda: np.asarray(mlvjax.simulate(vehicle, rotor, y0, T).ys),
+        "sensitivities": lambda: mlvjax.sensitivities(vehicle, rotor, y0, T).jacobian,
+        "spectrum, interval 1": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=1.0).exponents,
+        "spectrum, interval 4": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=4.0).exponents,
+        "largest, interval 4": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=4.0,
+                                                                n_exponents=1).exponents,
+    }
+    times = {}
+    for name, fn in cases.items():
+        fn()  # compile (and warm)
+        start = time.perf_counter()
+        fn()
+        times[name] = time.perf_counter() - start
+        ratio = times[name] / times["plain solve"]
+        target = {"sensitivities": 3.0, "spectrum, interval 1": 6.0, "spectrum, interval 4": 6.0}.get(name)
+        verdict = "" if target is None else f" (target <= {target:g}: {'met' if ratio <= target else 'MISSED'})"
+        print(f"{name:22s} {times[name]:7.2f} s  {n / times[name]:7.0f} traj/s  {ratio:5.2f}x plain"
+              + verdict, flush=True)
+
+
+if __name__ == "__main__":
+    main()

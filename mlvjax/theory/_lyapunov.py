@@ -1,0 +1,142 @@
+"""Sensitivities to the initial state and Lyapunov exponents, for batches of trajectories.
+
+Both carry tangent vectors along the solve with the variational equations
+(``mlvjax.solve.TangentForm``: dV/dt = J V, J = d f / d y of the vector field, by forward-mode
+differentiation of the same JAX code that defines f), so they run on the same engines as
+``simulate``: the ensemble engine for concrete batches, sharded over every device.
+
+``sensitivities``: V(T) = d y(T) / d y(0) from V(0) = I, and its first row d v1(T) / d y(0).
+
+``lyapunov_spectrum``: the Benettin method. V(0) an orthonormal basis (k columns); the solve
+is cut into segments of length ``interval``; after each, V = Q R (QR, R with a positive
+diagonal), V <- Q, and log R_ii adds to the sums whose time averages are the finite-time
+exponents lambda_1 >= ... >= lambda_k. With k = n the sum of the exponents equals the time
+average of div f along the trajectory (the phase-volume law), which the state integrates
+independently (the trace of J): ``LyapunovSpectrum.divergence_mean`` is that check.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..solve import (
+    BatchSettings,
+    PhiForm,
+    SolverSettings,
+    TangentForm,
+    simulate,
+    split_tangent_state,
+    tangent_state,
+)
+
+
+@dataclass(frozen=True)
+class Sensitivities:
+    """final: y(T) (..., n); jacobian: d y(T) / d y(0) (..., n, n); d_v1: its first row,
+    d v1(T) / d y(0) (..., n); result, num_steps: per trajectory, as ``Solution``'s (the
+    arrays of a failed one are inf)."""
+
+    final: np.ndarray
+    jacobian: np.ndarray
+    d_v1: np.ndarray
+    result: np.ndarray
+    num_steps: np.ndarray
+
+
+def sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
+                  settings: SolverSettings = SolverSettings(),
+                  batch: BatchSettings = BatchSettings()) -> Sensitivities:
+    """d y(t1) / d y(0) for a batch of initial states y0 (..., n) (any leading axes, as for
+    ``simulate``; vehicle and rotor may be batched too), by the variational equations."""
+    y0 = np.asarray(y0, dtype=float)
+    n = y0.shape[-1]
+    sol = simulate(vehicle, rotor, tangent_state(y0), t1, form=TangentForm(form),
+                   settings=settings, batch=batch)
+    y, V, _ = split_tangent_state(np.asarray(sol.ys[..., -1, :]), n, n)
+    return Sensitivities(final=np.asarray(y), jacobian=np.asarray(V), d_v1=np.asarray(V[..., 0, :]),
+                         result=np.asarray(sol.result), num_steps=np.asarray(sol.num_steps))
+
+
+@dataclass(frozen=True)
+class LyapunovSpectrum:
+    """exponents: (..., k) finite-time Lyapunov exponents over [0, T], descending (inf where
+    the solve failed); divergence_mean: (...) the time average of div f over the same
+    trajectory (k = n only, else None), which their sum equals (phase-volume law);
+    history: (n_segments, ..., k) the running exponents at the end of each segment; times:
+    (n_segments,) those ends; result, num_steps: the first failure code and the total steps
+    per trajectory."""
+
+    exponents: np.ndarray
+    divergence_mean: np.ndarray | None
+    history: np.ndarray
+    times: np.ndarray
+    result: np.ndarray
+    num_steps: np.ndarray
+
+
+def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
+                      n_exponents: int | None = None, basis=None, form=PhiForm(),
+                      settings: SolverSettings = SolverSettings(),
+                      batch: BatchSettings = BatchSettings()) -> LyapunovSpectrum:
+    """The Lyapunov spectrum of each trajectory from y0 (..., n) over [0, t1], by the
+    Benettin method with re-orthonormalisation every ``interval`` (the last segment may be
+    shorter). n_exponents: k, the largest k exponents (None: all n; 1: the finite-time
+    largest exponent, the cheapest). basis: V(0), (n, >= k) or (..., n, >= k), orthonormalised
+    first, its first k columns used (default: the first k unit vectors).
+
+    Choose ``interval`` so that the fastest-shrinking tangent stays resolved by the solver
+    (|lambda_min| interval up to about 8 at rtol 1e-8): between two re-orthonormalisations
+    a tangent shrinks by exp(lambda interval), and one below atol is lost. Each segment is
+    one ``simulate`` call (a concrete batch: the ensemble engine, compiled once).
+    """
+    y0 = np.asarray(y0, dtype=float)
+    n = y0.shape[-1]
+    k = n if n_exponents is None else int(n_exponents)
+    if not 1 <= k <= n:
+        raise ValueError(f"n_exponents must be in [1, {n}], got {n_exponents!r}")
+    t1 = float(t1)
+    if not (np.isfinite(interval) and 0 < interval <= t1):
+        raise ValueError(f"interval must be in (0, t1 = {t1}], got {interval!r}")
+    if basis is None:
+        V = np.eye(n)[:, :k]
+    else:
+        basis = np.asarray(basis, dtype=float)
+        if basis.ndim < 2 or basis.shape[-2] != n or basis.shape[-1] < k:
+            raise ValueError(f"basis must have shape (..., {n}, >= {k}) (columns: tangent "
+                             f"vectors), got {basis.shape}")
+        V = np.linalg.qr(basis)[0][..., :k]
+    ends = np.append(np.arange(interval, t1, interval), t1)
+    if len(ends) > 1 and t1 - ends[-2] < 1e-9 * interval:  # t1 a multiple of interval
+        ends = ends[:-1]
+        ends[-1] = t1
+    tform = TangentForm(form, None if k == n else k)
+    state = np.asarray(tangent_state(y0, np.broadcast_to(V, y0.shape[:-1] + (n, k))))
+    sums = np.zeros(y0.shape[:-1] + (k,))
+    result = np.zeros(y0.shape[:-1], dtype=np.int32)
+    steps = np.zeros(y0.shape[:-1], dtype=np.int64)
+    history, start = [], 0.0
+    for end in ends:
+        sol = simulate(vehicle, rotor, state, float(end), t0=start, form=tform, settings=settings,
+                       batch=batch)
+        final = np.asarray(sol.ys[..., -1, :])
+        code = np.asarray(sol.result)
+        result = np.where(result == 0, code, result)
+        steps = steps + np.asarray(sol.num_steps)
+        y, Vt, D = split_tangent_state(final, n, k)
+        ok = np.all(np.isfinite(final), axis=-1)
+        Q, R = np.linalg.qr(np.where(ok[..., None, None], Vt, np.eye(n)[:, :k]))
+        signs = np.sign(np.diagonal(R, axis1=-2, axis2=-1))
+        signs = np.where(signs == 0, 1.0, signs)
+        Q = Q * signs[..., None, :]
+        logs = np.log(np.abs(np.diagonal(R, axis1=-2, axis2=-1)))
+        sums = np.where(ok[..., None], sums + logs, np.inf)
+        parts = [y, np.swapaxes(Q, -1, -2).reshape(y.shape[:-1] + (n * k,))]
+        if k == n:
+            parts.append(D[..., None])
+        state = np.where(ok[..., None], np.concatenate(parts, axis=-1), state)
+        history.append(sums / end)
+        start = float(end)
+    exponents = np.sort(sums / t1, axis=-1)[..., ::-1]
+    divergence = np.where(result == 0, state[..., -1], np.inf) / t1 if k == n else None
+    return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence,
+                            history=np.stack(history), times=ends, result=result, num_steps=steps)
