@@ -35,6 +35,7 @@ def test_sensitivities_equal_central_differences():
     np.testing.assert_allclose(s.final, plain, rtol=1e-7)
 
 
+@pytest.mark.slow
 def test_few_tangents_equal_the_full_jacobian_applied():
     """k tangent vectors by Jacobian-vector products == the full variational solve times V0."""
     y0 = _states(4, 1)
@@ -55,6 +56,7 @@ def test_exponents_sum_to_the_mean_divergence():
     assert np.all(np.diff(L.exponents, axis=-1) <= 0)  # descending
 
 
+@pytest.mark.slow
 def test_exponents_at_a_fixed_point_tend_to_the_jacobian_eigenvalues():
     """k = 0, from the fixed point v1 = 2, omega = 0, phi = 0 (straight motion): the
     exponents tend to the real parts of the eigenvalues of J there, at a rate 1/T."""

@@ -273,6 +273,7 @@ def test_cli_basin_and_maps(tmp_path, monkeypatch, capsys):
     assert "give one" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_tangent_outputs_equal_the_theory_functions(tmp_path):
     """A scan with sensitivity and Lyapunov outputs stores what ``sensitivities`` and
     ``lyapunov_spectrum`` give for its points, classifies as the plain scan does, and is
