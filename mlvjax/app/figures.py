@@ -23,6 +23,7 @@ from ..theory import asymptotics
 from .plotting import (
     PLATFORM_COLOURS,
     has_speedup_laws,
+    plot_scaled_speed,
     plot_wheel_paths,
     save_demo_figure,
     speedup_series,
@@ -342,16 +343,12 @@ def _long_run_figure(sol, vehicle, rotor, numbers: dict, png: Path) -> Path:
     """t^(-1/3) v1 over log-spaced saves to t = 1e5: the approach to Delta^(1/3)."""
     s = speedup_series(sol, vehicle, rotor, v1_0=fig7_initial()[0])
     fig, ax = subplots(figsize=(8, 4.6), layout="constrained")
-    ax.semilogx(s["t"], s["v1_scaled"], "k", lw=0.8, label="numerical solution")
-    ax.semilogx(s["t"], s["env_v1_scaled"], "r", lw=1,
-                label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$ (averaged law, effective time)")
-    ax.semilogx(s["t"], s["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's law, eq. (24))")
-    ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$", ylim=(0, 3 * numbers["Delta_cbrt"]),
+    plot_scaled_speed(ax, s, log_t=True)
+    ax.set(ylim=(0, 3 * numbers["Delta_cbrt"]),
            title=rf"Fig. 7 continued to t = {FIG8_T1:.0f}: $t^{{-1/3}} v_1$ = {s['v1_scaled'][-1]:.3f} at "
                  rf"the end, $\Delta^{{1/3}}$ = {numbers['Delta_cbrt']:.3f}" "\n"
                  rf"fit $v_1 \sim A t^\gamma$ on [1e4, 1e5]: $\gamma$ = {numbers['exponent']:.4f}, "
                  rf"A = {numbers['prefactor']:.3f}")
-    ax.legend(fontsize="small")
     fig.savefig(png, dpi=130)
     return png
 

@@ -71,13 +71,8 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
     t = series["t"]
     ax = axes[0, 0]
     if laws:
-        ax.plot(t, series["v1_scaled"], "k", lw=0.8, label="numerical solution")
-        ax.plot(t, series["env_v1_scaled"], "r", lw=1,
-                label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$ (averaged law, effective time)")
-        ax.plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's law, eq. (24))")
+        plot_scaled_speed(ax, series)
         ax.set_ylim(0, 2 * series["env_v1_limit"][0])
-        ax.legend(fontsize="small")
-        ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
     else:
         ax.plot(t, series["v1"], "k", lw=0.8)
         ax.set(xlabel="t", ylabel=r"$v_1$")
@@ -102,6 +97,19 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
             ax.set_ylim(-scale, scale)
     if N % 2:
         axes[-1, -1].set_visible(False)
+
+
+def plot_scaled_speed(ax, series: dict[str, np.ndarray], log_t: bool = False) -> None:
+    """t^(-1/3) v1 (black) against Proposition 2's law in the effective time (red) and as the
+    paper prints it, Delta^(1/3) (red dashed), labelled; log_t: a logarithmic time axis."""
+    plot = ax.semilogx if log_t else ax.plot
+    t = series["t"]
+    plot(t, series["v1_scaled"], "k", lw=0.8, label="numerical solution")
+    plot(t, series["env_v1_scaled"], "r", lw=1,
+         label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$ (averaged law, effective time)")
+    plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's law, eq. (24))")
+    ax.legend(fontsize="small")
+    ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
 
 
 def wheel_paths(sol, vehicle) -> np.ndarray:
