@@ -234,7 +234,7 @@ def main(argv=None):
     print(f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), devices {jax.devices()}")
     print(f"  {'case':58s} {'measured':>26s} {'target':>14s} {'':>6s} note")
     parts = {
-        "a": lambda: standard_batch(4096, 2),
+        "a": lambda: standard_batch(4096, 5),
         "b": lambda: long_horizon(1e4 if args.quick else 1e5, 256 if not args.quick else 32),
         "c": lambda: gradient(256),
         "d": lambda: n_scaling(1024),

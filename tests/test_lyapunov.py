@@ -35,6 +35,34 @@ def test_sensitivities_equal_central_differences():
     np.testing.assert_allclose(s.final, plain, rtol=1e-7)
 
 
+def test_parameter_sensitivities_equal_central_differences_and_the_tangent_solve():
+    """Reverse mode per trajectory (the discrete adjoint): d v1(T) / d c_1, d sin_1, d y(0)
+    against central differences of independent solves and the variational equations; a
+    trajectory that fails has NaN derivatives, the others are untouched by it."""
+    import equinox as eqx
+
+    y0, T, h = _states(3, 4), 20.0, 1e-6
+    ps = mlvjax.parameter_sensitivities(VEHICLE, ROTOR, y0, T)
+    assert np.all(ps.result == 0) and ps.vehicle.c.shape == (3, 2) and ps.rotor.sin.shape == (3, 1)
+
+    def v1(vehicle, rotor):
+        return np.asarray(mlvjax.simulate(vehicle, rotor, y0, T).v1[:, -1])
+
+    dc = np.array([h, 0.0])
+    fd_c = (v1(eqx.tree_at(lambda v: v.c, VEHICLE, VEHICLE.c + dc), ROTOR)
+            - v1(eqx.tree_at(lambda v: v.c, VEHICLE, VEHICLE.c - dc), ROTOR)) / (2 * h)
+    fd_s = (v1(VEHICLE, eqx.tree_at(lambda r: r.sin, ROTOR, ROTOR.sin + h))
+            - v1(VEHICLE, eqx.tree_at(lambda r: r.sin, ROTOR, ROTOR.sin - h))) / (2 * h)
+    np.testing.assert_allclose(ps.vehicle.c[:, 0], fd_c, rtol=1e-6)
+    np.testing.assert_allclose(ps.rotor.sin[:, 0], fd_s, rtol=1e-6)
+    np.testing.assert_allclose(ps.d_v1_d_y0, mlvjax.sensitivities(VEHICLE, ROTOR, y0, T).d_v1, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(ps.v1, v1(VEHICLE, ROTOR), rtol=1e-12)
+    short = mlvjax.parameter_sensitivities(VEHICLE, ROTOR, y0, T, settings=mlvjax.SolverSettings(max_steps=400))
+    failed = short.result != 0
+    assert failed.any() and not failed.all()
+    assert np.all(np.isnan(short.vehicle.c[failed])) and np.all(np.isfinite(short.vehicle.c[~failed]))
+
+
 @pytest.mark.slow
 def test_few_tangents_equal_the_full_jacobian_applied():
     """k tangent vectors by Jacobian-vector products == the full variational solve times V0."""

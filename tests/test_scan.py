@@ -298,3 +298,32 @@ def test_tangent_outputs_equal_the_theory_functions(tmp_path):
     np.testing.assert_allclose(ds.v1_final.values, plain.v1_final.values, rtol=1e-6)
     with pytest.raises(ValueError, match="tangents"):
         scan(vehicle, rotor, base, T, s, tmp_path / "t", points_per_chunk=6, progress=False)
+
+
+@pytest.mark.slow
+def test_parameter_derivative_outputs_are_central_differences_of_the_scanned_coordinates(tmp_path):
+    """d_v1_d_param over the scanned vehicle and rotor coordinates: central differences of
+    v1(T) along each coordinate, solved independently; a sample with no such coordinate is
+    refused before anything runs."""
+    import equinox as eqx
+
+    from mlvjax.scan import TangentOutputs
+
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
+    s = Sample(names=("vehicle.c[0]", "rotor.sin[0]"), kind="grid", lo=(0.8, 0.5), hi=(1.2, 1.5), shape=(2, 3))
+    base, T, h = [1.0, 0.0, 0.2, 0.2], 10.0, 1e-6
+    ds = scan(vehicle, rotor, base, T, s, tmp_path / "p", points_per_chunk=6, progress=False,
+              tangents=TangentOutputs(parameters=True)).load()
+    assert list(ds.parameter.values) == ["vehicle.c[0]", "rotor.sin[0]"]
+    for i, c0 in enumerate(ds["vehicle.c[0]"].values):
+        for j, a in enumerate(ds["rotor.sin[0]"].values):
+            def v1(dc, da):
+                v = eqx.tree_at(lambda x: x.c, vehicle, vehicle.c.at[0].set(c0 + dc))
+                r = eqx.tree_at(lambda x: x.sin, rotor, rotor.sin.at[0].set(a + da))
+                return float(mlvjax.simulate(v, r, np.array(base), T).v1[-1])
+            fd = [(v1(h, 0) - v1(-h, 0)) / (2 * h), (v1(0, h) - v1(0, -h)) / (2 * h)]
+            np.testing.assert_allclose(ds.d_v1_d_param.values[i, j], fd, rtol=1e-6, atol=1e-8)
+    only_states = Sample(names=("v1", "omega"), kind="grid", lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(2, 2))
+    with pytest.raises(ValueError, match="parameters = True"):
+        scan(vehicle, rotor, base, T, only_states, tmp_path / "q", progress=False,
+             tangents=TangentOutputs(parameters=True))

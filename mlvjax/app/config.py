@@ -410,11 +410,12 @@ class ClassifySection(_Section):
 class TangentsSection(_Section):
     """[tangents]: the fields of ``mlvjax.scan.TangentOutputs`` (sensitivity = true adds
     d v1(T) / d y(0), lyapunov = true the Lyapunov spectrum, re-orthonormalised every
-    interval)."""
+    interval, parameters = true d v1(T) / d each scanned vehicle or rotor coordinate)."""
 
     sensitivity: bool = False
     lyapunov: bool = False
     interval: Annotated[float, Field(gt=0)] = 1.0
+    parameters: bool = False
 
     def build(self) -> TangentOutputs:
         return TangentOutputs(**self.model_dump())

@@ -277,6 +277,11 @@ def _basin_panels(ds) -> tuple[list, list[str]]:
         g = np.linalg.norm(np.asarray(ds["d_v1_d_y0"].values), axis=-1)
         candidates.append(("log10 |d v1(T) / d y(0)|",
                            np.where(np.isfinite(g) & (g > 0), np.log10(np.where(g > 0, g, 1.0)), np.nan), "field"))
+    if "d_v1_d_param" in ds:
+        names = ds["parameter"].values
+        for j, name in enumerate(names):
+            g = np.asarray(ds["d_v1_d_param"].isel(parameter=j).values)
+            candidates.append((f"d v1(T) / d {name}", np.where(np.isfinite(g), g, np.nan), "field"))
     shown, constant = [], []
     for title, values, kind in candidates:
         finite = values[np.isfinite(values)] if kind == "field" else values
@@ -375,3 +380,50 @@ def plot_scan_histograms(ds, path) -> None:
                  fontsize=8, color="0.3")
     fig.tight_layout(rect=(0, 0.05 if empty else 0, 1, 1))
     fig.savefig(path, dpi=120)
+
+
+def plot_scan_comparison(scans: list[tuple[str, object]], path, variable: str = "v1_final",
+                         label: str = "v1(T)") -> None:
+    """Scans of one grid side by side (e.g. the same basin under several rotors): on top
+    ``variable`` of each on one shared colour scale; beneath, the first scan's fate classes
+    and, for each other scan, its difference from the scan before it (each on a diverging
+    scale symmetric about 0). scans: (title, Dataset of ``mlvjax.scan.open_scan``) pairs over
+    the same two grid coordinates."""
+    from matplotlib.colors import BoundaryNorm, Normalize
+    from matplotlib.patches import Patch
+
+    values = [np.asarray(ds[variable].values, dtype=float) for _, ds in scans]
+    values = [np.where(np.isfinite(v), v, np.nan) for v in values]
+    norm = Normalize(float(np.nanmin(values)), float(np.nanmax(values)))
+    fig, axes = subplots(2, len(scans), figsize=(5 * len(scans), 8.4), squeeze=False)
+    for j, ((title, ds), v) in enumerate(zip(scans, values)):
+        names = list(ds[variable].dims)
+        if len(names) != 2 or v.shape != values[0].shape:
+            raise ValueError(f"plot_scan_comparison: {title!r} is not a 2-D grid scan like the "
+                             f"first (dims {names}, shape {v.shape})")
+        x, y = (np.asarray(ds[n].values) for n in names)
+        image = dict(origin="lower", aspect="auto", interpolation="nearest", extent=(x[0], x[-1], y[0], y[-1]))
+        im = axes[0, j].imshow(v.T, cmap="magma", norm=norm, **image)
+        fig.colorbar(im, ax=axes[0, j], label=label)
+        axes[0, j].set_title(f"{title}: {label}", fontsize=10)
+        if j == 0:
+            labels = list(ds.attrs["labels"])
+            fate = np.asarray(ds["fate"].values)
+            cmap = _fate_colours(labels)
+            fnorm = BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))
+            axes[1, 0].imshow(fate.T, cmap=cmap, norm=fnorm, **image)
+            axes[1, 0].legend(handles=[Patch(color=cmap(fnorm(c)), label=f"{labels[c]} ({np.mean(fate == c):.0%})")
+                                       for c in sorted(set(np.unique(fate).tolist()))],
+                              fontsize=7, loc="upper right", framealpha=0.85)
+            axes[1, 0].set_title(f"{title}: fate", fontsize=10)
+        else:
+            diff = v - values[j - 1]
+            top = max(float(np.nanmax(np.abs(diff))), 1e-300)
+            im = axes[1, j].imshow(diff.T, cmap="RdBu_r", norm=Normalize(-top, top), **image)
+            fig.colorbar(im, ax=axes[1, j], label=f"difference of {label}")
+            axes[1, j].set_title(f"{title} - {scans[j - 1][0]}: {label}", fontsize=10)
+        for ax in axes[:, j]:
+            ax.set_xlabel(names[0])
+            ax.set_ylabel(names[1])
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)

@@ -8,7 +8,13 @@ States are flat float64 arrays:
 v1 is the speed of the sleigh's wheel pair (point C) along the sleigh's axis, omega = psi' the
 sleigh's angular velocity, phi_i the angle of trailer i relative to the sleigh and theta_i the
 combination of angles of eq_theta_i. With ``kinematics`` the state carries (x, y, psi) at
-its end (eq_kin). Every sum over trailers is a cumulative sum: O(N) work per evaluation.
+its end (eq_kin). Every sum over trailers is a running sum: O(N) work per evaluation.
+
+The vector fields are written on rows (``reduced_rates``, ``theta_rates``): the state is a
+list of its entries, each an array over any lanes, so that the ensemble engine evaluates a
+whole chunk of trajectories as one fused elementwise kernel (no ``vmap``, no reductions
+over a short trailer axis); ``reduced_vector_field`` and ``theta_vector_field`` are the same
+functions on one flat state.
 
 ``vehicle`` is a ``Vehicle`` or its ``ReducedVehicle`` (the latter avoids recomputing b, m,
 J, mu at each evaluation); ``rotor`` is any ``AbstractRotor``.
@@ -18,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._trig import sin, sincos
+from ._trig import sincos
 
 
 def alternating_sign(N: int) -> np.ndarray:
@@ -43,10 +49,27 @@ def exclusive_cumsum(x: jax.Array) -> jax.Array:
     return jnp.stack(sums, axis=-1)
 
 
+def _rows(x: jax.Array) -> list[jax.Array]:
+    """The entries of x along its last axis, as a list."""
+    return [x[..., i] for i in range(x.shape[-1])]
+
+
+def theta_rows(phi: list) -> list:
+    """theta_i = (-1)^(i+1) phi_i + 2 sum_{j<i} (-1)^(j+1) phi_j (eq_theta_i) on rows: phi is a
+    list of N arrays of one shape (or scalars), one per trailer."""
+    theta, running = [], None
+    for i, p in enumerate(phi):
+        s = p if i % 2 == 0 else -p
+        theta.append(s if running is None else s + 2 * running)
+        running = s if running is None else running + s
+    return theta
+
+
 def theta_from_phi(phi: jax.Array) -> jax.Array:
-    """theta_i = (-1)^(i+1) phi_i + 2 sum_{j<i} (-1)^(j+1) phi_j (eq_theta_i), theta = B phi."""
-    s = alternating_sign(phi.shape[-1]) * phi
-    return s + 2 * exclusive_cumsum(s)
+    """theta = B phi (eq_theta_i) for phi (..., N)."""
+    if phi.shape[-1] == 0:
+        return phi
+    return jnp.stack(theta_rows(_rows(phi)), axis=-1)
 
 
 def phi_from_theta(theta: jax.Array) -> jax.Array:
@@ -71,53 +94,86 @@ def B_inverse(N: int) -> np.ndarray:
     return B_matrix(N)
 
 
+def _Phi_rows(sin_cos: list, vehicle):
+    """(Phi0, Phi1, Phi2, r) from [(sin theta_i, cos theta_i)] on rows, r_i = sin theta_i / c_i
+    (see ``Phi_functions``); the vehicle's fields may carry leading lane axes."""
+    Phi0, Phi1, Phi2, running, r = vehicle.mass, 0.0, 0.0, 0.0, []
+    for i, (s, c) in enumerate(sin_cos):
+        mu = vehicle.mu[..., i]
+        r.append(s * (1 / vehicle.c[..., i]))  # 1 / c_i: loop-invariant, hoisted by XLA
+        mu_s2 = mu * (2 * s * c)  # mu_i sin 2theta_i
+        Phi0 = Phi0 + mu * (s * s)
+        Phi1 = Phi1 + mu_s2 * (0.5 * r[i] + running)
+        Phi2 = Phi2 + 0.5 * mu_s2
+        running = running + r[i]
+    return Phi0, Phi1, Phi2, r
+
+
 def Phi_functions(theta: jax.Array, vehicle) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(Phi0, Phi1, Phi2) of eq_TC and eq_dvdw as functions of theta.
+    """(Phi0, Phi1, Phi2) of eq_TC and eq_dvdw as functions of theta (..., N).
 
     Phi0 = m + sum mu_i sin^2 theta_i,
     Phi1 = sum mu_i sin 2theta_i [sin theta_i / (2 c_i) + sum_{j<i} sin theta_j / c_j],
     Phi2 = (1/2) sum mu_i sin 2theta_i.
     """
-    s, c = sincos(theta)
-    mu_s2 = vehicle.mu * (2 * s * c)  # sin 2theta
-    r = s / vehicle.c
-    Phi0 = vehicle.mass + jnp.sum(vehicle.mu * s**2, axis=-1)
-    Phi1 = jnp.sum(mu_s2 * (0.5 * r + exclusive_cumsum(r)), axis=-1)
-    Phi2 = 0.5 * jnp.sum(mu_s2, axis=-1)
-    return Phi0, Phi1, Phi2
+    Phi0, Phi1, Phi2, _ = _Phi_rows([sincos(th) for th in _rows(theta)], vehicle)
+    shape = theta.shape[:-1]
+    return tuple(jnp.broadcast_to(P, jnp.broadcast_shapes(jnp.shape(P), shape))
+                 for P in (Phi0, Phi1, Phi2))
 
 
-def _velocity_rates(t, v1, omega, theta, vehicle, rotor):
-    """(v1', omega') of eq_dvdw (identical in eq_dvdwk)."""
-    Phi0, Phi1, Phi2 = Phi_functions(theta, vehicle)
-    v1_dot = (vehicle.b * omega**2 + Phi1 * v1**2 + Phi2 * omega * v1) / Phi0  # eq_dvdw
-    omega_dot = (-vehicle.b * omega * v1 - rotor.kdot(t)) / vehicle.J  # eq_dvdw
+def _velocity_rates(v1, omega, Phi0, Phi1, Phi2, vehicle, kdot):
+    """(v1', omega') of eq_dvdw (identical in eq_dvdwk), kdot = k'(t)."""
+    v1_dot = (vehicle.b * (omega * omega) + Phi1 * (v1 * v1) + Phi2 * (omega * v1)) / Phi0  # eq_dvdw
+    omega_dot = (-vehicle.b * (omega * v1) - kdot) * (1 / vehicle.J)  # eq_dvdw
     return v1_dot, omega_dot
+
+
+def reduced_rates(y: list, vehicle, kdot) -> list:
+    """d/dt of [v1, omega, phi_1..phi_N] (eq_dvdw, eq_dphi) on rows: y is a list of N + 2
+    arrays of one shape (one entry of the state each, lanes along their axes), kdot = k'(t)
+    of that shape or a scalar, the vehicle's fields unbatched or with the same leading lane
+    axes. The form that the ensemble engine evaluates (one fused kernel over all lanes)."""
+    v1, omega = y[0], y[1]
+    theta = theta_rows(y[2:])
+    Phi0, Phi1, Phi2, r = _Phi_rows([sincos(th) for th in theta], vehicle)
+    v1_dot, omega_dot = _velocity_rates(v1, omega, Phi0, Phi1, Phi2, vehicle, kdot)
+    # eq_dphi: phi_i' = (-1)^i v1 sin(theta_i) / c_i - omega
+    phi_dot = [(-v1 if i % 2 == 0 else v1) * r_i - omega for i, r_i in enumerate(r)]
+    return [v1_dot, omega_dot, *phi_dot]
+
+
+def theta_rates(y: list, vehicle, kdot) -> list:
+    """d/dt of [v1, omega, theta_1..theta_N] (eq_dvdwk) on rows (see ``reduced_rates``)."""
+    v1, omega = y[0], y[1]
+    Phi0, Phi1, Phi2, r = _Phi_rows([sincos(th) for th in y[2:]], vehicle)
+    v1_dot, omega_dot = _velocity_rates(v1, omega, Phi0, Phi1, Phi2, vehicle, kdot)
+    theta_dot, running = [], 0.0
+    for r_i in r:  # eq_dvdwk: theta_i' = -r_i - 2 sum_{j<i} r_j - omega, r_i = v1 sin / c
+        theta_dot.append(-v1 * (r_i + 2 * running) - omega)
+        running = running + r_i
+    return [v1_dot, omega_dot, *theta_dot]
 
 
 def reduced_vector_field(t, y, vehicle, rotor) -> jax.Array:
     """dy/dt for y = [v1, omega, phi_1..phi_N] (eq_dvdw, eq_dphi)."""
-    v1, omega, phi = y[0], y[1], y[2:]
-    theta = theta_from_phi(phi)
-    v1_dot, omega_dot = _velocity_rates(t, v1, omega, theta, vehicle, rotor)
-    sign = alternating_sign(phi.shape[-1])
-    phi_dot = -sign * v1 * sin(theta) / vehicle.c - omega  # eq_dphi: (-1)^i = -(-1)^(i+1)
-    return jnp.concatenate([jnp.stack([v1_dot, omega_dot]), phi_dot])
+    return jnp.stack(reduced_rates(list(y), vehicle, rotor.kdot(t)))
 
 
 def theta_vector_field(t, y, vehicle, rotor) -> jax.Array:
     """dy/dt for y = [v1, omega, theta_1..theta_N] (eq_dvdwk)."""
-    v1, omega, theta = y[0], y[1], y[2:]
-    v1_dot, omega_dot = _velocity_rates(t, v1, omega, theta, vehicle, rotor)
-    r = v1 * sin(theta) / vehicle.c
-    theta_dot = -r - 2 * exclusive_cumsum(r) - omega  # eq_dvdwk
-    return jnp.concatenate([jnp.stack([v1_dot, omega_dot]), theta_dot])
+    return jnp.stack(theta_rates(list(y), vehicle, rotor.kdot(t)))
+
+
+def kinematics_row_rates(v1, omega, psi) -> list:
+    """[x', y', psi'] of point C in the fixed frame (eq_kin), on rows."""
+    s, c = sincos(psi)
+    return [v1 * c, v1 * s, omega]
 
 
 def kinematics_rates(v1, omega, psi) -> jax.Array:
     """(x', y', psi') of point C in the fixed frame (eq_kin)."""
-    s, c = sincos(psi)
-    return jnp.stack([v1 * c, v1 * s, omega])
+    return jnp.stack(kinematics_row_rates(v1, omega, psi))
 
 
 def with_kinematics(vector_field):

@@ -10,6 +10,7 @@ from .._batching import broadcast_batch
 from ..model import ZeroRotor
 from ..theory import asymptotics, fixed_point_label, platform_speeds, wrap_angle
 
+
 def platform_names(N: int) -> list[str]:
     """"sleigh", "trailer1", .., "trailerN": the platforms, in the order of u_turns."""
     return ["sleigh"] + [f"trailer{i}" for i in range(1, N + 1)]
@@ -26,14 +27,18 @@ class TangentOutputs:
     lyapunov: the finite-time Lyapunov spectrum over [0, T], "lyapunov" over an "exponent"
         dimension (descending), and "divergence_mean" (their sum, by the phase-volume law),
         re-orthonormalised every ``interval`` (``lyapunov_spectrum``).
+    parameters: d v1(T) / d (each scanned vehicle or rotor coordinate), "d_v1_d_param" over a
+        "parameter" dimension (the coordinates' names), by reverse mode
+        (``parameter_sensitivities``); the sample must scan at least one such coordinate.
     """
 
     sensitivity: bool = False
     lyapunov: bool = False
     interval: float = 1.0
+    parameters: bool = False
 
     def __post_init__(self):
-        for name in ("sensitivity", "lyapunov"):
+        for name in ("sensitivity", "lyapunov", "parameters"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TangentOutputs: {name} must be True or False, got {getattr(self, name)!r}")
         if not (np.isfinite(self.interval) and self.interval > 0):
@@ -41,12 +46,19 @@ class TangentOutputs:
 
 
 # the outputs with a dimension of their own after the points'
-TRAILING_DIMS = {"d_v1_d_y0": "component", "lyapunov": "exponent"}
+TRAILING_DIMS = {"d_v1_d_y0": "component", "lyapunov": "exponent", "d_v1_d_param": "parameter"}
 
 
-def output_spec(N: int, labels: list[str], tangents: TangentOutputs = TangentOutputs()) -> dict[str, tuple]:
+def parameter_coordinates(names) -> list[str]:
+    """The coordinates of a sample that are vehicle or rotor parameters."""
+    return [n for n in names if n.startswith(("vehicle.", "rotor."))]
+
+
+def output_spec(N: int, labels: list[str], tangents: TangentOutputs = TangentOutputs(),
+                names=()) -> dict[str, tuple]:
     """Every per-point output of a scan: {name: (dtype, fill value, attributes, trailing)},
-    trailing None or (dimension, its coordinate values) for the outputs of ``TangentOutputs``.
+    trailing None or (dimension, its coordinate values) for the outputs of ``TangentOutputs``
+    (names: the sample's coordinates, whose parameters "d_v1_d_param" runs over).
     One variable per platform for the U-turns (no extra dimension, so a scan's Dataset turns
     into a flat table by ``to_dataframe()``)."""
     spec = {
@@ -80,6 +92,9 @@ def output_spec(N: int, labels: list[str], tangents: TangentOutputs = TangentOut
                             ("exponent", list(range(1, N + 3))))
         spec["divergence_mean"] = (np.float64, np.nan, {"long_name": "time average of the vector "
                                                                      "field's divergence", "units": "1 / time"}, None)
+    if tangents.parameters:
+        spec["d_v1_d_param"] = (np.float64, np.nan, {"long_name": "d v1(T) / d (scanned parameter)"},
+                                ("parameter", parameter_coordinates(names)))
     return spec
 
 

@@ -23,10 +23,12 @@ of each platform's speed on the save grid), "jackknife" (some neighbouring platf
 |phi_i - phi_(i-1)| within ``jackknife_tol`` of pi at a save, phi_0 = 0), "v1_final",
 "rate" (growth rate of v1^3 over the classifier's window, over Delta with a rotor),
 "entry_time" (first save with b v1 / J >= ``entry_bv_over_J``, inf if none), "omega_max";
-with ``tangents=TangentOutputs(...)`` also "d_v1_d_y0" (over "component") and "lyapunov"
+with ``tangents=TangentOutputs(...)`` also "d_v1_d_y0" (over "component"), "d_v1_d_param"
+(over "parameter": the scanned vehicle and rotor coordinates) and "lyapunov"
 (over "exponent") with "divergence_mean".
 """
 
+import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -41,6 +43,7 @@ from tqdm.auto import tqdm
 from .._io import describe
 from ..solve import (
     BatchSettings,
+    Engine,
     SolverSettings,
     TangentForm,
     check_settings,
@@ -48,8 +51,14 @@ from ..solve import (
     split_tangent_state,
     tangent_state,
 )
-from ..theory import lyapunov_spectrum
-from ._classify import Classifier, TangentOutputs, classify, labels_for
+from ..theory import lyapunov_spectrum, parameter_sensitivities
+from ._classify import (
+    Classifier,
+    TangentOutputs,
+    classify,
+    labels_for,
+    parameter_coordinates,
+)
 from ._sampling import Sample, apply_points
 from ._store import (
     Layout,
@@ -89,6 +98,18 @@ class ChunkTask:
     fingerprint: str
     tangents: TangentOutputs = TangentOutputs()
 
+    def _parameter_derivatives(self, veh, rot, y) -> np.ndarray:
+        """d v1(T) / d each scanned parameter coordinate, (points, parameters)."""
+        ps = parameter_sensitivities(veh, rot, y, self.T, settings=self.settings,
+                                     batch=dataclasses.replace(self.batch, engine=Engine.ENSEMBLE))
+        columns = []
+        for name in parameter_coordinates(self.layout.sample.names):
+            owner, rest = name.split(".", 1)
+            field, _, index = rest.partition("[")
+            g = getattr(ps.vehicle if owner == "vehicle" else ps.rotor, field)
+            columns.append(g if not index else g[:, int(index[:-1])])
+        return np.stack(columns, axis=-1)
+
     def __call__(self, c: int) -> dict:
         """Compute chunk c, write it, return its summary."""
         sample = self.layout.sample
@@ -112,6 +133,8 @@ class ChunkTask:
             spectrum = lyapunov_spectrum(veh, rot, y, self.T, interval=self.tangents.interval,
                                          settings=self.settings, batch=self.batch)
             out["lyapunov"], out["divergence_mean"] = spectrum.exponents, spectrum.divergence_mean
+        if self.tangents.parameters:
+            out["d_v1_d_param"] = self._parameter_derivatives(veh, rot, y)
         out = {k: v[: stop - start] for k, v in out.items()}
         out["point_index"] = np.arange(start, stop)
         seconds = time.perf_counter() - tic
@@ -165,6 +188,9 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
         "points_per_chunk": points_per_chunk, "settings": settings.describe(),
         "labels": labels_for(rotor, vehicle.N),
     }
+    if tangents.parameters and not parameter_coordinates(sample.names):
+        raise ValueError(f"tangents: parameters = True needs a sample over vehicle.FIELD or "
+                         f"rotor.FIELD coordinates, got {list(sample.names)}")
     if tangents != TangentOutputs():  # (absent: the stores made before these outputs)
         definition["tangents"] = asdict(tangents)
     meta, created = claim(store, definition)

@@ -160,7 +160,8 @@ def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
     data, encoding = {}, {}
     tangents = TangentOutputs(**meta["definition"].get("tangents", {}))
     extra_coords = {}
-    for name, (dtype, fill, attrs, trailing) in output_spec(N, meta["definition"]["labels"], tangents).items():
+    for name, (dtype, fill, attrs, trailing) in output_spec(N, meta["definition"]["labels"], tangents,
+                                                              layout.sample.names).items():
         d, sh, ch = dims, shape, chunks
         if trailing is not None:  # a dimension of its own after the points', one chunk
             dim, values = trailing

@@ -78,14 +78,16 @@ class _Lockstep:
     """The pieces of a lockstep solve of C lanes: the vector field on rows, the first
     step, and one loop iteration (an RK step per lane, accepted or rejected by diffrax's
     controller rule). The lane state is a dict: tprev, tnext (C,), y, f (n, C: the state
-    and its rate, first same as last), n_steps, n_acc (C,)."""
+    and its rate, first same as last), n_steps, n_acc (C,). ``rows_vf(t (C,), y (n, C),
+    *args)``, when given, is the vector field of all lanes at once (the form's ``rates``);
+    otherwise ``vf`` is mapped over the lanes."""
 
-    def __init__(self, vf, settings: SolverSettings, lane_axes, t0, t1, dtype):
+    def __init__(self, vf, settings: SolverSettings, lane_axes, t0, t1, dtype, rows_vf=None):
         solver = settings.solver
         self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
         self.error_order = solver.error_order(diffrax.ODETerm(lambda t, y, args: y))
-        self.rows = eqx.filter_vmap(vf, in_axes=(0, 1) + self.lane_axes, out_axes=1)
+        self.rows = rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + self.lane_axes, out_axes=1)
         self.t0 = jnp.asarray(t0, dtype)
         self.t1 = jnp.asarray(t1, dtype)
         self.clip_floor = _t1_clip_floor(self.t1)
@@ -164,17 +166,17 @@ class _Lockstep:
         return result, s["n_steps"], s["n_acc"], s["n_steps"] - s["n_acc"]
 
 
-def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat):
+def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat, rows_vf=None):
     """Solve a chunk of lanes in lockstep.
 
     vf(t, y, *args): the vector field of one trajectory; args: its arguments, batched along
     a leading lane axis as ``lane_axes`` says (one ``eqx.filter_vmap`` in_axes entry per
-    arg); y0: (C, n).
+    arg); y0: (C, n); rows_vf: the vector field of all lanes at once (see ``_Lockstep``).
     Returns (ts (C, n_save), ys (C, n_save, n), result (C,), num_steps, num_accepted,
     num_rejected), like ``vmap`` of one diffrax solve, unreached saves inf.
     """
     n_lanes, n = y0.shape
-    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype)
+    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf)
     t0, t1 = engine.t0, engine.t1
     ts_req = saveat.subs.ts
     n_ts = 0 if ts_req is None else ts_req.shape[0]
@@ -238,7 +240,7 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
     return ts, ys, result, n_steps, n_acc, n_rej
 
 
-def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1):
+def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_vf=None):
     """The final states of a chunk of lanes, as ``solve_lanes`` with ``SaveAt(t1=True)``
     (same steps, same numbers), differentiable in reverse mode by a discrete adjoint.
 
@@ -262,7 +264,7 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1):
 
     def engine(cdyn):
         settings_, t0_, t1_ = eqx.combine(cdyn, cstatic)
-        return _Lockstep(vf, settings_, lane_axes, t0_, t1_, y0.dtype)
+        return _Lockstep(vf, settings_, lane_axes, t0_, t1_, y0.dtype, rows_vf)
 
     def forward(dyn, y0, cdyn, record):
         eng, args_ = engine(cdyn), eqx.combine(dyn, static)

@@ -30,7 +30,9 @@ from ..model import (
     energy_level,
     lagrange,
     phi_from_theta,
+    reduced_rates,
     reduced_vector_field,
+    theta_rates,
     theta_vector_field,
 )
 
@@ -44,6 +46,9 @@ class AbstractForm(eqx.Module):
     ``pose(ys)`` gives (x, y, psi) for a form whose state holds them (``holds_pose``; for
     the others ``kinematics=True`` appends them, eq_kin); ``physical_time(ts, ys, params)``
     the time t of each save (ts itself unless the form runs in a rescaled time).
+    ``rates(y, params, kdot)``, where a form defines it, is the same vector field on rows (y
+    a list of the state's entries over any lanes, kdot = k'(t) over the same lanes): the
+    ensemble engine then evaluates a chunk as one fused kernel instead of ``vmap``.
     """
 
     vehicle_types: ClassVar[tuple[type, ...]]
@@ -55,6 +60,8 @@ class AbstractForm(eqx.Module):
     @abc.abstractmethod
     def vector_field(self, t, y, params, rotor) -> jax.Array:
         ...
+
+    rates = None
 
     def state_size(self, N: int) -> int:
         return N + 2
@@ -82,6 +89,9 @@ class PhiForm(AbstractForm):
     def vector_field(self, t, y, params, rotor):
         return reduced_vector_field(t, y, params, rotor)
 
+    def rates(self, y, params, kdot):
+        return reduced_rates(y, params, kdot)
+
 
 class ThetaForm(AbstractForm):
     """[v1, omega, theta_1..theta_N] (eq_dvdwk)."""
@@ -91,6 +101,9 @@ class ThetaForm(AbstractForm):
 
     def vector_field(self, t, y, params, rotor):
         return theta_vector_field(t, y, params, rotor)
+
+    def rates(self, y, params, kdot):
+        return theta_rates(y, params, kdot)
 
     def to_phi(self, ys, params):
         return jnp.concatenate([ys[..., :2], phi_from_theta(ys[..., 2:])], axis=-1)  # eq_theta_i
@@ -221,6 +234,29 @@ class TangentForm(AbstractForm):
 
     def to_phi(self, ys, params):
         return self.base.to_phi(ys[..., : self.base.state_size(params.N)], params)
+
+    @property
+    def rates(self):
+        """The variational equations on rows, where the base form has ``rates``: J's
+        columns by n Jacobian-vector products of the base's rates (k = n; then J V and
+        trace J from them, elementwise over the lanes) or J V by k of them."""
+        base_rates = self.base.rates
+        if base_rates is None:
+            return None
+
+        def rates(y, params, kdot):
+            n, k = self.base.state_size(params.N), self.tangents(params.N)
+            x = y[:n]
+            V = [y[n + j * n : n + (j + 1) * n] for j in range(k)]  # columns, each n rows
+            fx, lin = jax.linearize(lambda *z: tuple(base_rates(list(z), params, kdot)), *x)
+            if k < n:
+                return [*fx, *(row for col in V for row in lin(*col))]
+            zero, one = jnp.zeros_like(x[0]), jnp.ones_like(x[0])
+            J = [lin(*(one if i == j else zero for i in range(n))) for j in range(n)]  # J[j]: column j
+            JV = [sum(J[i][r] * col[i] for i in range(n)) for col in V for r in range(n)]
+            return [*fx, *JV, sum(J[i][i] for i in range(n))]
+
+        return rates
 
 
 def tangent_state(y0, V0=None) -> jax.Array:

@@ -31,7 +31,7 @@ from tqdm.auto import tqdm
 
 from .._batching import batch_shape, broadcast_batch, reshape_batch
 from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_concrete
-from ..model import AbstractRotor, ZeroRotor, with_kinematics
+from ..model import AbstractRotor, ZeroRotor, kinematics_row_rates, with_kinematics
 from ._ensemble import initial_difficulty, solve_final, solve_lanes, unsupported_reason
 from ._forms import AbstractForm, PhiForm
 from ._settings import BatchSettings, Engine, SolverSettings, check_settings
@@ -41,6 +41,24 @@ from ._solution import Solution, SolveFailedWarning, mark_unreached, result_code
 def _vector_field(form: AbstractForm, kinematics: bool):
     """vf(t, y, params, rotor) of a form, with (x, y, psi) appended when ``kinematics``."""
     return with_kinematics(form.vector_field) if kinematics else form.vector_field
+
+
+def _rows_field(form: AbstractForm, kinematics: bool, rotor_axis):
+    """The vector field of a chunk on rows, f(t (C,), y (n, C), params, rotor) -> (n, C), for
+    a form with ``rates`` (None otherwise): params batched along a leading lane axis, the
+    rotor as ``rotor_axis`` says (k'(t) by ``vmap`` over the lanes)."""
+    if form.rates is None:
+        return None
+
+    def field(t, y, params, rotor):
+        kdot = eqx.filter_vmap(lambda r, s: r.kdot(s), in_axes=(rotor_axis, 0))(rotor, t)
+        rows = list(y)
+        out = form.rates(rows[:-3] if kinematics else rows, params, kdot)
+        if kinematics:  # eq_kin
+            out += kinematics_row_rates(rows[0], rows[1], rows[-1])
+        return jnp.stack(out)
+
+    return field
 
 
 def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
@@ -86,14 +104,15 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
         local = args[-1].shape[0]
         chunks = reshape_batch(tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
                                1, (n_chunks, local // n_chunks))
+        rows = _rows_field(form, kinematics, in_axes[1])
         if ensemble and _final_only(saveat):  # differentiable (discrete adjoint)
             def solve(p, r, y):
                 return solve_final(_vector_field(form, kinematics), settings, (p, r),
-                                   in_axes[:2], y, t0, t1)
+                                   in_axes[:2], y, t0, t1, rows_vf=rows)
         elif ensemble:
             def solve(p, r, y):
                 return solve_lanes(_vector_field(form, kinematics), settings, (p, r),
-                                   in_axes[:2], y, t0, t1, saveat)
+                                   in_axes[:2], y, t0, t1, saveat, rows_vf=rows)
         else:
             solve = eqx.filter_vmap(
                 lambda p, r, y: _solve_one(form, kinematics, settings, p, r, y, t0, t1, saveat),

@@ -17,12 +17,20 @@ from ._fixed_points import (
     separatrices,
     wrap_angle,
 )
-from ._lyapunov import LyapunovSpectrum, Sensitivities, lyapunov_spectrum, sensitivities
+from ._lyapunov import (
+    LyapunovSpectrum,
+    ParameterSensitivities,
+    Sensitivities,
+    lyapunov_spectrum,
+    parameter_sensitivities,
+    sensitivities,
+)
 from ._uturns import UTurns, platform_speeds, u_turns
 
 __all__ = [
-    "FixedPoints", "LyapunovSpectrum", "Sensitivities", "Separatrix", "UTurns", "asymptotics",
+    "FixedPoints", "LyapunovSpectrum", "ParameterSensitivities", "Sensitivities", "Separatrix", "UTurns", "asymptotics",
     "attractor_search", "fixed_point_label", "fixed_points", "heteroclinic_connections",
-    "lyapunov_spectrum", "manifold_fixed_points", "paper_A_matrix", "platform_speeds",
+    "lyapunov_spectrum", "manifold_fixed_points", "paper_A_matrix", "parameter_sensitivities",
+    "platform_speeds",
     "sensitivities", "separatrices", "u_turns", "wrap_angle",
 ]

@@ -7,6 +7,12 @@ differentiation of the same JAX code that defines f), so they run on the same en
 
 ``sensitivities``: V(T) = d y(T) / d y(0) from V(0) = I, and its first row d v1(T) / d y(0).
 
+``parameter_sensitivities``: d v1(T) / d (every parameter of the vehicle and of the rotor)
+and d v1(T) / d y(0) per trajectory, by reverse mode instead: the ensemble engine's discrete
+adjoint gives one trajectory's whole gradient in one backward solve, whatever the number of
+parameters (the vehicle and rotor are copied per trajectory, so each lane's gradient is its
+own).
+
 ``lyapunov_spectrum``: the Benettin method. V(0) an orthonormal basis (k columns); the solve
 is cut into segments of length ``interval``; after each, V = Q R (QR, R with a positive
 diagonal), V <- Q, and log R_ii adds to the sums whose time averages are the finite-time
@@ -16,11 +22,17 @@ independently (the trace of J): ``LyapunovSpectrum.divergence_mean`` is that che
 """
 
 from dataclasses import dataclass
+from typing import Any
 
+import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from .._batching import broadcast_batch
 from ..solve import (
     BatchSettings,
+    Engine,
     PhiForm,
     SolverSettings,
     TangentForm,
@@ -55,6 +67,50 @@ def sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
     y, V, _ = split_tangent_state(np.asarray(sol.ys[..., -1, :]), n, n)
     return Sensitivities(final=np.asarray(y), jacobian=np.asarray(V), d_v1=np.asarray(V[..., 0, :]),
                          result=np.asarray(sol.result), num_steps=np.asarray(sol.num_steps))
+
+
+@dataclass(frozen=True)
+class ParameterSensitivities:
+    """v1: v1(T) (...); vehicle, rotor: d v1(T) / d each array field, as a vehicle and a
+    rotor whose fields have the batch's leading axes (e.g. ``.vehicle.c[..., 0]``,
+    ``.rotor.sin[..., 0]``); d_v1_d_y0: d v1(T) / d y(0) (..., n); result, num_steps: per
+    trajectory (the derivatives of a failed one are NaN)."""
+
+    v1: np.ndarray
+    vehicle: Any
+    rotor: Any
+    d_v1_d_y0: np.ndarray
+    result: np.ndarray
+    num_steps: np.ndarray
+
+
+def parameter_sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
+                            settings: SolverSettings = SolverSettings(),
+                            batch: BatchSettings = BatchSettings(engine=Engine.ENSEMBLE)
+                            ) -> ParameterSensitivities:
+    """d v1(t1) / d (the vehicle's and the rotor's array fields, and y(0)) for each
+    trajectory of a batch y0 (..., n) (vehicle and rotor may be batched alike), by
+    ``jax.grad`` of the sum of the final speeds: the vehicle and the rotor are broadcast to
+    one copy per trajectory first, so that the gradient with respect to copy i is
+    trajectory i's own. batch: the ensemble engine (its discrete adjoint, sharded; another
+    engine runs the gradient through diffrax on one device)."""
+    y0 = jnp.asarray(y0, dtype=float)
+    shape = y0.shape[:-1]
+    vehicles, rotors = broadcast_batch(vehicle, shape), broadcast_batch(rotor, shape)
+
+    def total(inputs):
+        v, r, y = inputs
+        sol = simulate(v, r, y, t1, form=form, settings=settings, batch=batch)
+        v1 = sol.v1[..., -1]
+        return jnp.sum(v1), (v1, sol.result, sol.num_steps)
+
+    grads, (v1, result, steps) = eqx.filter_grad(total, has_aux=True)((vehicles, rotors, y0))
+    failed = np.asarray(result) != 0
+    nan_failed = lambda g: np.where(failed.reshape(failed.shape + (1,) * (g.ndim - failed.ndim)), np.nan, np.asarray(g))
+    g_vehicle, g_rotor, g_y0 = jax.tree.map(nan_failed, grads)
+    return ParameterSensitivities(v1=np.asarray(v1), vehicle=g_vehicle, rotor=g_rotor,
+                                  d_v1_d_y0=g_y0, result=np.asarray(result),
+                                  num_steps=np.asarray(steps))
 
 
 @dataclass(frozen=True)
