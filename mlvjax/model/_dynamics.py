@@ -100,7 +100,7 @@ def _Phi_rows(sin_cos: list, vehicle):
     Phi0, Phi1, Phi2, running, r = vehicle.mass, 0.0, 0.0, 0.0, []
     for i, (s, c) in enumerate(sin_cos):
         mu = vehicle.mu[..., i]
-        r.append(s * (1 / vehicle.c[..., i]))  # 1 / c_i: loop-invariant, hoisted by XLA
+        r.append(s * (1 / vehicle.c[..., i]))  # a product: 1 / c_i does not change between steps
         mu_s2 = mu * (2 * s * c)  # mu_i sin 2theta_i
         Phi0 = Phi0 + mu * (s * s)
         Phi1 = Phi1 + mu_s2 * (0.5 * r[i] + running)

@@ -19,7 +19,8 @@ import numpy as np
 
 KINDS = ("grid", "random", "lowdiscrepancy")
 _BLOCK = 4096  # random points are drawn in fixed blocks, so chunking cannot change them
-_NAME = re.compile(r"^(?:(v1|omega)|phi(\d+)|(vehicle|rotor)\.([A-Za-z_]\w*)(?:\[(\d+)\])?)$")
+# a coordinate name: v1 | omega | phiI | (vehicle|rotor).FIELD[i]: groups (state, I, owner, FIELD, i)
+COORDINATE = re.compile(r"^(?:(v1|omega)|phi(\d+)|(vehicle|rotor)\.([A-Za-z_]\w*)(?:\[(\d+)\])?)$")
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class Sample:
         if len(set(self.names)) != d:
             raise ValueError(f"Sample: names must be distinct, got {list(self.names)}")
         for name in self.names:
-            if not _NAME.match(name):
+            if not COORDINATE.match(name):
                 raise ValueError(
                     f"Sample: cannot read coordinate {name!r}; use v1, omega, phiI, "
                     "vehicle.FIELD[i] or rotor.FIELD[i]")
@@ -129,7 +130,7 @@ def apply_points(names, values, vehicle, rotor, y0):
     objects = {"vehicle": vehicle, "rotor": rotor}
     fields: dict[tuple[str, str], np.ndarray] = {}
     for j, name in enumerate(names):
-        state, phi_index, owner, field, index = _NAME.match(name).groups()
+        state, phi_index, owner, field, index = COORDINATE.match(name).groups()
         if state is not None or phi_index is not None:
             col = {"v1": 0, "omega": 1}[state] if state else 1 + int(phi_index)
             if phi_index is not None and not 1 <= int(phi_index) <= N:

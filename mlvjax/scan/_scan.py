@@ -59,7 +59,7 @@ from ._classify import (
     labels_for,
     parameter_coordinates,
 )
-from ._sampling import Sample, apply_points
+from ._sampling import COORDINATE, Sample, apply_points
 from ._store import (
     Layout,
     check_store,
@@ -104,10 +104,9 @@ class ChunkTask:
                                      batch=dataclasses.replace(self.batch, engine=Engine.ENSEMBLE))
         columns = []
         for name in parameter_coordinates(self.layout.sample.names):
-            owner, rest = name.split(".", 1)
-            field, _, index = rest.partition("[")
+            _, _, owner, field, index = COORDINATE.match(name).groups()
             g = getattr(ps.vehicle if owner == "vehicle" else ps.rotor, field)
-            columns.append(g if not index else g[:, int(index[:-1])])
+            columns.append(g if index is None else g[:, int(index)])
         return np.stack(columns, axis=-1)
 
     def __call__(self, c: int) -> dict:
