@@ -250,11 +250,13 @@ def plot_rotor_designs(cases: list[dict], path) -> None:
     fig.savefig(path, dpi=130)
 
 
-def _fate_colours(labels):
-    from matplotlib.colors import ListedColormap
+def _fate_style(labels) -> dict:
+    """cmap and norm of a fate map: one colour per class index of ``labels``."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
 
     palette = ["0.15", "0.8"] + list(matplotlib.colormaps["tab10"].colors) + list(matplotlib.colormaps["Set3"].colors)
-    return ListedColormap(palette[: len(labels)])
+    return {"cmap": ListedColormap(palette[: len(labels)]),
+            "norm": BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))}
 
 
 def _basin_panels(ds) -> tuple[list, list[str]]:
@@ -313,7 +315,7 @@ def plot_basin(ds, path) -> None:
                          squeeze=False)
     for ax, (title, values, kind) in zip(axes[0], panels):
         if kind == "classes":
-            kw = {"cmap": _fate_colours(labels), "norm": BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))}
+            kw = _fate_style(labels)
         elif kind == "counts":
             top = int(values.max())
             bounds = np.arange(min(0, int(values.min())), top + 2) - 0.5
@@ -389,7 +391,7 @@ def plot_scan_comparison(scans: list[tuple[str, object]], path, variable: str = 
     and, for each other scan, its difference from the scan before it (each on a diverging
     scale symmetric about 0). scans: (title, Dataset of ``mlvjax.scan.open_scan``) pairs over
     the same two grid coordinates."""
-    from matplotlib.colors import BoundaryNorm, Normalize
+    from matplotlib.colors import Normalize
     from matplotlib.patches import Patch
 
     values = [np.asarray(ds[variable].values, dtype=float) for _, ds in scans]
@@ -409,10 +411,9 @@ def plot_scan_comparison(scans: list[tuple[str, object]], path, variable: str = 
         if j == 0:
             labels = list(ds.attrs["labels"])
             fate = np.asarray(ds["fate"].values)
-            cmap = _fate_colours(labels)
-            fnorm = BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))
-            axes[1, 0].imshow(fate.T, cmap=cmap, norm=fnorm, **image)
-            axes[1, 0].legend(handles=[Patch(color=cmap(fnorm(c)), label=f"{labels[c]} ({np.mean(fate == c):.0%})")
+            kw = _fate_style(labels)
+            axes[1, 0].imshow(fate.T, **kw, **image)
+            axes[1, 0].legend(handles=[Patch(color=kw["cmap"](kw["norm"](c)), label=f"{labels[c]} ({np.mean(fate == c):.0%})")
                                        for c in sorted(set(np.unique(fate).tolist()))],
                               fontsize=7, loc="upper right", framealpha=0.85)
             axes[1, 0].set_title(f"{title}: fate", fontsize=10)
