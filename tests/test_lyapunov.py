@@ -35,6 +35,28 @@ def test_sensitivities_equal_central_differences():
     np.testing.assert_allclose(s.final, plain, rtol=1e-7)
 
 
+@pytest.mark.parametrize("base", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
+@pytest.mark.parametrize("k", [None, 2])
+def test_variational_field_on_rows_equals_the_flat_one(base, k):
+    """TangentForm's two definitions of the variational equations agree: ``rates`` on rows
+    (the ensemble engine's, J's columns by JVPs of the fused field) and ``vector_field`` on
+    one flat state (diffrax's, J by jacfwd), lane by lane, per-lane vehicles included."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    form = TangentForm(base, k)
+    rng = np.random.default_rng(7)
+    lanes = 6
+    size = form.state_size(2)
+    y = rng.normal(size=(lanes, size)) + np.r_[3.0, np.zeros(size - 1)]
+    t = rng.uniform(0, 10, lanes)
+    params = jax.tree.map(lambda x: jnp.broadcast_to(x, (lanes,) + x.shape), VEHICLE.reduced())
+    params = eqx.tree_at(lambda p: p.c, params, params.c * rng.uniform(0.8, 1.2, (lanes, 2)))
+    flat = jax.vmap(lambda t, y, p: form.vector_field(t, y, p, ROTOR))(t, y, params)
+    rows = jnp.stack(form.rates(list(y.T), params, jax.vmap(ROTOR.kdot)(t))).T
+    np.testing.assert_allclose(rows, flat, rtol=1e-12, atol=1e-12)
+
+
 def test_parameter_sensitivities_equal_central_differences_and_the_tangent_solve():
     """Reverse mode per trajectory (the discrete adjoint): d v1(T) / d c_1, d sin_1, d y(0)
     against central differences of independent solves and the variational equations; a
