@@ -132,6 +132,45 @@ def test_rotors_kdot_and_mean():
     assert float(mlvjax.ZeroRotor().mean_kdot_sq()) == 0.0
 
 
+def test_fourier_rotor_harmonics_and_derivatives_match_direct_sums():
+    """FourierRotor sums its harmonics by a rotation recurrence (one sincos) and
+    differentiates through a table of them (a custom JVP): k, kdot and their derivatives in
+    the period and the coefficients must equal the direct sums of M sines and cosines
+    (numpy values, jnp autodiff), at rotor times up to 1e7 and for a batch under vmap."""
+    rng = np.random.default_rng(5)
+    M, P = 16, 2.3
+    a, b = rng.normal(size=M), rng.normal(size=M)
+    rotor = mlvjax.FourierRotor(P, cos=a, sin=b)
+    ts = np.concatenate([np.linspace(-40.0, 40.0, 401), rng.uniform(1e5, 1e7, 200)])
+    n = np.arange(1, M + 1)
+    # the rotor's own reduction of t (its rounding, ulp(t), is the precision of t itself)
+    x = 2 * np.pi * n * (ts - P * np.floor(ts / P))[:, None] / P
+    k = (a * np.cos(x) + b * np.sin(x)).sum(-1)
+    kdot = (2 * np.pi * n / P * (b * np.cos(x) - a * np.sin(x))).sum(-1)
+    np.testing.assert_allclose(rotor.k(ts), k, rtol=0, atol=1e-13 * np.abs(k).max())
+    np.testing.assert_allclose(rotor.kdot(ts), kdot, rtol=0, atol=1e-13 * np.abs(kdot).max())
+
+    def direct_kdot(period, cos, sin, t):
+        w = 2 * jnp.pi * jnp.arange(1, M + 1) / period
+        phase = w * (t - period * jnp.floor(t / period))[..., None]
+        return jnp.sum(w * (sin * jnp.cos(phase) - cos * jnp.sin(phase)), -1)
+
+    ts_short = jnp.asarray(ts[::7])
+    loss = lambda fn: lambda p, c, s: jnp.sum(jnp.sin(fn(p, c, s, ts_short)))  # noqa: E731
+    ours = loss(lambda p, c, s, t: mlvjax.FourierRotor(p, cos=c, sin=s).kdot(t))
+    args = (jnp.asarray(P), jnp.asarray(a), jnp.asarray(b))
+    for got, want in zip(jax.grad(ours, argnums=(0, 1, 2))(*args),
+                         jax.grad(loss(direct_kdot), argnums=(0, 1, 2))(*args)):
+        np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.abs(want).max())
+    tangent = (jnp.asarray(0.3), jnp.asarray(rng.normal(size=M)), jnp.asarray(rng.normal(size=M)))
+    np.testing.assert_allclose(jax.jvp(ours, args, tangent)[1], jax.jvp(loss(direct_kdot), args, tangent)[1],
+                               rtol=1e-11)
+    batch = mlvjax.FourierRotor([P, 1.7], cos=np.stack([a, b]), sin=np.stack([b, -a]))
+    one_by_one = [mlvjax.FourierRotor(p, cos=c, sin=s).k(ts_short)
+                  for p, c, s in ((P, a, b), (1.7, b, -a))]
+    np.testing.assert_allclose(jax.vmap(lambda r: r.k(ts_short))(batch), np.stack(one_by_one), rtol=1e-14, atol=1e-14)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
