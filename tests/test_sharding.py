@@ -50,3 +50,46 @@ def test_sharded_and_chunked_equal_unsharded():
         # lockstep vmaps of different widths may round differently in the last bit, which can
         # move a step-size decision; allow one step of difference per trajectory
         assert np.max(np.abs(np.subtract(out[name]["steps"], out["one_device"]["steps"]))) <= 1
+
+
+COLLECTIVE = textwrap.dedent(
+    """
+    import os, sys, time
+    import numpy as np
+    import jax, jax.numpy as jnp
+    import mlvjax
+    from jax.sharding import Mesh, PartitionSpec as P
+
+    def slow(s):
+        time.sleep(float(s[0]))
+        return s
+
+    def work(s):  # device i sleeps s[i] seconds, then both meet at a psum
+        s = jax.pure_callback(slow, jax.ShapeDtypeStruct(s.shape, s.dtype), s)
+        return jax.lax.psum(s, "d")
+
+    mesh = Mesh(jax.devices()[:2], ("d",))
+    f = jax.jit(jax.shard_map(work, mesh=mesh, in_specs=P("d"), out_specs=P("d")))
+    print(np.asarray(f(jnp.array([0.0, 3.0]))).tolist(), os.environ["XLA_FLAGS"])
+    """
+)
+
+
+def test_a_device_waiting_at_a_collective_is_not_killed():
+    """XLA's CPU runtime kills the process when one device waits at a collective past its
+    timeouts (20 s + 40 s by default; a sharded gradient's devices can differ by minutes):
+    mlvjax raises them at import and keeps a user's own. Short user timeouts show the
+    mechanism: the same 3 s imbalance aborts the process under them."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["MLVJAX_CPU_DEVICES"] = "2"
+    run = lambda env: subprocess.run([sys.executable, "-c", COLLECTIVE], capture_output=True,  # noqa: E731
+                                     text=True, env=env, timeout=300)
+    ok = run(env)
+    assert ok.returncode == 0, ok.stderr[-3000:]
+    assert ok.stdout.startswith("[3.0, 3.0]")
+    from mlvjax._jax_setup import COLLECTIVE_TIMEOUT_S
+    assert ok.stdout.count(f"_seconds={COLLECTIVE_TIMEOUT_S}") == 3
+    short = dict(env, XLA_FLAGS="--xla_cpu_collective_call_warn_stuck_timeout_seconds=1 "
+                                "--xla_cpu_collective_call_terminate_timeout_seconds=1")
+    killed = run(short)
+    assert killed.returncode != 0 and "Termination timeout" in killed.stderr
