@@ -63,22 +63,4 @@ def _default_cpu_devices() -> None:
         )
 
 
-# XLA's CPU runtime aborts the process when one device waits at a collective (the psum of a
-# sharded gradient's shared cotangents) more than 40 s for another; the devices of a batch
-# finish their lockstep loops at different times, by minutes in long gradients, so the wait
-# is not a hang. A user's own setting of these flags is kept.
-COLLECTIVE_TIMEOUT_S = 7 * 24 * 3600
-_COLLECTIVE_FLAGS = ("xla_cpu_collective_call_terminate_timeout_seconds",
-                     "xla_cpu_collective_call_warn_stuck_timeout_seconds", "xla_cpu_collective_timeout_seconds")
-
-
-def _patient_collectives() -> None:
-    """Raise the CPU collectives' timeouts (in XLA_FLAGS, read when the backend starts)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    extra = [f"--{name}={COLLECTIVE_TIMEOUT_S}" for name in _COLLECTIVE_FLAGS if name not in flags]
-    if extra:
-        os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
-
-
-_patient_collectives()
 _default_cpu_devices()
