@@ -5,7 +5,8 @@ The standard batch (N = 2, the Fig. 7 vehicle, k = sin t, random (v1, omega, phi
 the plain final-state solve (``simulate``), ``sensitivities`` (d y(T) / d y(0), 4 tangents),
 ``parameter_sensitivities`` (d v1(T) / d every vehicle and rotor field and y(0), reverse mode),
 ``lyapunov_spectrum`` with every exponent and with the largest only, re-orthonormalised
-every 1 and every 4 time units. Targets (issue 17): sensitivities <= 3x, full spectrum
+every 1 and every 4 time units (inside one ensemble solve), and the spectrum and the
+sensitivities with the steps of the base state alone (``control_tangents=False``). Targets (issue 17): sensitivities <= 3x, full spectrum
 <= 6x the plain solve.
 
     python benchmarks/tangent_cost.py [--n 2048]
@@ -41,6 +42,10 @@ def main(argv=None):
         "parameter sens. (rev.)": lambda: mlvjax.parameter_sensitivities(vehicle, rotor, y0, T).d_v1_d_y0,
         "spectrum, interval 1": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=1.0).exponents,
         "spectrum, interval 4": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=4.0).exponents,
+        "spectrum, 1, base steps": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=1.0,
+                                                                    control_tangents=False).exponents,
+        "sensitivities, base steps": lambda: mlvjax.sensitivities(vehicle, rotor, y0, T,
+                                                                  control_tangents=False).jacobian,
         "largest, interval 4": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=4.0,
                                                                 n_exponents=1).exponents,
     }
@@ -53,7 +58,7 @@ def main(argv=None):
         ratio = times[name] / times["plain solve"]
         target = {"sensitivities": 3.0, "spectrum, interval 1": 6.0, "spectrum, interval 4": 6.0}.get(name)
         verdict = "" if target is None else f" (target <= {target:g}: {'met' if ratio <= target else 'MISSED'})"
-        print(f"{name:23s} {times[name]:7.2f} s  {n / times[name]:7.0f} traj/s  {ratio:5.2f}x plain"
+        print(f"{name:26s} {times[name]:7.2f} s  {n / times[name]:7.0f} traj/s  {ratio:5.2f}x plain"
               + verdict, flush=True)
 
 

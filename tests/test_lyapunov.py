@@ -106,6 +106,84 @@ def test_exponents_sum_to_the_mean_divergence():
     assert np.all(np.diff(L.exponents, axis=-1) <= 0)  # descending
 
 
+def test_tangents_of_unstable_motions_take_the_plain_steps():
+    """control_tangents=False, the step-size control on the base state alone: sensitivities
+    of the strongly unstable k = 0 motions from phi_1 near +-pi (exponents up to about 0.9;
+    their tangents grow to 1e14 by T = 40) take the plain solve's steps, where error control
+    on the tangents runs them into max_steps; and they are still the derivative (central
+    differences of the plain solve, on the milder of them)."""
+    y0 = np.array([[1.0, 0.0, p1, p2] for p1 in (-np.pi, -3.0, 3.0, np.pi) for p2 in (-np.pi, 0.0, 2.0)])
+    s = mlvjax.sensitivities(VEHICLE, mlvjax.ZeroRotor(), y0, 40.0, control_tangents=False)
+    plain = mlvjax.simulate(VEHICLE, mlvjax.ZeroRotor(), y0, 40.0)
+    assert np.all(s.result == 0)
+    # the same steps; the two kernels may round differently in the last bit, which these
+    # unstable motions amplify (to 1e-11 here), so allow one step's difference
+    assert np.max(np.abs(np.subtract(s.num_steps, plain.num_steps))) <= 1
+    assert np.max(np.abs(s.d_v1)) > 1e8
+    mild = np.array([[2.0, 0.1, 0.3, -0.2], [3.0, -0.2, 1.0, 0.5]])
+    s, h = mlvjax.sensitivities(VEHICLE, mlvjax.ZeroRotor(), mild, 20.0, control_tangents=False), 1e-6
+    for j in range(4):
+        e = np.eye(4)[j] * h
+        fd = (np.asarray(mlvjax.simulate(VEHICLE, mlvjax.ZeroRotor(), mild + e, 20.0).ys[:, -1])
+              - np.asarray(mlvjax.simulate(VEHICLE, mlvjax.ZeroRotor(), mild - e, 20.0).ys[:, -1])) / (2 * h)
+        np.testing.assert_allclose(s.jacobian[..., j], fd, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("k", [None, 2])
+def test_in_solve_renormalisation_keeps_the_step_and_the_qr(k):
+    """TangentForm(qr_interval)'s renormalisation of a state and of its rate (the first same
+    as last stage the next step starts from): Q and the log R_jj added are numpy's QR of V
+    (R's diagonal positive), and the transformed rate is the tangent field at the new state
+    (J Q = (J V) R^-1), so the engine steps on exactly as from a fresh start there."""
+    n = 4
+    kk = n if k is None else k
+    form = TangentForm(mlvjax.PhiForm(), k, qr_interval=1.0)
+    rng = np.random.default_rng(3)
+    lanes = 5
+    V = rng.normal(size=(lanes, n, kk)) * np.array([1e3, 1.0, 1e-2, 3.0])[:kk]
+    state = np.array(tangent_state(_states(lanes, 4), V, logs=True))
+    state[:, -kk:] = rng.normal(size=(lanes, kk))  # accumulators already running
+    params = jax.tree.map(lambda x: np.broadcast_to(x, (lanes,) + np.shape(x)), VEHICLE.reduced())
+    kdot = np.asarray(jax.vmap(ROTOR.kdot)(np.linspace(0, 3, lanes)))
+    rows = list(state.T)
+    interval, fn = form.renormalise
+    y_new, f_new = fn(rows, form.rates(rows, params, kdot), params)
+    y_new = np.stack(y_new).T
+    Q, R = np.linalg.qr(V)
+    signs = np.sign(np.diagonal(R, axis1=-2, axis2=-1))
+    _, V_new, _ = split_tangent_state(y_new[:, :-kk], n, kk)
+    np.testing.assert_allclose(V_new, Q * signs[:, None, :], atol=1e-12)
+    np.testing.assert_allclose(y_new[:, -kk:] - state[:, -kk:],
+                               np.log(np.abs(np.diagonal(R, axis1=-2, axis2=-1))), atol=1e-12)
+    np.testing.assert_array_equal(y_new[:, :n], state[:, :n])
+    fresh = np.stack(form.rates(list(y_new.T), params, kdot)).T
+    np.testing.assert_allclose(np.stack(f_new).T, fresh, rtol=1e-10, atol=1e-10)
+
+
+def test_spectrum_in_one_solve_equals_the_segmented_one():
+    """The exponents, their running history and the divergence from one ensemble solve with
+    renormalisation inside (control_tangents=False) equal those of one simulate call per
+    interval (QR between) with the same error norm, to the tolerance: V's QR is the product
+    of the QRs along the way, whenever taken."""
+    from mlvjax.theory._lyapunov import _spectrum_by_segments
+
+    y0, T, interval = _states(6, 5), 40.0, 2.0
+    L = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, T, interval=interval, control_tangents=False)
+    n = 4
+    ends = np.arange(interval, T + interval / 2, interval)
+    history, result, _, D = _spectrum_by_segments(
+        VEHICLE, ROTOR, y0, np.broadcast_to(np.eye(n), (6, n, n)), ends, interval,
+        TangentForm(control_tangents=False), mlvjax.SolverSettings(), mlvjax.BatchSettings())
+    assert np.all(L.result == 0) and np.all(result == 0)
+    np.testing.assert_allclose(L.times, ends)
+    np.testing.assert_allclose(np.sort(L.history, -1), np.sort(history, -1), atol=1e-6)
+    np.testing.assert_allclose(L.divergence_mean, D / T, rtol=1e-7)
+    with pytest.raises(ValueError, match="qr_interval"):
+        mlvjax.simulate(VEHICLE, ROTOR, tangent_state(y0, logs=True), T,
+                        form=TangentForm(qr_interval=1.0),
+                        batch=mlvjax.BatchSettings(engine=mlvjax.Engine.DIFFRAX))
+
+
 @pytest.mark.slow
 def test_exponents_at_a_fixed_point_tend_to_the_jacobian_eigenvalues():
     """k = 0, from the fixed point v1 = 2, omega = 0, phi = 0 (straight motion): the

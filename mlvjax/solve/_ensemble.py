@@ -80,9 +80,14 @@ class _Lockstep:
     controller rule). The lane state is a dict: tprev, tnext (C,), y, f (n, C: the state
     and its rate, first same as last), n_steps, n_acc (C,). ``rows_vf(t (C,), y (n, C),
     *args)``, when given, is the vector field of all lanes at once (the form's ``rates``);
-    otherwise ``vf`` is mapped over the lanes."""
+    otherwise ``vf`` is mapped over the lanes. ``renormalise`` = (interval, fn), when
+    given: ``fn(y rows, f rows, *args)`` -> (y rows, f rows) replaces a lane's state and
+    rate at the end of its first accepted step past each multiple of interval after t0
+    (next due time in the lane state's t_renorm). ``error_index``: the state rows the
+    error norm measures (None: all), as ``SolverSettings.controller(error_index)``."""
 
-    def __init__(self, vf, settings: SolverSettings, lane_axes, t0, t1, dtype, rows_vf=None):
+    def __init__(self, vf, settings: SolverSettings, lane_axes, t0, t1, dtype, rows_vf=None,
+                 renormalise=None, error_index=None):
         solver = settings.solver
         self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
@@ -91,6 +96,8 @@ class _Lockstep:
         self.t0 = jnp.asarray(t0, dtype)
         self.t1 = jnp.asarray(t1, dtype)
         self.clip_floor = _t1_clip_floor(self.t1)
+        self.renormalise = renormalise
+        self.error_index = None if error_index is None else np.asarray(error_index)
 
     def f(self, t, y, args):
         return self.rows(t, y, *args)
@@ -101,7 +108,7 @@ class _Lockstep:
         t0, t1 = self.t0, self.t1
         if settings.dt0 is None:  # diffrax's own initial step, lane by lane
             term = diffrax.ODETerm(lambda t, y, args: self.vf(t, y, *args))
-            controller = settings.controller()
+            controller = settings.controller(self.error_index)
 
             def first_step(y0_lane, *lane_args):
                 return controller.init(term, t0, t1, y0_lane, None, lane_args, solver.func,
@@ -113,8 +120,11 @@ class _Lockstep:
         tprev = jnp.full((n_lanes,), t0)
         zeros = jnp.zeros((n_lanes,), jnp.int32)
         y = y0.T
-        return dict(tprev=tprev, tnext=jnp.minimum(tnext, t1), y=y, f=self.f(tprev, y, args),
-                    n_steps=zeros, n_acc=zeros)
+        s = dict(tprev=tprev, tnext=jnp.minimum(tnext, t1), y=y, f=self.f(tprev, y, args),
+                 n_steps=zeros, n_acc=zeros)
+        if self.renormalise:
+            s["t_renorm"] = tprev + self.renormalise[0]
+        return s
 
     def active(self, s):
         return (s["tprev"] < self.t1) & (s["n_steps"] < self.settings.max_steps)
@@ -145,7 +155,10 @@ class _Lockstep:
         y_err = jnp.where(jnp.isnan(y_err), jnp.inf, y_err)
         y_scale = jnp.where(jnp.any(jnp.isnan(y_new), axis=0), y, y_new)
         scale = atol + jnp.maximum(jnp.abs(y), jnp.abs(y_scale)) * rtol
-        scaled_error = jnp.sqrt(jnp.mean((y_err / scale) ** 2, axis=0))
+        ratio = y_err / scale
+        if self.error_index is not None:
+            ratio = ratio[self.error_index]
+        scaled_error = jnp.sqrt(jnp.mean(ratio**2, axis=0))
         keep = scaled_error < 1
         factor = jnp.clip(0.9 * (1 / scaled_error) ** (1 / self.error_order),
                           jnp.where(keep, 1.0, 0.2), jnp.where(keep, 10.0, 0.9))
@@ -155,8 +168,18 @@ class _Lockstep:
         new_tnext = jnp.where(new_tnext > self.clip_floor,
                               jnp.where(keep, t1, new_tprev + 0.5 * (t1 - new_tprev)), new_tnext)
         accept = active & keep
-        out = dict(tprev=jnp.where(active, new_tprev, tp), tnext=jnp.where(active, new_tnext, tn),
-                   y=jnp.where(accept, y_new, y), f=jnp.where(accept, fs[-1], f1),
+        y_next, f_next = y_new, fs[-1]
+        out = {}
+        if self.renormalise:
+            interval, fn = self.renormalise
+            due = accept & (tn >= s["t_renorm"])
+            y_r, f_r = fn(list(y_new), list(f_next), *args)
+            y_next = jnp.where(due, jnp.stack(y_r), y_new)
+            f_next = jnp.where(due, jnp.stack(f_r), f_next)
+            passed = jnp.floor((tn - s["t_renorm"]) / interval) + 1  # the next due time > tn
+            out["t_renorm"] = jnp.where(due, s["t_renorm"] + passed * interval, s["t_renorm"])
+        out.update(tprev=jnp.where(active, new_tprev, tp), tnext=jnp.where(active, new_tnext, tn),
+                   y=jnp.where(accept, y_next, y), f=jnp.where(accept, f_next, f1),
                    n_steps=s["n_steps"] + active, n_acc=s["n_acc"] + accept)
         return out, accept, (tp, tn, y, y_new, fs)
 
@@ -166,17 +189,20 @@ class _Lockstep:
         return result, s["n_steps"], s["n_acc"], s["n_steps"] - s["n_acc"]
 
 
-def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat, rows_vf=None):
+def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat, rows_vf=None,
+                renormalise=None, error_index=None):
     """Solve a chunk of lanes in lockstep.
 
     vf(t, y, *args): the vector field of one trajectory; args: its arguments, batched along
     a leading lane axis as ``lane_axes`` says (one ``eqx.filter_vmap`` in_axes entry per
     arg); y0: (C, n); rows_vf: the vector field of all lanes at once (see ``_Lockstep``).
     Returns (ts (C, n_save), ys (C, n_save, n), result (C,), num_steps, num_accepted,
-    num_rejected), like ``vmap`` of one diffrax solve, unreached saves inf.
+    num_rejected), like ``vmap`` of one diffrax solve, unreached saves inf. renormalise,
+    error_index: see ``_Lockstep`` (the saves interpolate each step as it was taken, before
+    the renormalisation).
     """
     n_lanes, n = y0.shape
-    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf)
+    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf, renormalise, error_index)
     t0, t1 = engine.t0, engine.t1
     ts_req = saveat.subs.ts
     n_ts = 0 if ts_req is None else ts_req.shape[0]
@@ -240,7 +266,8 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
     return ts, ys, result, n_steps, n_acc, n_rej
 
 
-def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_vf=None):
+def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_vf=None,
+                error_index=None):
     """The final states of a chunk of lanes, as ``solve_lanes`` with ``SaveAt(t1=True)``
     (same steps, same numbers), differentiable in reverse mode by a discrete adjoint.
 
@@ -264,7 +291,8 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
 
     def engine(cdyn):
         settings_, t0_, t1_ = eqx.combine(cdyn, cstatic)
-        return _Lockstep(vf, settings_, lane_axes, t0_, t1_, y0.dtype, rows_vf)
+        return _Lockstep(vf, settings_, lane_axes, t0_, t1_, y0.dtype, rows_vf,
+                         error_index=error_index)
 
     def forward(dyn, y0, cdyn, record):
         eng, args_ = engine(cdyn), eqx.combine(dyn, static)

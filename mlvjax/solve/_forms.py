@@ -17,6 +17,7 @@ A new formulation (the (p, q, theta) system in the time tau) is one more final c
 """
 
 import abc
+import math
 from typing import ClassVar
 
 import equinox as eqx
@@ -49,6 +50,9 @@ class AbstractForm(eqx.Module):
     ``rates(y, params, kdot)``, where a form defines it, is the same vector field on rows (y
     a list of the state's entries over any lanes, kdot = k'(t) over the same lanes): the
     ensemble engine then evaluates a chunk as one fused kernel instead of ``vmap``.
+    ``renormalise``, where a form defines it, is (interval, fn): the ensemble engine applies
+    ``fn(y, f, params)`` (the state's rows and their rates, lists) to a lane at the end of
+    its first accepted step past each multiple of interval (``TangentForm(qr_interval=)``).
     """
 
     vehicle_types: ClassVar[tuple[type, ...]]
@@ -62,9 +66,14 @@ class AbstractForm(eqx.Module):
         ...
 
     rates = None
+    renormalise = None
 
     def state_size(self, N: int) -> int:
         return N + 2
+
+    def controlled_size(self, N: int) -> int | None:
+        """How many leading state entries the step-size control measures (None: all)."""
+        return None
 
     def to_phi(self, ys, params) -> jax.Array:
         return ys
@@ -179,10 +188,29 @@ class TangentForm(AbstractForm):
     n, every direction, which adds D). The state is y (n), then V column by column (n k),
     then D: ``tangent_state(y0, V0)`` builds it, ``split_tangent_state`` takes it apart.
     J comes from ``jax.jacfwd`` (k = n) or k Jacobian-vector products (``jax.linearize``).
+
+    qr_interval: None, or the Benettin re-orthonormalisation inside the solve (the ensemble
+    engine only): at the end of a lane's first accepted step past each multiple of
+    qr_interval, V is replaced by Q of V = Q R (Gram-Schmidt, R's diagonal > 0) and
+    log R_jj is added to k accumulators that end the state (their rate is 0). The rate
+    carried to the next step (first same as last) is transformed alike, J Q = (J V) R^-1,
+    so the step is the one the engine would take from the new state. Then
+    V(t) = Q_t R_t and the accumulators give the exponents' sums (``tangent_state(...,
+    logs=True)`` starts them at 0).
+
+    control_tangents: whether the step-size control measures V and D too (default) or the
+    base state alone. Alone, the steps are the base solve's and V is the derivative of that
+    discrete flow (the Runge-Kutta step of the variational equations is the derivative of
+    the step) whatever the tangents' scale: faster, and free of the tiny steps that huge
+    or freshly renormalised tangents force; but wrong where the base barely moves while its
+    linearisation does not (at a fixed point the base error is 0 and the steps grow without
+    bound).
     """
 
     base: AbstractForm = PhiForm()
     n_tangents: int | None = eqx.field(static=True, default=None)
+    qr_interval: float | None = eqx.field(static=True, default=None)
+    control_tangents: bool = eqx.field(static=True, default=True)
 
     def __check_init__(self):
         if not isinstance(self.base, AbstractForm) or isinstance(self.base, TangentForm):
@@ -192,6 +220,9 @@ class TangentForm(AbstractForm):
                              "Lyapunov exponents and sensitivities need the physical time")
         if self.n_tangents is not None and not (isinstance(self.n_tangents, int) and self.n_tangents >= 1):
             raise ValueError(f"TangentForm: n_tangents must be an integer >= 1 or None, got {self.n_tangents!r}")
+        if self.qr_interval is not None and not (isinstance(self.qr_interval, (int, float))
+                                                 and math.isfinite(self.qr_interval) and self.qr_interval > 0):
+            raise ValueError(f"TangentForm: qr_interval must be a number > 0 or None, got {self.qr_interval!r}")
 
     @property
     def vehicle_types(self):
@@ -214,7 +245,11 @@ class TangentForm(AbstractForm):
 
     def state_size(self, N: int) -> int:
         n, k = self.base.state_size(N), self.tangents(N)
-        return n + n * k + (k == n)
+        return n + n * k + (k == n) + (k if self.qr_interval else 0)
+
+    def controlled_size(self, N: int) -> int | None:
+        """All entries, or the base state's alone (``control_tangents=False``)."""
+        return None if self.control_tangents else self.base.state_size(N)
 
     def vector_field(self, t, y, params, rotor):
         N = params.N
@@ -230,6 +265,8 @@ class TangentForm(AbstractForm):
         else:
             fx, lin = jax.linearize(f, x)
             parts = [fx, jax.vmap(lin, in_axes=1, out_axes=1)(V).T.reshape(-1)]
+        if self.qr_interval:
+            parts.append(jnp.zeros(k, x.dtype))
         return jnp.concatenate(parts)
 
     def to_phi(self, ys, params):
@@ -250,20 +287,49 @@ class TangentForm(AbstractForm):
             V = [y[n + j * n : n + (j + 1) * n] for j in range(k)]  # columns, each n rows
             fx, lin = jax.linearize(lambda *z: tuple(base_rates(list(z), params, kdot)), *x)
             JV = [row for col in V for row in lin(*col)]
+            zero, one = jnp.zeros_like(x[0]), jnp.ones_like(x[0])
+            logs = [zero] * (k if self.qr_interval else 0)
             if k < n:
-                return [*fx, *JV]
+                return [*fx, *JV, *logs]
             # trace J = sum_j (J e_j)_j: n more JVPs, which XLA's CPU runtime evaluates 1.4x
             # faster than J's columns followed by the n^3 products J V
-            zero, one = jnp.zeros_like(x[0]), jnp.ones_like(x[0])
             trace = sum(lin(*(one if i == j else zero for i in range(n)))[j] for j in range(n))
-            return [*fx, *JV, trace]
+            return [*fx, *JV, trace, *logs]
 
         return rates
 
+    @property
+    def renormalise(self):
+        """(qr_interval, fn) for the ensemble engine, or None (see the class doc)."""
+        if not self.qr_interval:
+            return None
 
-def tangent_state(y0, V0=None) -> jax.Array:
+        def fn(y, f, params):
+            n, k = self.base.state_size(params.N), self.tangents(params.N)
+            cols = lambda z: [z[n + j * n : n + (j + 1) * n] for j in range(k)]  # noqa: E731
+            Q, JQ, log_r = [], [], []
+            for v, g in zip(cols(y), cols(f)):  # modified Gram-Schmidt; J Q by the same R
+                for q, jq in zip(Q, JQ):
+                    r = sum(qm * vm for qm, vm in zip(q, v))
+                    v = [vm - r * qm for vm, qm in zip(v, q)]
+                    g = [gm - r * jqm for gm, jqm in zip(g, jq)]
+                norm = jnp.sqrt(sum(vm * vm for vm in v))
+                Q.append([vm / norm for vm in v])
+                JQ.append([gm / norm for gm in g])
+                log_r.append(jnp.log(norm))
+            end = n + n * k + (k == n)
+            y_new = [*y[:n], *(e for q in Q for e in q), *y[n + n * k : end],
+                     *(acc + lr for acc, lr in zip(y[end:], log_r))]
+            f_new = [*f[:n], *(e for jq in JQ for e in jq), *f[n + n * k :]]
+            return y_new, f_new
+
+        return self.qr_interval, fn
+
+
+def tangent_state(y0, V0=None, logs: bool = False) -> jax.Array:
     """[y0, V0 by columns, 0] for ``TangentForm``: y0 (..., n); V0 (..., n, k), default the
-    identity (k = n). The divergence integral D is appended (from 0) when k = n."""
+    identity (k = n). The divergence integral D is appended (from 0) when k = n, and k
+    zero log accumulators when ``logs`` (for ``TangentForm(qr_interval=...)``)."""
     y0 = jnp.asarray(y0, dtype=float)
     n = y0.shape[-1]
     V0 = jnp.broadcast_to(jnp.eye(n), y0.shape[:-1] + (n, n)) if V0 is None else jnp.asarray(V0, float)
@@ -272,6 +338,8 @@ def tangent_state(y0, V0=None) -> jax.Array:
     parts = [y0, jnp.broadcast_to(cols, y0.shape[:-1] + cols.shape[-1:])]
     if k == n:
         parts.append(jnp.zeros(y0.shape[:-1] + (1,)))
+    if logs:
+        parts.append(jnp.zeros(y0.shape[:-1] + (k,)))
     return jnp.concatenate(parts, axis=-1)
 
 

@@ -17,6 +17,8 @@ from typing import Any
 import diffrax
 import equinox as eqx
 import jax
+import numpy as np
+import optimistix as optx
 
 from .._checks import as_count, as_float_array, check_bound
 
@@ -73,15 +75,22 @@ class SolverSettings(eqx.Module):
             raise ValueError(f"SolverSettings has no field(s) {unknown}; fields: {sorted(fields)}")
         return SolverSettings(**{**fields, **changes})
 
-    def controller(self) -> diffrax.PIDController:
-        return diffrax.PIDController(rtol=self.rtol, atol=self.atol)
+    def controller(self, error_index=None) -> diffrax.PIDController:
+        """diffrax's PID controller with these tolerances; error_index: the state entries
+        its RMS error norm measures (None: all)."""
+        if error_index is None:
+            return diffrax.PIDController(rtol=self.rtol, atol=self.atol)
+        index = np.asarray(error_index)
+        return diffrax.PIDController(rtol=self.rtol, atol=self.atol,
+                                     norm=lambda y: optx.rms_norm(y[index]))
 
-    def diffeqsolve(self, term, t0, t1, y0, *, args=None, saveat, event=None) -> diffrax.Solution:
+    def diffeqsolve(self, term, t0, t1, y0, *, args=None, saveat, event=None,
+                    error_index=None) -> diffrax.Solution:
         """diffrax.diffeqsolve with these settings, never raising for a failed solve
         (``throw=False``: the result code of each trajectory is returned instead)."""
         return diffrax.diffeqsolve(
             term, self.solver, t0, t1, self.dt0, y0, args=args, saveat=saveat,
-            stepsize_controller=self.controller(), max_steps=self.max_steps,
+            stepsize_controller=self.controller(error_index), max_steps=self.max_steps,
             adjoint=self.adjoint, event=event, throw=False,
         )
 

@@ -61,6 +61,22 @@ def _rows_field(form: AbstractForm, kinematics: bool, rotor_axis):
     return field
 
 
+def _renormalise(form: AbstractForm, kinematics: bool):
+    """The form's ``renormalise`` for the engine's state rows (the form's, then (x, y, psi)
+    when ``kinematics``), args = (params, rotor); None if the form has none."""
+    if form.renormalise is None:
+        return None
+    interval, fn = form.renormalise
+
+    def rows_fn(y, f, params, rotor):
+        if not kinematics:
+            return fn(y, f, params)
+        y_new, f_new = fn(y[:-3], f[:-3], params)
+        return y_new + y[-3:], f_new + f[-3:]
+
+    return interval, rows_fn
+
+
 def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
     """The diffrax term of a form (args = (params, rotor)), with (x, y, psi) appended to the
     state when ``kinematics`` (eq_kin)."""
@@ -68,11 +84,21 @@ def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
     return diffrax.ODETerm(lambda t, y, args: vf(t, y, *args))
 
 
+def _error_index(form: AbstractForm, kinematics: bool, N: int):
+    """The state entries the step-size control measures: the form's ``controlled_size``
+    leading ones and (x, y, psi) when ``kinematics``; None: all."""
+    m = form.controlled_size(N)
+    if m is None:
+        return None
+    n = form.state_size(N)
+    return tuple(range(m)) + ((n, n + 1, n + 2) if kinematics else ())
+
+
 def _solve_one(form, kinematics, settings: SolverSettings, params, rotor, y0, t0, t1, saveat):
     """One trajectory: its save times, states (inf where the solve did not reach them, with
     non-finite derivatives), result code and step counts."""
     sol = settings.diffeqsolve(ode_term(form, kinematics), t0, t1, y0, args=(params, rotor),
-                               saveat=saveat)
+                               saveat=saveat, error_index=_error_index(form, kinematics, params.N))
     stats = sol.stats
     code = result_code(sol.result)
     # a failed solve stops before t1: diffrax marks the requested times past the stop with
@@ -105,14 +131,17 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
         chunks = reshape_batch(tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
                                1, (n_chunks, local // n_chunks))
         rows = _rows_field(form, kinematics, in_axes[1])
-        if ensemble and _final_only(saveat):  # differentiable (discrete adjoint)
+        renormalise = _renormalise(form, kinematics)
+        error_index = _error_index(form, kinematics, args[0].N)
+        if ensemble and _final_only(saveat) and renormalise is None:  # differentiable (discrete adjoint)
             def solve(p, r, y):
                 return solve_final(_vector_field(form, kinematics), settings, (p, r),
-                                   in_axes[:2], y, t0, t1, rows_vf=rows)
+                                   in_axes[:2], y, t0, t1, rows_vf=rows, error_index=error_index)
         elif ensemble:
             def solve(p, r, y):
                 return solve_lanes(_vector_field(form, kinematics), settings, (p, r),
-                                   in_axes[:2], y, t0, t1, saveat, rows_vf=rows)
+                                   in_axes[:2], y, t0, t1, saveat, rows_vf=rows,
+                                   renormalise=renormalise, error_index=error_index)
         else:
             solve = eqx.filter_vmap(
                 lambda p, r, y: _solve_one(form, kinematics, settings, p, r, y, t0, t1, saveat),
@@ -238,6 +267,11 @@ def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
     # its trajectories give one by one
     ensemble = _use_ensemble(batch.engine, settings, saveat,
                              concrete=is_concrete(params, rotor, y0, shared))
+    if form.renormalise is not None and not ensemble:
+        raise ValueError(
+            f"{type(form).__name__} re-orthonormalises inside the solve (qr_interval), which "
+            "only the ensemble engine does: give concrete inputs, an explicit first-same-as-"
+            "last solver and saves at given times, and not BatchSettings(engine=Engine.DIFFRAX)")
     if shape == () and not ensemble:
         out = _solve_single(form, kinematics, settings, params, rotor, y0, t0, t1, saveat)
     else:

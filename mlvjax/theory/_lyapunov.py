@@ -13,17 +13,23 @@ adjoint gives one trajectory's whole gradient in one backward solve, whatever th
 parameters (the vehicle and rotor are copied per trajectory, so each lane's gradient is its
 own).
 
-``lyapunov_spectrum``: the Benettin method. V(0) an orthonormal basis (k columns); the solve
-is cut into segments of length ``interval``; after each, V = Q R (QR, R with a positive
-diagonal), V <- Q, and log R_ii adds to the sums whose time averages are the finite-time
-exponents lambda_1 >= ... >= lambda_k. With k = n the sum of the exponents equals the time
+``lyapunov_spectrum``: the Benettin method. V(0) an orthonormal basis (k columns); every
+``interval``, V = Q R (R with a positive diagonal), V <- Q, and log R_ii adds to the sums
+whose time averages are the finite-time exponents lambda_1 >= ... >= lambda_k. The solve is
+cut into segments of length ``interval``, one ``simulate`` each; or, for k < n or with the
+steps of the base state alone (``control_tangents=False``) on the ensemble engine, it is
+one solve that re-orthonormalises inside (``TangentForm(qr_interval=)``: at the end of each lane's first
+accepted step past each multiple of interval). Both give the same exponents to the
+tolerance: V(t)'s QR is the product of the QRs along the way, whenever they are taken. With k = n the sum of the exponents equals the time
 average of div f along the trajectory (the phase-volume law), which the state integrates
 independently (the trace of J): ``LyapunovSpectrum.divergence_mean`` is that check.
 """
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -40,6 +46,7 @@ from ..solve import (
     split_tangent_state,
     tangent_state,
 )
+from ..solve._ensemble import unsupported_reason
 
 
 @dataclass(frozen=True)
@@ -55,14 +62,17 @@ class Sensitivities:
     num_steps: np.ndarray
 
 
-def sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
+def sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(), control_tangents: bool = True,
                   settings: SolverSettings = SolverSettings(),
                   batch: BatchSettings = BatchSettings()) -> Sensitivities:
     """d y(t1) / d y(0) for a batch of initial states y0 (..., n) (any leading axes, as for
-    ``simulate``; vehicle and rotor may be batched too), by the variational equations."""
+    ``simulate``; vehicle and rotor may be batched too), by the variational equations.
+    control_tangents=False: the steps follow the base state alone (see ``TangentForm``):
+    for strongly unstable motions, whose tangents otherwise force tiny steps."""
     y0 = np.asarray(y0, dtype=float)
     n = y0.shape[-1]
-    sol = simulate(vehicle, rotor, tangent_state(y0), t1, form=TangentForm(form),
+    sol = simulate(vehicle, rotor, tangent_state(y0), t1,
+                   form=TangentForm(form, control_tangents=control_tangents),
                    settings=settings, batch=batch)
     y, V, _ = split_tangent_state(np.asarray(sol.ys[..., -1, :]), n, n)
     return Sensitivities(final=np.asarray(y), jacobian=np.asarray(V), d_v1=np.asarray(V[..., 0, :]),
@@ -132,6 +142,7 @@ class LyapunovSpectrum:
 
 def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
                       n_exponents: int | None = None, basis=None, form=PhiForm(),
+                      control_tangents: bool = True,
                       settings: SolverSettings = SolverSettings(),
                       batch: BatchSettings = BatchSettings()) -> LyapunovSpectrum:
     """The Lyapunov spectrum of each trajectory from y0 (..., n) over [0, t1], by the
@@ -140,10 +151,13 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
     largest exponent, the cheapest). basis: V(0), (n, >= k) or (..., n, >= k), orthonormalised
     first, its first k columns used (default: the first k unit vectors).
 
-    Choose ``interval`` so that the fastest-shrinking tangent stays resolved by the solver
-    (|lambda_min| interval up to about 8 at rtol 1e-8): between two re-orthonormalisations
-    a tangent shrinks by exp(lambda interval), and one below atol is lost. Each segment is
-    one ``simulate`` call (a concrete batch: the ensemble engine, compiled once).
+    Choose ``interval`` so that the columns stay apart in float64: between two
+    re-orthonormalisations column k shrinks against column 1 by exp(-(lambda_1 - lambda_k)
+    interval), and below about 1e-8 its direction is lost to rounding ((lambda_1 - lambda_k)
+    interval up to about 15). control_tangents=False: the steps follow the base state alone
+    (see ``TangentForm``; wrong near fixed points), 2-3x cheaper at interval 1. With it, or
+    for k < n, the re-orthonormalisation runs inside one ensemble solve (where the engine
+    applies); otherwise one ``simulate`` per interval (faster there, by measurement).
     """
     y0 = np.asarray(y0, dtype=float)
     n = y0.shape[-1]
@@ -165,8 +179,53 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
     if len(ends) > 1 and t1 - ends[-2] < 1e-9 * interval:  # t1 a multiple of interval
         ends = ends[:-1]
         ends[-1] = t1
-    tform = TangentForm(form, None if k == n else k)
-    state = np.asarray(tangent_state(y0, np.broadcast_to(V, y0.shape[:-1] + (n, k))))
+    V = np.broadcast_to(V, y0.shape[:-1] + (n, k))
+    # one solve, except for the whole spectrum with the tangents in the error norm: there
+    # the lanes' step counts differ more, and re-sorting them before each segment beats one
+    # lockstep over [0, t1] (2048 trajectories, T = 200: interval 1 15.6 s by segments,
+    # 22.2 s in one solve; interval 4 6.5 s, 10.5 s; the largest alone at interval 4 3.4 s,
+    # 1.9 s; base steps, interval 1: 8.3 s in one solve)
+    in_one_solve = ((not control_tangents or k < n) and batch.engine is not Engine.DIFFRAX
+                    and unsupported_reason(settings, diffrax.SaveAt(ts=ends)) is None)
+    run = _spectrum_in_one_solve if in_one_solve else _spectrum_by_segments
+    history, result, steps, D = run(vehicle, rotor, y0, V, ends, interval,
+                                    TangentForm(form, None if k == n else k, control_tangents=control_tangents),
+                                    settings, batch)
+    exponents = np.sort(history[-1], axis=-1)[..., ::-1]
+    divergence = np.where(result == 0, D, np.inf) / t1 if k == n else None
+    return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence, history=history,
+                            times=ends, result=result, num_steps=steps)
+
+
+def _log_diagonal(V):
+    """log |R_jj| of V = Q R (..., n, k), and Q with R's diagonal made positive."""
+    Q, R = np.linalg.qr(V)
+    d = np.diagonal(R, axis1=-2, axis2=-1)
+    signs = np.where(np.sign(d) == 0, 1.0, np.sign(d))
+    return np.log(np.abs(d)), Q * signs[..., None, :]
+
+
+def _spectrum_in_one_solve(vehicle, rotor, y0, V, ends, interval, tform, settings, batch):
+    """Benettin inside one ensemble solve (``TangentForm(qr_interval=interval)``): the
+    running exponents at each save t are (accumulated log R_jj + log R_jj of V(t)) / t.
+    Returns (history, result, num_steps, D(t1))."""
+    n, k = V.shape[-2:]
+    sol = simulate(vehicle, rotor, tangent_state(y0, V, logs=True), float(ends[-1]), saveat=ends,
+                   form=dataclasses.replace(tform, qr_interval=float(interval)), settings=settings,
+                   batch=dataclasses.replace(batch, engine=Engine.ENSEMBLE))
+    ys = np.moveaxis(np.asarray(sol.ys), -2, 0)  # (n_saves, ..., state)
+    ok = np.all(np.isfinite(ys), axis=-1)
+    _, Vt, D = split_tangent_state(ys[..., :-k], n, k)
+    logs, _ = _log_diagonal(np.where(ok[..., None, None], Vt, np.eye(n)[:, :k]))
+    history = np.where(ok[..., None], (ys[..., -k:] + logs) / ends.reshape((-1,) + (1,) * (ys.ndim - 1)), np.inf)
+    return history, np.asarray(sol.result), np.asarray(sol.num_steps), None if D is None else D[-1]
+
+
+def _spectrum_by_segments(vehicle, rotor, y0, V, ends, interval, tform, settings, batch):
+    """Benettin by one ``simulate`` per segment (any engine), QR between them. Returns
+    (history, result, num_steps, D(t1))."""
+    n, k = V.shape[-2:]
+    state = np.asarray(tangent_state(y0, V))
     sums = np.zeros(y0.shape[:-1] + (k,))
     result = np.zeros(y0.shape[:-1], dtype=np.int32)
     steps = np.zeros(y0.shape[:-1], dtype=np.int64)
@@ -180,11 +239,7 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
         steps = steps + np.asarray(sol.num_steps)
         y, Vt, D = split_tangent_state(final, n, k)
         ok = np.all(np.isfinite(final), axis=-1)
-        Q, R = np.linalg.qr(np.where(ok[..., None, None], Vt, np.eye(n)[:, :k]))
-        signs = np.sign(np.diagonal(R, axis1=-2, axis2=-1))
-        signs = np.where(signs == 0, 1.0, signs)
-        Q = Q * signs[..., None, :]
-        logs = np.log(np.abs(np.diagonal(R, axis1=-2, axis2=-1)))
+        logs, Q = _log_diagonal(np.where(ok[..., None, None], Vt, np.eye(n)[:, :k]))
         sums = np.where(ok[..., None], sums + logs, np.inf)
         parts = [y, np.swapaxes(Q, -1, -2).reshape(y.shape[:-1] + (n * k,))]
         if k == n:
@@ -192,7 +247,4 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
         state = np.where(ok[..., None], np.concatenate(parts, axis=-1), state)
         history.append(sums / end)
         start = float(end)
-    exponents = np.sort(sums / t1, axis=-1)[..., ::-1]
-    divergence = np.where(result == 0, state[..., -1], np.inf) / t1 if k == n else None
-    return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence,
-                            history=np.stack(history), times=ends, result=result, num_steps=steps)
+    return np.stack(history), result, steps, state[..., -1] if k == n else None
