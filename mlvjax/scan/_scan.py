@@ -229,6 +229,10 @@ def _run_on_cluster(client, task: ChunkTask, todo: list[int], bar) -> None:
     try:
         for future in as_completed(futures):
             bar.update(future.result()["points"])
+            # its result is read: forgotten now, so that a worker lost later does not run
+            # it again (a rerun rewrites the chunk, its done flag included, while the store
+            # is read: a scan returned with 7 of 8 chunks done)
+            future.cancel()
     finally:
         client.cancel(futures)
 
