@@ -18,11 +18,12 @@ own).
 whose time averages are the finite-time exponents lambda_1 >= ... >= lambda_k. The solve is
 cut into segments of length ``interval``, one ``simulate`` each; or, for k < n or with the
 steps of the base state alone (``control_tangents=False``) on the ensemble engine, it is
-one solve that re-orthonormalises inside (``TangentForm(qr_interval=)``: at the end of each lane's first
-accepted step past each multiple of interval). Both give the same exponents to the
-tolerance: V(t)'s QR is the product of the QRs along the way, whenever they are taken. With k = n the sum of the exponents equals the time
-average of div f along the trajectory (the phase-volume law), which the state integrates
-independently (the trace of J): ``LyapunovSpectrum.divergence_mean`` is that check.
+one solve that re-orthonormalises inside (``TangentForm(qr_interval=)``: at the end of each
+lane's first accepted step past each multiple of interval). Both give the same exponents
+to the tolerance: V(t)'s QR is the product of the QRs along the way, whenever they are
+taken. With k = n the sum of the exponents equals the time average of div f along the
+trajectory (the phase-volume law), which the state integrates independently (the trace of
+J): ``LyapunovSpectrum.divergence_mean`` is that check.
 """
 
 import dataclasses
@@ -217,7 +218,8 @@ def _spectrum_in_one_solve(vehicle, rotor, y0, V, ends, interval, tform, setting
     ok = np.all(np.isfinite(ys), axis=-1)
     _, Vt, D = split_tangent_state(ys[..., :-k], n, k)
     logs, _ = _log_diagonal(np.where(ok[..., None, None], Vt, np.eye(n)[:, :k]))
-    history = np.where(ok[..., None], (ys[..., -k:] + logs) / ends.reshape((-1,) + (1,) * (ys.ndim - 1)), np.inf)
+    times = ends.reshape((-1,) + (1,) * (ys.ndim - 1))
+    history = np.where(ok[..., None], (ys[..., -k:] + logs) / times, np.inf)
     return history, np.asarray(sol.result), np.asarray(sol.num_steps), None if D is None else D[-1]
 
 
