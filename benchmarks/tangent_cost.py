@@ -4,10 +4,12 @@ The standard batch (N = 2, the Fig. 7 vehicle, k = sin t, random (v1, omega, phi
 [0.5, 10] x [-1, 1]^3, t in [0, 200], rtol 1e-8, atol 1e-10), each compiled first, then timed:
 the plain final-state solve (``simulate``), ``sensitivities`` (d y(T) / d y(0), 4 tangents),
 ``parameter_sensitivities`` (d v1(T) / d every vehicle and rotor field and y(0), reverse mode),
-``lyapunov_spectrum`` with every exponent and with the largest only, re-orthonormalised
-every 1 and every 4 time units (inside one ensemble solve), and the spectrum and the
-sensitivities with the steps of the base state alone (``control_tangents=False``). Targets (issue 17): sensitivities <= 3x, full spectrum
-<= 6x the plain solve.
+``lyapunov_spectrum`` with every exponent, re-orthonormalised every 1 and every 2 time units
+(every 4 would lose the fastest-shrinking direction of some trajectories: lambda_1 -
+lambda_4 reaches 12 here), and with the largest only, every 4; the sensitivities and the
+spectrum with the componentwise error control of the tangents too (``TangentControl``; the
+default is normwise). Targets (issue 17): sensitivities <= 3x, full spectrum <= 6x the
+plain solve.
 
     python benchmarks/tangent_cost.py [--n 2048]
 """
@@ -29,6 +31,7 @@ def main(argv=None):
 
     import mlvjax
     from mlvjax.model.presets import fig7_rotor, fig7_vehicle
+    from mlvjax.solve import TangentControl
 
     print(f"mlvjax {mlvjax.__version__}, jax {jax.__version__}; {os.cpu_count()} CPUs "
           f"({platform.processor() or platform.machine()}), devices {jax.devices()}")
@@ -41,11 +44,11 @@ def main(argv=None):
         "sensitivities": lambda: mlvjax.sensitivities(vehicle, rotor, y0, T).jacobian,
         "parameter sens. (rev.)": lambda: mlvjax.parameter_sensitivities(vehicle, rotor, y0, T).d_v1_d_y0,
         "spectrum, interval 1": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=1.0).exponents,
-        "spectrum, interval 4": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=4.0).exponents,
-        "spectrum, 1, base steps": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=1.0,
-                                                                    control_tangents=False).exponents,
-        "sensitivities, base steps": lambda: mlvjax.sensitivities(vehicle, rotor, y0, T,
-                                                                  control_tangents=False).jacobian,
+        "spectrum, interval 2": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=2.0).exponents,
+        "sensitivities, compon.": lambda: mlvjax.sensitivities(
+            vehicle, rotor, y0, T, control=TangentControl.COMPONENTWISE).jacobian,
+        "spectrum, 1, compon.": lambda: mlvjax.lyapunov_spectrum(
+            vehicle, rotor, y0, T, interval=1.0, control=TangentControl.COMPONENTWISE).exponents,
         "largest, interval 4": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=4.0,
                                                                 n_exponents=1).exponents,
     }
@@ -56,7 +59,7 @@ def main(argv=None):
         fn()
         times[name] = time.perf_counter() - start
         ratio = times[name] / times["plain solve"]
-        target = {"sensitivities": 3.0, "spectrum, interval 1": 6.0, "spectrum, interval 4": 6.0}.get(name)
+        target = {"sensitivities": 3.0, "spectrum, interval 1": 6.0, "spectrum, interval 2": 6.0}.get(name)
         verdict = "" if target is None else f" (target <= {target:g}: {'met' if ratio <= target else 'MISSED'})"
         print(f"{name:26s} {times[name]:7.2f} s  {n / times[name]:7.0f} traj/s  {ratio:5.2f}x plain"
               + verdict, flush=True)

@@ -36,15 +36,16 @@ def test_sensitivities_equal_central_differences():
 
 
 @pytest.mark.parametrize("base", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
-@pytest.mark.parametrize("k", [None, 2])
-def test_variational_field_on_rows_equals_the_flat_one(base, k):
-    """TangentForm's two definitions of the variational equations agree: ``rates`` on rows
-    (the ensemble engine's, J's columns by JVPs of the fused field) and ``vector_field`` on
-    one flat state (diffrax's, J by jacfwd), lane by lane, per-lane vehicles included."""
+@pytest.mark.parametrize("k, frame", [(None, False), (2, False), (None, True)])
+def test_variational_field_on_rows_equals_the_flat_one(base, k, frame):
+    """TangentForm's two definitions of the variational equations (and of the continuous
+    QR frame's) agree: ``rates`` on rows (the ensemble engine's, J V by JVPs of the fused
+    field) and ``vector_field`` on one flat state (diffrax's, J by jacfwd, the frame's
+    Q S by matrix products), lane by lane, per-lane vehicles included."""
     import equinox as eqx
     import jax.numpy as jnp
 
-    form = TangentForm(base, k)
+    form = TangentForm(base, k, frame=frame)
     rng = np.random.default_rng(7)
     lanes = 6
     size = form.state_size(2)
@@ -106,27 +107,49 @@ def test_exponents_sum_to_the_mean_divergence():
     assert np.all(np.diff(L.exponents, axis=-1) <= 0)  # descending
 
 
-def test_tangents_of_unstable_motions_take_the_plain_steps():
-    """control_tangents=False, the step-size control on the base state alone: sensitivities
-    of the strongly unstable k = 0 motions from phi_1 near +-pi (exponents up to about 0.9;
-    their tangents grow to 1e14 by T = 40) take the plain solve's steps, where error control
-    on the tangents runs them into max_steps; and they are still the derivative (central
-    differences of the plain solve, on the milder of them)."""
-    y0 = np.array([[1.0, 0.0, p1, p2] for p1 in (-np.pi, -3.0, 3.0, np.pi) for p2 in (-np.pi, 0.0, 2.0)])
-    s = mlvjax.sensitivities(VEHICLE, mlvjax.ZeroRotor(), y0, 40.0, control_tangents=False)
-    plain = mlvjax.simulate(VEHICLE, mlvjax.ZeroRotor(), y0, 40.0)
+def test_tangents_at_unstable_fixed_points_equal_the_matrix_exponential():
+    """k = 0 at three unstable fixed points (trailers folded back, phi_i = +-pi, one with
+    eigenvalues up to 1.8): the state stays put, so V(T) = expm(J T) exactly, here 1e16 to
+    1e31 by T = 40. The default normwise error control (each tangent column against rtol
+    times its length) gets it to 1e-7 relative; the componentwise one (atol + rtol |V_ij|)
+    chases the entries that stay near 0 while their column grows and runs into max_steps.
+    Off the fixed points, the same motions' sensitivities equal central differences."""
+    zero, T = mlvjax.ZeroRotor(), 40.0
+    y0 = np.array([[1.0, 0.0, -np.pi, -np.pi], [1.0, 0.0, np.pi, 0.0], [2.0, 0.0, 0.0, np.pi]])
+    s = mlvjax.sensitivities(VEHICLE, zero, y0, T)
     assert np.all(s.result == 0)
-    # the same steps; the two kernels may round differently in the last bit, which these
-    # unstable motions amplify (to 1e-11 here), so allow one step's difference
-    assert np.max(np.abs(np.subtract(s.num_steps, plain.num_steps))) <= 1
-    assert np.max(np.abs(s.d_v1)) > 1e8
-    mild = np.array([[2.0, 0.1, 0.3, -0.2], [3.0, -0.2, 1.0, 0.5]])
-    s, h = mlvjax.sensitivities(VEHICLE, mlvjax.ZeroRotor(), mild, 20.0, control_tangents=False), 1e-6
+    for i in range(len(y0)):
+        J = jax.jacfwd(lambda y: mlvjax.reduced_vector_field(0.0, y, VEHICLE.reduced(), zero))(y0[i])
+        expected = np.asarray(jax.scipy.linalg.expm(np.asarray(J) * T))
+        assert np.abs(expected).max() > 1e16
+        np.testing.assert_allclose(s.jacobian[i], expected, rtol=1e-7, atol=1e-7 * np.abs(expected).max())
+    capped = mlvjax.SolverSettings(max_steps=5000)
+    componentwise = mlvjax.sensitivities(VEHICLE, zero, y0, T, settings=capped,
+                                         control=mlvjax.solve.TangentControl.COMPONENTWISE)
+    assert np.any(componentwise.result != 0)
+    mild, h = np.array([[2.0, 0.1, 0.3, -0.2], [3.0, -0.2, 1.0, 0.5]]), 1e-6
+    s = mlvjax.sensitivities(VEHICLE, zero, mild, 20.0)
     for j in range(4):
         e = np.eye(4)[j] * h
-        fd = (np.asarray(mlvjax.simulate(VEHICLE, mlvjax.ZeroRotor(), mild + e, 20.0).ys[:, -1])
-              - np.asarray(mlvjax.simulate(VEHICLE, mlvjax.ZeroRotor(), mild - e, 20.0).ys[:, -1])) / (2 * h)
+        fd = (np.asarray(mlvjax.simulate(VEHICLE, zero, mild + e, 20.0).ys[:, -1])
+              - np.asarray(mlvjax.simulate(VEHICLE, zero, mild - e, 20.0).ys[:, -1])) / (2 * h)
         np.testing.assert_allclose(s.jacobian[..., j], fd, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_normwise_and_componentwise_control_agree():
+    """The two error controls of the tangents give the same sensitivities and spectra of
+    ordinary motions to the tolerance (the default normwise one on fewer steps)."""
+    from mlvjax.solve import TangentControl
+
+    y0 = _states(4, 8)
+    a = mlvjax.sensitivities(VEHICLE, ROTOR, y0, 30.0)
+    b = mlvjax.sensitivities(VEHICLE, ROTOR, y0, 30.0, control=TangentControl.COMPONENTWISE)
+    np.testing.assert_allclose(a.jacobian, b.jacobian, rtol=1e-6, atol=1e-7 * np.abs(b.jacobian).max())
+    assert np.all(a.num_steps <= b.num_steps)
+    La = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, 40.0, interval=2.0)
+    Lb = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, 40.0, interval=2.0, control=TangentControl.COMPONENTWISE)
+    np.testing.assert_allclose(La.exponents, Lb.exponents, atol=1e-6)
 
 
 @pytest.mark.parametrize("k", [None, 2])
@@ -160,28 +183,56 @@ def test_in_solve_renormalisation_keeps_the_step_and_the_qr(k):
     np.testing.assert_allclose(np.stack(f_new).T, fresh, rtol=1e-10, atol=1e-10)
 
 
-def test_spectrum_in_one_solve_equals_the_segmented_one():
-    """The exponents, their running history and the divergence from one ensemble solve with
-    renormalisation inside (control_tangents=False) equal those of one simulate call per
-    interval (QR between) with the same error norm, to the tolerance: V's QR is the product
-    of the QRs along the way, whenever taken."""
-    from mlvjax.theory._lyapunov import _spectrum_by_segments
+@pytest.mark.parametrize("k", [None, 2])
+def test_spectrum_in_one_solve_equals_the_segmented_one(k):
+    """The running exponents and the divergence from one ensemble solve re-orthonormalised
+    inside (what lyapunov_spectrum runs: the continuous QR frame for the whole spectrum,
+    Benettin for k < n) equal those of the Benettin method by one simulate call per
+    interval (QR between), to the tolerance: V's QR is the product of the QRs along the
+    way, whenever taken (early entries are log R_jj / t at small t, hence the looser bound
+    on the whole history)."""
+    from mlvjax.theory._lyapunov import _spectrum_by_segments, _spectrum_in_one_solve
 
-    y0, T, interval = _states(6, 5), 40.0, 2.0
-    L = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, T, interval=interval, control_tangents=False)
-    n = 4
+    y0, T, interval, n = _states(6, 5), 40.0, 2.0, 4
+    kk = n if k is None else k
     ends = np.arange(interval, T + interval / 2, interval)
-    history, result, _, D = _spectrum_by_segments(
-        VEHICLE, ROTOR, y0, np.broadcast_to(np.eye(n), (6, n, n)), ends, interval,
-        TangentForm(control_tangents=False), mlvjax.SolverSettings(), mlvjax.BatchSettings())
-    assert np.all(L.result == 0) and np.all(result == 0)
-    np.testing.assert_allclose(L.times, ends)
-    np.testing.assert_allclose(np.sort(L.history, -1), np.sort(history, -1), atol=1e-6)
-    np.testing.assert_allclose(L.divergence_mean, D / T, rtol=1e-7)
+    args = (VEHICLE, ROTOR, y0, np.broadcast_to(np.eye(n)[:, :kk], (6, n, kk)), ends, interval)
+    rest = (mlvjax.SolverSettings(), mlvjax.BatchSettings())
+    one, result_one, _, D_one = _spectrum_in_one_solve(*args, TangentForm(n_tangents=k, frame=k is None), *rest)
+    history, result, _, D = _spectrum_by_segments(*args, TangentForm(n_tangents=k), *rest)
+    assert np.all(result_one == 0) and np.all(result == 0)
+    np.testing.assert_allclose(np.sort(one[-1], -1), np.sort(history[-1], -1), atol=1e-6)
+    np.testing.assert_allclose(np.sort(one, -1), np.sort(history, -1), atol=1e-5)
+    if k is None:
+        np.testing.assert_allclose(D_one, D, rtol=1e-7)
     with pytest.raises(ValueError, match="qr_interval"):
         mlvjax.simulate(VEHICLE, ROTOR, tangent_state(y0, logs=True), T,
                         form=TangentForm(qr_interval=1.0),
                         batch=mlvjax.BatchSettings(engine=mlvjax.Engine.DIFFRAX))
+
+
+def test_continuous_qr_frame_equals_the_qr_of_the_tangents():
+    """TangentForm(frame=True) integrates V's QR factors directly: its Q stays orthonormal
+    (the flow keeps Q^T Q = I; without re-orthonormalisation only the step errors move it)
+    and Q, exp(log R_jj) equal numpy's QR of the plain variational solve's V(T) (R's
+    diagonal made positive), on both engines; T short enough that V(T)'s columns are still
+    apart in float64 (they shrink against the first by up to exp(-12 T) here)."""
+    from mlvjax.theory._lyapunov import _log_diagonal
+
+    y0, T, n = _states(4, 9), 1.5, 4
+    V = mlvjax.sensitivities(VEHICLE, ROTOR, y0, T, settings=mlvjax.PRECISE).jacobian
+    logs, Q = _log_diagonal(V)
+    for engine in (mlvjax.Engine.ENSEMBLE, mlvjax.Engine.DIFFRAX):
+        sol = mlvjax.simulate(VEHICLE, ROTOR, tangent_state(y0, logs=True), T, form=TangentForm(frame=True),
+                              settings=mlvjax.PRECISE, batch=mlvjax.BatchSettings(engine=engine))
+        end = np.asarray(sol.ys[:, -1])
+        _, Qf, D = split_tangent_state(end[:, :-n], n, n)
+        np.testing.assert_allclose(np.swapaxes(Qf, -1, -2) @ Qf, np.broadcast_to(np.eye(n), Qf.shape), atol=1e-8)
+        np.testing.assert_allclose(Qf, Q, atol=1e-6)
+        np.testing.assert_allclose(end[:, -n:], logs, rtol=1e-7, atol=1e-7)
+        np.testing.assert_allclose(D, np.log(np.abs(np.linalg.det(V))), rtol=1e-7)
+    with pytest.raises(ValueError, match="frame=True needs every direction"):
+        TangentForm(n_tangents=2, frame=True).state_size(2)
 
 
 @pytest.mark.slow

@@ -13,6 +13,7 @@ from ._forms import (
     FullForm,
     GeneralForm,
     PhiForm,
+    TangentControl,
     TangentForm,
     ThetaForm,
     split_tangent_state,
@@ -38,6 +39,6 @@ from ._solution import (
 __all__ = [
     "AbstractForm", "BatchSettings", "Engine", "EnergyForm", "FullForm", "GeneralForm", "PRECISE",
     "PhiForm", "REFERENCE", "RESULT_NAMES", "Solution", "SolveFailedWarning", "SolverSettings",
-    "TangentForm", "ThetaForm", "check_settings", "count_failures", "ode_term", "result_code",
+    "TangentControl", "TangentForm", "ThetaForm", "check_settings", "count_failures", "ode_term", "result_code",
     "simulate", "split_tangent_state", "tangent_state",
 ]

@@ -35,6 +35,7 @@ from ._solution import mark_unreached, result_code
 
 _SUCCESS = int(result_code(diffrax.RESULTS.successful))
 _MAX_STEPS = int(result_code(diffrax.RESULTS.max_steps_reached))
+_RENORMALISE_EVERY = 8  # loop iterations between renormalisations (see _Lockstep)
 
 
 def unsupported_reason(settings: SolverSettings, saveat: diffrax.SaveAt) -> str | None:
@@ -83,11 +84,13 @@ class _Lockstep:
     otherwise ``vf`` is mapped over the lanes. ``renormalise`` = (interval, fn), when
     given: ``fn(y rows, f rows, *args)`` -> (y rows, f rows) replaces a lane's state and
     rate at the end of its first accepted step past each multiple of interval after t0
-    (next due time in the lane state's t_renorm). ``error_index``: the state rows the
-    error norm measures (None: all), as ``SolverSettings.controller(error_index)``."""
+    (next due time in the lane state's t_renorm) that falls on a loop iteration which is a
+    multiple of _RENORMALISE_EVERY (the chunk's count in the lane state's iteration).
+    ``error_scale(y0, y1, rtol, atol)``: each entry's error scale (None: atol + rtol
+    max(|y0|, |y1|)), as ``SolverSettings.controller``."""
 
     def __init__(self, vf, settings: SolverSettings, lane_axes, t0, t1, dtype, rows_vf=None,
-                 renormalise=None, error_index=None):
+                 renormalise=None, error_scale=None):
         solver = settings.solver
         self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
@@ -97,7 +100,7 @@ class _Lockstep:
         self.t1 = jnp.asarray(t1, dtype)
         self.clip_floor = _t1_clip_floor(self.t1)
         self.renormalise = renormalise
-        self.error_index = None if error_index is None else np.asarray(error_index)
+        self.error_scale = error_scale
 
     def f(self, t, y, args):
         return self.rows(t, y, *args)
@@ -108,7 +111,7 @@ class _Lockstep:
         t0, t1 = self.t0, self.t1
         if settings.dt0 is None:  # diffrax's own initial step, lane by lane
             term = diffrax.ODETerm(lambda t, y, args: self.vf(t, y, *args))
-            controller = settings.controller(self.error_index)
+            controller = settings.controller(self.error_scale)
 
             def first_step(y0_lane, *lane_args):
                 return controller.init(term, t0, t1, y0_lane, None, lane_args, solver.func,
@@ -124,6 +127,7 @@ class _Lockstep:
                  n_steps=zeros, n_acc=zeros)
         if self.renormalise:
             s["t_renorm"] = tprev + self.renormalise[0]
+            s["iteration"] = jnp.asarray(0, jnp.int32)
         return s
 
     def active(self, s):
@@ -154,11 +158,11 @@ class _Lockstep:
         # diffrax's PIDController (icoeff 1, pcoeff = dcoeff = 0) and _integrate's clip
         y_err = jnp.where(jnp.isnan(y_err), jnp.inf, y_err)
         y_scale = jnp.where(jnp.any(jnp.isnan(y_new), axis=0), y, y_new)
-        scale = atol + jnp.maximum(jnp.abs(y), jnp.abs(y_scale)) * rtol
-        ratio = y_err / scale
-        if self.error_index is not None:
-            ratio = ratio[self.error_index]
-        scaled_error = jnp.sqrt(jnp.mean(ratio**2, axis=0))
+        if self.error_scale is None:
+            scale = atol + jnp.maximum(jnp.abs(y), jnp.abs(y_scale)) * rtol
+        else:
+            scale = self.error_scale(y, y_scale, rtol, atol)
+        scaled_error = jnp.sqrt(jnp.mean((y_err / scale) ** 2, axis=0))
         keep = scaled_error < 1
         factor = jnp.clip(0.9 * (1 / scaled_error) ** (1 / self.error_order),
                           jnp.where(keep, 1.0, 0.2), jnp.where(keep, 10.0, 0.9))
@@ -172,10 +176,18 @@ class _Lockstep:
         out = {}
         if self.renormalise:
             interval, fn = self.renormalise
-            due = accept & (tn >= s["t_renorm"])
-            y_r, f_r = fn(list(y_new), list(f_next), *args)
-            y_next = jnp.where(due, jnp.stack(y_r), y_new)
-            f_next = jnp.where(due, jnp.stack(f_r), f_next)
+            # due lanes wait for the next iteration that is a multiple of _RENORMALISE_EVERY:
+            # one renormalisation of the chunk every few iterations instead of one each
+            # (some lane of a chunk is due in nearly every iteration)
+            now = (s["iteration"] % _RENORMALISE_EVERY == 0) & jnp.any(accept & (tn >= s["t_renorm"]))
+            due = now & accept & (tn >= s["t_renorm"])
+
+            def renormalised():
+                y_r, f_r = fn(list(y_new), list(f_next), *args)
+                return jnp.where(due, jnp.stack(y_r), y_new), jnp.where(due, jnp.stack(f_r), f_next)
+
+            y_next, f_next = jax.lax.cond(now, renormalised, lambda: (y_new, f_next))
+            out["iteration"] = s["iteration"] + 1
             passed = jnp.floor((tn - s["t_renorm"]) / interval) + 1  # the next due time > tn
             out["t_renorm"] = jnp.where(due, s["t_renorm"] + passed * interval, s["t_renorm"])
         out.update(tprev=jnp.where(active, new_tprev, tp), tnext=jnp.where(active, new_tnext, tn),
@@ -190,7 +202,7 @@ class _Lockstep:
 
 
 def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat, rows_vf=None,
-                renormalise=None, error_index=None):
+                renormalise=None, error_scale=None):
     """Solve a chunk of lanes in lockstep.
 
     vf(t, y, *args): the vector field of one trajectory; args: its arguments, batched along
@@ -198,11 +210,11 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
     arg); y0: (C, n); rows_vf: the vector field of all lanes at once (see ``_Lockstep``).
     Returns (ts (C, n_save), ys (C, n_save, n), result (C,), num_steps, num_accepted,
     num_rejected), like ``vmap`` of one diffrax solve, unreached saves inf. renormalise,
-    error_index: see ``_Lockstep`` (the saves interpolate each step as it was taken, before
+    error_scale: see ``_Lockstep`` (the saves interpolate each step as it was taken, before
     the renormalisation).
     """
     n_lanes, n = y0.shape
-    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf, renormalise, error_index)
+    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf, renormalise, error_scale)
     t0, t1 = engine.t0, engine.t1
     ts_req = saveat.subs.ts
     n_ts = 0 if ts_req is None else ts_req.shape[0]
@@ -227,7 +239,7 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
             t_q = ts_req[jnp.minimum(index, n_ts - 1)]
             y_q = interpolate(tp, tn, y, y_new, ks, t_q)
             where = jnp.where(todo, index, n_ts)  # out of bounds: dropped
-            saved = saved.at[where, :, lanes].set(y_q.T, mode="drop")
+            saved = saved.at[lanes, where].set(y_q.T, mode="drop")  # contiguous rows of n
             return saved, index + todo
 
         return jax.lax.while_loop(lambda st: jnp.any(pending(st)), save_one, (saved, index))
@@ -240,7 +252,7 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
             saved, index = _save(saved, index, accept, tp, tn, y, y_new, jnp.stack(fs) * dt)
         return s_new, saved, index
 
-    carry = (engine.init(y0, args), jnp.full((max(n_ts, 1), n, n_lanes), jnp.inf, y0.dtype),
+    carry = (engine.init(y0, args), jnp.full((n_lanes, max(n_ts, 1), n), jnp.inf, y0.dtype),
              jnp.zeros((n_lanes,), jnp.int32))
     s, saved, save_index = jax.lax.while_loop(lambda c: jnp.any(engine.active(c[0])), body, carry)
     result, n_steps, n_acc, n_rej = engine.outcome(s)
@@ -254,7 +266,7 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
     if n_ts:
         done = jnp.arange(n_ts) < save_index[:, None]
         parts_t.append(jnp.where(done, ts_req, jnp.inf))
-        parts_y.append(jnp.moveaxis(saved, 2, 0))  # (C, n_ts, n)
+        parts_y.append(saved)  # (C, n_ts, n)
         parts_reached.append(done)
     if subs.t1:
         parts_t.append(s["tprev"][:, None])  # where a failed lane stopped, as diffrax
@@ -267,7 +279,7 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
 
 
 def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_vf=None,
-                error_index=None):
+                error_scale=None):
     """The final states of a chunk of lanes, as ``solve_lanes`` with ``SaveAt(t1=True)``
     (same steps, same numbers), differentiable in reverse mode by a discrete adjoint.
 
@@ -292,7 +304,7 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
     def engine(cdyn):
         settings_, t0_, t1_ = eqx.combine(cdyn, cstatic)
         return _Lockstep(vf, settings_, lane_axes, t0_, t1_, y0.dtype, rows_vf,
-                         error_index=error_index)
+                         error_scale=error_scale)
 
     def forward(dyn, y0, cdyn, record):
         eng, args_ = engine(cdyn), eqx.combine(dyn, static)

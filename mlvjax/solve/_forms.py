@@ -17,6 +17,7 @@ A new formulation (the (p, q, theta) system in the time tau) is one more final c
 """
 
 import abc
+import enum
 import math
 from typing import ClassVar
 
@@ -52,7 +53,8 @@ class AbstractForm(eqx.Module):
     ensemble engine then evaluates a chunk as one fused kernel instead of ``vmap``.
     ``renormalise``, where a form defines it, is (interval, fn): the ensemble engine applies
     ``fn(y, f, params)`` (the state's rows and their rates, lists) to a lane at the end of
-    its first accepted step past each multiple of interval (``TangentForm(qr_interval=)``).
+    its first accepted step past each multiple of interval, on a loop iteration that is a
+    multiple of 8 (``TangentForm(qr_interval=)``).
     """
 
     vehicle_types: ClassVar[tuple[type, ...]]
@@ -71,8 +73,10 @@ class AbstractForm(eqx.Module):
     def state_size(self, N: int) -> int:
         return N + 2
 
-    def controlled_size(self, N: int) -> int | None:
-        """How many leading state entries the step-size control measures (None: all)."""
+    def error_scale(self, N: int):
+        """None, or ``scale(y0, y1, rtol, atol)``: the scale the step-size control measures
+        each entry's error against (the state on axis 0, any lanes after it), in place of
+        atol + rtol max(|y0|, |y1|)."""
         return None
 
     def to_phi(self, ys, params) -> jax.Array:
@@ -178,6 +182,25 @@ class EnergyForm(AbstractForm):
         return ys[..., params.N + 1]
 
 
+class TangentControl(enum.Enum):
+    """How the step-size control of a ``TangentForm`` solve measures the tangents V.
+
+    NORMWISE (default): each column V_j's error against rtol times its length,
+    max(|V_j(t)|, |V_j(t + h)|), so the steps do not depend on the tangents' scale (however
+    far they grow or shrink) nor on which of a column's entries pass near 0.
+    COMPONENTWISE: each entry as any state entry, atol + rtol max(|V_ij(t)|, |V_ij(t + h)|),
+    diffrax's own norm: entries that pass near 0 while their column is large are held to
+    atol, which can force ever smaller steps (tangents of unstable motions run into
+    max_steps).
+    The base state and the divergence integral D keep the usual scale in both. (Leaving the
+    tangents out of the control is no option: the steps are then the base's alone, which
+    at and near a fixed point grow without bound while its linearisation does not rest.)
+    """
+
+    NORMWISE = "normwise"
+    COMPONENTWISE = "componentwise"
+
+
 class TangentForm(AbstractForm):
     """A base form with its variational equations: [y, V, D], V the (n, k) tangent vectors
     carried by the Jacobian J = d f / d y of the base's vector field f (dV/dt = J V, so
@@ -191,26 +214,33 @@ class TangentForm(AbstractForm):
 
     qr_interval: None, or the Benettin re-orthonormalisation inside the solve (the ensemble
     engine only): at the end of a lane's first accepted step past each multiple of
-    qr_interval, V is replaced by Q of V = Q R (Gram-Schmidt, R's diagonal > 0) and
-    log R_jj is added to k accumulators that end the state (their rate is 0). The rate
+    qr_interval (on a loop iteration that is a multiple of 8: the engine renormalises the
+    due lanes of a chunk together), V is replaced by Q of V = Q R (Gram-Schmidt, R's
+    diagonal > 0) and log R_jj is added to k accumulators that end the state (their rate
+    is 0). The rate
     carried to the next step (first same as last) is transformed alike, J Q = (J V) R^-1,
     so the step is the one the engine would take from the new state. Then
     V(t) = Q_t R_t and the accumulators give the exponents' sums (``tangent_state(...,
     logs=True)`` starts them at 0).
 
-    control_tangents: whether the step-size control measures V and D too (default) or the
-    base state alone. Alone, the steps are the base solve's and V is the derivative of that
-    discrete flow (the Runge-Kutta step of the variational equations is the derivative of
-    the step) whatever the tangents' scale: faster, and free of the tiny steps that huge
-    or freshly renormalised tangents force; but wrong where the base barely moves while its
-    linearisation does not (at a fixed point the base error is 0 and the steps grow without
-    bound).
+    frame: carry the orthonormal factor Q of V = Q R instead of V, and log R_jj in the k
+    accumulators (k = n only; the continuous QR method of Dieci, Russell and Van Vleck,
+    SIAM J. Numer. Anal. 34 (1997)): dQ/dt = Q S, S skew with S_ij = (Q^T J Q)_ij below
+    the diagonal, d log R_jj / dt = (Q^T J Q)_jj. Q turns with the linearisation instead of
+    shrinking and growing along it, so the steps stay the base's where V's fastest-shrinking
+    column would otherwise need its own (2.6x fewer steps in the standard batch); the
+    orthonormality, kept by the flow and lost only to the step errors, is restored by
+    ``qr_interval``'s Gram-Schmidt (R there ~ I, within those errors).
+
+    control: what the step-size control measures of V (a ``TangentControl``; default
+    NORMWISE, scale-invariant).
     """
 
     base: AbstractForm = PhiForm()
     n_tangents: int | None = eqx.field(static=True, default=None)
     qr_interval: float | None = eqx.field(static=True, default=None)
-    control_tangents: bool = eqx.field(static=True, default=True)
+    frame: bool = eqx.field(static=True, default=False)
+    control: TangentControl = eqx.field(static=True, default=TangentControl.NORMWISE)
 
     def __check_init__(self):
         if not isinstance(self.base, AbstractForm) or isinstance(self.base, TangentForm):
@@ -218,11 +248,16 @@ class TangentForm(AbstractForm):
         if self.base.rescaled_time:
             raise ValueError(f"TangentForm: base {self.base.name} runs in a rescaled time; "
                              "Lyapunov exponents and sensitivities need the physical time")
+        if not isinstance(self.frame, bool):
+            raise ValueError(f"TangentForm: frame must be True or False, got {self.frame!r}")
         if self.n_tangents is not None and not (isinstance(self.n_tangents, int) and self.n_tangents >= 1):
             raise ValueError(f"TangentForm: n_tangents must be an integer >= 1 or None, got {self.n_tangents!r}")
         if self.qr_interval is not None and not (isinstance(self.qr_interval, (int, float))
                                                  and math.isfinite(self.qr_interval) and self.qr_interval > 0):
             raise ValueError(f"TangentForm: qr_interval must be a number > 0 or None, got {self.qr_interval!r}")
+        if not isinstance(self.control, TangentControl):
+            raise ValueError(f"TangentForm: control must be a TangentControl (NORMWISE or "
+                             f"COMPONENTWISE), got {self.control!r}")
 
     @property
     def vehicle_types(self):
@@ -241,15 +276,39 @@ class TangentForm(AbstractForm):
         k = n if self.n_tangents is None else self.n_tangents
         if k > n:
             raise ValueError(f"TangentForm: n_tangents = {k} exceeds the state size {n}")
+        if self.frame and k != n:
+            raise ValueError(f"TangentForm: frame=True needs every direction (n_tangents = {n} "
+                             f"or None), got n_tangents = {k}")
         return k
 
     def state_size(self, N: int) -> int:
         n, k = self.base.state_size(N), self.tangents(N)
-        return n + n * k + (k == n) + (k if self.qr_interval else 0)
+        return n + n * k + (k == n) + (k if self.has_logs else 0)
 
-    def controlled_size(self, N: int) -> int | None:
-        """All entries, or the base state's alone (``control_tangents=False``)."""
-        return None if self.control_tangents else self.base.state_size(N)
+    @property
+    def has_logs(self) -> bool:
+        """Whether the state ends with k log accumulators (``qr_interval`` or ``frame``)."""
+        return bool(self.qr_interval) or self.frame
+
+    def error_scale(self, N: int):
+        """NORMWISE: rtol times the length of each tangent column for its entries, the
+        usual scale for the others (see ``TangentControl``); otherwise None."""
+        if self.control is not TangentControl.NORMWISE:
+            return None
+        n, k = self.base.state_size(N), self.tangents(N)
+        tiny = jnp.finfo(jnp.float64).tiny  # a zero column with zero error: ratio 0
+
+        def length(y):  # of each column, (k, lanes...)
+            return jnp.sqrt(jnp.sum(y[n : n + n * k].reshape((k, n) + y.shape[1:]) ** 2, axis=1))
+
+        def scale(y0, y1, rtol, atol):
+            usual = atol + jnp.maximum(jnp.abs(y0), jnp.abs(y1)) * rtol
+            cols = rtol * jnp.maximum(length(y0), length(y1)) + tiny
+            lanes = cols.shape[1:]
+            cols = jnp.broadcast_to(cols[:, None], (k, n) + lanes).reshape((n * k,) + lanes)
+            return jnp.concatenate([usual[:n], cols, usual[n + n * k :]])
+
+        return scale
 
     def vector_field(self, t, y, params, rotor):
         N = params.N
@@ -261,7 +320,12 @@ class TangentForm(AbstractForm):
 
         if k == n:
             J = jax.jacfwd(f)(x)
-            parts = [f(x), (J @ V).T.reshape(-1), jnp.trace(J)[None]]
+            JV, trace = J @ V, jnp.trace(J)[None]
+            if self.frame:  # continuous QR: dQ/dt = Q S, d log R_jj / dt = M_jj, M = Q^T J Q
+                M = V.T @ JV
+                S = jnp.tril(M, -1) - jnp.tril(M, -1).T
+                return jnp.concatenate([f(x), (V @ S).T.reshape(-1), trace, jnp.diag(M)])
+            parts = [f(x), JV.T.reshape(-1), trace]
         else:
             fx, lin = jax.linearize(f, x)
             parts = [fx, jax.vmap(lin, in_axes=1, out_axes=1)(V).T.reshape(-1)]
@@ -286,9 +350,16 @@ class TangentForm(AbstractForm):
             x = y[:n]
             V = [y[n + j * n : n + (j + 1) * n] for j in range(k)]  # columns, each n rows
             fx, lin = jax.linearize(lambda *z: tuple(base_rates(list(z), params, kdot)), *x)
-            JV = [row for col in V for row in lin(*col)]
+            JV = [lin(*col) for col in V]
             zero, one = jnp.zeros_like(x[0]), jnp.ones_like(x[0])
             logs = [zero] * (k if self.qr_interval else 0)
+            if self.frame:  # continuous QR (see vector_field): column j of Q S, and M_jj
+                M = [[sum(q * g for q, g in zip(V[i], JV[j])) for j in range(k)] for i in range(k)]
+                S = lambda i, j: M[i][j] if i > j else -M[j][i]  # noqa: E731
+                JV = [[sum(V[i][m] * S(i, j) for i in range(k) if i != j) for m in range(n)]
+                      for j in range(k)]
+                logs = [M[j][j] for j in range(k)]
+            JV = [row for col in JV for row in col]
             if k < n:
                 return [*fx, *JV, *logs]
             # trace J = sum_j (J e_j)_j: n more JVPs, which XLA's CPU runtime evaluates 1.4x
@@ -308,7 +379,9 @@ class TangentForm(AbstractForm):
             n, k = self.base.state_size(params.N), self.tangents(params.N)
             cols = lambda z: [z[n + j * n : n + (j + 1) * n] for j in range(k)]  # noqa: E731
             Q, JQ, log_r = [], [], []
-            for v, g in zip(cols(y), cols(f)):  # modified Gram-Schmidt; J Q by the same R
+            # modified Gram-Schmidt; the rate by the same R (J Q = (J V) R^-1; for the frame,
+            # whose R is I within the step errors, the rate is kept to that order)
+            for v, g in zip(cols(y), cols(f)):
                 for q, jq in zip(Q, JQ):
                     r = sum(qm * vm for qm, vm in zip(q, v))
                     v = [vm - r * qm for vm, qm in zip(v, q)]

@@ -12,13 +12,13 @@ once; three named levels cover what the package needs:
 
 import dataclasses
 import enum
+from collections.abc import Callable
 from typing import Any
 
 import diffrax
 import equinox as eqx
 import jax
-import numpy as np
-import optimistix as optx
+import jax.numpy as jnp
 
 from .._checks import as_count, as_float_array, check_bound
 
@@ -30,6 +30,22 @@ def _as_tolerance(name: str, value: Any) -> jax.Array:
         raise ValueError(f"{name} must be a scalar, got shape {x.shape}")
     check_bound(name, x, gt=0)
     return x
+
+
+class _ScaledPIDController(diffrax.PIDController):
+    """diffrax's PID controller with each entry's error measured against
+    ``error_scale(y0, y1, rtol, atol)`` instead of atol + rtol max(|y0|, |y1|): the error
+    is rescaled by the ratio of the two scales and handed to diffrax's own rule."""
+
+    error_scale: Callable | None = eqx.field(static=True, default=None)
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order,
+                        controller_state):
+        y1 = jnp.where(jnp.isnan(y1_candidate).any(), y0, y1_candidate)  # as diffrax's _scale
+        standard = self.atol + jnp.maximum(jnp.abs(y0), jnp.abs(y1)) * self.rtol
+        y_error = y_error * (standard / self.error_scale(y0, y1, self.rtol, self.atol))
+        return super().adapt_step_size(t0, t1, y0, y1_candidate, args, y_error, error_order,
+                                       controller_state)
 
 
 class SolverSettings(eqx.Module):
@@ -75,22 +91,21 @@ class SolverSettings(eqx.Module):
             raise ValueError(f"SolverSettings has no field(s) {unknown}; fields: {sorted(fields)}")
         return SolverSettings(**{**fields, **changes})
 
-    def controller(self, error_index=None) -> diffrax.PIDController:
-        """diffrax's PID controller with these tolerances; error_index: the state entries
-        its RMS error norm measures (None: all)."""
-        if error_index is None:
+    def controller(self, error_scale=None) -> diffrax.PIDController:
+        """diffrax's PID controller with these tolerances. error_scale(y0, y1, rtol, atol):
+        the scale each entry's error is measured against (the state on axis 0; None:
+        diffrax's atol + rtol max(|y0|, |y1|))."""
+        if error_scale is None:
             return diffrax.PIDController(rtol=self.rtol, atol=self.atol)
-        index = np.asarray(error_index)
-        return diffrax.PIDController(rtol=self.rtol, atol=self.atol,
-                                     norm=lambda y: optx.rms_norm(y[index]))
+        return _ScaledPIDController(rtol=self.rtol, atol=self.atol, error_scale=error_scale)
 
     def diffeqsolve(self, term, t0, t1, y0, *, args=None, saveat, event=None,
-                    error_index=None) -> diffrax.Solution:
+                    error_scale=None) -> diffrax.Solution:
         """diffrax.diffeqsolve with these settings, never raising for a failed solve
         (``throw=False``: the result code of each trajectory is returned instead)."""
         return diffrax.diffeqsolve(
             term, self.solver, t0, t1, self.dt0, y0, args=args, saveat=saveat,
-            stepsize_controller=self.controller(error_index), max_steps=self.max_steps,
+            stepsize_controller=self.controller(error_scale), max_steps=self.max_steps,
             adjoint=self.adjoint, event=event, throw=False,
         )
 

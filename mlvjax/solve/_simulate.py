@@ -84,21 +84,25 @@ def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
     return diffrax.ODETerm(lambda t, y, args: vf(t, y, *args))
 
 
-def _error_index(form: AbstractForm, kinematics: bool, N: int):
-    """The state entries the step-size control measures: the form's ``controlled_size``
-    leading ones and (x, y, psi) when ``kinematics``; None: all."""
-    m = form.controlled_size(N)
-    if m is None:
-        return None
-    n = form.state_size(N)
-    return tuple(range(m)) + ((n, n + 1, n + 2) if kinematics else ())
+def _error_scale(form: AbstractForm, kinematics: bool, N: int):
+    """The form's ``error_scale`` for the engine's state (the form's entries, then (x, y,
+    psi) with the usual scale when ``kinematics``); None if the form has none."""
+    scale = form.error_scale(N)
+    if scale is None or not kinematics:
+        return scale
+
+    def with_pose(y0, y1, rtol, atol):
+        pose = atol + jnp.maximum(jnp.abs(y0[-3:]), jnp.abs(y1[-3:])) * rtol
+        return jnp.concatenate([scale(y0[:-3], y1[:-3], rtol, atol), pose])
+
+    return with_pose
 
 
 def _solve_one(form, kinematics, settings: SolverSettings, params, rotor, y0, t0, t1, saveat):
     """One trajectory: its save times, states (inf where the solve did not reach them, with
     non-finite derivatives), result code and step counts."""
     sol = settings.diffeqsolve(ode_term(form, kinematics), t0, t1, y0, args=(params, rotor),
-                               saveat=saveat, error_index=_error_index(form, kinematics, params.N))
+                               saveat=saveat, error_scale=_error_scale(form, kinematics, params.N))
     stats = sol.stats
     code = result_code(sol.result)
     # a failed solve stops before t1: diffrax marks the requested times past the stop with
@@ -132,16 +136,16 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
                                1, (n_chunks, local // n_chunks))
         rows = _rows_field(form, kinematics, in_axes[1])
         renormalise = _renormalise(form, kinematics)
-        error_index = _error_index(form, kinematics, args[0].N)
+        error_scale = _error_scale(form, kinematics, args[0].N)
         if ensemble and _final_only(saveat) and renormalise is None:  # differentiable (discrete adjoint)
             def solve(p, r, y):
                 return solve_final(_vector_field(form, kinematics), settings, (p, r),
-                                   in_axes[:2], y, t0, t1, rows_vf=rows, error_index=error_index)
+                                   in_axes[:2], y, t0, t1, rows_vf=rows, error_scale=error_scale)
         elif ensemble:
             def solve(p, r, y):
                 return solve_lanes(_vector_field(form, kinematics), settings, (p, r),
                                    in_axes[:2], y, t0, t1, saveat, rows_vf=rows,
-                                   renormalise=renormalise, error_index=error_index)
+                                   renormalise=renormalise, error_scale=error_scale)
         else:
             solve = eqx.filter_vmap(
                 lambda p, r, y: _solve_one(form, kinematics, settings, p, r, y, t0, t1, saveat),

@@ -13,17 +13,18 @@ adjoint gives one trajectory's whole gradient in one backward solve, whatever th
 parameters (the vehicle and rotor are copied per trajectory, so each lane's gradient is its
 own).
 
-``lyapunov_spectrum``: the Benettin method. V(0) an orthonormal basis (k columns); every
-``interval``, V = Q R (R with a positive diagonal), V <- Q, and log R_ii adds to the sums
-whose time averages are the finite-time exponents lambda_1 >= ... >= lambda_k. The solve is
-cut into segments of length ``interval``, one ``simulate`` each; or, for k < n or with the
-steps of the base state alone (``control_tangents=False``) on the ensemble engine, it is
-one solve that re-orthonormalises inside (``TangentForm(qr_interval=)``: at the end of each
-lane's first accepted step past each multiple of interval). Both give the same exponents
-to the tolerance: V(t)'s QR is the product of the QRs along the way, whenever they are
-taken. With k = n the sum of the exponents equals the time average of div f along the
-trajectory (the phase-volume law), which the state integrates independently (the trace of
-J): ``LyapunovSpectrum.divergence_mean`` is that check.
+``lyapunov_spectrum``: the k largest exponents lambda_1 >= ... >= lambda_k, the time
+averages of log R_jj of V(t) = Q R (R with a positive diagonal) from an orthonormal V(0)
+(k columns). The whole spectrum (k = n), on the ensemble engine, by the continuous QR
+method in one solve (``TangentForm(frame=True)``: Q and log R_jj integrated, Q
+re-orthonormalised every ``interval``); fewer exponents by the Benettin method in one solve
+(V itself integrated and replaced by its Q every ``interval``, log R_jj summed:
+``TangentForm(qr_interval=)``, at the end of each lane's first accepted step past each
+multiple of interval); on diffrax, Benettin by one ``simulate`` per interval, QR between.
+All give the same exponents to the tolerance (V(t)'s QR is the product of the QRs along
+the way, whenever they are taken). With k = n the sum of the exponents equals the time
+average of div f along the trajectory (the phase-volume law), which the state integrates
+independently (the trace of J): ``LyapunovSpectrum.divergence_mean`` is that check.
 """
 
 import dataclasses
@@ -42,6 +43,7 @@ from ..solve import (
     Engine,
     PhiForm,
     SolverSettings,
+    TangentControl,
     TangentForm,
     simulate,
     split_tangent_state,
@@ -63,17 +65,17 @@ class Sensitivities:
     num_steps: np.ndarray
 
 
-def sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(), control_tangents: bool = True,
+def sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
+                  control: TangentControl = TangentControl.NORMWISE,
                   settings: SolverSettings = SolverSettings(),
                   batch: BatchSettings = BatchSettings()) -> Sensitivities:
     """d y(t1) / d y(0) for a batch of initial states y0 (..., n) (any leading axes, as for
     ``simulate``; vehicle and rotor may be batched too), by the variational equations.
-    control_tangents=False: the steps follow the base state alone (see ``TangentForm``):
-    for strongly unstable motions, whose tangents otherwise force tiny steps."""
+    control: what the step-size control measures of the tangents (``TangentControl``)."""
     y0 = np.asarray(y0, dtype=float)
     n = y0.shape[-1]
     sol = simulate(vehicle, rotor, tangent_state(y0), t1,
-                   form=TangentForm(form, control_tangents=control_tangents),
+                   form=TangentForm(form, control=control),
                    settings=settings, batch=batch)
     y, V, _ = split_tangent_state(np.asarray(sol.ys[..., -1, :]), n, n)
     return Sensitivities(final=np.asarray(y), jacobian=np.asarray(V), d_v1=np.asarray(V[..., 0, :]),
@@ -143,22 +145,22 @@ class LyapunovSpectrum:
 
 def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
                       n_exponents: int | None = None, basis=None, form=PhiForm(),
-                      control_tangents: bool = True,
+                      control: TangentControl = TangentControl.NORMWISE,
                       settings: SolverSettings = SolverSettings(),
                       batch: BatchSettings = BatchSettings()) -> LyapunovSpectrum:
     """The Lyapunov spectrum of each trajectory from y0 (..., n) over [0, t1], by the
-    Benettin method with re-orthonormalisation every ``interval`` (the last segment may be
-    shorter). n_exponents: k, the largest k exponents (None: all n; 1: the finite-time
+    continuous QR or the Benettin method (see the module doc), re-orthonormalised every
+    ``interval`` (the last segment may be shorter). n_exponents: k, the largest k exponents (None: all n; 1: the finite-time
     largest exponent, the cheapest). basis: V(0), (n, >= k) or (..., n, >= k), orthonormalised
     first, its first k columns used (default: the first k unit vectors).
 
-    Choose ``interval`` so that the columns stay apart in float64: between two
-    re-orthonormalisations column k shrinks against column 1 by exp(-(lambda_1 - lambda_k)
-    interval), and below about 1e-8 its direction is lost to rounding ((lambda_1 - lambda_k)
-    interval up to about 15). control_tangents=False: the steps follow the base state alone
-    (see ``TangentForm``; wrong near fixed points), 2-3x cheaper at interval 1. With it, or
-    for k < n, the re-orthonormalisation runs inside one ensemble solve (where the engine
-    applies); otherwise one ``simulate`` per interval (faster there, by measurement).
+    interval: the history's spacing and how often Q is re-orthonormalised. For the whole
+    spectrum on the ensemble engine (the continuous QR method) it does not limit the
+    accuracy; for the Benettin method (k < n, or the diffrax engine) choose it so that the
+    columns stay apart in float64: between two re-orthonormalisations column k shrinks
+    against column 1 by exp(-(lambda_1 - lambda_k) interval), and below about 1e-8 its
+    direction is lost to rounding ((lambda_1 - lambda_k) interval up to about 15).
+    control: what the step-size control measures of the tangents (``TangentControl``).
     """
     y0 = np.asarray(y0, dtype=float)
     n = y0.shape[-1]
@@ -181,17 +183,16 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
         ends = ends[:-1]
         ends[-1] = t1
     V = np.broadcast_to(V, y0.shape[:-1] + (n, k))
-    # one solve, except for the whole spectrum with the tangents in the error norm: there
-    # the lanes' step counts differ more, and re-sorting them before each segment beats one
-    # lockstep over [0, t1] (2048 trajectories, T = 200: interval 1 15.6 s by segments,
-    # 22.2 s in one solve; interval 4 6.5 s, 10.5 s; the largest alone at interval 4 3.4 s,
-    # 1.9 s; base steps, interval 1: 8.3 s in one solve)
-    in_one_solve = ((not control_tangents or k < n) and batch.engine is not Engine.DIFFRAX
+    # one ensemble solve where the engine applies: the whole spectrum by the continuous QR
+    # method (2048 trajectories, T = 200, interval 1: 3358 steps a trajectory against
+    # 8894 for Benettin, whose fastest-shrinking column needs steps of its own), fewer
+    # exponents by Benettin inside the solve (the largest alone, interval 4: 1.9 s against
+    # 3.4 s by segments)
+    in_one_solve = (batch.engine is not Engine.DIFFRAX
                     and unsupported_reason(settings, diffrax.SaveAt(ts=ends)) is None)
+    tform = TangentForm(form, None if k == n else k, control=control, frame=in_one_solve and k == n)
     run = _spectrum_in_one_solve if in_one_solve else _spectrum_by_segments
-    history, result, steps, D = run(vehicle, rotor, y0, V, ends, interval,
-                                    TangentForm(form, None if k == n else k, control_tangents=control_tangents),
-                                    settings, batch)
+    history, result, steps, D = run(vehicle, rotor, y0, V, ends, interval, tform, settings, batch)
     exponents = np.sort(history[-1], axis=-1)[..., ::-1]
     divergence = np.where(result == 0, D, np.inf) / t1 if k == n else None
     return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence, history=history,
@@ -207,8 +208,9 @@ def _log_diagonal(V):
 
 
 def _spectrum_in_one_solve(vehicle, rotor, y0, V, ends, interval, tform, settings, batch):
-    """Benettin inside one ensemble solve (``TangentForm(qr_interval=interval)``): the
-    running exponents at each save t are (accumulated log R_jj + log R_jj of V(t)) / t.
+    """One ensemble solve of ``tform`` re-orthonormalised every interval (Benettin, or the
+    continuous QR method for ``tform.frame``): the running exponents at each save t are
+    (accumulated log R_jj + log R_jj of the state's V(t)) / t.
     Returns (history, result, num_steps, D(t1))."""
     n, k = V.shape[-2:]
     sol = simulate(vehicle, rotor, tangent_state(y0, V, logs=True), float(ends[-1]), saveat=ends,
