@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._settings import SolverSettings
+from ._settings import SolverSettings, usual_error_scale
 from ._solution import mark_unreached, result_code
 
 _SUCCESS = int(result_code(diffrax.RESULTS.successful))
@@ -158,10 +158,7 @@ class _Lockstep:
         # diffrax's PIDController (icoeff 1, pcoeff = dcoeff = 0) and _integrate's clip
         y_err = jnp.where(jnp.isnan(y_err), jnp.inf, y_err)
         y_scale = jnp.where(jnp.any(jnp.isnan(y_new), axis=0), y, y_new)
-        if self.error_scale is None:
-            scale = atol + jnp.maximum(jnp.abs(y), jnp.abs(y_scale)) * rtol
-        else:
-            scale = self.error_scale(y, y_scale, rtol, atol)
+        scale = (self.error_scale or usual_error_scale)(y, y_scale, rtol, atol)
         scaled_error = jnp.sqrt(jnp.mean((y_err / scale) ** 2, axis=0))
         keep = scaled_error < 1
         factor = jnp.clip(0.9 * (1 / scaled_error) ** (1 / self.error_order),
@@ -179,8 +176,9 @@ class _Lockstep:
             # due lanes wait for the next iteration that is a multiple of _RENORMALISE_EVERY:
             # one renormalisation of the chunk every few iterations instead of one each
             # (some lane of a chunk is due in nearly every iteration)
-            now = (s["iteration"] % _RENORMALISE_EVERY == 0) & jnp.any(accept & (tn >= s["t_renorm"]))
-            due = now & accept & (tn >= s["t_renorm"])
+            past = accept & (tn >= s["t_renorm"])
+            now = (s["iteration"] % _RENORMALISE_EVERY == 0) & jnp.any(past)
+            due = now & past
 
             def renormalised():
                 y_r, f_r = fn(list(y_new), list(f_next), *args)

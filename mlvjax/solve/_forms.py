@@ -37,6 +37,7 @@ from ..model import (
     theta_rates,
     theta_vector_field,
 )
+from ._settings import usual_error_scale
 
 
 class AbstractForm(eqx.Module):
@@ -302,7 +303,7 @@ class TangentForm(AbstractForm):
             return jnp.sqrt(jnp.sum(y[n : n + n * k].reshape((k, n) + y.shape[1:]) ** 2, axis=1))
 
         def scale(y0, y1, rtol, atol):
-            usual = atol + jnp.maximum(jnp.abs(y0), jnp.abs(y1)) * rtol
+            usual = usual_error_scale(y0, y1, rtol, atol)
             cols = rtol * jnp.maximum(length(y0), length(y1)) + tiny
             lanes = cols.shape[1:]
             cols = jnp.broadcast_to(cols[:, None], (k, n) + lanes).reshape((n * k,) + lanes)

@@ -32,6 +32,12 @@ def _as_tolerance(name: str, value: Any) -> jax.Array:
     return x
 
 
+def usual_error_scale(y0, y1, rtol, atol):
+    """diffrax's error scale of each state entry over a step from y0 to y1:
+    atol + rtol max(|y0|, |y1|)."""
+    return atol + jnp.maximum(jnp.abs(y0), jnp.abs(y1)) * rtol
+
+
 class _ScaledPIDController(diffrax.PIDController):
     """diffrax's PID controller with each entry's error measured against
     ``error_scale(y0, y1, rtol, atol)`` instead of atol + rtol max(|y0|, |y1|): the error
@@ -42,8 +48,8 @@ class _ScaledPIDController(diffrax.PIDController):
     def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order,
                         controller_state):
         y1 = jnp.where(jnp.isnan(y1_candidate).any(), y0, y1_candidate)  # as diffrax's _scale
-        standard = self.atol + jnp.maximum(jnp.abs(y0), jnp.abs(y1)) * self.rtol
-        y_error = y_error * (standard / self.error_scale(y0, y1, self.rtol, self.atol))
+        usual = usual_error_scale(y0, y1, self.rtol, self.atol)
+        y_error = y_error * (usual / self.error_scale(y0, y1, self.rtol, self.atol))
         return super().adapt_step_size(t0, t1, y0, y1_candidate, args, y_error, error_order,
                                        controller_state)
 

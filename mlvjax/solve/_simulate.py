@@ -34,7 +34,13 @@ from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_c
 from ..model import AbstractRotor, ZeroRotor, kinematics_row_rates, with_kinematics
 from ._ensemble import initial_difficulty, solve_final, solve_lanes, unsupported_reason
 from ._forms import AbstractForm, PhiForm
-from ._settings import BatchSettings, Engine, SolverSettings, check_settings
+from ._settings import (
+    BatchSettings,
+    Engine,
+    SolverSettings,
+    check_settings,
+    usual_error_scale,
+)
 from ._solution import Solution, SolveFailedWarning, mark_unreached, result_code
 
 
@@ -92,7 +98,7 @@ def _error_scale(form: AbstractForm, kinematics: bool, N: int):
         return scale
 
     def with_pose(y0, y1, rtol, atol):
-        pose = atol + jnp.maximum(jnp.abs(y0[-3:]), jnp.abs(y1[-3:])) * rtol
+        pose = usual_error_scale(y0[-3:], y1[-3:], rtol, atol)
         return jnp.concatenate([scale(y0[:-3], y1[:-3], rtol, atol), pose])
 
     return with_pose

@@ -150,9 +150,10 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
                       batch: BatchSettings = BatchSettings()) -> LyapunovSpectrum:
     """The Lyapunov spectrum of each trajectory from y0 (..., n) over [0, t1], by the
     continuous QR or the Benettin method (see the module doc), re-orthonormalised every
-    ``interval`` (the last segment may be shorter). n_exponents: k, the largest k exponents (None: all n; 1: the finite-time
-    largest exponent, the cheapest). basis: V(0), (n, >= k) or (..., n, >= k), orthonormalised
-    first, its first k columns used (default: the first k unit vectors).
+    ``interval`` (the last segment may be shorter). n_exponents: k, the largest k exponents
+    (None: all n; 1: the finite-time largest exponent, the cheapest). basis: V(0), (n, >= k)
+    or (..., n, >= k), orthonormalised first, its first k columns used (default: the first k
+    unit vectors).
 
     interval: the history's spacing and how often Q is re-orthonormalised. For the whole
     spectrum on the ensemble engine (the continuous QR method) it does not limit the
@@ -184,7 +185,7 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
         ends[-1] = t1
     V = np.broadcast_to(V, y0.shape[:-1] + (n, k))
     # one ensemble solve where the engine applies: the whole spectrum by the continuous QR
-    # method (2048 trajectories, T = 200, interval 1: 3358 steps a trajectory against
+    # method (2048 trajectories, T = 200, interval 1: 3292 steps a trajectory against
     # 8894 for Benettin, whose fastest-shrinking column needs steps of its own), fewer
     # exponents by Benettin inside the solve (the largest alone, interval 4: 1.9 s against
     # 3.4 s by segments)
