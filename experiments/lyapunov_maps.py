@@ -3,9 +3,10 @@
 1. The rotor-driven vehicle over the rotor's amplitude A and period P of k = A sin(2 pi t / P)
    (A in [0.25, 2], P in [2, 12]), from v1 = 2, omega = 0, phi = (0.3, -0.3) to T = 100: the
    largest exponent and the sensitivity |d v1(T) / d y(0)|.
-2. The inertial vehicle (k = 0) over the initial angles (phi1, phi2) in [-pi, pi]^2 from
+2. The inertial vehicle (k = 0) over the initial angles (phi1, phi2) on the torus (the n x n
+   cell centres of [-pi, pi]^2) from
    v1 = 1, omega = 0, to T = 100: the largest exponent (the rate at which nearby motions meet
-   or part on the way to the fixed point they reach); no sensitivity map (see below).
+   or part on the way to the fixed point they reach) and the sensitivity.
 
 Each map is a resumable scan store under --out (``mlvjax.scan.open_scan``).
 
@@ -33,17 +34,17 @@ def main(argv=None):
     args = p.parse_args(argv)
     out = Path(args.out)
     vehicle, n = fig7_vehicle(), args.n
+    edge = math.pi * (1 - 1 / n)
     both = TangentOutputs(sensitivity=True, lyapunov=True, interval=1.0)
-    # k = 0: no sensitivity map, whose tangents grow like exp(lambda_1 t) unrenormalised;
-    # near the unstable fixed points they outrun the solver (max_steps) within T = 40
-    spectrum = TangentOutputs(lyapunov=True, interval=1.0)
     studies = {
         "rotor_amplitude_period": (fig7_rotor(), [2.0, 0.0, 0.3, -0.3], both,
                                    Sample(names=("rotor.sin[0]", "rotor.period"), kind="grid",
                                           lo=(0.25, 2.0), hi=(2.0, 12.0), shape=(n, n))),
-        "inertial_angles": (mlvjax.ZeroRotor(), [1.0, 0.0, 0.0, 0.0], spectrum,
-                            Sample(names=("phi1", "phi2"), kind="grid", lo=(-math.pi, -math.pi),
-                                   hi=(math.pi, math.pi), shape=(n, n))),
+        "inertial_angles": (mlvjax.ZeroRotor(), [1.0, 0.0, 0.0, 0.0], both,
+                            # cell centres of the torus: off the invariant lines phi_i = +-pi,
+                            # where a motion stays on the folded-back fixed points' manifold
+                            Sample(names=("phi1", "phi2"), kind="grid", lo=(-edge, -edge),
+                                   hi=(edge, edge), shape=(n, n))),
     }
     report = {}
     for name, (rotor, y0, tangents, sample) in studies.items():
