@@ -58,6 +58,7 @@ def test_figures_command_writes_fig1(tmp_path, monkeypatch):
     assert cli.main(["figures", "--only", "fig99", "--out", str(tmp_path)]) == 2
 
 
+@pytest.mark.slow  # 14 s; the optimiser's resume is also tested by test_optimize (default run)
 def test_optimize_writes_waveform_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     cfg = tmp_path / "rotor.toml"

@@ -5,6 +5,7 @@ import warnings
 
 import diffrax
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -207,3 +208,37 @@ def test_discrete_adjoint_matches_diffrax_and_central_differences():
     g_t1 = jax.grad(lambda t: loss(coef, t1=t))(20.0)  # the continuous cotangent
     fd_t1 = (loss(coef, t1=20.0 + 1e-4) - loss(coef, t1=20.0 - 1e-4)) / 2e-4
     assert float(g_t1) == pytest.approx(float(fd_t1), rel=1e-5)
+
+
+
+
+def test_adjoint_checkpoint_segments_do_not_change_the_gradient():
+    """The discrete adjoint keeps the lane state every K ~ sqrt(max_steps) loop iterations
+    and replays each segment backwards from its checkpoint. A solve cut into some 16
+    segments (max_steps = 1024: K = 33) must give the gradient of the same solve in one
+    segment (max_steps = 10^6: K = 1001): the same steps, so the same numbers (here for the
+    engine alone, on a forced oscillator x'' = -a x - b x' + cos t whose lanes have their
+    own a, b); and that gradient is the solve's (central differences)."""
+    from mlvjax.solve import _ensemble
+
+    def vf(t, y, ab):
+        return jnp.stack([y[1], -ab[0] * y[0] - ab[1] * y[1] + jnp.cos(t)])
+
+    def loss(ab, y0, max_steps):
+        settings = mlvjax.SolverSettings(max_steps=max_steps)
+        ys = _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0)[1]
+        return jnp.sum(ys[:, -1, 0] ** 2 + ys[:, -1, 1])
+
+    ab = jnp.asarray([[4.0, 0.1], [9.0, 0.3], [1.0, 0.05]])
+    y0 = jnp.asarray([[1.0, 0.0], [0.0, 2.0], [0.5, 0.5]])
+    settings = mlvjax.SolverSettings(max_steps=1024)
+    steps = _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0)[3]
+    assert 8 * 33 < int(np.max(steps)) < 1001
+    grad = jax.grad(loss, argnums=(0, 1))
+    segments, whole = grad(ab, y0, 1024), grad(ab, y0, 10**6)
+    for got, want in zip(segments, whole):
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
+    h = 1e-6
+    e = jnp.zeros_like(ab).at[1, 0].set(h)
+    fd = (loss(ab + e, y0, 1024) - loss(ab - e, y0, 1024)) / (2 * h)
+    assert float(whole[0][1, 0]) == pytest.approx(float(fd), rel=1e-5)

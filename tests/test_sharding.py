@@ -1,4 +1,5 @@
-"""Chunked and sharded solves (4 simulated CPU devices, in a subprocess) equal unsharded ones."""
+"""Chunked and sharded solves and their gradients (4 simulated CPU devices, in a subprocess)
+equal unsharded ones."""
 
 import json
 import os
@@ -13,6 +14,7 @@ SCRIPT = textwrap.dedent(
     import json, sys
     import numpy as np
     import jax
+    import jax.numpy as jnp
     import mlvjax
     from mlvjax.model.presets import fig7_rotor, fig7_vehicle
     assert len(jax.devices()) == 4, jax.devices()
@@ -31,6 +33,25 @@ SCRIPT = textwrap.dedent(
                               batch=batch)
         out[name] = {"ys": np.asarray(sol.ys).tolist(), "steps": np.asarray(sol.num_steps).tolist(),
                      "ok": bool(np.all(sol.success))}
+    # reverse mode through the sharded ensemble engine: the shared rotor's and the vehicle's
+    # cotangents summed outside the sharded program, with no collective inside it
+    def total(vehicle, rotor, batch):
+        sol = mlvjax.simulate(vehicle, rotor, y0, 20.0, settings=settings, batch=batch)
+        return jnp.sum(sol.v1[..., -1])
+
+    grad = lambda batch: jax.grad(total, argnums=(0, 1))(fig7_vehicle(), fig7_rotor(), batch)
+    ensemble = mlvjax.Engine.ENSEMBLE
+    sharded = mlvjax.BatchSettings(chunk_size=4, engine=ensemble)
+    out["grad"] = {
+        name: [np.asarray(g).tolist() for g in jax.tree.leaves(grad(batch))]
+        for name, batch in {
+            "one_device": mlvjax.BatchSettings(devices=jax.devices()[:1], chunk_size=n, engine=ensemble),
+            "sharded": sharded,
+        }.items()
+    }
+    jaxpr = jax.make_jaxpr(lambda v, r: jax.grad(total, argnums=(0, 1))(v, r, sharded))(
+        fig7_vehicle(), fig7_rotor())
+    out["collective"] = "psum" in str(jaxpr)
     json.dump(out, sys.stdout)
     """
 )
@@ -50,3 +71,8 @@ def test_sharded_and_chunked_equal_unsharded():
         # lockstep vmaps of different widths may round differently in the last bit, which can
         # move a step-size decision; allow one step of difference per trajectory
         assert np.max(np.abs(np.subtract(out[name]["steps"], out["one_device"]["steps"]))) <= 1
+    for got, want in zip(out["grad"]["sharded"], out["grad"]["one_device"]):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14 * np.max(np.abs(want)))
+    # a psum of the shared cotangents is a rendezvous of all devices, which XLA's CPU runtime
+    # aborts after 40 s when one device's backward pass runs that much longer
+    assert not out["collective"]

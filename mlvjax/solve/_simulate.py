@@ -165,11 +165,25 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
 
     if mesh is None:
         return per_device(arrays)
+    # What every device shares (an unbatched rotor, the settings' arrays) goes in as one
+    # copy per device, stacked along the mesh axis, not replicated: reverse mode then
+    # returns each device's cotangents and sums them outside the sharded program. For a
+    # replicated input it would psum them inside, a collective that XLA's CPU runtime
+    # aborts when one device's backward pass waits for the other's over 40 s.
+    n_dev = mesh.devices.size
+    (args_arrays, shared_arrays) = arrays
+    per_dev = tuple(a if ax is None else None for ax, a in zip(in_axes, args_arrays))
+    batched = tuple(None if ax is None else a for ax, a in zip(in_axes, args_arrays))
+    copies = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_dev,) + x.shape), (per_dev, shared_arrays))
+
+    def sharded(batched, copies):
+        per_dev, shared_arrays = jax.tree.map(lambda x: x[0], copies)
+        merged = tuple(b if ax is None else a for ax, a, b in zip(in_axes, batched, per_dev))
+        return per_device((merged, shared_arrays))
+
     spec = PartitionSpec(mesh.axis_names[0])
-    arg_specs = tuple(PartitionSpec() if ax is None else spec for ax in in_axes)
-    fn = jax.shard_map(per_device, mesh=mesh, in_specs=((arg_specs, PartitionSpec()),),
-                       out_specs=spec, check_vma=False)
-    return fn(arrays)
+    fn = jax.shard_map(sharded, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
+    return fn(batched, copies)
 
 
 _SAVE_STATE = diffrax.SaveAt(t1=True).subs.fn  # diffrax's default: save the state y
