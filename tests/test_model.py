@@ -238,3 +238,29 @@ def test_geometry_matches_the_paper_formulas(N):
     hinges = np.asarray(mlvjax.hinges(x, y, psi, phi, v.c))
     assert hinges.shape == (N + 1, 2)
     np.testing.assert_allclose(np.linalg.norm(np.diff(hinges, axis=0), axis=1), 2 * c, rtol=1e-13)
+
+
+@pytest.mark.parametrize("N", [0, 1, 3])
+def test_divergence_formula_equals_the_trace_of_the_jacobian(N):
+    """reduced_divergence / theta_divergence (derived by hand from eq_dvdw, eq_dphi and
+    eq_dvdwk) equal trace(d f / d y) by jax.jacfwd of the vector fields, on rows over a
+    batch of states; the two forms' divergences agree (theta = B phi, B constant)."""
+    from mlvjax.model import (
+        reduced_divergence,
+        reduced_vector_field,
+        theta_divergence,
+        theta_from_phi,
+        theta_vector_field,
+    )
+
+    vehicle = random_vehicle(N, seed=N + 11).reduced()
+    rotor = mlvjax.FourierRotor(3.0, sin=[0.7, 0.2])
+    y = jnp.stack([jnp.asarray(random_state(N, seed=s)) for s in range(6)])  # (6, N + 2)
+    theta_y = jnp.concatenate([y[:, :2], theta_from_phi(y[:, 2:])], axis=1)
+    for fn, div, states in ((reduced_vector_field, reduced_divergence, y),
+                            (theta_vector_field, theta_divergence, theta_y)):
+        want = jax.vmap(lambda z: jnp.trace(jax.jacfwd(lambda w: fn(0.4, w, vehicle, rotor))(z)))(states)
+        got = div(list(states.T), vehicle)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(want))))
+    np.testing.assert_allclose(theta_divergence(list(theta_y.T), vehicle),
+                               reduced_divergence(list(y.T), vehicle), rtol=1e-12, atol=1e-13)

@@ -155,6 +155,33 @@ def theta_rates(y: list, vehicle, kdot) -> list:
     return [v1_dot, omega_dot, *theta_dot]
 
 
+def _divergence(v1, omega, sin_cos: list, vehicle):
+    """div f = trace(df/dy) of eq_dvdw with eq_dphi or eq_dvdwk (see ``reduced_divergence``)
+    from [(sin theta_i, cos theta_i)] on rows."""
+    Phi0, Phi1, Phi2, _ = _Phi_rows(sin_cos, vehicle)
+    div = (2 * Phi1 * v1 + Phi2 * omega) / Phi0 - vehicle.b * v1 * (1 / vehicle.J)
+    for i, (_, c) in enumerate(sin_cos):
+        div = div - v1 * c * (1 / vehicle.c[..., i])
+    return div
+
+
+def reduced_divergence(y: list, vehicle) -> jax.Array:
+    """The divergence div f = trace(df/dy) of the vector field of [v1, omega, phi] (eq_dvdw,
+    eq_dphi) on rows (as ``reduced_rates``; k'(t) does not enter it). Derived here, not in
+    the paper: the Phi's depend on phi only, so d v1'/d v1 = (2 Phi1 v1 + Phi2 omega) /
+    Phi0 and d omega'/d omega = -b v1 / J (eq_dvdw); phi_i' = (-1)^i v1 sin(theta_i) / c_i
+    - omega with d theta_i / d phi_i = (-1)^(i+1) (eq_theta_i) gives d phi_i'/d phi_i =
+    -v1 cos(theta_i) / c_i (eq_dphi). The theta form has the same divergence
+    (``theta_divergence``): its Jacobian is B J B^-1 (theta = B phi), of the same trace."""
+    return _divergence(y[0], y[1], [sincos(th) for th in theta_rows(y[2:])], vehicle)
+
+
+def theta_divergence(y: list, vehicle) -> jax.Array:
+    """div f of [v1, omega, theta] (eq_dvdwk) on rows: d theta_i'/d theta_i = -v1
+    cos(theta_i) / c_i, the rest as ``reduced_divergence``."""
+    return _divergence(y[0], y[1], [sincos(th) for th in y[2:]], vehicle)
+
+
 def reduced_vector_field(t, y, vehicle, rotor) -> jax.Array:
     """dy/dt for y = [v1, omega, phi_1..phi_N] (eq_dvdw, eq_dphi)."""
     return jnp.stack(reduced_rates(list(y), vehicle, rotor.kdot(t)))

@@ -32,8 +32,10 @@ from ..model import (
     energy_level,
     lagrange,
     phi_from_theta,
+    reduced_divergence,
     reduced_rates,
     reduced_vector_field,
+    theta_divergence,
     theta_rates,
     theta_vector_field,
 )
@@ -52,6 +54,8 @@ class AbstractForm(eqx.Module):
     ``rates(y, params, kdot)``, where a form defines it, is the same vector field on rows (y
     a list of the state's entries over any lanes, kdot = k'(t) over the same lanes): the
     ensemble engine then evaluates a chunk as one fused kernel instead of ``vmap``.
+    ``divergence(y, params)``, where a form defines it, is trace(d rates / d y) on rows (the
+    variational equations integrate it for the phase-volume law).
     ``renormalise``, where a form defines it, is (interval, fn): the ensemble engine applies
     ``fn(y, f, params)`` (the state's rows and their rates, lists) to a lane at the end of
     its first accepted step past each multiple of interval, on a loop iteration that is a
@@ -69,6 +73,7 @@ class AbstractForm(eqx.Module):
         ...
 
     rates = None
+    divergence = None
     renormalise = None
 
     def state_size(self, N: int) -> int:
@@ -106,6 +111,9 @@ class PhiForm(AbstractForm):
     def rates(self, y, params, kdot):
         return reduced_rates(y, params, kdot)
 
+    def divergence(self, y, params):
+        return reduced_divergence(y, params)
+
 
 class ThetaForm(AbstractForm):
     """[v1, omega, theta_1..theta_N] (eq_dvdwk)."""
@@ -118,6 +126,9 @@ class ThetaForm(AbstractForm):
 
     def rates(self, y, params, kdot):
         return theta_rates(y, params, kdot)
+
+    def divergence(self, y, params):
+        return theta_divergence(y, params)
 
     def to_phi(self, ys, params):
         return jnp.concatenate([ys[..., :2], phi_from_theta(ys[..., 2:])], axis=-1)  # eq_theta_i
@@ -211,7 +222,10 @@ class TangentForm(AbstractForm):
     base: any form with a physical time (default ``PhiForm()``); n_tangents: k, 1..n (None:
     n, every direction, which adds D). The state is y (n), then V column by column (n k),
     then D: ``tangent_state(y0, V0)`` builds it, ``split_tangent_state`` takes it apart.
-    J comes from ``jax.jacfwd`` (k = n) or k Jacobian-vector products (``jax.linearize``).
+    J comes from ``jax.jacfwd`` (k = n) or k Jacobian-vector products (``jax.linearize``);
+    on rows, div f is the base's ``divergence`` formula where it has one, so that the
+    phase-volume law checks the Jacobian-vector products against an independent
+    derivation.
 
     qr_interval: None, or the Benettin re-orthonormalisation inside the solve (the ensemble
     engine only): at the end of a lane's first accepted step past each multiple of
@@ -340,8 +354,9 @@ class TangentForm(AbstractForm):
     @property
     def rates(self):
         """The variational equations on rows, where the base form has ``rates``: J V by k
-        Jacobian-vector products of the base's rates and, for k = n, trace J by n more
-        (J e_j), elementwise over the lanes."""
+        Jacobian-vector products of the base's rates and, for k = n, trace J by the base's
+        ``divergence`` (or n more JVPs, J e_j, where it has none), elementwise over the
+        lanes."""
         base_rates = self.base.rates
         if base_rates is None:
             return None
@@ -363,9 +378,11 @@ class TangentForm(AbstractForm):
             JV = [row for col in JV for row in col]
             if k < n:
                 return [*fx, *JV, *logs]
-            # trace J = sum_j (J e_j)_j: n more JVPs, which XLA's CPU runtime evaluates 1.4x
-            # faster than J's columns followed by the n^3 products J V
-            trace = sum(lin(*(one if i == j else zero for i in range(n)))[j] for j in range(n))
+            if self.base.divergence is not None:  # the base's own formula
+                trace = self.base.divergence(x, params)
+            else:  # trace J = sum_j (J e_j)_j: n more JVPs (1.4x faster on XLA's CPU
+                # runtime than J's columns followed by the n^3 products J V)
+                trace = sum(lin(*(one if i == j else zero for i in range(n)))[j] for j in range(n))
             return [*fx, *JV, trace, *logs]
 
         return rates
