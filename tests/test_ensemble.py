@@ -218,7 +218,8 @@ def test_adjoint_checkpoint_segments_do_not_change_the_gradient():
     segments (max_steps = 1024: K = 33) must give the gradient of the same solve in one
     segment (max_steps = 10^6: K = 1001): the same steps, so the same numbers (here for the
     engine alone, on a forced oscillator x'' = -a x - b x' + cos t whose lanes have their
-    own a, b); and that gradient is the solve's (central differences)."""
+    own a, b); and that gradient is the solve's (central differences), and its parts are
+    the gradients in some of the arguments."""
     from mlvjax.solve import _ensemble
 
     def vf(t, y, ab):
@@ -238,6 +239,11 @@ def test_adjoint_checkpoint_segments_do_not_change_the_gradient():
     segments, whole = grad(ab, y0, 1024), grad(ab, y0, 10**6)
     for got, want in zip(segments, whole):
         np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
+    # a gradient in some of the arguments (the others then get no cotangents: symbolic
+    # zeros) is that part of the whole gradient
+    for argnum in (0, 1):
+        part = jax.grad(loss, argnums=argnum)(ab, y0, 1024)
+        np.testing.assert_allclose(part, segments[argnum], rtol=1e-13, atol=1e-15)
     h = 1e-6
     e = jnp.zeros_like(ab).at[1, 0].set(h)
     fd = (loss(ab + e, y0, 1024) - loss(ab - e, y0, 1024)) / (2 * h)

@@ -29,6 +29,7 @@ import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
 from ._settings import SolverSettings, usual_error_scale
 from ._solution import mark_unreached, result_code
@@ -286,8 +287,10 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
     recording its steps, and walks them back with ``jax.vjp`` of one Runge-Kutta step of the
     accepted lanes. Step sizes and accept decisions are held fixed, as diffrax's controller
     does (its step factor is under ``stop_gradient``), so the gradient is that of the
-    computed map, the one diffrax's ``RecursiveCheckpointAdjoint`` gives. Cotangents for t0
-    and t1 are the continuous ones (-lambda(t0) . f(t0, y0), g . f(t1, y1)); none for the
+    computed map, the one diffrax's ``RecursiveCheckpointAdjoint`` gives. Only the leaves of
+    args that the caller differentiates get cotangents (JAX's symbolic zeros tell the
+    others, which the step VJPs then treat as constants). Cotangents for t0 and t1 are the
+    continuous ones (-lambda(t0) . f(t0, y0), g . f(t1, y1)); none for the
     tolerances. Forward mode (``jax.jvp``) is not supported: use
     ``SolverSettings(adjoint=diffrax.ForwardMode())``, which ``simulate`` solves with diffrax.
     Returns (ts (C, 1), ys (C, 1, n) with failed lanes inf, result, num_steps,
@@ -325,14 +328,25 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
         return forward(dyn, y0, cdyn, record=False)[0]
 
     def run_fwd(dyn, y0, cdyn):
+        # symbolic zeros: which leaves of the arguments are differentiated (perturbed)
+        is_primal = lambda x: isinstance(x, CustomVJPPrimal)  # noqa: E731
+        perturbed = jax.tree.map(lambda p: p.perturbed, dyn, is_leaf=is_primal)
+        dyn, y0, cdyn = jax.tree.map(lambda p: p.value, (dyn, y0, cdyn), is_leaf=is_primal)
         out, (ck, n_it) = forward(dyn, y0, cdyn, record=True)
-        return out, (dyn, y0, cdyn, ck, n_it, out[0])
+        return out, (dyn, y0, cdyn, ck, n_it, out[0], perturbed)
 
     def run_bwd(res, g):
-        dyn, y0_, cdyn, ck, n_it, y1 = res
-        eng, args_ = engine(cdyn), eqx.combine(dyn, static)
+        dyn_all, y0_, cdyn, ck, n_it, y1, perturbed = res
+        eng, args_ = engine(cdyn), eqx.combine(dyn_all, static)
         n_lanes, n = y0_.shape
-        lam = g[0].T
+        # cotangents for the differentiated leaves only (the others' cost nothing: a
+        # Fourier rotor's period, say, or a vehicle not differentiated)
+        dyn, fixed = eqx.partition(dyn_all, perturbed)
+        static_ = eqx.combine(fixed, static)
+        g_y1 = g[0]  # the final states' cotangent (the other outputs' are not used)
+        if isinstance(g_y1, SymbolicZero):
+            g_y1 = jnp.zeros(g_y1.shape, g_y1.aval.dtype)
+        lam = g_y1.T
         lam_dyn = jax.tree.map(jnp.zeros_like, dyn)
 
         def segment(c):
@@ -354,7 +368,7 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
                 lam, lam_dyn = c
                 j = m - 1 - i
                 acc = accs[j]
-                _, vjp = jax.vjp(lambda y, d: eng.step_state(tps[j], dts[j], y, eqx.combine(d, static)),
+                _, vjp = jax.vjp(lambda y, d: eng.step_state(tps[j], dts[j], y, eqx.combine(d, static_)),
                                  ys[j], dyn)
                 dy, dd = vjp(jnp.where(acc, lam, 0.0))
                 return jnp.where(acc, dy, lam), jax.tree.map(jnp.add, lam_dyn, dd)
@@ -367,11 +381,11 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
                                              (n_seg - 1, lam, lam_dyn))
         # t0, t1: the continuous cotangents; the tolerances and dt0: none
         g_t0 = -jnp.sum(lam * eng.f(jnp.full((n_lanes,), eng.t0), y0_.T, args_))
-        g_t1 = jnp.sum(g[0].T * eng.f(jnp.full((n_lanes,), eng.t1), y1.T, args_))
+        g_t1 = jnp.sum(g_y1.T * eng.f(jnp.full((n_lanes,), eng.t1), y1.T, args_))
         g_settings = jax.tree.map(jnp.zeros_like, cdyn[0])
         return lam_dyn, lam.T, (g_settings, g_t0, g_t1)
 
-    run.defvjp(run_fwd, run_bwd)
+    run.defvjp(run_fwd, run_bwd, symbolic_zeros=True)
     y1, t_end, result, n_steps, n_acc, n_rej = run(dyn, y0, cdyn)
     ys = mark_unreached(y1[:, None, :], (result != _SUCCESS)[:, None, None])
     # the save time: t1, or where a failed lane stopped (as diffrax)
