@@ -77,6 +77,7 @@ def test_general_and_full_forms_agree():
     _assert_agree(*_both(g, rotor, full0, 5.0, form=mlvjax.FullForm(alpha=1.0)), atol=1e-6)
 
 
+@pytest.mark.slow  # the energy form is solved by the default engine in test_analysis too
 def test_energy_form_agrees():
     v = fig7_vehicle()
     el0 = np.stack([np.asarray(energy_level.to_energy_level(y, v)) for y in _states(32, seed=2)])
@@ -208,8 +209,6 @@ def test_discrete_adjoint_matches_diffrax_and_central_differences():
     g_t1 = jax.grad(lambda t: loss(coef, t1=t))(20.0)  # the continuous cotangent
     fd_t1 = (loss(coef, t1=20.0 + 1e-4) - loss(coef, t1=20.0 - 1e-4)) / 2e-4
     assert float(g_t1) == pytest.approx(float(fd_t1), rel=1e-5)
-
-
 
 
 def test_adjoint_checkpoint_segments_do_not_change_the_gradient():

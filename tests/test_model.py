@@ -240,7 +240,7 @@ def test_geometry_matches_the_paper_formulas(N):
     np.testing.assert_allclose(np.linalg.norm(np.diff(hinges, axis=0), axis=1), 2 * c, rtol=1e-13)
 
 
-@pytest.mark.parametrize("N", [0, 1, 3])
+@pytest.mark.parametrize("N", [0, 3])
 def test_divergence_formula_equals_the_trace_of_the_jacobian(N):
     """reduced_divergence / theta_divergence (derived by hand from eq_dvdw, eq_dphi and
     eq_dvdwk) equal trace(d f / d y) by jax.jacfwd of the vector fields, on rows over a

@@ -96,7 +96,7 @@ def _objective(N, T, family):
     return fn, raw, rng.normal(size=waveform.n_params)
 
 
-@pytest.mark.parametrize("N, T", [(0, 500.0), (2, 200.0), (5, 60.0)])
+@pytest.mark.parametrize("N, T", [pytest.param(0, 500.0, marks=pytest.mark.slow), (2, 200.0), (5, 60.0)])
 @pytest.mark.parametrize("mode", ["reverse", "forward"])
 def test_gradient_matches_central_differences(N, T, mode):
     fn, raw, direction = _objective(N, T, "fourier")

@@ -259,6 +259,7 @@ def eqx_c0(vehicle, c0):
                           a=vehicle.a, c=np.array([c0, float(vehicle.c[1])]))
 
 
+@pytest.mark.slow  # its scan is tested in the default run: test_scan_equals_one_by_one_and_classifies
 def test_cli_basin_and_maps(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     cfg = tmp_path / "scan.toml"

@@ -171,7 +171,7 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
     # replicated input it would psum them inside, a collective that XLA's CPU runtime
     # aborts when one device's backward pass waits for the other's over 40 s.
     n_dev = mesh.devices.size
-    (args_arrays, shared_arrays) = arrays
+    args_arrays, shared_arrays = arrays
     per_dev = tuple(a if ax is None else None for ax, a in zip(in_axes, args_arrays))
     batched = tuple(None if ax is None else a for ax, a in zip(in_axes, args_arrays))
     copies = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_dev,) + x.shape), (per_dev, shared_arrays))
