@@ -1,8 +1,9 @@
 """Cost of sensitivities and Lyapunov spectra against the plain solve (ratios in one run).
 
 The standard batch (N = 2, the Fig. 7 vehicle, k = sin t, random (v1, omega, phi1, phi2) in
-[0.5, 10] x [-1, 1]^3, t in [0, 200], rtol 1e-8, atol 1e-10), each compiled first, then timed:
-the plain final-state solve (``simulate``), ``sensitivities`` (d y(T) / d y(0), 4 tangents),
+[0.5, 10] x [-1, 1]^3, t in [0, 200], rtol 1e-8, atol 1e-10), each compiled first, then
+timed (best of 2): the plain final-state solve (``simulate``), ``sensitivities`` (d y(T) /
+d y(0), 4 tangents),
 ``parameter_sensitivities`` (d v1(T) / d every vehicle and rotor field and y(0), reverse mode),
 ``lyapunov_spectrum`` with every exponent, re-orthonormalised every 1 and every 2 time units
 (every 4 would lose the fastest-shrinking direction of some trajectories: lambda_1 -
@@ -55,9 +56,12 @@ def main(argv=None):
     times = {}
     for name, fn in cases.items():
         fn()  # compile (and warm)
-        start = time.perf_counter()
-        fn()
-        times[name] = time.perf_counter() - start
+        runs = []
+        for _ in range(2):  # best of 2: a single run moved by 30 % on a noisy machine
+            start = time.perf_counter()
+            fn()
+            runs.append(time.perf_counter() - start)
+        times[name] = min(runs)
         ratio = times[name] / times["plain solve"]
         target = {"sensitivities": 3.0, "spectrum, interval 1": 6.0, "spectrum, interval 2": 6.0}.get(name)
         verdict = "" if target is None else f" (target <= {target:g}: {'met' if ratio <= target else 'MISSED'})"
