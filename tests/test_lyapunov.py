@@ -36,15 +36,19 @@ def test_sensitivities_equal_central_differences():
 
 
 @pytest.mark.parametrize("base", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
-@pytest.mark.parametrize("k, frame", [(None, False), (2, False), (None, True)])
-def test_variational_field_on_rows_equals_the_flat_one(base, k, frame):
+@pytest.mark.parametrize("k, frame, formula", [(None, False, True), (None, False, False),
+                                                (2, False, True), (None, True, True)])
+def test_variational_field_on_rows_equals_the_flat_one(base, k, frame, formula, monkeypatch):
     """TangentForm's two definitions of the variational equations (and of the continuous
     QR frame's) agree: ``rates`` on rows (the ensemble engine's, J V by JVPs of the fused
-    field) and ``vector_field`` on one flat state (diffrax's, J by jacfwd, the frame's
-    Q S by matrix products), lane by lane, per-lane vehicles included."""
+    field, div f by the base's formula or, for a base without one, by JVPs) and
+    ``vector_field`` on one flat state (diffrax's, J by jacfwd, the frame's Q S by matrix
+    products), lane by lane, per-lane vehicles included."""
     import equinox as eqx
     import jax.numpy as jnp
 
+    if not formula:
+        monkeypatch.setattr(type(base), "divergence", None)
     form = TangentForm(base, k, frame=frame)
     rng = np.random.default_rng(7)
     lanes = 6

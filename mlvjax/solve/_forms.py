@@ -367,7 +367,7 @@ class TangentForm(AbstractForm):
             V = [y[n + j * n : n + (j + 1) * n] for j in range(k)]  # columns, each n rows
             fx, lin = jax.linearize(lambda *z: tuple(base_rates(list(z), params, kdot)), *x)
             JV = [lin(*col) for col in V]
-            zero, one = jnp.zeros_like(x[0]), jnp.ones_like(x[0])
+            zero = jnp.zeros_like(x[0])
             logs = [zero] * (k if self.qr_interval else 0)
             if self.frame:  # continuous QR (see vector_field): column j of Q S, and M_jj
                 M = [[sum(q * g for q, g in zip(V[i], JV[j])) for j in range(k)] for i in range(k)]
@@ -382,6 +382,7 @@ class TangentForm(AbstractForm):
                 trace = self.base.divergence(x, params)
             else:  # trace J = sum_j (J e_j)_j: n more JVPs (1.4x faster on XLA's CPU
                 # runtime than J's columns followed by the n^3 products J V)
+                one = jnp.ones_like(x[0])
                 trace = sum(lin(*(one if i == j else zero for i in range(n)))[j] for j in range(n))
             return [*fx, *JV, trace, *logs]
 
