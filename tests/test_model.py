@@ -132,13 +132,16 @@ def test_rotors_kdot_and_mean():
     assert float(mlvjax.ZeroRotor().mean_kdot_sq()) == 0.0
 
 
-def test_fourier_rotor_harmonics_and_derivatives_match_direct_sums():
+@pytest.mark.parametrize("M", [1, 3, 16])
+def test_fourier_rotor_harmonics_and_derivatives_match_direct_sums(M):
     """FourierRotor sums its harmonics by a rotation recurrence (one sincos) and
-    differentiates through a table of them (a custom JVP): k, kdot and their derivatives in
-    the period and the coefficients must equal the direct sums of M sines and cosines
-    (numpy values, jnp autodiff), at rotor times up to 1e7 and for a batch under vmap."""
+    differentiates through harmonics factored as e^{inx} = e^{i(l+1)x} e^{iphx} (a custom
+    JVP): k, kdot and their derivatives in the period and the coefficients must equal the
+    direct sums of M sines and cosines (numpy values, jnp autodiff), at rotor times up to
+    1e7 and for a batch under vmap; M = 1 and 3 are the factorisation's edge cases (one
+    base; a last block of one harmonic)."""
     rng = np.random.default_rng(5)
-    M, P = 16, 2.3
+    P = 2.3
     a, b = rng.normal(size=M), rng.normal(size=M)
     rotor = mlvjax.FourierRotor(P, cos=a, sin=b)
     ts = np.concatenate([np.linspace(-40.0, 40.0, 401), rng.uniform(1e5, 1e7, 200)])

@@ -6,6 +6,7 @@ fields are differentiable leaves and may carry leading batch axes (a batch of ro
 """
 
 import abc
+import math
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -93,6 +94,50 @@ def _rotation_sum(x, a, b):
     return total
 
 
+def _split(M: int) -> tuple[int, int]:
+    """(p, q): n - 1 = p h + l with l < p, h < q covers n = 1..M, p = ceil(sqrt M)."""
+    p = math.isqrt(M - 1) + 1
+    return p, -(-M // p)
+
+
+def _harmonic_bases(x, M: int):
+    """(L, H) for n - 1 = p h + l (``_split``): L = [cos, sin]((l + 1) x), l < p, and
+    H = [cos, sin](p h x), h < q, each stacked on a new last axis ((..., 2p), (..., 2q)),
+    so that e^{inx} = L_l H_h. 2 (p + q) rows by the rotation recurrence instead of a table
+    of M sincos an element. Each row is held by a division by a 1 XLA cannot see through:
+    a division is an 'expensive' operation, which XLA's CPU runtime materialises once
+    instead of recomputing the recurrence in every contraction that uses it. The
+    coefficients' cotangent at 7 x 128 points, M = 16, one core: 65 us by a table of M
+    sincos (the rule before), 110 us by the recurrence unheld, 28 us so."""
+    p, q = _split(M)
+    one = jax.lax.optimization_barrier(jnp.ones((), x.dtype))
+
+    def rotate(u, v):
+        return (u[0] * v[0] - u[1] * v[1]) / one, (u[0] * v[1] + u[1] * v[0]) / one
+
+    s1, c1 = sincos(x)
+    L = [(c1 / one, s1 / one)]
+    for _ in range(p - 1):
+        L.append(rotate(L[-1], L[0]))
+    H = [(jnp.ones_like(x), jnp.zeros_like(x)), L[-1]][:q]
+    for _ in range(q - 2):
+        H.append(rotate(H[-1], L[-1]))
+    stack = lambda B: jnp.stack([u for u, _ in B] + [v for _, v in B], axis=-1)  # noqa: E731
+    return stack(L), stack(H)
+
+
+def _harmonic_sum(L, H, a, b):
+    """sum_n a[n-1] cos(n x) + b[n-1] sin(n x) from the bases of ``_harmonic_bases``, as
+    sum_{h,l} H_h W_hl L_l (cos n x = Lc Hc - Ls Hs, sin n x = Ls Hc + Lc Hs): linear in
+    (a, b) through the (2q, 2p) matrix W, so its transpose in them is one matrix product
+    H^T diag(g) L over all the points."""
+    p, q = L.shape[-1] // 2, H.shape[-1] // 2
+    pad = lambda c: jnp.pad(c, (0, p * q - c.shape[-1])).reshape(q, p)  # noqa: E731
+    A, B = pad(a), pad(b)
+    W = jnp.block([[A, B], [B, -A]])
+    return jnp.sum((H @ W) * L, axis=-1)
+
+
 @jax.custom_jvp
 def _fourier_series(x, a, b):
     """sum_{n=1}^M a[n-1] cos(n x) + b[n-1] sin(n x) for x of any shape, a and b of shape (M,).
@@ -100,9 +145,9 @@ def _fourier_series(x, a, b):
     One ``sincos`` of x, the harmonics by the rotation e^{i(n+1)x} = e^{inx} e^{ix} (error
     growing like n ulp: 4e-15 relative at M = 16): M multiply-adds an element instead of M
     transcendentals on an (..., M) array, 14x faster at M = 16 on a CPU core. The
-    derivative builds the (..., M) table of harmonics, so the coefficients' tangents and
-    cotangents are one contraction each (a sum of M separate ones costs more than the
-    table on XLA's CPU runtime).
+    derivative in the coefficients goes through the factored harmonics of
+    ``_harmonic_bases`` (``_harmonic_sum``), so their cotangent is one matrix product; the
+    derivative in x is the series of the differentiated coefficients.
     """
     return _rotation_sum(x, a, b)
 
@@ -111,8 +156,8 @@ def _fourier_series(x, a, b):
 def _fourier_series_jvp(primals, tangents):
     (x, a, b), (dx, da, db) = primals, tangents
     n = jnp.arange(1, a.shape[-1] + 1, dtype=x.dtype)
-    sin_nx, cos_nx = sincos(x[..., None] * n)
-    tangent = cos_nx @ da + sin_nx @ db + dx * ((cos_nx * n) @ b - (sin_nx * n) @ a)
+    L, H = _harmonic_bases(x, a.shape[-1])
+    tangent = _harmonic_sum(L, H, da, db) + dx * _rotation_sum(x, n * b, -n * a)
     return _rotation_sum(x, a, b), tangent
 
 
