@@ -17,6 +17,7 @@ import numpy as np
 
 from .._batching import batch_shape
 from .._checks import as_float_array, check_bound, check_finite
+from .._hold import hold
 from ._trig import sincos
 
 
@@ -104,19 +105,17 @@ def _harmonic_bases(x, M: int):
     """(L, H) for n - 1 = p h + l (``_split``): L = [cos, sin]((l + 1) x), l < p, and
     H = [cos, sin](p h x), h < q, each stacked on a new last axis ((..., 2p), (..., 2q)),
     so that e^{inx} = L_l H_h. 2 (p + q) rows by the rotation recurrence instead of a table
-    of M sincos an element. Each row is held by a division by a 1 XLA cannot see through:
-    a division is an 'expensive' operation, which XLA's CPU runtime materialises once
-    instead of recomputing the recurrence in every contraction that uses it. The
+    of M sincos an element. Each row is held (``hold``): XLA's CPU runtime materialises it
+    once instead of recomputing the recurrence in every contraction that uses it. The
     coefficients' cotangent at 7 x 128 points, M = 16, one core: 65 us by a table of M
     sincos (the rule before), 110 us by the recurrence unheld, 28 us so."""
     p, q = _split(M)
-    one = jax.lax.optimization_barrier(jnp.ones((), x.dtype))
 
     def rotate(u, v):
-        return (u[0] * v[0] - u[1] * v[1]) / one, (u[0] * v[1] + u[1] * v[0]) / one
+        return hold(u[0] * v[0] - u[1] * v[1], u[0] * v[1] + u[1] * v[0])
 
     s1, c1 = sincos(x)
-    L = [(c1 / one, s1 / one)]
+    L = [hold(c1, s1)]
     for _ in range(p - 1):
         L.append(rotate(L[-1], L[0]))
     H = [(jnp.ones_like(x), jnp.zeros_like(x)), L[-1]][:q]

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
+from .._hold import hold
 from ._settings import SolverSettings, usual_error_scale
 from ._solution import mark_unreached, result_code
 
@@ -134,16 +135,22 @@ class _Lockstep:
     def active(self, s):
         return (s["tprev"] < self.t1) & (s["n_steps"] < self.settings.max_steps)
 
-    def stages(self, tp, dt, y, f1, args):
-        """The RK stages of a step from (tp, y) of size dt, f1 = f(tp, y) given."""
+    def stages(self, tp, dt, y, f1, args, held=False):
+        """The RK stages of a step from (tp, y) of size dt, f1 = f(tp, y) given; ``held``:
+        each stage's state and rate materialised once (``hold``)."""
+        keep = hold if held else (lambda x: x)
         fs = [f1]
         for row, ci in zip(self.a, self.c):
-            fs.append(self.f(tp + ci * dt, y + dt * _weighted(fs, row), args))
+            fs.append(keep(self.f(tp + ci * dt, keep(y + dt * _weighted(fs, row)), args)))
         return fs
 
     def step_state(self, tp, dt, y, args):
-        """y after an RK step from (tp, y): the map the discrete adjoint differentiates."""
-        fs = self.stages(tp, dt, y, self.f(tp, y, args), args)
+        """y after an RK step from (tp, y): the map the discrete adjoint differentiates.
+        Its stages are held: each stage's state and rate feed the later stages, and in the
+        step's VJP XLA's CPU runtime would otherwise recompute them and their cotangents in
+        every kernel that uses them (the backward pass about 2x faster; the forward pass,
+        which computes each once anyway, is slower held)."""
+        fs = self.stages(tp, dt, y, hold(self.f(tp, y, args)), args, held=True)
         return y + dt * _weighted(fs, self.b_sol)
 
     def advance(self, s, args):
