@@ -177,6 +177,29 @@ def test_solution_to_xarray_labels_a_batch():
     assert len(ds.to_dataframe()) == 3 * 3 * 2
 
 
+def test_hold_changes_no_value_and_no_derivative():
+    """``hold`` (x / 1 behind an optimization_barrier, which the discrete adjoint's step and
+    the Fourier rotor's bases use to keep XLA from recomputing values) is the identity, bit
+    for bit, on values (signed zeros, huge, inf and NaN included; not subnormals, which
+    XLA's CPU runtime flushes to zero in all its arithmetic, x * 1 too) and under jit,
+    grad, jvp and vmap."""
+    from mlvjax._hold import hold
+
+    x = jnp.asarray([-0.0, 2.3e-308, 1e308, -3.7, np.inf, np.nan, 2.5])
+    y = x[::-1] * 0.5
+    held_x, held_y = jax.jit(lambda a, b: hold(a, b))(x, y)
+    for got, want in ((held_x, x), (held_y, y), (hold(x), x)):
+        assert np.array_equal(np.asarray(got), np.asarray(want), equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(want))
+    z = jnp.asarray([0.3, -1.2, 4.0])
+    f = lambda a: jnp.sum(jnp.sin(a) * a)  # noqa: E731
+    assert np.array_equal(jax.grad(lambda a: f(hold(a)))(z), jax.grad(f)(z))
+    assert np.array_equal(jax.jvp(lambda a: f(hold(a)), (z,), (z[::-1],))[1],
+                          jax.jvp(f, (z,), (z[::-1],))[1])
+    assert np.array_equal(jax.vmap(jax.grad(lambda a: f(hold(a))))(z[:, None] * z),
+                          jax.vmap(jax.grad(f))(z[:, None] * z))
+
+
 @pytest.mark.slow
 def test_discrete_adjoint_matches_diffrax_and_central_differences():
     """jax.grad of a function of simulate's final states with Engine.ENSEMBLE runs the
