@@ -5,9 +5,9 @@ kernels (the rows of a stacked output, the contractions of a transpose) it recom
 value inside each of them, unless the value ends in an operation it counts as expensive. A
 division is one; dividing by a 1 that XLA cannot fold away (it comes out of an
 ``optimization_barrier``) changes no bit of a normal value (subnormals XLA's CPU runtime
-flushes to zero in all its arithmetic) and makes XLA materialise it once.
-Measured uses: the Fourier rotor's harmonic bases (``model._rotor``), the stages of a Runge-Kutta
-step in the ensemble engine's discrete adjoint (``solve._ensemble``).
+flushes to zero in all its arithmetic) and makes XLA materialise it once. Measured uses:
+the Fourier rotor's harmonic bases (``model._rotor``), the stages of a Runge-Kutta step in
+the ensemble engine's discrete adjoint (``solve._ensemble``).
 """
 
 import jax
