@@ -139,7 +139,7 @@ class _Lockstep:
         """The RK stages of a step from (tp, y) of size dt, f1 = f(tp, y) given; ``held``:
         each stage's state and rate materialised once (``hold``)."""
         keep = hold if held else (lambda x: x)
-        fs = [f1]
+        fs = [keep(f1)]
         for row, ci in zip(self.a, self.c):
             fs.append(keep(self.f(tp + ci * dt, keep(y + dt * _weighted(fs, row)), args)))
         return fs
@@ -150,7 +150,7 @@ class _Lockstep:
         step's VJP XLA's CPU runtime would otherwise recompute them and their cotangents in
         every kernel that uses them (the backward pass about 2x faster; the forward pass,
         which computes each once anyway, is slower held)."""
-        fs = self.stages(tp, dt, y, hold(self.f(tp, y, args)), args, held=True)
+        fs = self.stages(tp, dt, y, self.f(tp, y, args), args, held=True)
         return y + dt * _weighted(fs, self.b_sol)
 
     def advance(self, s, args):
