@@ -132,6 +132,56 @@ def test_sorting_and_chunking_do_not_change_results():
     np.testing.assert_array_equal(np.asarray(a.num_steps)[perm], np.asarray(b.num_steps))
 
 
+def test_traced_batches_are_sorted_as_concrete_ones():
+    """Under jit in the initial states (a traced batch, as in a gradient in y(0)) the batch
+    is sorted by the same difficulty in the program: the placement equals numpy's, chunk
+    for chunk and device for device (every lane in another slot would cost lockstep steps,
+    not values), and the jitted solve gives the concrete one's numbers."""
+    from mlvjax.solve._simulate import _placement
+
+    order = np.random.default_rng(1).permutation(1000)
+    for n_dev, n_chunks in ((1, 4), (2, 2), (4, 3)):
+        concrete = _placement(1000, 1024 * n_dev * n_chunks // 4, 256, n_dev, n_chunks, order)
+        traced = jax.jit(lambda o: _placement(1000, 1024 * n_dev * n_chunks // 4, 256, n_dev,
+                                              n_chunks, o))(jnp.asarray(order))
+        for want, got in zip(concrete, traced):
+            np.testing.assert_array_equal(np.asarray(got), want)
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
+    y0 = _states(100, seed=3, v_max=10.0)
+    a = mlvjax.simulate(vehicle, rotor, y0, 20.0, batch=ENSEMBLE)
+    b = jax.jit(lambda y: mlvjax.simulate(vehicle, rotor, y, 20.0, batch=ENSEMBLE))(y0)
+    np.testing.assert_array_equal(np.asarray(a.ys), np.asarray(b.ys))
+    np.testing.assert_array_equal(np.asarray(a.num_steps), np.asarray(b.num_steps))
+
+
+def test_final_state_gradient_alongside_saves():
+    """A solve with saves at ts and t1 differentiates its final state by the discrete
+    adjoint of the same forward pass (what a scan's sensitivities run): the saves are the
+    forward-only solve's and the gradient the final-state solve's, bit for bit (the engine
+    alone, on a forced oscillator whose lanes have their own a, b); a gradient through a
+    save at ts is a clear error (it would otherwise be silently zero)."""
+    from mlvjax.solve import _ensemble
+
+    def vf(t, y, ab):
+        return jnp.stack([y[1], -ab[0] * y[0] - ab[1] * y[1] + jnp.cos(t)])
+
+    ab = jnp.asarray([[4.0, 0.1], [9.0, 0.3], [1.0, 0.05]])
+    y0 = jnp.asarray([[1.0, 0.0], [0.0, 2.0], [0.5, 0.5]])
+    settings = mlvjax.SolverSettings()
+    saves = diffrax.SaveAt(ts=jnp.linspace(0.0, 30.0, 7), t1=True)
+
+    def solve(ab, saveat=None):
+        return _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saveat)[1]
+
+    g, ys = jax.grad(lambda ab: (jnp.sum(solve(ab, saves)[:, -1] ** 2), solve(ab, saves)),
+                     has_aux=True)(ab)
+    np.testing.assert_array_equal(g, jax.grad(lambda ab: jnp.sum(solve(ab)[:, -1] ** 2))(ab))
+    forward = _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves)[1]
+    np.testing.assert_array_equal(ys, forward)
+    with pytest.raises(Exception, match="Engine.DIFFRAX"):
+        jax.block_until_ready(jax.grad(lambda ab: jnp.sum(solve(ab, saves)[:, 3] ** 2))(ab))
+
+
 def test_auto_engine_gives_way_to_diffrax_where_needed():
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     y0 = _states(8)

@@ -276,9 +276,12 @@ def test_cli_basin_and_maps(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.slow
 def test_tangent_outputs_equal_the_theory_functions(tmp_path):
-    """A scan with sensitivity and Lyapunov outputs stores what ``sensitivities`` and
-    ``lyapunov_spectrum`` give for its points, classifies as the plain scan does, and is
-    another scan than the plain one (its store refuses the plain definition)."""
+    """A scan with sensitivity and Lyapunov outputs stores what ``parameter_sensitivities``
+    (the same reverse pass) and ``lyapunov_spectrum`` give for its points, its d v1(T) /
+    d y(0) agrees with the variational equations' (``sensitivities``, forward mode, an
+    independent method with steps of its own) to the tolerance, it classifies as the plain
+    scan does (its own solve, the same numbers), and is another scan than the plain one
+    (its store refuses the plain definition)."""
     from mlvjax.scan import TangentOutputs
 
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
@@ -289,14 +292,16 @@ def test_tangent_outputs_equal_the_theory_functions(tmp_path):
               tangents=tangents).load()
     plain = scan(vehicle, rotor, base, T, s, tmp_path / "p", points_per_chunk=6, progress=False).load()
     y0 = np.array([[v, w, 0.2, 0.2] for v in ds.v1.values for w in ds.omega.values])
-    sens = mlvjax.sensitivities(vehicle, rotor, y0, T)
-    np.testing.assert_allclose(ds.d_v1_d_y0.values.reshape(-1, 4), sens.d_v1, rtol=1e-9)
+    reverse = mlvjax.parameter_sensitivities(vehicle, rotor, y0, T)
+    np.testing.assert_allclose(ds.d_v1_d_y0.values.reshape(-1, 4), reverse.d_v1_d_y0, rtol=1e-9)
+    forward = mlvjax.sensitivities(vehicle, rotor, y0, T)
+    np.testing.assert_allclose(ds.d_v1_d_y0.values.reshape(-1, 4), forward.d_v1, rtol=1e-5, atol=1e-7)
     assert list(ds.component.values) == ["v1", "omega", "phi1", "phi2"]
     spectrum = mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=2.0)
     np.testing.assert_allclose(ds.lyapunov.values.reshape(-1, 4), spectrum.exponents, rtol=1e-9)
     np.testing.assert_allclose(ds.divergence_mean.values.reshape(-1), spectrum.divergence_mean, rtol=1e-9)
-    np.testing.assert_array_equal(ds.fate.values, plain.fate.values)
-    np.testing.assert_allclose(ds.v1_final.values, plain.v1_final.values, rtol=1e-6)
+    for name in ("fate", "v1_final", "rate", "num_steps"):
+        np.testing.assert_array_equal(ds[name].values, plain[name].values)
     with pytest.raises(ValueError, match="tangents"):
         scan(vehicle, rotor, base, T, s, tmp_path / "t", points_per_chunk=6, progress=False)
 

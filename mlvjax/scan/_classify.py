@@ -22,14 +22,17 @@ class TangentOutputs:
     definition.
 
     sensitivity: d v1(T) / d y(0), the variable "d_v1_d_y0" over a "component" dimension
-        (v1, omega, phi1..phiN); one variational solve gives it and the classification's
-        saves (``TangentForm``), in place of the plain solve.
+        (v1, omega, phi1..phiN), by one reverse pass over the plain scan's own solve
+        (``solve_with_final_speed_gradients``: the classification is the plain scan's; a
+        variational solve in its place, forward mode, cost 4.6x the plain scan where this
+        costs about 3x).
     lyapunov: the finite-time Lyapunov spectrum over [0, T], "lyapunov" over an "exponent"
         dimension (descending), and "divergence_mean" (their sum, by the phase-volume law),
         re-orthonormalised every ``interval`` (``lyapunov_spectrum``).
     parameters: d v1(T) / d (each scanned vehicle or rotor coordinate), "d_v1_d_param" over a
-        "parameter" dimension (the coordinates' names), by reverse mode
-        (``parameter_sensitivities``); the sample must scan at least one such coordinate.
+        "parameter" dimension (the coordinates' names), by the same reverse pass (with
+        ``sensitivity`` too, one pass gives both); the sample must scan at least one such
+        coordinate.
     """
 
     sensitivity: bool = False

@@ -28,7 +28,6 @@ with ``tangents=TangentOutputs(...)`` also "d_v1_d_y0" (over "component"), "d_v1
 (over "exponent") with "divergence_mean".
 """
 
-import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -43,15 +42,11 @@ from tqdm.auto import tqdm
 from .._io import describe
 from ..solve import (
     BatchSettings,
-    Engine,
     SolverSettings,
-    TangentForm,
     check_settings,
     simulate,
-    split_tangent_state,
-    tangent_state,
 )
-from ..theory import lyapunov_spectrum, parameter_sensitivities
+from ..theory import lyapunov_spectrum, solve_with_final_speed_gradients
 from ._classify import (
     Classifier,
     TangentOutputs,
@@ -98,14 +93,12 @@ class ChunkTask:
     fingerprint: str
     tangents: TangentOutputs = TangentOutputs()
 
-    def _parameter_derivatives(self, veh, rot, y) -> np.ndarray:
+    def _parameter_columns(self, g_vehicle, g_rotor) -> np.ndarray:
         """d v1(T) / d each scanned parameter coordinate, (points, parameters)."""
-        ps = parameter_sensitivities(veh, rot, y, self.T, settings=self.settings,
-                                     batch=dataclasses.replace(self.batch, engine=Engine.ENSEMBLE))
         columns = []
         for name in parameter_coordinates(self.layout.sample.names):
             _, _, owner, field, index = COORDINATE.match(name).groups()
-            g = getattr(ps.vehicle if owner == "vehicle" else ps.rotor, field)
+            g = getattr(g_vehicle if owner == "vehicle" else g_rotor, field)
             columns.append(g if index is None else g[:, int(index)])
         return np.stack(columns, axis=-1)
 
@@ -119,21 +112,25 @@ class ChunkTask:
         veh, rot, y = apply_points(sample.names, padded, self.vehicle, self.rotor, self.y0)
         tic = time.perf_counter()
         saves = np.linspace(0.0, self.T, self.classifier.n_save)
-        n = y.shape[-1]
-        if self.tangents.sensitivity:  # one variational solve: the saves and d y(T) / d y(0)
-            sol = simulate(veh, rot, tangent_state(y), self.T, saveat=saves, form=TangentForm(),
-                           settings=self.settings, batch=self.batch)
+        tangents = self.tangents
+        if tangents.sensitivity or tangents.parameters:
+            # the scan's own solve, then one reverse pass for d v1(T) / d y(0) and the
+            # parameters (the variational solve in its place: 4.6x the plain scan)
+            sol, grads = solve_with_final_speed_gradients(
+                veh, rot, y, self.T, saveat=saves, parameters=tangents.parameters,
+                settings=self.settings, batch=self.batch)
+            sol = eqx.tree_at(lambda s: (s.ts, s.ys), sol, (sol.ts[:, :-1], sol.ys[:, :-1]))
         else:
             sol = simulate(veh, rot, y, self.T, saveat=saves, settings=self.settings, batch=self.batch)
         out = classify(sol, veh, rot, self.classifier)
-        if self.tangents.sensitivity:
-            out["d_v1_d_y0"] = split_tangent_state(np.asarray(sol.ys[:, -1]), n, n)[1][:, 0, :]
-        if self.tangents.lyapunov:
-            spectrum = lyapunov_spectrum(veh, rot, y, self.T, interval=self.tangents.interval,
-                                         settings=self.settings, batch=self.batch)
+        if tangents.sensitivity:
+            out["d_v1_d_y0"] = grads[2] if tangents.parameters else grads
+        if tangents.parameters:
+            out["d_v1_d_param"] = self._parameter_columns(*grads[:2])
+        if tangents.lyapunov:
+            spectrum = lyapunov_spectrum(veh, rot, y, self.T, interval=tangents.interval,
+                                         history=False, settings=self.settings, batch=self.batch)
             out["lyapunov"], out["divergence_mean"] = spectrum.exponents, spectrum.divergence_mean
-        if self.tangents.parameters:
-            out["d_v1_d_param"] = self._parameter_derivatives(veh, rot, y)
         out = {k: v[: stop - start] for k, v in out.items()}
         out["point_index"] = np.arange(start, stop)
         seconds = time.perf_counter() - tic

@@ -38,6 +38,14 @@ from ._solution import mark_unreached, result_code
 _SUCCESS = int(result_code(diffrax.RESULTS.successful))
 _MAX_STEPS = int(result_code(diffrax.RESULTS.max_steps_reached))
 _RENORMALISE_EVERY = 8  # loop iterations between renormalisations (see _Lockstep)
+# the most loop iterations whose steps a chunk's tape keeps (the segments that cover them):
+# the tape is allocated and zeroed whole before the steps are known, so a chunk takes no
+# more than solves like the standard batch's to T = 200 need (up to ~4400 iterations);
+# longer ones solve their earlier segments again
+_TAPE_ITERATIONS = 6000
+_SAVES_HAVE_NO_GRADIENT = (
+    "the ensemble engine differentiates final states (and t0 saves) only: a gradient through "
+    "states saved at ts needs Engine.DIFFRAX (or ts in separate final-state solves)")
 
 
 def unsupported_reason(settings: SolverSettings, saveat: diffrax.SaveAt) -> str | None:
@@ -89,10 +97,11 @@ class _Lockstep:
     (next due time in the lane state's t_renorm) that falls on a loop iteration which is a
     multiple of _RENORMALISE_EVERY (the chunk's count in the lane state's iteration).
     ``error_scale(y0, y1, rtol, atol)``: each entry's error scale (None: atol + rtol
-    max(|y0|, |y1|)), as ``SolverSettings.controller``."""
+    max(|y0|, |y1|)), as ``SolverSettings.controller``. ``held_stages``: the forward
+    steps' stages held (the form's ``held_stages``)."""
 
     def __init__(self, vf, settings: SolverSettings, lane_axes, t0, t1, dtype, rows_vf=None,
-                 renormalise=None, error_scale=None):
+                 renormalise=None, error_scale=None, held_stages=False):
         solver = settings.solver
         self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
@@ -103,6 +112,7 @@ class _Lockstep:
         self.clip_floor = _t1_clip_floor(self.t1)
         self.renormalise = renormalise
         self.error_scale = error_scale
+        self.held_stages = held_stages
 
     def f(self, t, y, args):
         return self.rows(t, y, *args)
@@ -160,7 +170,7 @@ class _Lockstep:
         active = self.active(s)
         tp, tn, y, f1 = s["tprev"], s["tnext"], s["y"], s["f"]
         dt = tn - tp
-        fs = self.stages(tp, dt, y, f1, args)
+        fs = self.stages(tp, dt, y, f1, args, held=self.held_stages)
         y_new = y + dt * _weighted(fs, self.b_sol)  # the last stage is f(tn, y_new): FSAL
         y_err = dt * _weighted(fs, self.b_err)
         # diffrax's PIDController (icoeff 1, pcoeff = dcoeff = 0) and _integrate's clip
@@ -207,91 +217,112 @@ class _Lockstep:
         return result, s["n_steps"], s["n_acc"], s["n_steps"] - s["n_acc"]
 
 
+class _Saves:
+    """The saves of a lockstep solve at the requested times ``saveat.subs.ts``: a (C, n_ts,
+    n) buffer, filled as each accepted step passes save times, by the solver's dense
+    interpolation of that step; then the outputs with the t0 and t1 saves, as diffrax's."""
+
+    def __init__(self, settings: SolverSettings, saveat, t0, n_lanes, n, dtype):
+        self.ts = saveat.subs.ts
+        self.n_ts = 0 if self.ts is None else self.ts.shape[0]
+        self.subs, self.t0, self.n_lanes, self.n, self.dtype = saveat.subs, t0, n_lanes, n, dtype
+        self.interp_cls = settings.solver.interpolation_cls
+
+    def init(self):
+        """(saved (C, n_ts, n), index (C,): each lane's next save)."""
+        return (jnp.full((self.n_lanes, max(self.n_ts, 1), self.n), jnp.inf, self.dtype),
+                jnp.zeros((self.n_lanes,), jnp.int32))
+
+    def update(self, carry, accept, tp, tn, y, y_new, fs):
+        """The saves at the times in (tp, tn] of the lanes that accepted the step."""
+        if not self.n_ts:
+            return carry
+        ts, n_ts, lanes = self.ts, self.n_ts, jnp.arange(self.n_lanes)
+        ks = jnp.stack(fs) * (tn - tp)
+
+        def interpolate(t):
+            lane = lambda tl, tr, yl, yr, k, tq: self.interp_cls(t0=tl, t1=tr, y0=yl, y1=yr, k=k).evaluate(tq)
+            return jax.vmap(lane, in_axes=(0, 0, 1, 1, 2, 0), out_axes=1)(tp, tn, y, y_new, ks, t)
+
+        def pending(state):
+            return accept & (state[1] < n_ts) & (ts[jnp.minimum(state[1], n_ts - 1)] <= tn)
+
+        def save_one(state):
+            saved, index = state
+            todo = pending(state)
+            y_q = interpolate(ts[jnp.minimum(index, n_ts - 1)])
+            where = jnp.where(todo, index, n_ts)  # out of bounds: dropped
+            saved = saved.at[lanes, where].set(y_q.T, mode="drop")  # contiguous rows of n
+            return saved, index + todo
+
+        return jax.lax.while_loop(lambda st: jnp.any(pending(st)), save_one, carry)
+
+    def outputs(self, carry, y0, t_end, y_end, reached):
+        """(ts (C, n_save), ys (C, n_save, n)) from the saves, y0 (C, n) and where each lane
+        ended (t_end (C,), y_end (C, n)); unreached saves inf."""
+        saved, index = carry
+        n_lanes, subs = self.n_lanes, self.subs
+        parts_t, parts_y, parts_reached = [], [], []
+        if subs.t0:
+            parts_t.append(jnp.full((n_lanes, 1), self.t0))
+            parts_y.append(y0[:, None, :])
+            parts_reached.append(jnp.ones((n_lanes, 1), bool))
+        if self.n_ts:
+            done = jnp.arange(self.n_ts) < index[:, None]
+            parts_t.append(jnp.where(done, self.ts, jnp.inf))
+            parts_y.append(saved)  # (C, n_ts, n)
+            parts_reached.append(done)
+        if subs.t1:
+            parts_t.append(t_end[:, None])  # where a failed lane stopped, as diffrax
+            parts_y.append(y_end[:, None, :])
+            parts_reached.append(reached[:, None])
+        ts = jnp.concatenate(parts_t, axis=1)
+        ys = jnp.concatenate(parts_y, axis=1)
+        return ts, mark_unreached(ys, ~jnp.concatenate(parts_reached, axis=1)[..., None])
+
+
 def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat, rows_vf=None,
-                renormalise=None, error_scale=None):
-    """Solve a chunk of lanes in lockstep.
+                renormalise=None, error_scale=None, held_stages=False):
+    """Solve a chunk of lanes in lockstep (forward only; ``solve_final`` is the
+    differentiable solve without renormalisation).
 
     vf(t, y, *args): the vector field of one trajectory; args: its arguments, batched along
     a leading lane axis as ``lane_axes`` says (one ``eqx.filter_vmap`` in_axes entry per
     arg); y0: (C, n); rows_vf: the vector field of all lanes at once (see ``_Lockstep``).
     Returns (ts (C, n_save), ys (C, n_save, n), result (C,), num_steps, num_accepted,
     num_rejected), like ``vmap`` of one diffrax solve, unreached saves inf. renormalise,
-    error_scale: see ``_Lockstep`` (the saves interpolate each step as it was taken, before
-    the renormalisation).
+    error_scale, held_stages: see ``_Lockstep`` (the saves interpolate each step as it was
+    taken, before the renormalisation).
     """
     n_lanes, n = y0.shape
-    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf, renormalise, error_scale)
-    t0, t1 = engine.t0, engine.t1
-    ts_req = saveat.subs.ts
-    n_ts = 0 if ts_req is None else ts_req.shape[0]
-    interp_cls = settings.solver.interpolation_cls
-
-    def interpolate(t_left, t_right, y_left, y_right, ks, t):
-        lane = lambda tl, tr, yl, yr, k, tq: interp_cls(t0=tl, t1=tr, y0=yl, y1=yr, k=k).evaluate(tq)
-        return jax.vmap(lane, in_axes=(0, 0, 1, 1, 2, 0), out_axes=1)(
-            t_left, t_right, y_left, y_right, ks, t)
-
-    def _save(saved, index, accept, tp, tn, y, y_new, ks):
-        lanes = jnp.arange(n_lanes)
-
-        def pending(state):
-            saved, index = state
-            t_next_save = ts_req[jnp.minimum(index, n_ts - 1)]
-            return accept & (index < n_ts) & (t_next_save <= tn)
-
-        def save_one(state):
-            saved, index = state
-            todo = pending(state)
-            t_q = ts_req[jnp.minimum(index, n_ts - 1)]
-            y_q = interpolate(tp, tn, y, y_new, ks, t_q)
-            where = jnp.where(todo, index, n_ts)  # out of bounds: dropped
-            saved = saved.at[lanes, where].set(y_q.T, mode="drop")  # contiguous rows of n
-            return saved, index + todo
-
-        return jax.lax.while_loop(lambda st: jnp.any(pending(st)), save_one, (saved, index))
+    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf, renormalise, error_scale,
+                       held_stages)
+    saves = _Saves(settings, saveat, engine.t0, n_lanes, n, y0.dtype)
 
     def body(carry):
-        s, saved, index = carry
+        s, sv = carry
         s_new, accept, (tp, tn, y, y_new, fs) = engine.advance(s, args)
-        if n_ts:
-            dt = tn - tp
-            saved, index = _save(saved, index, accept, tp, tn, y, y_new, jnp.stack(fs) * dt)
-        return s_new, saved, index
+        return s_new, saves.update(sv, accept, tp, tn, y, y_new, fs)
 
-    carry = (engine.init(y0, args), jnp.full((n_lanes, max(n_ts, 1), n), jnp.inf, y0.dtype),
-             jnp.zeros((n_lanes,), jnp.int32))
-    s, saved, save_index = jax.lax.while_loop(lambda c: jnp.any(engine.active(c[0])), body, carry)
+    s, sv = jax.lax.while_loop(lambda c: jnp.any(engine.active(c[0])), body,
+                               (engine.init(y0, args), saves.init()))
     result, n_steps, n_acc, n_rej = engine.outcome(s)
-    reached = result == _SUCCESS
-    parts_t, parts_y, parts_reached = [], [], []
-    subs = saveat.subs
-    if subs.t0:
-        parts_t.append(jnp.full((n_lanes, 1), t0))
-        parts_y.append(y0[:, None, :])
-        parts_reached.append(jnp.ones((n_lanes, 1), bool))
-    if n_ts:
-        done = jnp.arange(n_ts) < save_index[:, None]
-        parts_t.append(jnp.where(done, ts_req, jnp.inf))
-        parts_y.append(saved)  # (C, n_ts, n)
-        parts_reached.append(done)
-    if subs.t1:
-        parts_t.append(s["tprev"][:, None])  # where a failed lane stopped, as diffrax
-        parts_y.append(s["y"].T[:, None, :])
-        parts_reached.append(reached[:, None])
-    ts = jnp.concatenate(parts_t, axis=1)
-    ys = jnp.concatenate(parts_y, axis=1)
-    ys = mark_unreached(ys, ~jnp.concatenate(parts_reached, axis=1)[..., None])
+    ts, ys = saves.outputs(sv, y0, s["tprev"], s["y"].T, result == _SUCCESS)
     return ts, ys, result, n_steps, n_acc, n_rej
 
 
 def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_vf=None,
-                error_scale=None, tape_bytes=0):
-    """The final states of a chunk of lanes, as ``solve_lanes`` with ``SaveAt(t1=True)``
-    (same steps, same numbers), differentiable in reverse mode by a discrete adjoint.
+                error_scale=None, tape_bytes=0, saveat=None, held_stages=False):
+    """A chunk of lanes solved as ``solve_lanes`` (same steps, same numbers; saveat: default
+    ``SaveAt(t1=True)``), its final states (and t0 saves) differentiable in reverse mode by a
+    discrete adjoint. The saves at ``saveat``'s ts are constants to it: a cotangent on them
+    is an error at run time (a gradient of the final state alongside the saves, as a
+    scan's sensitivities, costs the solve with saves and one backward pass).
 
     The backward pass is itself a lockstep loop: the forward pass keeps the lane state every
     K iterations (K ~ sqrt(max_steps)) and, in a ring of as many K-iteration segments as
-    ``tape_bytes`` holds, its steps (tp, dt, y, accepted); the backward pass takes each
+    ``tape_bytes`` holds (at most those covering _TAPE_ITERATIONS), its steps (tp, dt, y,
+    accepted); the backward pass takes each
     segment's steps, last first, from that tape or else by replaying the segment from its
     checkpoint, and walks them back with ``jax.vjp`` of one Runge-Kutta step of the
     accepted lanes. Step sizes and accept decisions are held fixed, as diffrax's controller
@@ -302,22 +333,24 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
     continuous ones (-lambda(t0) . f(t0, y0), g . f(t1, y1)); none for the
     tolerances. Forward mode (``jax.jvp``) is not supported: use
     ``SolverSettings(adjoint=diffrax.ForwardMode())``, which ``simulate`` solves with diffrax.
-    Returns (ts (C, 1), ys (C, 1, n) with failed lanes inf, result, num_steps,
+    Returns (ts (C, n_save), ys (C, n_save, n) with unreached saves inf, result, num_steps,
     num_accepted, num_rejected), as ``solve_lanes``.
     """
+    saveat = diffrax.SaveAt(t1=True) if saveat is None else saveat
     dyn, static = eqx.partition(args, eqx.is_inexact_array)
-    consts = (settings, jnp.asarray(t0, y0.dtype), jnp.asarray(t1, y0.dtype))
+    consts = (settings, jnp.asarray(t0, y0.dtype), jnp.asarray(t1, y0.dtype), saveat)
     cdyn, cstatic = eqx.partition(consts, eqx.is_inexact_array)
     K = max(16, math.isqrt(settings.max_steps) + 1)
     n_ck = -(-settings.max_steps // K) + 1
 
     def engine(cdyn):
-        settings_, t0_, t1_ = eqx.combine(cdyn, cstatic)
+        settings_, t0_, t1_, _ = eqx.combine(cdyn, cstatic)
         return _Lockstep(vf, settings_, lane_axes, t0_, t1_, y0.dtype, rows_vf,
-                         error_scale=error_scale)
+                         error_scale=error_scale, held_stages=held_stages)
 
     n_lanes, n = y0.shape
-    n_tape = min(n_ck, tape_bytes // (K * n_lanes * ((n + 2) * y0.dtype.itemsize + 1)))
+    n_tape = min(n_ck, -(-_TAPE_ITERATIONS // K),
+                 tape_bytes // (K * n_lanes * ((n + 2) * y0.dtype.itemsize + 1)))
 
     def steps_buffer(shape):
         """(tp, dt, y, accept) of shape + (K, ...) iterations: a segment's steps."""
@@ -326,24 +359,26 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
 
     def forward(dyn, y0, cdyn, record):
         eng, args_ = engine(cdyn), eqx.combine(dyn, static)
+        saves = _Saves(settings, eqx.combine(cdyn, cstatic)[3], eng.t0, n_lanes, n, y0.dtype)
         s0 = eng.init(y0, args_)
         ck = jax.tree.map(lambda x: jnp.zeros((n_ck,) + x.shape, x.dtype), s0) if record else None
         tape = steps_buffer((n_tape,)) if record and n_tape else None
 
         def body(c):
-            s, it, ck, tape = c
+            s, it, ck, tape, sv = c
             if record:
                 ck = jax.lax.cond(it % K == 0, lambda: jax.tree.map(
                     lambda b, x: b.at[it // K].set(x), ck, s), lambda: ck)
-            s_new, accept, (tp, tn, y, _, _) = eng.advance(s, args_)
+            s_new, accept, (tp, tn, y, y_new, fs) = eng.advance(s, args_)
             if tape is not None:  # the last n_tape segments' steps, slot (it // K) % n_tape
                 slot, j = (it // K) % n_tape, it % K
                 tape = jax.tree.map(lambda b, x: b.at[slot, j].set(x), tape, (tp, tn - tp, y, accept))
-            return s_new, it + 1, ck, tape
+            return s_new, it + 1, ck, tape, saves.update(sv, accept, tp, tn, y, y_new, fs)
 
-        s, n_it, ck, tape = jax.lax.while_loop(lambda c: jnp.any(eng.active(c[0])), body,
-                                               (s0, jnp.asarray(0, jnp.int32), ck, tape))
-        return (s["y"].T, s["tprev"], *eng.outcome(s)), (ck, tape, n_it)
+        s, n_it, ck, tape, sv = jax.lax.while_loop(
+            lambda c: jnp.any(eng.active(c[0])), body,
+            (s0, jnp.asarray(0, jnp.int32), ck, tape, saves.init()))
+        return (s["y"].T, s["tprev"], *eng.outcome(s), *sv), (ck, tape, n_it)
 
     @jax.custom_vjp
     def run(dyn, y0, cdyn):
@@ -364,10 +399,12 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
         # Fourier rotor's period, say, or a vehicle not differentiated)
         dyn, fixed = eqx.partition(dyn_all, perturbed)
         static_ = eqx.combine(fixed, static)
-        g_y1 = g[0]  # the final states' cotangent (the other outputs' are not used)
+        g_y1, g_saved = g[0], g[6]  # the final states' cotangent and the saves'
         if isinstance(g_y1, SymbolicZero):
             g_y1 = jnp.zeros(g_y1.shape, g_y1.aval.dtype)
         lam = g_y1.T
+        if not isinstance(g_saved, SymbolicZero):  # (zeros where only the final state is used)
+            lam = eqx.error_if(lam, jnp.any(g_saved != 0), _SAVES_HAVE_NO_GRADIENT)
         lam_dyn = jax.tree.map(jnp.zeros_like, dyn)
 
         n_seg = (n_it + K - 1) // K
@@ -409,14 +446,14 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
         # t0, t1: the continuous cotangents; the tolerances and dt0: none
         g_t0 = -jnp.sum(lam * eng.f(jnp.full((n_lanes,), eng.t0), y0_.T, args_))
         g_t1 = jnp.sum(g_y1.T * eng.f(jnp.full((n_lanes,), eng.t1), y1.T, args_))
-        g_settings = jax.tree.map(jnp.zeros_like, cdyn[0])
-        return lam_dyn, lam.T, (g_settings, g_t0, g_t1)
+        g_settings, g_saveat = jax.tree.map(jnp.zeros_like, (cdyn[0], cdyn[3]))
+        return lam_dyn, lam.T, (g_settings, g_t0, g_t1, g_saveat)
 
     run.defvjp(run_fwd, run_bwd, symbolic_zeros=True)
-    y1, t_end, result, n_steps, n_acc, n_rej = run(dyn, y0, cdyn)
-    ys = mark_unreached(y1[:, None, :], (result != _SUCCESS)[:, None, None])
-    # the save time: t1, or where a failed lane stopped (as diffrax)
-    return jax.lax.stop_gradient(t_end)[:, None], ys, result, n_steps, n_acc, n_rej
+    y1, t_end, result, n_steps, n_acc, n_rej, *sv = run(dyn, y0, cdyn)
+    ts, ys = _Saves(settings, saveat, jnp.asarray(t0, y0.dtype), n_lanes, n, y0.dtype).outputs(
+        sv, y0, jax.lax.stop_gradient(t_end), y1, result == _SUCCESS)
+    return jax.lax.stop_gradient(ts), ys, result, n_steps, n_acc, n_rej
 
 
 def initial_difficulty(form, params, y0, params_axis):

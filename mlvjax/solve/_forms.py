@@ -25,6 +25,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._hold import hold
 from ..model import (
     GeneralVehicle,
     ReducedVehicle,
@@ -60,6 +61,11 @@ class AbstractForm(eqx.Module):
     ``fn(y, f, params)`` (the state's rows and their rates, lists) to a lane at the end of
     its first accepted step past each multiple of interval, on a loop iteration that is a
     multiple of 8 (``TangentForm(qr_interval=)``).
+    ``held_stages``: whether the ensemble engine materialises each Runge-Kutta stage's
+    state and rate once (``hold``) in its forward steps: worth it where each entry of a
+    stage feeds many rows of the rates, which XLA's CPU runtime would otherwise recompute
+    it in (``TangentForm(frame=True)``: its solve 15 % faster); a cost elsewhere (the plain
+    solve about 20 % slower held).
     """
 
     vehicle_types: ClassVar[tuple[type, ...]]
@@ -67,6 +73,7 @@ class AbstractForm(eqx.Module):
     inertial: ClassVar[bool] = False  # holds for k = 0 only
     rescaled_time: ClassVar[bool] = False  # the independent variable is not t
     holds_pose: ClassVar[bool] = False  # the state holds (x, y, psi)
+    held_stages: ClassVar[bool] = False  # the ensemble engine holds each stage (see above)
 
     @abc.abstractmethod
     def vector_field(self, t, y, params, rotor) -> jax.Array:
@@ -301,6 +308,11 @@ class TangentForm(AbstractForm):
         return n + n * k + (k == n) + (k if self.has_logs else 0)
 
     @property
+    def held_stages(self) -> bool:
+        """The frame's stages held (each entry of Q feeds 2k - 1 rows of its rates)."""
+        return self.frame
+
+    @property
     def has_logs(self) -> bool:
         """Whether the state ends with k log accumulators (``qr_interval`` or ``frame``)."""
         return bool(self.qr_interval) or self.frame
@@ -370,11 +382,16 @@ class TangentForm(AbstractForm):
             zero = jnp.zeros_like(x[0])
             logs = [zero] * (k if self.qr_interval else 0)
             if self.frame:  # continuous QR (see vector_field): column j of Q S, and M_jj
-                M = [[sum(q * g for q, g in zip(V[i], JV[j])) for j in range(k)] for i in range(k)]
-                S = lambda i, j: M[i][j] if i > j else -M[j][i]  # noqa: E731
+                # J Q and M's lower triangle (all that S and the logs use) held: each feeds
+                # many rows, which XLA's CPU runtime would otherwise recompute them in (the
+                # standard batch's frame solve 7.6 s -> 5.7-6.2 s, 2048 trajectories)
+                JV = [list(hold(*col)) for col in JV]
+                low = [(i, j) for i in range(k) for j in range(i + 1)]
+                M = dict(zip(low, hold(*[sum(q * g for q, g in zip(V[i], JV[j])) for i, j in low])))
+                S = lambda i, j: M[i, j] if i > j else -M[j, i]  # noqa: E731
                 JV = [[sum(V[i][m] * S(i, j) for i in range(k) if i != j) for m in range(n)]
                       for j in range(k)]
-                logs = [M[j][j] for j in range(k)]
+                logs = [M[j, j] for j in range(k)]
             JV = [row for col in JV for row in col]
             if k < n:
                 return [*fx, *JV, *logs]

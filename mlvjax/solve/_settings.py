@@ -159,13 +159,15 @@ class BatchSettings:
     devices: the JAX devices to spread a batch over (default: all of the default backend).
     progress: a progress bar over the calls of a large batch.
     engine: ``Engine.AUTO`` (default), ``Engine.ENSEMBLE`` or ``Engine.DIFFRAX``.
-    adjoint_tape_mib: memory (MiB, an integer >= 0; default 128) that the ensemble engine's
-        reverse mode may fill per call with the forward pass's steps, so that its backward
-        pass reads them instead of solving each segment again from its checkpoint (about a
-        forward solve saved; the suite's gradient of 256 trajectories to T = 200 needs some
-        90 MiB). Beyond it, the last segments' steps are kept and the earlier ones solved
-        again; 0 solves them all again. The whole budget is allocated (and zeroed: about
-        0.25 s per GiB on a CPU core) whatever the steps need.
+    adjoint_tape_mib: memory (MiB, an integer >= 0; default 1024) that the ensemble
+        engine's reverse mode may fill per call with the forward pass's steps, so that its
+        backward pass reads them instead of solving each segment again from its checkpoint
+        (about a forward solve saved), shared by the call's chunks; a chunk takes at most
+        what 6000 loop iterations' steps need (about 150 MiB for 512 lanes of N = 2;
+        the standard batch to T = 200 takes up to ~4400). Beyond it, the last segments'
+        steps are kept and the earlier ones solved again; 0 solves them all again. A
+        chunk's share is allocated (and zeroed: about 0.25 s per GiB on a CPU core)
+        whatever its steps need.
     """
 
     chunk_size: int | None = None
@@ -173,7 +175,7 @@ class BatchSettings:
     devices: tuple | None = None
     progress: bool = False
     engine: Engine = Engine.AUTO
-    adjoint_tape_mib: int = 128
+    adjoint_tape_mib: int = 1024
 
     def __post_init__(self):
         if self.chunk_size is not None:

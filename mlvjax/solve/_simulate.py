@@ -145,16 +145,18 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
         rows = _rows_field(form, kinematics, in_axes[1])
         renormalise = _renormalise(form, kinematics)
         error_scale = _error_scale(form, kinematics, args[0].N)
-        if ensemble and _final_only(saveat) and renormalise is None:  # differentiable (discrete adjoint)
+        if ensemble and renormalise is None:  # final states differentiable (discrete adjoint)
             def solve(p, r, y):
                 return solve_final(_vector_field(form, kinematics), settings, (p, r),
                                    in_axes[:2], y, t0, t1, rows_vf=rows, error_scale=error_scale,
-                                   tape_bytes=tape_bytes)
+                                   tape_bytes=tape_bytes, saveat=saveat,
+                                   held_stages=form.held_stages)
         elif ensemble:
             def solve(p, r, y):
                 return solve_lanes(_vector_field(form, kinematics), settings, (p, r),
                                    in_axes[:2], y, t0, t1, saveat, rows_vf=rows,
-                                   renormalise=renormalise, error_scale=error_scale)
+                                   renormalise=renormalise, error_scale=error_scale,
+                                   held_stages=form.held_stages)
         else:
             solve = eqx.filter_vmap(
                 lambda p, r, y: _solve_one(form, kinematics, settings, p, r, y, t0, t1, saveat),
@@ -357,11 +359,13 @@ def _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, sh
     args = (params, rotor, y0)
     chunk = per_call // (n_chunks * n_dev)
     order = None
-    # more than one chunk: similar lanes together (when the difficulty can be computed
-    # here: initial states and vehicles known, not traced)
-    if ensemble and n_total > chunk and is_concrete(params, y0):
-        order = np.argsort(np.asarray(_difficulty(form, in_axes, args)), kind="stable")
-    placed = _placement(n_total, n_calls * per_call, chunk, n_dev, n_chunks, order)
+    # more than one chunk: similar lanes together (in the traced program too when the
+    # initial states or vehicles are traced, as under jit or grad in them)
+    if ensemble and n_total > chunk:
+        difficulty = _difficulty(form, in_axes, args)
+        order = (np.argsort(np.asarray(difficulty), kind="stable") if is_concrete(difficulty)
+                 else jnp.argsort(difficulty, stable=True))
+    placed, where = _placement(n_total, n_calls * per_call, chunk, n_dev, n_chunks, order)
     # under reverse mode every chunk's tape lives until the backward pass: the budget is shared
     tape_bytes = batch.adjoint_tape_mib * 2**20 // (n_calls * n_dev * n_chunks)
     args = _map_batched(lambda x: x[placed], args, in_axes)
@@ -374,32 +378,36 @@ def _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, sh
         outs.append(_solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, part,
                                    shared, tape_bytes))
     out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
-    where = np.empty(n_total, dtype=np.int64)
-    where[placed] = np.arange(placed.size)  # a padding copy gives the same answer
     return reshape_batch(jax.tree.map(lambda x: x[where], out), 1, tuple(shape))
 
 
-def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None) -> np.ndarray:
-    """Which trajectory goes to each slot of the padded batch (calls of n_dev devices of
-    n_chunks chunks). Without ``order``: in turn, the last repeated as padding (a copy, so
-    no spurious failure). With ``order`` (easiest first): the sorted chunks dealt to the
-    devices in turn, so every device gets a like share of easy and hard chunks."""
+def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None):
+    """(placed, where): which trajectory goes to each slot of the padded batch (calls of
+    n_dev devices of n_chunks chunks), and the slot of each trajectory. Without ``order``:
+    in turn, the last repeated as padding (a copy, so no spurious failure). With ``order``
+    (easiest first; numpy, or a traced array under a transformation): the sorted chunks
+    dealt to the devices forth and back, so every device gets a like share of easy and
+    hard chunks."""
     if order is None:
-        return np.minimum(np.arange(n_padded), n_total - 1)
-    ranked = np.concatenate([order, np.repeat(order[-1:], n_padded - n_total)])
+        return np.minimum(np.arange(n_padded), n_total - 1), np.arange(n_total)
+    xp = np if isinstance(order, np.ndarray) else jnp
+    ranked = xp.concatenate([order, xp.repeat(order[-1:], n_padded - n_total)])
     j, lane = np.divmod(np.arange(n_padded), chunk)  # sorted chunk j, its lane
     per_call = n_dev * n_chunks
     call, w = np.divmod(j, per_call)
-    device, slot = w % n_dev, w // n_dev
+    # in rounds of n_dev chunks, forth then back (0, 1, 1, 0 for two devices of two
+    # chunks: 8770 loop iterations on the slower device where in turn gave 9078, 2048
+    # trajectories of the standard batch; unsorted 9925)
+    rnd, w = np.divmod(w, n_dev)
+    device, slot = np.where(rnd % 2 == 0, w, n_dev - 1 - w), rnd
     position = ((call * n_dev + device) * n_chunks + slot) * chunk + lane
-    placed = np.empty(n_padded, dtype=np.int64)
-    placed[position] = ranked
-    return placed
-
-
-def _final_only(saveat) -> bool:
-    subs = saveat.subs
-    return bool(subs.t1) and not subs.t0 and subs.ts is None
+    if xp is np:
+        placed, where = np.empty(n_padded, dtype=np.int64), np.empty(n_total, dtype=np.int64)
+        placed[position] = ranked
+        where[order] = position[:n_total]
+        return placed, where
+    return (jnp.zeros(n_padded, order.dtype).at[position].set(ranked),
+            jnp.zeros(n_total, order.dtype).at[order].set(position[:n_total]))
 
 
 def _use_ensemble(engine: Engine, settings, saveat, concrete: bool) -> bool:

@@ -24,6 +24,7 @@ from ._lyapunov import (
     lyapunov_spectrum,
     parameter_sensitivities,
     sensitivities,
+    solve_with_final_speed_gradients,
 )
 from ._uturns import UTurns, platform_speeds, u_turns
 
@@ -32,5 +33,5 @@ __all__ = [
     "attractor_search", "fixed_point_label", "fixed_points", "heteroclinic_connections",
     "lyapunov_spectrum", "manifold_fixed_points", "paper_A_matrix", "parameter_sensitivities",
     "platform_speeds",
-    "sensitivities", "separatrices", "u_turns", "wrap_angle",
+    "sensitivities", "separatrices", "solve_with_final_speed_gradients", "u_turns", "wrap_angle",
 ]

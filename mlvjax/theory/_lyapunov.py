@@ -11,7 +11,8 @@ differentiation of the same JAX code that defines f), so they run on the same en
 and d v1(T) / d y(0) per trajectory, by reverse mode instead: the ensemble engine's discrete
 adjoint gives one trajectory's whole gradient in one backward solve, whatever the number of
 parameters (the vehicle and rotor are copied per trajectory, so each lane's gradient is its
-own).
+own). ``solve_with_final_speed_gradients``: the same reverse pass over a solve with saves
+(the solution and the derivatives from one forward pass; what a scan runs).
 
 ``lyapunov_spectrum``: the k largest exponents lambda_1 >= ... >= lambda_k, the time
 averages of log R_jj of V(t) = Q R (R with a positive diagonal) from an orthonormal V(0)
@@ -51,7 +52,7 @@ from ..solve import (
     tangent_state,
 )
 from ..solve._ensemble import unsupported_reason
-from ..solve._simulate import _check_inputs
+from ..solve._simulate import _as_saveat, _check_inputs
 
 
 @dataclass(frozen=True)
@@ -101,44 +102,67 @@ class ParameterSensitivities:
 
 def parameter_sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
                             settings: SolverSettings = SolverSettings(),
-                            batch: BatchSettings = BatchSettings(engine=Engine.ENSEMBLE)
-                            ) -> ParameterSensitivities:
+                            batch: BatchSettings = BatchSettings()) -> ParameterSensitivities:
     """d v1(t1) / d (the vehicle's and the rotor's array fields, and y(0)) for each
     trajectory of a batch y0 (..., n) (vehicle and rotor may be batched alike), by
     ``jax.grad`` of the sum of the final speeds: the vehicle and the rotor are broadcast to
     one copy per trajectory first, so that the gradient with respect to copy i is
-    trajectory i's own. batch: the ensemble engine (its discrete adjoint, sharded; another
-    engine runs the gradient through diffrax on one device). The inputs are checked first,
-    then the gradient runs as one compiled program (its collectives between the devices in
-    one order: dispatched op by op, the sharded backward pass and the small programs
-    around it could wait on each other until XLA's CPU runtime aborted the process,
-    measured on the third call at 2048 trajectories)."""
+    trajectory i's own. batch: its engine AUTO or ENSEMBLE: the ensemble engine's discrete
+    adjoint, sharded, where that engine applies; DIFFRAX (or AUTO where the ensemble engine
+    does not apply): diffrax's, on one device."""
+    sol, (g_vehicle, g_rotor, g_y0) = solve_with_final_speed_gradients(
+        vehicle, rotor, y0, t1, parameters=True, form=form, settings=settings, batch=batch)
+    return ParameterSensitivities(v1=np.asarray(sol.v1[..., -1]), vehicle=g_vehicle, rotor=g_rotor,
+                                  d_v1_d_y0=g_y0, result=np.asarray(sol.result),
+                                  num_steps=np.asarray(sol.num_steps))
+
+
+def solve_with_final_speed_gradients(vehicle, rotor, y0, t1, *, saveat=None, parameters=False,
+                                     form=PhiForm(), settings: SolverSettings = SolverSettings(),
+                                     batch: BatchSettings = BatchSettings()):
+    """``simulate``'s solution (saveat: as simulate's; the final state is saved last) and,
+    from the same solve by one reverse pass, d v1(t1) / d y(0) (..., n) per trajectory, or
+    with ``parameters`` the tuple (vehicle, rotor, d v1 / d y(0)) of those derivatives, the
+    vehicle and rotor with one copy per trajectory (see ``parameter_sensitivities``); NaN
+    where a trajectory failed. On the ensemble engine the saves come from the forward pass
+    that the discrete adjoint walks back (a scan's sensitivity d v1(T) / d y(0): the scan's
+    own solve with saves, then one backward pass: 2048 points of the standard batch, T =
+    200, 2.9x the plain scan, where the variational solve (n forward tangents in place of
+    the plain solve, ``sensitivities``) costs 4.6x). The inputs are checked first, then
+    the solve and the gradient run as one compiled program (its collectives between the
+    devices in one order: dispatched op by op, the sharded backward pass and the small
+    programs around it could wait on each other until XLA's CPU runtime aborted the
+    process, measured on the third call at 2048 trajectories)."""
     check_settings(settings, batch)
     y0, _, t1 = _check_inputs(form, vehicle, rotor, y0, 0.0, t1, False)
     shape = y0.shape[:-1]
-    vehicles, rotors = broadcast_batch(vehicle, shape), broadcast_batch(rotor, shape)
-    grads, (v1, result, steps) = _final_speed_gradients((vehicles, rotors, y0), t1, form,
-                                                       settings, batch)
-    failed = np.asarray(result) != 0
+    subs = _as_saveat(saveat, 0.0, t1).subs
+    saveat = diffrax.SaveAt(t0=subs.t0, ts=subs.ts, steps=subs.steps, t1=True)
+    if batch.engine is Engine.AUTO:  # (under grad AUTO would mean diffrax)
+        ensemble = unsupported_reason(settings, saveat) is None
+        batch = dataclasses.replace(batch, engine=Engine.ENSEMBLE if ensemble else Engine.DIFFRAX)
+    if parameters:
+        vehicle, rotor = broadcast_batch(vehicle, shape), broadcast_batch(rotor, shape)
+    diff, fixed = eqx.partition((vehicle, rotor, y0), lambda x: parameters and eqx.is_inexact_array(x))
+    diff = (*diff[:2], y0)
+    fixed = (*fixed[:2], None)
+    grads, sol = _final_speed_gradients(diff, fixed, t1, saveat, form, settings, batch)
+    failed = np.asarray(sol.result) != 0
     nan_failed = lambda g: np.where(failed.reshape(failed.shape + (1,) * (g.ndim - failed.ndim)), np.nan, np.asarray(g))
-    g_vehicle, g_rotor, g_y0 = jax.tree.map(nan_failed, grads)
-    return ParameterSensitivities(v1=np.asarray(v1), vehicle=g_vehicle, rotor=g_rotor,
-                                  d_v1_d_y0=g_y0, result=np.asarray(result),
-                                  num_steps=np.asarray(steps))
+    grads = jax.tree.map(nan_failed, grads)
+    return sol, (grads if parameters else grads[2])
 
 
 @eqx.filter_jit
-def _final_speed_gradients(inputs, t1, form, settings, batch):
-    """(d sum v1(t1) / d inputs, (v1(t1), result, num_steps)), inputs = (vehicles, rotors, y0)
-    with one copy of the vehicle and rotor per trajectory."""
+def _final_speed_gradients(diff, fixed, t1, saveat, form, settings, batch):
+    """(d sum v1(t1) / d diff, the solution), (vehicle, rotor, y0) = combine(diff, fixed)."""
 
-    def total(inputs):
-        v, r, y = inputs
-        sol = simulate(v, r, y, t1, form=form, settings=settings, batch=batch)
-        v1 = sol.v1[..., -1]
-        return jnp.sum(v1), (v1, sol.result, sol.num_steps)
+    def total(diff):
+        v, r, y = eqx.combine(diff, fixed)
+        sol = simulate(v, r, y, t1, saveat=saveat, form=form, settings=settings, batch=batch)
+        return jnp.sum(sol.v1[..., -1]), sol
 
-    return eqx.filter_grad(total, has_aux=True)(inputs)
+    return eqx.filter_grad(total, has_aux=True)(diff)
 
 
 @dataclass(frozen=True)
@@ -159,7 +183,8 @@ class LyapunovSpectrum:
 
 
 def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
-                      n_exponents: int | None = None, basis=None, form=PhiForm(),
+                      n_exponents: int | None = None, basis=None, history: bool = True,
+                      form=PhiForm(),
                       control: TangentControl = TangentControl.NORMWISE,
                       settings: SolverSettings = SolverSettings(),
                       batch: BatchSettings = BatchSettings()) -> LyapunovSpectrum:
@@ -168,7 +193,8 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
     ``interval`` (the last segment may be shorter). n_exponents: k, the largest k exponents
     (None: all n; 1: the finite-time largest exponent, the cheapest). basis: V(0), (n, >= k)
     or (..., n, >= k), orthonormalised first, its first k columns used (default: the first k
-    unit vectors).
+    unit vectors). history: False keeps only the exponents at t1 (``history`` and ``times``
+    then have one entry): the solve in one saves nothing along the way (a scan's choice).
 
     interval: the history's spacing and how often Q is re-orthonormalised. For the whole
     spectrum on the ensemble engine (the continuous QR method) it does not limit the
@@ -208,10 +234,13 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
                     and unsupported_reason(settings, diffrax.SaveAt(ts=ends)) is None)
     tform = TangentForm(form, None if k == n else k, control=control, frame=in_one_solve and k == n)
     run = _spectrum_in_one_solve if in_one_solve else _spectrum_by_segments
-    history, result, steps, D = run(vehicle, rotor, y0, V, ends, interval, tform, settings, batch)
-    exponents = np.sort(history[-1], axis=-1)[..., ::-1]
+    history_, result, steps, D = run(vehicle, rotor, y0, V, ends if history or not in_one_solve
+                                     else ends[-1:], interval, tform, settings, batch)
+    if not history:
+        history_, ends = history_[-1:], ends[-1:]
+    exponents = np.sort(history_[-1], axis=-1)[..., ::-1]
     divergence = np.where(result == 0, D, np.inf) / t1 if k == n else None
-    return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence, history=history,
+    return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence, history=history_,
                             times=ends, result=result, num_steps=steps)
 
 
