@@ -322,9 +322,8 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
     The backward pass is itself a lockstep loop: the forward pass keeps the lane state every
     K iterations (K ~ sqrt(max_steps)) and, in a ring of as many K-iteration segments as
     ``tape_bytes`` holds (at most those covering _TAPE_ITERATIONS), its steps (tp, dt, y,
-    accepted); the backward pass takes each
-    segment's steps, last first, from that tape or else by replaying the segment from its
-    checkpoint, and walks them back with ``jax.vjp`` of one Runge-Kutta step of the
+    accepted); the backward pass takes each segment's steps, last first, from that tape or
+    else by replaying the segment from its checkpoint, and walks them back with ``jax.vjp`` of one Runge-Kutta step of the
     accepted lanes. Step sizes and accept decisions are held fixed, as diffrax's controller
     does (its step factor is under ``stop_gradient``), so the gradient is that of the
     computed map, the one diffrax's ``RecursiveCheckpointAdjoint`` gives. Only the leaves of

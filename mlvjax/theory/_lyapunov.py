@@ -127,8 +127,8 @@ def solve_with_final_speed_gradients(vehicle, rotor, y0, t1, *, saveat=None, par
     where a trajectory failed. On the ensemble engine the saves come from the forward pass
     that the discrete adjoint walks back (a scan's sensitivity d v1(T) / d y(0): the scan's
     own solve with saves, then one backward pass: 2048 points of the standard batch, T =
-    200, 2.9x the plain scan, where the variational solve (n forward tangents in place of
-    the plain solve, ``sensitivities``) costs 4.6x). The inputs are checked first, then
+    200, 2.5-2.8x the plain scan, where the variational solve (n forward tangents in place
+    of the plain solve, ``sensitivities``) cost 4.6x). The inputs are checked first, then
     the solve and the gradient run as one compiled program (its collectives between the
     devices in one order: dispatched op by op, the sharded backward pass and the small
     programs around it could wait on each other until XLA's CPU runtime aborted the
@@ -143,10 +143,9 @@ def solve_with_final_speed_gradients(vehicle, rotor, y0, t1, *, saveat=None, par
         batch = dataclasses.replace(batch, engine=Engine.ENSEMBLE if ensemble else Engine.DIFFRAX)
     if parameters:
         vehicle, rotor = broadcast_batch(vehicle, shape), broadcast_batch(rotor, shape)
-    diff, fixed = eqx.partition((vehicle, rotor, y0), lambda x: parameters and eqx.is_inexact_array(x))
-    diff = (*diff[:2], y0)
-    fixed = (*fixed[:2], None)
-    grads, sol = _final_speed_gradients(diff, fixed, t1, saveat, form, settings, batch)
+    diff, fixed = eqx.partition((vehicle, rotor), eqx.is_inexact_array if parameters else False)
+    grads, sol = _final_speed_gradients((*diff, y0), (*fixed, None), t1, saveat, form, settings,
+                                        batch)
     failed = np.asarray(sol.result) != 0
     nan_failed = lambda g: np.where(failed.reshape(failed.shape + (1,) * (g.ndim - failed.ndim)), np.nan, np.asarray(g))
     grads = jax.tree.map(nan_failed, grads)
@@ -234,13 +233,13 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
                     and unsupported_reason(settings, diffrax.SaveAt(ts=ends)) is None)
     tform = TangentForm(form, None if k == n else k, control=control, frame=in_one_solve and k == n)
     run = _spectrum_in_one_solve if in_one_solve else _spectrum_by_segments
-    history_, result, steps, D = run(vehicle, rotor, y0, V, ends if history or not in_one_solve
-                                     else ends[-1:], interval, tform, settings, batch)
+    running, result, steps, D = run(vehicle, rotor, y0, V, ends if history or not in_one_solve
+                                    else ends[-1:], interval, tform, settings, batch)
     if not history:
-        history_, ends = history_[-1:], ends[-1:]
-    exponents = np.sort(history_[-1], axis=-1)[..., ::-1]
+        running, ends = running[-1:], ends[-1:]
+    exponents = np.sort(running[-1], axis=-1)[..., ::-1]
     divergence = np.where(result == 0, D, np.inf) / t1 if k == n else None
-    return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence, history=history_,
+    return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence, history=running,
                             times=ends, result=result, num_steps=steps)
 
 
