@@ -173,8 +173,11 @@ def test_final_state_gradient_alongside_saves():
     def solve(ab, saveat=None):
         return _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saveat)[1]
 
-    g, ys = jax.grad(lambda ab: (jnp.sum(solve(ab, saves)[:, -1] ** 2), solve(ab, saves)),
-                     has_aux=True)(ab)
+    def final_and_saves(ab):  # one solve: the loss from its final state, its saves beside
+        ys = solve(ab, saves)
+        return jnp.sum(ys[:, -1] ** 2), ys
+
+    g, ys = jax.grad(final_and_saves, has_aux=True)(ab)
     np.testing.assert_array_equal(g, jax.grad(lambda ab: jnp.sum(solve(ab)[:, -1] ** 2))(ab))
     forward = _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves)[1]
     np.testing.assert_array_equal(ys, forward)

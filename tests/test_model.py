@@ -132,7 +132,7 @@ def test_rotors_kdot_and_mean():
     assert float(mlvjax.ZeroRotor().mean_kdot_sq()) == 0.0
 
 
-@pytest.mark.parametrize("M", [pytest.param(1, marks=pytest.mark.slow), 3, 16])  # (time: M = 1 slow)
+@pytest.mark.parametrize("M", [pytest.param(1, marks=pytest.mark.slow), 3, 16])
 def test_fourier_rotor_harmonics_and_derivatives_match_direct_sums(M):
     """FourierRotor sums its harmonics by a rotation recurrence (one sincos) and
     differentiates through harmonics factored as e^{inx} = e^{i(l+1)x} e^{iphx} (a custom

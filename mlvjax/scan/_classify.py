@@ -25,7 +25,7 @@ class TangentOutputs:
         (v1, omega, phi1..phiN), by one reverse pass over the plain scan's own solve
         (``solve_with_final_speed_gradients``: the classification is the plain scan's; a
         variational solve in its place, forward mode, cost 4.6x the plain scan where this
-        costs about 3x).
+        costs 2.5-2.8x).
     lyapunov: the finite-time Lyapunov spectrum over [0, T], "lyapunov" over an "exponent"
         dimension (descending), and "divergence_mean" (their sum, by the phase-volume law),
         re-orthonormalised every ``interval`` (``lyapunov_spectrum``).
