@@ -233,7 +233,8 @@ def main(argv=None):
 
     print(f"jax {jax.__version__}, diffrax {diffrax.__version__}, numba {numba.__version__}, "
           f"scipy {scipy.__version__}")
-    print(f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), devices {jax.devices()}")
+    print(f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), devices {jax.devices()}, "
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     print(f"  {'case':58s} {'measured':>26s} {'target':>14s} {'':>6s} note")
     parts = {
         "a": lambda: standard_batch(4096, 5),

@@ -1,4 +1,5 @@
-"""JAX configuration the package needs: float64, and one JAX device per CPU core.
+"""JAX configuration the package needs: float64, one JAX device per CPU core, and XLA's CPU
+code generator told to prefer the CPU's widest vectors.
 
 Imported first by ``mlvjax/__init__.py``, before anything that could start a JAX backend.
 """
@@ -63,4 +64,24 @@ def _default_cpu_devices() -> None:
         )
 
 
+# XLA's CPU code generator (LLVM) prefers 256-bit vectors even where the CPU has 512-bit
+# ones (AVX-512). The ensemble engine's kernels are long elementwise loops over a chunk's
+# lanes: with 512-bit vectors the standard batch ran 33 % faster, suite (c)'s forward
+# solve 18-27 % and its gradient 8-10 %, the results the same bits (JAX 0.10.2, a 2-core
+# Xeon with AVX-512; docs/performance.md, eleventh session). On CPUs without AVX-512 LLVM
+# uses the widest vectors they have.
+CPU_VECTOR_WIDTH_FLAG = "--xla_cpu_prefer_vector_width=512"
+
+
+def _prefer_wide_vectors() -> None:
+    """At import: add ``CPU_VECTOR_WIDTH_FLAG`` to XLA_FLAGS (read when JAX starts its CPU
+    backend, so it takes effect when mlvjax is imported before any JAX computation), unless
+    XLA_FLAGS already sets a vector width (``--xla_cpu_prefer_vector_width=256`` keeps
+    XLA's default)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_prefer_vector_width" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {CPU_VECTOR_WIDTH_FLAG}".strip()
+
+
 _default_cpu_devices()
+_prefer_wide_vectors()

@@ -128,6 +128,21 @@ def test_cpu_devices_variable_that_is_not_a_number_is_a_warning():
     assert int(out.stdout) == len(os.sched_getaffinity(0))
 
 
+def test_wide_vector_flag_is_added_unless_xla_flags_choose_a_width():
+    from mlvjax._jax_setup import CPU_VECTOR_WIDTH_FLAG
+
+    code = "import os, mlvjax; print(os.environ['XLA_FLAGS'])"
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.split() == [CPU_VECTOR_WIDTH_FLAG]
+    for flags in ("--xla_cpu_prefer_vector_width=256", "--xla_cpu_enable_fast_min_max=false"):
+        env["XLA_FLAGS"] = flags
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                             check=True)
+        kept = [flags] if "vector_width" in flags else [flags, CPU_VECTOR_WIDTH_FLAG]
+        assert out.stdout.split() == kept
+
+
 # ------------------------------------------------------------------------------------------
 # failed solves are loud
 
