@@ -69,7 +69,7 @@ def _default_cpu_devices() -> None:
 # lanes: with 512-bit vectors the standard batch ran 33 % faster, suite (c)'s forward
 # solve 18-27 % and its gradient 8-10 %, the results the same bits (JAX 0.10.2, a 2-core
 # Xeon with AVX-512; docs/performance.md, eleventh session). On CPUs without AVX-512 LLVM
-# uses the widest vectors they have.
+# uses the widest vectors they have (XLA's ISA capped at AVX2: the same bits again).
 CPU_VECTOR_WIDTH_FLAG = "--xla_cpu_prefer_vector_width=512"
 
 
