@@ -1,13 +1,15 @@
 """Where suite (c)'s gradient spends its time, kernel by kernel, as shares of one run.
 
 The gradient of sum v1(T) in the 32 coefficients of a 16-harmonic Fourier rotor (Fig. 7
-vehicle, the suite's initial states, Engine.ENSEMBLE), run once under JAX's profiler with
+vehicle, the suite's initial states, Engine.ENSEMBLE; T = 20 by default, about 700 loop
+iterations, which keeps the trace small), run once under JAX's profiler with
 XLA's per-kernel trace events on: the time of each while loop (the forward solve with its
 tape, the backward pass's segment loop and its step loop) and of the kernels that take the
-most of it, with the dot products (the rotor coefficients' cotangent) counted apart.
+most of it (summed over the devices), with the dot products (the rotor coefficients'
+cotangent) counted apart.
 Shares within one run hold where absolute times drift between processes (these machines
 are noisy); the trace events cost about 0.3 us a kernel and inflate small dots the most
-(an (8 x 64)(64 x 8) dot: 2-3 us plain, 7.5 us traced), so the shares rank the kernels
+(an (8 x 64)(64 x 8) dot: 1-3 us plain, 7.5 us traced), so the shares rank the kernels
 rather than time them.
 
     python benchmarks/kernel_profile.py [--batch 64] [--T 20] [--devices 1] [--top 15]
@@ -58,6 +60,11 @@ def main(argv=None):
     p.add_argument("--devices", type=int, default=1, help="CPU devices to shard over (one chunk each)")
     p.add_argument("--top", type=int, default=15)
     args = p.parse_args(argv)
+    for name in ("batch", "devices", "top"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be at least 1, got {getattr(args, name)}")
+    if not args.T > 0:
+        p.error(f"--T must be > 0, got {args.T}")
     devices = jax.devices()[:args.devices]
     vehicle, y0 = fig7_vehicle(), initial_conditions(args.batch)
     coef = jnp.zeros(32).at[16].set(1.0).at[17:20].set(0.05)
