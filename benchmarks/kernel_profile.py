@@ -3,10 +3,11 @@
 The gradient of sum v1(T) in the 32 coefficients of a 16-harmonic Fourier rotor (Fig. 7
 vehicle, the suite's initial states, Engine.ENSEMBLE; T = 20 by default, about 700 loop
 iterations, which keeps the trace small), run once under JAX's profiler with
-XLA's per-kernel trace events on: the time of each while loop (the forward solve with its
-tape, the backward pass's segment loop and its step loop) and of the kernels that take the
-most of it (summed over the devices), with the dot products (the rotor coefficients'
-cotangent) counted apart.
+XLA's per-kernel trace events on: the time of the backward pass's loop (the longest
+while-loop event; the other loops' own events do not always span their bodies) and the
+kernels of the whole gradient that take the most time (summed over the devices), each as a
+share of that loop, with the dot products (the rotor coefficients' cotangent, all in the
+backward pass) counted apart.
 Shares within one run hold where absolute times drift between processes (these machines
 are noisy); the trace events cost about 0.3 us a kernel and inflate small dots the most
 (an (8 x 64)(64 x 8) dot: 1-3 us plain, 7.5 us traced), so the shares rank the kernels
@@ -77,17 +78,14 @@ def main(argv=None):
 
     times = kernel_times(jax.jit(jax.grad(total)), coef)
     print(f"jax {jax.__version__}, {len(devices)} device(s), batch {args.batch}, T = {args.T:g}")
-    loops = sorted(((ns, n, k) for k, (ns, n) in times.items() if k.startswith("while")), reverse=True)
-    for ns, n, k in loops[:3]:
-        print(f"  {k:24s} {ns / 1e6:9.2f} ms")
+    base, name = max((ns, k) for k, (ns, _) in times.items() if k.startswith("while"))
+    print(f"  the backward pass's loop ({name}): {base / 1e6:.2f} ms")
     kernels = {k: v for k, v in times.items() if not k.startswith(("while", "end:", "ThunkExecutor", "Rendezvous", "Wait", "$"))}
     dots = [v for k, v in kernels.items() if k.startswith("dot")]
     dot_ns, dot_n = sum(ns for ns, _ in dots), sum(n for _, n in dots)
-    # shares of the longest loop: the backward pass (its segment loop holds its step loop)
-    base = loops[0][0]
     if dot_n:
         print(f"  dots: {dot_ns / 1e6:.2f} ms in {dot_n} calls ({dot_ns / dot_n / 1e3:.2f} us each), "
-              f"{dot_ns / base:.1%} of {loops[0][2]}")
+              f"{dot_ns / base:.1%} of it")
     print(f"  {'kernel':40s} {'ms':>8s} {'calls':>7s} {'us/call':>8s} {'share':>6s}")
     for k, (ns, n) in sorted(kernels.items(), key=lambda kv: -kv[1][0])[:args.top]:
         print(f"  {k[:40]:40s} {ns / 1e6:8.2f} {n:7d} {ns / n / 1e3:8.2f} {ns / base:6.1%}")
