@@ -172,8 +172,8 @@ def test_killed_then_resumed_run_equals_an_uninterrupted_one(tmp_path, workers):
     cut = tmp_path / "cut"
     proc = _run(tmp_path, cut, workers=workers, T=60.0, wait=False)
     deadline = time.time() + 300
-    while _done(cut).sum() < 2 and time.time() < deadline:
-        time.sleep(0.02)
+    while _n_written(cut) < 2 and time.time() < deadline:
+        time.sleep(0.002)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     partial = open_scan(cut)
@@ -188,6 +188,13 @@ def test_killed_then_resumed_run_equals_an_uninterrupted_one(tmp_path, workers):
     whole = scan(fig7_vehicle(), fig7_rotor(), Y0, 60.0, s, tmp_path / "whole",
                  points_per_chunk=24, progress=False)  # here: 2 devices too, as the script
     _same(whole, open_scan(cut), exact=False)
+
+
+def _n_written(store) -> int:
+    """How many chunks are written: one file each in the done flags' folder (a cheap poll;
+    opening the store takes long enough for a compiled scan to finish meanwhile)."""
+    flags = store / "scan.zarr" / "chunks" / "done" / "c"
+    return len(list(flags.iterdir())) if flags.is_dir() else 0
 
 
 def _chunk_mtime(store, c):
@@ -205,18 +212,25 @@ def test_killing_a_worker_mid_scan_still_completes_every_point_once(tmp_path):
     with local_client(2) as client:
         pids = list(client.run(os.getpid).values())
         store = tmp_path / "killed"
+        done_at_kill = []
 
-        def kill_one():
+        def kill_both():
+            # both workers, once a chunk is written: whatever either held is lost (a scan
+            # that scattered its task lost it with the one worker Dask's memory manager
+            # had left a replica on, and every chunk not yet run was cancelled)
             deadline = time.time() + 300
-            while _done(store).sum() < 1 and time.time() < deadline:
-                time.sleep(0.02)
-            os.kill(pids[0], signal.SIGKILL)
+            while _n_written(store) < 1 and time.time() < deadline:
+                time.sleep(0.002)
+            for pid in pids:
+                os.kill(pid, signal.SIGKILL)
+            done_at_kill.append(_n_written(store))
 
-        killer = threading.Thread(target=kill_one)
+        killer = threading.Thread(target=kill_both)
         killer.start()
-        ds = scan(vehicle, rotor, Y0, 60.0, s, store, points_per_chunk=24, client=client,
+        ds = scan(vehicle, rotor, Y0, 60.0, s, store, points_per_chunk=2, client=client,
                   progress=False)
         killer.join()
+    assert len(pids) == 2 and done_at_kill[0] < 96, "the scan finished before its workers were killed"
     assert ds.attrs["complete"]
     np.testing.assert_array_equal(np.sort(ds.point_index.values.reshape(-1)), np.arange(16 * 12))
     _same(serial, ds, exact=False)

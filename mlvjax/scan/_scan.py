@@ -217,11 +217,13 @@ def _as_numpy(module):
 
 def _run_on_cluster(client, task: ChunkTask, todo: list[int], bar) -> None:
     """One Dask task per chunk (dynamic assignment; retried, and rescheduled when a worker
-    dies); each writes its own region and returns its summary."""
+    dies); each writes its own region and returns its summary. The task (a few kB) goes
+    inside each chunk's own submission, not scattered: Dask's active memory manager keeps
+    one replica of scattered data, and a worker lost with it would cancel every chunk not
+    yet run ("already forgotten"); a self-contained chunk is simply run again elsewhere."""
     from distributed import as_completed
 
-    [shared] = client.scatter([task], broadcast=True)
-    futures = [client.submit(_run_chunk, shared, c, key=f"mlvjax-{task.fingerprint}-chunk-{c}",
+    futures = [client.submit(_run_chunk, task, c, key=f"mlvjax-{task.fingerprint}-chunk-{c}",
                              retries=2, pure=False) for c in todo]
     try:
         for future in as_completed(futures):
