@@ -8,6 +8,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 
 SCRIPT = textwrap.dedent(
     """
@@ -42,13 +43,15 @@ SCRIPT = textwrap.dedent(
     grad = lambda batch: jax.grad(total, argnums=(0, 1))(fig7_vehicle(), fig7_rotor(), batch)
     ensemble = mlvjax.Engine.ENSEMBLE
     sharded = mlvjax.BatchSettings(chunk_size=4, engine=ensemble)
-    out["grad"] = {
-        name: [np.asarray(g).tolist() for g in jax.tree.leaves(grad(batch))]
-        for name, batch in {
-            "one_device": mlvjax.BatchSettings(devices=jax.devices()[:1], chunk_size=n, engine=ensemble),
-            "sharded": sharded,
-        }.items()
-    }
+    if sys.argv[1] == "gradients":
+        out["grad"] = {
+            name: [np.asarray(g).tolist() for g in jax.tree.leaves(grad(batch))]
+            for name, batch in {
+                "one_device": mlvjax.BatchSettings(devices=jax.devices()[:1], chunk_size=n,
+                                                   engine=ensemble),
+                "sharded": sharded,
+            }.items()
+        }
     jaxpr = jax.make_jaxpr(lambda v, r: jax.grad(total, argnums=(0, 1))(v, r, sharded))(
         fig7_vehicle(), fig7_rotor())
     out["collective"] = "psum" in str(jaxpr)
@@ -57,10 +60,13 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_sharded_and_chunked_equal_unsharded():
+# the gradients' two compiles are most of the time: compared in the slow run (the default
+# run keeps the forward solves and the check that the gradient has no collective)
+@pytest.mark.parametrize("gradients", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_sharded_and_chunked_equal_unsharded(gradients):
     env = dict(os.environ, MLVJAX_CPU_DEVICES="4")
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env,
-                          timeout=600)
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, "gradients" if gradients else "forward"],
+                          capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout)
     ref = np.asarray(out["one_device"]["ys"])
@@ -71,8 +77,10 @@ def test_sharded_and_chunked_equal_unsharded():
         # lockstep vmaps of different widths may round differently in the last bit, which can
         # move a step-size decision; allow one step of difference per trajectory
         assert np.max(np.abs(np.subtract(out[name]["steps"], out["one_device"]["steps"]))) <= 1
-    for got, want in zip(out["grad"]["sharded"], out["grad"]["one_device"]):
-        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14 * np.max(np.abs(want)))
+    assert gradients == ("grad" in out)
+    if gradients:
+        for got, want in zip(out["grad"]["sharded"], out["grad"]["one_device"]):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14 * np.max(np.abs(want)))
     # a psum of the shared cotangents is a rendezvous of all devices, which XLA's CPU runtime
     # aborts after 40 s when one device's backward pass runs that much longer
     assert not out["collective"]
