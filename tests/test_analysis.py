@@ -129,6 +129,7 @@ def test_u_turn_of_the_chaplygin_sleigh_at_its_known_time():
     assert turns.times[0][0] == pytest.approx(-np.arctanh(y0[0] / V) * J / (b * V), abs=1e-9)
 
 
+@pytest.mark.slow
 def test_u_turns_match_sign_changes_of_the_sampled_speeds():
     v = random_vehicle(2, seed=3)
     y0 = np.array([-1.0, 1.5, 0.3, -0.2])

@@ -32,7 +32,8 @@ def test_full_model_vector_field_equals_reduced(N):
             assert float(jnp.max(jnp.abs(got - want))) < 1e-10 * scale
 
 
-@pytest.mark.parametrize("alpha", [pytest.param(0.0, marks=pytest.mark.slow), 1.0])
+@pytest.mark.slow
+@pytest.mark.parametrize("alpha", [0.0, 1.0])
 def test_full_model_trajectories_agree_and_keep_the_constraints(alpha):
     N = 3
     v = random_vehicle(N, seed=1)

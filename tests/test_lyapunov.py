@@ -62,6 +62,7 @@ def test_variational_field_on_rows_equals_the_flat_one(base, k, frame, formula, 
     np.testing.assert_allclose(rows, flat, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_parameter_sensitivities_equal_central_differences_and_the_tangent_solve():
     """Reverse mode per trajectory (the discrete adjoint): d v1(T) / d c_1, d sin_1, d y(0)
     against central differences of independent solves and the variational equations; a
@@ -111,6 +112,7 @@ def test_exponents_sum_to_the_mean_divergence():
     assert np.all(np.diff(L.exponents, axis=-1) <= 0)  # descending
 
 
+@pytest.mark.slow
 def test_tangents_at_unstable_fixed_points_equal_the_matrix_exponential():
     """k = 0 at three unstable fixed points (trailers folded back, phi_i = +-pi, one with
     eigenvalues up to 1.8): the state stays put, so V(T) = expm(J T) exactly, here 1e16 to
@@ -216,6 +218,7 @@ def test_spectrum_in_one_solve_equals_the_segmented_one(k):
                         batch=mlvjax.BatchSettings(engine=mlvjax.Engine.DIFFRAX))
 
 
+@pytest.mark.slow
 def test_continuous_qr_frame_equals_the_qr_of_the_tangents():
     """TangentForm(frame=True) integrates V's QR factors directly: its Q stays orthonormal
     (the flow keeps Q^T Q = I; without re-orthonormalisation only the step errors move it)

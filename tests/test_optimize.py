@@ -152,6 +152,7 @@ def _small_problem():
     return (lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 2 * P, measure=window)), waveform.sinusoid()
 
 
+@pytest.mark.slow
 def test_interrupted_run_resumes_to_the_same_result(tmp_path):
     fn, raw0 = _small_problem()
     full = maximize(fn, raw0, steps=6, checkpoint=tmp_path / "full.npz", progress=False)
@@ -172,6 +173,7 @@ def test_interrupted_run_resumes_to_the_same_result(tmp_path):
         maximize(fn, raw0, steps=6, checkpoint=path, progress=False, fingerprint="other")
 
 
+@pytest.mark.slow
 def test_maximize_improves_stops_early_and_reports_failures():
     fn, raw0 = _small_problem()
     result = maximize(fn, raw0, steps=20, progress=False)

@@ -164,7 +164,8 @@ def test_serial_and_two_worker_cluster_runs_are_equal(tmp_path):
     _same(open_scan(serial), open_scan(cluster), exact=False)
 
 
-@pytest.mark.parametrize("workers", [0, pytest.param(2, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [0, 2])
 def test_killed_then_resumed_run_equals_an_uninterrupted_one(tmp_path, workers):
     """SIGKILL of the whole run (its process group: a LocalCluster's workers too) part way,
     then a rerun: the same arrays (integers exactly, floats to 1e-12), finished chunks kept,

@@ -146,7 +146,8 @@ def _central_fd(fn, x, h):
     return (fn(x + h) - fn(x - h)) / (2 * h)
 
 
-@pytest.mark.parametrize("N", [0, pytest.param(2, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("N", [0, 2])
 def test_gradients_match_finite_differences(N):
     v = random_vehicle(N, seed=5 + N)
     y0 = jnp.asarray(np.concatenate([[2.0, 0.4], np.full(N, 0.3)]))
