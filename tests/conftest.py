@@ -7,7 +7,8 @@ import pytest
 
 # The CLI's persistent compilation cache (MLVJAX_CACHE_DIR, default ~/.cache/mlvjax/jax) in
 # a folder of this test run's own: the tests neither write into the user's cache nor run
-# faster for what an earlier run left there (each pytest-xdist worker has its own).
+# faster for what an earlier run left there (pytest-xdist's workers inherit the folder
+# from the process that starts them, which removes it at its exit).
 if "MLVJAX_CACHE_DIR" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="mlvjax-test-cache-")
     os.environ["MLVJAX_CACHE_DIR"] = _cache
