@@ -191,15 +191,19 @@ def test_killed_then_resumed_run_equals_an_uninterrupted_one(tmp_path, workers):
     _same(whole, open_scan(cut), exact=False)
 
 
+def _flags(store):
+    """The folder of the chunks' done flags: one file a written chunk."""
+    return store / "scan.zarr" / "chunks" / "done" / "c"
+
+
 def _n_written(store) -> int:
-    """How many chunks are written: one file each in the done flags' folder (a cheap poll;
-    opening the store takes long enough for a compiled scan to finish meanwhile)."""
-    flags = store / "scan.zarr" / "chunks" / "done" / "c"
-    return len(list(flags.iterdir())) if flags.is_dir() else 0
+    """How many chunks are written (a cheap poll: opening the store takes long enough for a
+    compiled scan to finish meanwhile)."""
+    return len(list(_flags(store).iterdir())) if _flags(store).is_dir() else 0
 
 
 def _chunk_mtime(store, c):
-    return (store / "scan.zarr" / "chunks" / "done" / "c" / str(c)).stat().st_mtime_ns
+    return (_flags(store) / str(c)).stat().st_mtime_ns
 
 
 @pytest.mark.slow
