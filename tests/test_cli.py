@@ -97,6 +97,37 @@ def test_written_config_reads_back_to_the_same_run(tmp_path, monkeypatch):
         np.testing.assert_array_equal(a[k].values, b[k].values)
 
 
+@pytest.mark.parametrize("kind, data", [
+    ("RunConfig", {}),
+    ("RunConfig", {"vehicle": {"reduced": {"b": 0.5, "m": 3.0, "J": 1.0, "c": [1.0]}},
+                   "initial": {"phi": [0.1]}}),
+    ("RunConfig", {"rotor": {"kind": "piecewise_linear", "values": [0.0, 1.0, -1.0]}}),
+    ("ScanConfig", {}),
+    ("ScanConfig", {"scan": {"kind": "random", "n": 100}}),
+    ("ScanConfig", {"scan": {"kind": "lowdiscrepancy", "n": 10, "seed": 3, "points_per_chunk": 4}}),
+    ("OptimizeConfig", {}),
+    ("OptimizeConfig", {"objective": {"kind": "final_speed"}, "optimizer": {"name": "lbfgs"}}),
+    ("OptimizeConfig", {"waveform": {"family": "fourier"}, "motor": {"k_max": 2.0},
+                        "objective": {"aggregate": "softmin", "temperature": 0.1}}),
+])
+def test_every_resolved_config_reads_back(kind, data):
+    """The resolved config (every default filled in, as each job writes it to config.toml)
+    is a valid config of the same problem for every kind of table: keys that do not
+    apply to a table's choice (a grid's n and seed, L-BFGS's learning rate, a final
+    speed's window, a reduced vehicle's physical parameters) are left out, since reading
+    them back is an error."""
+    import tomllib
+
+    from mlvjax.app import config
+
+    cls = getattr(config, kind)
+    cfg = config.parse(cls, data)
+    text = config.to_toml(cfg)
+    assert config.parse(cls, tomllib.loads(text), "config.toml") == cfg
+    if kind == "ScanConfig":  # the grid's size is written out, not left to a default
+        assert ("shape = [64, 64]" in text) == (data == {})
+
+
 @pytest.mark.parametrize("text, key", [
     ("[solve]\nt1 = '5'\n", "[solve] t1"),                      # mistyped
     ("[solve]\nn_save = 11.5\n", "[solve] n_save"),              # no silent coercion

@@ -22,9 +22,9 @@ def _print_trajectory(s: dict, out_dir: Path) -> int:
     """Report a trajectory job; exit code 1 when its solve failed (what it reached is
     written)."""
     if s["failed"]:
-        print(f"mlvjax: error: the solve failed ({s['failed']}) at t = {s['t_reached']:.6g} of "
-              f"{s['t1']:.6g} after {s['num_steps']} steps; the saves it reached are in "
-              f"{out_dir / s['files'][0]}", file=sys.stderr)
+        print(f"mlvjax: error: the solve failed ({s['failed']}) after {s['num_steps']} steps, "
+              f"past its last save reached, at t = {s['t_reached']:.6g} (t1 = {s['t1']:.6g}); "
+              f"the saves it reached are in {out_dir / s['files'][0]}", file=sys.stderr)
         return EXIT_SOLVE_FAILED
     print(f"v1(t1) = {s['v1_final']:.6g}, t1^(-1/3) v1(t1) = {s['v1_scaled_final']:.6g}"
           + (f" (Proposition 2 limit Delta^(1/3) = {s['Delta_cbrt']:.6g})" if s.get("Delta_cbrt") else ""))

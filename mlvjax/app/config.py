@@ -67,6 +67,18 @@ class _Section(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
+    def _inapplicable(self) -> set[str]:
+        """The keys that do not apply to this table's choice (its validator refuses them
+        when given): left out of its dump, so that the resolved config reads back."""
+        return set()
+
+    @pydantic.model_serializer(mode="wrap")
+    def _applicable_only(self, handler):
+        data = handler(self)
+        for key in self._inapplicable():
+            data.pop(key, None)
+        return data
+
 
 # ------------------------------------------------------------------------------------------
 # [vehicle], [rotor], [initial], [solve]
@@ -102,6 +114,9 @@ class VehicleSection(_Section):
             if missing:
                 raise ValueError(f"missing {missing} (or give reduced = {{ b, m, J, c }})")
         return self
+
+    def _inapplicable(self):
+        return set(type(self).model_fields) - {"reduced"} if self.reduced is not None else set()
 
     def build(self) -> Vehicle:
         if self.reduced is not None:
@@ -308,6 +323,9 @@ class ObjectiveSection(SolverSection):
             raise ValueError("temperature applies to aggregate = 'softmin' only")
         return self
 
+    def _inapplicable(self):
+        return {"window"} if self.kind == "final_speed" else set()
+
     def build(self) -> dict:
         """The keyword arguments of ``speed_objective``."""
         measure = CubeRate(tuple(self.window)) if self.kind == "cube_rate" else FinalSpeed()
@@ -332,6 +350,9 @@ class OptimizerSection(_Section):
             raise ValueError(f"{sorted(ignored)} apply to name = 'adam' only (L-BFGS sets its "
                              "steps by a line search)")
         return self
+
+    def _inapplicable(self):
+        return {"learning_rate", "schedule"} if self.name == "lbfgs" else set()
 
     def build(self) -> optax.GradientTransformation:
         if self.name == "lbfgs":
@@ -367,15 +388,18 @@ class OptimizeConfig(_Section):
 
 
 class SampleSection(SolverSection):
-    """[scan]: the sample (``mlvjax.scan.Sample``), the horizon T and the solver."""
+    """[scan]: the sample (``mlvjax.scan.Sample``), the horizon T and the solver. A grid
+    takes ``shape`` (default 64 points along each name), a random or lowdiscrepancy
+    sample ``n`` and ``seed`` (default 0); the keys of the other kind are refused, and
+    left out of the resolved config."""
 
     kind: Literal["grid", "random", "lowdiscrepancy"] = "grid"
     names: list[str] = ["v1", "omega"]
     lo: list[float] = [-5.0, -3.0]
     hi: list[float] = [5.0, 3.0]
     shape: list[int] | None = None
-    n: Annotated[int, Field(ge=0)] = 0
-    seed: int = 0
+    n: int | None = None
+    seed: int | None = None
     T: float = 100.0
     points_per_chunk: Annotated[int, Field(ge=1)] | None = None
 
@@ -385,12 +409,22 @@ class SampleSection(SolverSection):
             raise ValueError("n and seed apply to a random or lowdiscrepancy sample, not a grid")
         if self.kind != "grid" and "shape" in self.model_fields_set:
             raise ValueError(f"shape applies to a grid, not a {self.kind} sample (give n)")
+        # the defaults of the kind, filled in so that the resolved config says them
+        if self.kind == "grid" and self.shape is None:
+            object.__setattr__(self, "shape", [64] * len(self.names))
+        if self.kind != "grid" and self.seed is None:
+            object.__setattr__(self, "seed", 0)
+        self.sample()  # Sample's own checks (n >= 1, one grid size a name), at parse time
         return self
 
+    def _inapplicable(self):
+        return {"n", "seed"} if self.kind == "grid" else {"shape"}
+
     def sample(self) -> Sample:
-        shape = self.shape if self.shape is not None else ([64, 64] if self.kind == "grid" else ())
+        grid = self.kind == "grid"
         return Sample(names=tuple(self.names), kind=self.kind, lo=self.lo, hi=self.hi,
-                      shape=tuple(shape), n=self.n, seed=self.seed)
+                      shape=tuple(self.shape) if grid else (), n=0 if grid else self.n,
+                      seed=0 if grid else self.seed)
 
 
 class ClassifySection(_Section):
