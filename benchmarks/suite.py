@@ -132,19 +132,20 @@ def gradient(batch):
     rev = jax.jit(jax.grad(lambda c: total(c, engine=mlvjax.Engine.ENSEMBLE)))
     jax.block_until_ready(rev(coef))
     t_rev, g_rev = best_of(lambda: jax.block_until_ready(rev(coef)), 2)
+    # each row as soon as it is measured (a run cut short keeps what it measured)
+    row(f"(c) forward solve, batch {batch}, T = 200 (plain / under jit)", f"{t_fwd:.2f} s / {t_fwd1:.2f} s")
+    row("(c) gradient, 32 coefficients, reverse mode, Engine.ENSEMBLE", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
+        "<= 3x forward", t_rev / t_fwd <= 3, "the ensemble engine's discrete adjoint, sharded")
     rev_dfx = jax.jit(jax.grad(total))  # AUTO under grad: diffrax, one device
     jax.block_until_ready(rev_dfx(coef))
     t_dfx, g_dfx = best_of(lambda: jax.block_until_ready(rev_dfx(coef)), 2)
+    agree_dfx = float(jnp.max(jnp.abs(g_rev - g_dfx)) / jnp.max(jnp.abs(g_dfx)))
+    row("(c) gradient, reverse mode, diffrax (Engine.AUTO under grad)", f"{t_dfx:.2f} s = {t_dfx / t_fwd:.1f}x fwd",
+        note=f"one device; agrees with the ensemble adjoint to {agree_dfx:.1e}")
     fm = jax.jit(jax.jacfwd(lambda c: total(c, diffrax.ForwardMode())))
     jax.block_until_ready(fm(coef))
     t_fm, g_fm = best_of(lambda: jax.block_until_ready(fm(coef)), 2)
     agree = float(jnp.max(jnp.abs(g_rev - g_fm)) / jnp.max(jnp.abs(g_rev)))
-    row(f"(c) forward solve, batch {batch}, T = 200 (plain / under jit)", f"{t_fwd:.2f} s / {t_fwd1:.2f} s")
-    row("(c) gradient, 32 coefficients, reverse mode, Engine.ENSEMBLE", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
-        "<= 3x forward", t_rev / t_fwd <= 3, "the ensemble engine's discrete adjoint, sharded")
-    agree_dfx = float(jnp.max(jnp.abs(g_rev - g_dfx)) / jnp.max(jnp.abs(g_dfx)))
-    row("(c) gradient, reverse mode, diffrax (Engine.AUTO under grad)", f"{t_dfx:.2f} s = {t_dfx / t_fwd:.1f}x fwd",
-        note=f"one device; agrees with the ensemble adjoint to {agree_dfx:.1e}")
     row("(c) gradient, 32 coefficients, forward mode (jacfwd)", f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
         "<= 3x forward", t_fm / t_fwd <= 3, f"modes agree to {agree:.1e}")
     return {"forward_s": t_fwd, "forward_jit_s": t_fwd1, "reverse_s": t_rev, "reverse_diffrax_s": t_dfx,
