@@ -310,6 +310,9 @@ def _run_cli(args, capsys):
     ("basin", "[scan]\nT = '100'\n", "[scan] T"),
     ("basin", "[scan]\nkind = 'grid'\nn = 100\n", "n and seed apply to a random"),
     ("basin", "[scan]\nkind = 'random'\nn = 10\nshape = [4, 4]\n", "shape applies to a grid"),
+    ("basin", "[scan]\nkind = 'random'\n", "needs n >= 1"),                   # at parse time
+    ("basin", "[scan]\nnames = ['v1', 'omega', 'phi1']\nlo = [0.0, 0.0, 0.0]\nhi = [1.0, 1.0, 1.0]\n",
+     "a grid of 3 names needs shape"),
     ("optimize", "[optimizer]\nname = 'lbfgs'\nlearning_rate = 0.1\n", "apply to name = 'adam' only"),
 ])
 def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command, text, key):

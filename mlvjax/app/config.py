@@ -389,7 +389,7 @@ class OptimizeConfig(_Section):
 
 class SampleSection(SolverSection):
     """[scan]: the sample (``mlvjax.scan.Sample``), the horizon T and the solver. A grid
-    takes ``shape`` (default 64 points along each name), a random or lowdiscrepancy
+    takes ``shape`` (default 64 points along each of one or two names), a random or lowdiscrepancy
     sample ``n`` and ``seed`` (default 0); the keys of the other kind are refused, and
     left out of the resolved config."""
 
@@ -411,6 +411,9 @@ class SampleSection(SolverSection):
             raise ValueError(f"shape applies to a grid, not a {self.kind} sample (give n)")
         # the defaults of the kind, filled in so that the resolved config says them
         if self.kind == "grid" and self.shape is None:
+            if len(self.names) > 2:  # 64 along each of d names would be 64^d points
+                raise ValueError(f"a grid of {len(self.names)} names needs shape (the default, "
+                                 "64 points along each name, is for one or two)")
             object.__setattr__(self, "shape", [64] * len(self.names))
         if self.kind != "grid" and self.seed is None:
             object.__setattr__(self, "seed", 0)
