@@ -67,15 +67,23 @@ class _Section(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
-    def _inapplicable(self) -> set[str]:
-        """The keys that do not apply to this table's choice (its validator refuses them
-        when given): left out of its dump, so that the resolved config reads back."""
-        return set()
+    def _inapplicable(self) -> tuple[set[str], str]:
+        """The keys that do not apply to this table's choice, and the reason why (``{given}``
+        in it: those given): refused when given, left out of the table's dump (so that the
+        resolved config reads back)."""
+        return set(), ""
+
+    @pydantic.model_validator(mode="after")
+    def _no_inapplicable_keys(self):
+        keys, reason = self._inapplicable()
+        if given := keys & self.model_fields_set:
+            raise ValueError(reason.format(given=sorted(given)))
+        return self
 
     @pydantic.model_serializer(mode="wrap")
     def _applicable_only(self, handler):
         data = handler(self)
-        for key in self._inapplicable():
+        for key in self._inapplicable()[0]:
             data.pop(key, None)
         return data
 
@@ -105,10 +113,7 @@ class VehicleSection(_Section):
     reduced: ReducedSection | None = None
 
     @pydantic.model_validator(mode="after")
-    def _one_kind(self):
-        physical = self.model_fields_set - {"reduced"}
-        if self.reduced is not None and physical:
-            raise ValueError(f"give either reduced or the physical parameters, not both (got {sorted(physical)})")
+    def _physical_given(self):
         if self.reduced is None:
             missing = [k for k in ("m0", "I0", "a0") if getattr(self, k) is None]
             if missing:
@@ -116,7 +121,10 @@ class VehicleSection(_Section):
         return self
 
     def _inapplicable(self):
-        return set(type(self).model_fields) - {"reduced"} if self.reduced is not None else set()
+        if self.reduced is None:
+            return set(), ""
+        return (set(type(self).model_fields) - {"reduced"},
+                "give either reduced or the physical parameters, not both (got {given})")
 
     def build(self) -> Vehicle:
         if self.reduced is not None:
@@ -315,8 +323,6 @@ class ObjectiveSection(SolverSection):
 
     @pydantic.model_validator(mode="after")
     def _consistent(self):
-        if self.kind == "final_speed" and "window" in self.model_fields_set:
-            raise ValueError("window applies to kind = 'cube_rate' only")
         if self.aggregate == "softmin" and self.temperature is None:
             raise ValueError("aggregate = 'softmin' needs a temperature > 0")
         if self.aggregate == "mean" and self.temperature is not None:
@@ -324,7 +330,8 @@ class ObjectiveSection(SolverSection):
         return self
 
     def _inapplicable(self):
-        return {"window"} if self.kind == "final_speed" else set()
+        return ({"window"} if self.kind == "final_speed" else set(),
+                "window applies to kind = 'cube_rate' only")
 
     def build(self) -> dict:
         """The keyword arguments of ``speed_objective``."""
@@ -343,16 +350,9 @@ class OptimizerSection(_Section):
     patience: Annotated[int, Field(ge=1)] = 30
     tol: Annotated[float, Field(ge=0)] = 1e-6
 
-    @pydantic.model_validator(mode="after")
-    def _no_ignored_keys(self):
-        ignored = {"learning_rate", "schedule"} & self.model_fields_set
-        if self.name == "lbfgs" and ignored:
-            raise ValueError(f"{sorted(ignored)} apply to name = 'adam' only (L-BFGS sets its "
-                             "steps by a line search)")
-        return self
-
     def _inapplicable(self):
-        return {"learning_rate", "schedule"} if self.name == "lbfgs" else set()
+        return ({"learning_rate", "schedule"} if self.name == "lbfgs" else set(),
+                "{given} apply to name = 'adam' only (L-BFGS sets its steps by a line search)")
 
     def build(self) -> optax.GradientTransformation:
         if self.name == "lbfgs":
@@ -404,11 +404,7 @@ class SampleSection(SolverSection):
     points_per_chunk: Annotated[int, Field(ge=1)] | None = None
 
     @pydantic.model_validator(mode="after")
-    def _no_ignored_keys(self):
-        if self.kind == "grid" and {"n", "seed"} & self.model_fields_set:
-            raise ValueError("n and seed apply to a random or lowdiscrepancy sample, not a grid")
-        if self.kind != "grid" and "shape" in self.model_fields_set:
-            raise ValueError(f"shape applies to a grid, not a {self.kind} sample (give n)")
+    def _kind_defaults(self):
         # the defaults of the kind, filled in so that the resolved config says them
         if self.kind == "grid" and self.shape is None:
             if len(self.names) > 2:  # 64 along each of d names would be 64^d points
@@ -421,7 +417,9 @@ class SampleSection(SolverSection):
         return self
 
     def _inapplicable(self):
-        return {"n", "seed"} if self.kind == "grid" else {"shape"}
+        if self.kind == "grid":
+            return {"n", "seed"}, "n and seed apply to a random or lowdiscrepancy sample, not a grid"
+        return {"shape"}, f"shape applies to a grid, not a {self.kind} sample (give n)"
 
     def sample(self) -> Sample:
         grid = self.kind == "grid"
