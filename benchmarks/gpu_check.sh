@@ -15,9 +15,9 @@
 # machine; the JAX there need not be the version pinned in pyproject.toml: the versions
 # file says which ran.
 set -uo pipefail
-out=${1:?usage: bash benchmarks/gpu_check.sh OUTPUT_FOLDER}
+mkdir -p "${1:?usage: bash benchmarks/gpu_check.sh OUTPUT_FOLDER}" || exit 1
+out=$(cd "$1" && pwd)  # before the cd below: a relative folder is the caller's
 limit=${GPU_CHECK_LIMIT_S:-240}
-mkdir -p "$out"
 cd "$(dirname "$0")/.."
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
 {
