@@ -130,8 +130,9 @@ def test_tangents_at_unstable_fixed_points_equal_the_matrix_exponential():
         assert np.abs(expected).max() > 1e16
         np.testing.assert_allclose(s.jacobian[i], expected, rtol=1e-7, atol=1e-7 * np.abs(expected).max())
     capped = mlvjax.SolverSettings(max_steps=5000)
-    componentwise = mlvjax.sensitivities(VEHICLE, zero, y0, T, settings=capped,
-                                         control=mlvjax.solve.TangentControl.COMPONENTWISE)
+    with pytest.warns(mlvjax.SolveFailedWarning, match="max_steps_reached"):
+        componentwise = mlvjax.sensitivities(VEHICLE, zero, y0, T, settings=capped,
+                                             control=mlvjax.solve.TangentControl.COMPONENTWISE)
     assert np.any(componentwise.result != 0)
     mild, h = np.array([[2.0, 0.1, 0.3, -0.2], [3.0, -0.2, 1.0, 0.5]]), 1e-6
     s = mlvjax.sensitivities(VEHICLE, zero, mild, 20.0)
