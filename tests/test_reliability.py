@@ -279,6 +279,28 @@ def test_damaged_copied_or_foreign_chunks_are_named_and_recomputed(tmp_path):
         np.testing.assert_array_equal(again[k].values, ref[k].values, err_msg=k)
 
 
+def test_a_chunk_written_but_not_flagged_done_reads_as_fill_values_and_is_recomputed(tmp_path):
+    """A run killed between a chunk's data and its done flag (write_chunk writes the flag
+    last): the store opens with that chunk's points as fill values, counted nowhere, and
+    the rerun recomputes it."""
+    store = tmp_path / "s"
+    ref = _small_scan(store).load()
+    (store / "scan.zarr" / "chunks" / "done" / "c" / "1").unlink()  # the flag, never written
+    lost = slice(2, 4)  # chunk 1's points
+    for check in (True, False):
+        ds = open_scan(store, check=check)
+        assert (ds.attrs["chunks_done"], ds.attrs["complete"]) == (2, False)
+        assert np.all(ds.fate.values[lost] == -1) and np.all(np.isnan(ds.v1_final.values[lost]))
+        assert ds.fate.dtype == ref.fate.dtype and ds.fate.attrs == ref.fate.attrs
+        for k in ref.data_vars:  # the finished chunks as they were
+            np.testing.assert_array_equal(np.delete(ds[k].values, lost, axis=0),
+                                          np.delete(ref[k].values, lost, axis=0), err_msg=k)
+    again = _small_scan(store).load()
+    assert again.attrs["complete"]
+    for k in ref.data_vars:
+        np.testing.assert_array_equal(again[k].values, ref[k].values, err_msg=k)
+
+
 def test_damaged_claim_names_the_file(tmp_path):
     store = tmp_path / "s"
     _small_scan(store)

@@ -19,7 +19,7 @@ Layout of the folder ``path``:
   file is named, and recomputed by the next run.
 - ``mlvjax-ready``: written once the empty store (metadata and coordinates) exists.
 
-Chunks not yet computed read as the fill values (NaN, -1), so a partial scan opens and maps.
+Chunks not done read as the fill values (NaN, -1), so a partial scan opens and maps.
 """
 
 import hashlib
@@ -281,7 +281,8 @@ def open_scan(path, *, check: bool = True):
 
     Dimensions: a grid's named coordinates, or ``point`` for a sample (each sampled
     coordinate a variable over it). Variables: ``output_spec`` (see ``mlvjax.scan``); chunks not
-    yet computed hold the fill values (NaN, -1). Attributes: the definition, fingerprint,
+    finished (no done flag: not yet computed, or a run killed before it flagged them) read as
+    the fill values (NaN, -1), so the data shown are the ``chunks_done`` counted. Attributes: the definition, fingerprint,
     versions and labels as stored, and ``complete`` / ``chunks_done`` / ``chunks_total``
     as of this call. ``check`` reads every done chunk back and raises a ValueError naming
     the damaged ones (a rerun of the scan recomputes them).
@@ -299,18 +300,35 @@ def open_scan(path, *, check: bool = True):
             raise ValueError(f"{len(status.damaged)} chunk(s) of {path} cannot be used: chunk {c} "
                              f"{why}" + (f" (and {more} more)" if more else "")
                              + "; rerun the scan to recompute them")
-        n_done = len(status.sound)
+        usable = status.sound
     else:
         per = xr.open_zarr(path / ZARR, group=CHUNKS_GROUP, consolidated=False)
-        n_done = int(per["done"].values.sum())
+        usable = np.flatnonzero(per["done"].values)
+    layout = layout_of(meta)
     ds = xr.open_zarr(path / ZARR, consolidated=False)
     ds = ds[list(ds.attrs.get("variables", ds.data_vars))]  # in the order of output_spec
+    if len(usable) < layout.n_chunks:
+        ds = _fill_unfinished(ds, layout, usable)
     for dim in set(TRAILING_DIMS.values()) & set(ds.dims):  # the names of their entries
         names = ds[dim].attrs["names"].split()
         ds = ds.assign_coords({dim: [int(x) if x.isdigit() else x for x in names]})
-    n_chunks = layout_of(meta).n_chunks
+    n_chunks, n_done = layout.n_chunks, len(usable)
     ds.attrs.update(complete=n_done == n_chunks, chunks_done=n_done, chunks_total=n_chunks)
     return ds
+
+
+def _fill_unfinished(ds, layout: Layout, usable):
+    """The dataset with every chunk not in ``usable`` read as the fill values: a run killed
+    between a chunk's data and its done flag leaves data that no count includes (and a
+    rerun recomputes), which must not show as results."""
+    import dask.array as da
+    import xarray as xr
+
+    keep = np.zeros(layout.shape, bool)
+    for c in usable:
+        keep[tuple(layout.region(c).values())] = True
+    keep = xr.DataArray(da.from_array(keep, chunks=layout.chunk_shape), dims=layout.dims)
+    return ds.assign({k: v.where(keep, v.encoding["fill_value"]) for k, v in ds.data_vars.items()})
 
 
 def chunk_seconds(path) -> np.ndarray:
