@@ -282,10 +282,11 @@ def open_scan(path, *, check: bool = True):
     Dimensions: a grid's named coordinates, or ``point`` for a sample (each sampled
     coordinate a variable over it). Variables: ``output_spec`` (see ``mlvjax.scan``); chunks not
     finished (no done flag: not yet computed, or a run killed before it flagged them) read as
-    the fill values (NaN, -1), so the data shown are the ``chunks_done`` counted. Attributes: the definition, fingerprint,
-    versions and labels as stored, and ``complete`` / ``chunks_done`` / ``chunks_total``
-    as of this call. ``check`` reads every done chunk back and raises a ValueError naming
-    the damaged ones (a rerun of the scan recomputes them).
+    the fill values (NaN, -1), so the data shown are the ``chunks_done`` counted.
+    Attributes: the definition, fingerprint, versions and labels as stored, and ``complete``
+    / ``chunks_done`` / ``chunks_total`` as of this call. ``check`` reads every done chunk
+    back and raises a ValueError naming the damaged ones (a rerun of the scan recomputes
+    them).
     """
     import xarray as xr
 
