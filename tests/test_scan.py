@@ -198,8 +198,9 @@ def _flags(store):
 
 def _n_written(store) -> int:
     """How many chunks are written (a cheap poll: opening the store takes long enough for a
-    compiled scan to finish meanwhile)."""
-    return len(list(_flags(store).iterdir())) if _flags(store).is_dir() else 0
+    compiled scan to finish meanwhile). Only the flags' own files count: zarr writes each
+    file as ``<name>.<uuid>.partial`` beside it, then renames it into place."""
+    return sum(f.name.isdigit() for f in _flags(store).iterdir()) if _flags(store).is_dir() else 0
 
 
 def _chunk_mtime(store, c):
