@@ -1,7 +1,7 @@
 """Where suite (c)'s gradient spends its time, kernel by kernel, as shares of one run.
 
 The gradient of sum v1(T) in the 32 coefficients of a 16-harmonic Fourier rotor (Fig. 7
-vehicle, the suite's initial states, Engine.ENSEMBLE; T = 20 by default, about 700 loop
+vehicle, the suite's initial states, default settings; T = 20 by default, about 700 loop
 iterations, which keeps the trace small), run once under JAX's profiler with
 XLA's per-kernel trace events on: the time of the backward pass's loop (the longest
 while-loop event; the other loops' own events do not always span their bodies) and the
@@ -69,8 +69,8 @@ def main(argv=None):
     devices = jax.devices()[:args.devices]
     vehicle, y0 = fig7_vehicle(), initial_conditions(args.batch)
     coef = jnp.zeros(32).at[16].set(1.0).at[17:20].set(0.05)
-    batch = mlvjax.BatchSettings(engine=mlvjax.Engine.ENSEMBLE, devices=devices,
-                                 chunk_size=-(-args.batch // len(devices)))
+    batch = mlvjax.BatchSettings(devices=devices,
+                                 engine=mlvjax.EnsembleEngine(chunk_size=-(-args.batch // len(devices))))
 
     def total(c):
         rotor = mlvjax.FourierRotor(2 * math.pi, cos=c[:16], sin=c[16:])

@@ -8,7 +8,9 @@
 (b) long horizon t1 = 1e5: cost per rotor period for one trajectory and a batch of 256,
     against t1 = 1e3;
 (c) the gradient of the final speed with respect to 32 Fourier coefficients, batch 256,
-    T = 200, reverse and forward mode, over the forward solve;
+    T = 200, by plain ``jax.grad`` (default settings), inside ``jax.jit(jax.value_and_grad)``
+    in an optax loop, through 50 saves, by a named engine, diffrax and forward mode, over
+    the forward solve; the default gradient's cold compile;
 (d) N = 1, 2, 4, 8, 16, 32 at batch 1024: cost per step against N;
 (e) batch sizes 256 to 65536: time per trajectory and peak memory;
 (f) compile time cold and from JAX's persistent compilation cache (fresh processes).
@@ -73,8 +75,13 @@ def standard_batch(n, repeat):
     t_mx, sol = best_of(run, repeat)
     ratio = t_nb / t_mx
     row("(a) numba DP5(4) prange, 4096 trajectories", f"{n / t_nb:.0f} traj/s, err {err(y_nb):.1e}")
-    row("(a) mlvjax Tsit5, same batch", f"{n / t_mx:.0f} traj/s, err {err(np.asarray(sol.ys[:, -1])):.1e}",
-        ">= 3x numba", ratio >= 3.0, f"{ratio:.2f}x numba (stretch 4x)")
+    row("(a) mlvjax Tsit5, same batch, plain call", f"{n / t_mx:.0f} traj/s, err {err(np.asarray(sol.ys[:, -1])):.1e}",
+        ">= 4x numba", ratio >= 4.0, f"{ratio:.2f}x numba")
+    jitted = jax.jit(lambda y: mlvjax.simulate(vehicle, rotor, y, 200.0).ys)
+    jax.block_until_ready(jitted(y0))
+    t_jit, _ = best_of(lambda: jax.block_until_ready(jitted(y0)), repeat)
+    row("(a) the same under jax.jit, default settings", f"{n / t_jit:.0f} traj/s = {t_jit / t_mx:.2f}x plain",
+        "<= 1.1x plain", t_jit / t_mx <= 1.1)
     from scipy.integrate import solve_ivp
 
     from mlvjax.model import reduced_vector_field
@@ -89,7 +96,8 @@ def standard_batch(n, repeat):
     e_sp = float(np.max(np.abs(y_sp - ref[:m]) / (1e-10 + np.abs(ref[:m]))))
     row("(a) scipy solve_ivp RK45 loop (jitted JAX RHS), 16 traj.", f"{per * 1e3:.0f} ms/traj, err {e_sp:.1e}",
         note=f"mlvjax is {per / (t_mx / n):.0f}x faster per trajectory")
-    return {"numba_traj_s": n / t_nb, "mlvjax_traj_s": n / t_mx, "first_call_s": first}
+    return {"numba_traj_s": n / t_nb, "mlvjax_traj_s": n / t_mx, "jit_traj_s": n / t_jit,
+            "first_call_s": first}
 
 
 def long_horizon(t1_long, batch):
@@ -113,43 +121,111 @@ def long_horizon(t1_long, batch):
     return out
 
 
-def gradient(batch):
+def gradient(batch, steps=20):
+    """The gradient targets, on the path JAX users write: plain ``jax.grad`` and ``jax.jit``
+    with default settings (the ensemble engine's discrete adjoint), against the forward
+    solve, an explicitly named engine and diffrax's reverse mode."""
+    import optax
+
     vehicle = fig7_vehicle()
     y0 = initial_conditions(batch)
     coef = jnp.zeros(32).at[16].set(1.0).at[17:20].set(0.05)
+    ts = jnp.linspace(20.0, 200.0, 50)
 
-    def total(c, adjoint=None, engine=mlvjax.Engine.AUTO):
-        rotor = mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:])
-        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 200.0, settings=mlvjax.SolverSettings(adjoint=adjoint),
+    def rotor(c):
+        return mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:])
+
+    def total(c, adjoint=None, engine=None):
+        settings = mlvjax.SolverSettings() if adjoint is None else mlvjax.SolverSettings(adjoint=adjoint)
+        return jnp.sum(mlvjax.simulate(vehicle, rotor(c), y0, 200.0, settings=settings,
                                        batch=mlvjax.BatchSettings(engine=engine)).v1[..., -1])
 
-    fwd_plain = lambda: jax.block_until_ready(total(coef))  # noqa: E731  (sharded, not traced)
-    fwd_plain()
-    t_fwd, _ = best_of(fwd_plain, 2)
+    def fit(c):  # the spread of t^(-1/3) v1 over 50 saves (Fig. 7's growth law), least squares
+        w = mlvjax.simulate(vehicle, rotor(c), y0, 200.0, saveat=ts).v1 * ts ** (-1 / 3)
+        return jnp.mean((w - jnp.mean(w, axis=-1, keepdims=True)) ** 2)
+
+    def timed(fn, repeat=2):
+        jax.block_until_ready(fn())
+        return best_of(lambda: jax.block_until_ready(fn()), repeat)
+
+    t_fwd, _ = timed(lambda: total(coef))
     fwd_jit = jax.jit(total)
-    jax.block_until_ready(fwd_jit(coef))
-    t_fwd1, _ = best_of(lambda: jax.block_until_ready(fwd_jit(coef)), 2)
-    rev = jax.jit(jax.grad(lambda c: total(c, engine=mlvjax.Engine.ENSEMBLE)))
-    jax.block_until_ready(rev(coef))
-    t_rev, g_rev = best_of(lambda: jax.block_until_ready(rev(coef)), 2)
-    # each row as soon as it is measured (a run cut short keeps what it measured)
-    row(f"(c) forward solve, batch {batch}, T = 200 (plain / under jit)", f"{t_fwd:.2f} s / {t_fwd1:.2f} s")
-    row("(c) gradient, 32 coefficients, reverse mode, Engine.ENSEMBLE", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
+    t_fwd_jit, _ = timed(lambda: fwd_jit(coef))
+    row(f"(c) forward solve, batch {batch}, T = 200: plain", f"{t_fwd:.2f} s")
+    row("(c) the same under jax.jit", f"{t_fwd_jit:.2f} s = {t_fwd_jit / t_fwd:.2f}x plain", "<= 1.1x plain",
+        t_fwd_jit / t_fwd <= 1.1)
+    grad = jax.grad(total)
+    t_rev, g_rev = timed(lambda: grad(coef))
+    row("(c) jax.grad, 32 coefficients, default settings", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
         "<= 3x forward", t_rev / t_fwd <= 3, "the ensemble engine's discrete adjoint, sharded")
-    rev_dfx = jax.jit(jax.grad(total))  # AUTO under grad: diffrax, one device
-    jax.block_until_ready(rev_dfx(coef))
-    t_dfx, g_dfx = best_of(lambda: jax.block_until_ready(rev_dfx(coef)), 2)
+    named = jax.grad(lambda c: total(c, engine=mlvjax.EnsembleEngine()))
+    t_named, _ = timed(lambda: named(coef))
+    row("(c) the same, EnsembleEngine() named", f"{t_named:.2f} s",
+        note=f"default / named {t_rev / t_named:.2f}x (target <= 1.1x)")
+    row("(c) default gradient within 1.1x of the named engine's", f"{t_rev / t_named:.2f}x", "<= 1.1x",
+        t_rev / t_named <= 1.1)
+
+    optimiser = optax.adam(1e-3)
+
+    @jax.jit
+    def step(c, state):
+        value, g = jax.value_and_grad(total)(c)
+        updates, state = optimiser.update(-g, state)  # ascent on the final speed
+        return optax.apply_updates(c, updates), state, value
+
+    c, state = coef, optimiser.init(coef)
+    jax.block_until_ready(step(c, state))
+    start = time.perf_counter()
+    for _ in range(steps):
+        c, state, value = step(c, state)
+    jax.block_until_ready(value)
+    per_step = (time.perf_counter() - start) / steps
+    row(f"(c) jit(value_and_grad) in an optax loop, {steps} steps", f"{per_step:.2f} s/step = "
+        f"{per_step / t_rev:.2f}x grad", "<= 1.2x grad", per_step / t_rev <= 1.2)
+
+    t_fit_fwd, _ = timed(lambda: fit(coef))
+    fit_grad = jax.grad(fit)
+    t_fit, _ = timed(lambda: fit_grad(coef))
+    row("(c) jax.grad through 50 saves in [20, 200] (t^(-1/3) v1 fit)",
+        f"{t_fit:.2f} s = {t_fit / t_fit_fwd:.1f}x fwd", "<= 4x forward", t_fit / t_fit_fwd <= 4,
+        f"forward with the same saves {t_fit_fwd:.2f} s")
+
+    dfx = jax.jit(jax.grad(lambda c: total(c, engine=mlvjax.DiffraxEngine())))
+    t_dfx, g_dfx = timed(lambda: dfx(coef), 1)
     agree_dfx = float(jnp.max(jnp.abs(g_rev - g_dfx)) / jnp.max(jnp.abs(g_dfx)))
-    row("(c) gradient, reverse mode, diffrax (Engine.AUTO under grad)", f"{t_dfx:.2f} s = {t_dfx / t_fwd:.1f}x fwd",
-        note=f"one device; agrees with the ensemble adjoint to {agree_dfx:.1e}")
+    row("(c) jax.grad with DiffraxEngine() (diffrax's reverse mode)", f"{t_dfx:.2f} s = {t_dfx / t_fwd:.1f}x fwd",
+        note=f"one device; agrees with the default gradient to {agree_dfx:.1e}")
     fm = jax.jit(jax.jacfwd(lambda c: total(c, diffrax.ForwardMode())))
-    jax.block_until_ready(fm(coef))
-    t_fm, g_fm = best_of(lambda: jax.block_until_ready(fm(coef)), 2)
+    t_fm, g_fm = timed(lambda: fm(coef))
     agree = float(jnp.max(jnp.abs(g_rev - g_fm)) / jnp.max(jnp.abs(g_rev)))
-    row("(c) gradient, 32 coefficients, forward mode (jacfwd)", f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
-        "<= 3x forward", t_fm / t_fwd <= 3, f"modes agree to {agree:.1e}")
-    return {"forward_s": t_fwd, "forward_jit_s": t_fwd1, "reverse_s": t_rev, "reverse_diffrax_s": t_dfx,
-            "forward_mode_s": t_fm}
+    row("(c) jax.jacfwd, ForwardMode (the ensemble engine's while loop)", f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
+        note=f"modes agree to {agree:.1e}")
+    cold = float(subprocess.run([sys.executable, "-c", COMPILE_GRADIENT], capture_output=True, text=True,
+                                check=True).stdout.split()[-1])
+    row("(c) compile of the default gradient, cold", f"{cold:.2f} s", "<= 10 s", cold <= 10)
+    return {"forward_s": t_fwd, "forward_jit_s": t_fwd_jit, "reverse_s": t_rev, "reverse_named_s": t_named,
+            "optax_step_s": per_step, "fit_forward_s": t_fit_fwd, "fit_grad_s": t_fit,
+            "reverse_diffrax_s": t_dfx, "forward_mode_s": t_fm, "compile_gradient_s": cold}
+
+
+COMPILE_GRADIENT = """
+import time, sys
+sys.path.insert(0, %r)
+import jax, jax.numpy as jnp
+import mlvjax
+from mlvjax.model.presets import fig7_vehicle
+from core_batch import initial_conditions
+y0, coef = initial_conditions(256), jnp.zeros(32).at[16].set(1.0)
+def total(c, t1):
+    rotor = mlvjax.FourierRotor(6.283185307179586, cos=c[:16], sin=c[16:])
+    return jnp.sum(mlvjax.simulate(fig7_vehicle(), rotor, y0, t1).v1[..., -1])
+grad = jax.grad(total)
+t0 = time.perf_counter()
+jax.block_until_ready(grad(coef, 1.0))
+t1 = time.perf_counter()
+jax.block_until_ready(grad(coef, 1.0))
+print((t1 - t0) - (time.perf_counter() - t1))
+""" % os.path.dirname(os.path.abspath(__file__))
 
 
 def n_scaling(batch):

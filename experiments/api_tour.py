@@ -36,7 +36,7 @@ print(f"batch: {batch.ys.shape}, all succeeded: {bool(np.all(batch.success))}, "
 # How to solve is one object (the defaults are defined once), how to batch another.
 reference = mlvjax.SolverSettings(solver=diffrax.Dopri8(), rtol=1e-12, atol=1e-14)
 ref = mlvjax.simulate(vehicle, rotor, y0[:8], 200.0, settings=reference,
-                      batch=mlvjax.BatchSettings(chunk_size=4))
+                      batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=4)))
 print("max rel. difference to Dopri8 at rtol 1e-12:",
       float(np.max(np.abs(batch.v1[:8, -1] / ref.v1[:, -1] - 1))))
 
@@ -49,7 +49,8 @@ rate, aux = speed_objective(vehicle, rotor, y0[:4], 200.0, measure=CubeRate((20.
 print("rate of v1^3 / Delta:", float(rate / mlvjax.asymptotics.Delta(vehicle, rotor)))
 
 
-# A gradient: d v1(T) / d (Fourier coefficients of k).
+# A gradient: d v1(T) / d (Fourier coefficients of k), by the ensemble engine's discrete
+# adjoint (jax.grad and jax.jit take the same engine as a plain call).
 def final_speed(sin_coefficients):
     r = mlvjax.FourierRotor(period=2 * np.pi, sin=sin_coefficients)
     return mlvjax.simulate(vehicle, r, [10.0, 1.0, 0.5, 0.5], 200.0).v1[-1]

@@ -10,7 +10,7 @@ sinusoid, adam (--steps, learning rate --lr decayed by a cosine schedule) maximi
   single: the rate of one state, (v1, omega) = (1, 0);
   basin:  the soft minimum (``SoftMin``) of the rates of --design-points states (an R_d
           low-discrepancy sample of the basin), the gradient of the whole batch by the
-          ensemble engine's discrete adjoint (``BatchSettings(engine=Engine.ENSEMBLE)``).
+          ensemble engine's discrete adjoint (the default engine under ``jax.grad``).
 
 Both (and the sinusoid) are compared on --eval-points other states of the basin (uniform
 random): the fraction whose rate reaches half the sinusoid's Delta, the worst rate, the soft
@@ -70,7 +70,6 @@ def main(argv=None):
     vehicle = fig7_vehicle()
     waveform = motor.FourierWaveform(P, motor.MotorLimits(tau_max=1.0), 8)
     measure = CubeRate((T / 2, T))
-    ensemble = mlvjax.BatchSettings(engine=mlvjax.Engine.ENSEMBLE)
     sinusoid = waveform.rotor(waveform.sinusoid())
     delta_sin = float(3 * sinusoid.mean_kdot_sq() / (vehicle.reduced().b * vehicle.reduced().mass))
     design = states(Sample(kind="lowdiscrepancy", n=args.design_points, **BASIN), vehicle)
@@ -78,7 +77,7 @@ def main(argv=None):
 
     objectives = {
         "single": (BASE, {"measure": measure}),
-        "basin": (design, {"measure": measure, "aggregate": SoftMin(0.05 * delta_sin), "batch": ensemble}),
+        "basin": (design, {"measure": measure, "aggregate": SoftMin(0.05 * delta_sin)}),
     }
     rotors, report = {"sinusoid": sinusoid}, {"delta_sinusoid": delta_sin}
     for name, (y0, objective) in objectives.items():

@@ -47,8 +47,9 @@ from .solve import (
     RESULT_NAMES,
     AbstractForm,
     BatchSettings,
+    DiffraxEngine,
     EnergyForm,
-    Engine,
+    EnsembleEngine,
     FullForm,
     GeneralForm,
     PhiForm,
@@ -56,6 +57,7 @@ from .solve import (
     SolveFailedWarning,
     SolverSettings,
     ThetaForm,
+    WithPose,
     simulate,
 )
 from .theory import (
@@ -71,10 +73,10 @@ from .theory import (
 from ._version import __version__
 
 __all__ = [
-    "AbstractForm", "AbstractRotor", "B_inverse", "B_matrix", "BatchSettings", "EnergyForm",
-    "Engine", "FourierRotor", "FullForm", "FunctionRotor", "GeneralForm", "GeneralVehicle", "PRECISE",
+    "AbstractForm", "AbstractRotor", "B_inverse", "B_matrix", "BatchSettings", "DiffraxEngine", "EnergyForm",
+    "EnsembleEngine", "FourierRotor", "FullForm", "FunctionRotor", "GeneralForm", "GeneralVehicle", "PRECISE",
     "PhiForm", "PiecewiseLinearRotor", "Phi_functions", "REFERENCE", "RESULT_NAMES",
-    "ReducedVehicle", "Solution", "SolveFailedWarning", "SolverSettings", "ThetaForm", "Vehicle",
+    "ReducedVehicle", "Solution", "SolveFailedWarning", "SolverSettings", "ThetaForm", "Vehicle", "WithPose",
     "ZeroRotor", "asymptotics", "centres_of_mass", "design", "energy", "energy_level",
     "fixed_points", "hinges", "kinematics_rates", "lagrange", "lyapunov_spectrum", "model",
     "normals", "parameter_sensitivities", "phi_from_theta", "presets", "reduced_vector_field", "scan", "sensitivities",

@@ -10,15 +10,13 @@ import numpy as np
 import pytest
 
 import mlvjax
-from mlvjax import Engine
 from mlvjax.model import energy_level, lagrange
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
-from mlvjax.solve._simulate import _use_ensemble
 
 from helpers import random_vehicle
 
-ENSEMBLE = mlvjax.BatchSettings(engine=Engine.ENSEMBLE, chunk_size=32)
-DIFFRAX = mlvjax.BatchSettings(engine=Engine.DIFFRAX, chunk_size=32)
+ENSEMBLE = mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=32))
+DIFFRAX = mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine(chunk_size=32))
 
 
 def _states(n, seed=0, v_max=6.0):
@@ -127,7 +125,7 @@ def test_sorting_and_chunking_do_not_change_results():
     perm = np.random.default_rng(0).permutation(200)
     a = mlvjax.simulate(vehicle, rotor, y0, 40.0, batch=ENSEMBLE)
     b = mlvjax.simulate(vehicle, rotor, y0[perm], 40.0,
-                        batch=mlvjax.BatchSettings(engine=Engine.ENSEMBLE, chunk_size=48))
+                        batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=48)))
     np.testing.assert_allclose(np.asarray(a.ys)[perm], np.asarray(b.ys), rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(np.asarray(a.num_steps)[perm], np.asarray(b.num_steps))
 
@@ -171,12 +169,13 @@ def test_traced_batches_are_sorted_as_concrete_ones():
     np.testing.assert_array_equal(np.asarray(a.num_steps), np.asarray(b.num_steps))
 
 
-def test_final_state_gradient_alongside_saves():
-    """A solve with saves at ts and t1 differentiates its final state by the discrete
-    adjoint of the same forward pass (what a scan's sensitivities run): the saves are the
-    forward-only solve's and the gradient the final-state solve's, bit for bit (the engine
-    alone, on a forced oscillator whose lanes have their own a, b); a gradient through a
-    save at ts is a clear error (it would otherwise be silently zero)."""
+def test_gradient_through_saves():
+    """A cotangent on the saves at ts enters the discrete adjoint at the step that made each
+    save (through the VJP of its dense interpolation): the gradient of a loss over the saves
+    and the final state equals central differences, and the forward mode of the
+    forward-only solve (an ordinary while loop); the saves are the forward-only solve's, bit
+    for bit (the engine alone, on a forced oscillator whose lanes have their own a, b, saves
+    at t0 and between steps, several in one step)."""
     from mlvjax.solve import _ensemble
 
     def vf(t, y, ab):
@@ -184,54 +183,59 @@ def test_final_state_gradient_alongside_saves():
 
     ab = jnp.asarray([[4.0, 0.1], [9.0, 0.3], [1.0, 0.05]])
     y0 = jnp.asarray([[1.0, 0.0], [0.0, 2.0], [0.5, 0.5]])
-    settings = mlvjax.SolverSettings()
-    saves = diffrax.SaveAt(ts=jnp.linspace(0.0, 30.0, 7), t1=True)
+    settings = mlvjax.SolverSettings(rtol=1e-11, atol=1e-13)
+    ts = jnp.concatenate([jnp.zeros(1), jnp.linspace(0.01, 0.03, 3), jnp.linspace(1.0, 30.0, 9)])
+    saves = diffrax.SaveAt(ts=ts, t1=True)
+    weights = jnp.linspace(0.5, 1.5, ts.shape[0] + 1)[None, :, None]
 
-    def solve(ab, saveat=None):
-        return _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saveat)[1]
+    def loss(ab, y0=y0):
+        ys = _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys
+        return jnp.sum(weights * ys**2)
 
-    def final_and_saves(ab):  # one solve: the loss from its final state, its saves beside
-        ys = solve(ab, saves)
-        return jnp.sum(ys[:, -1] ** 2), ys
+    g_ab, g_y0 = jax.grad(loss, argnums=(0, 1))(ab, y0)
+    forward = _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves)
+    np.testing.assert_array_equal(
+        _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys, forward.ys)
 
-    g, ys = jax.grad(final_and_saves, has_aux=True)(ab)
-    np.testing.assert_array_equal(g, jax.grad(lambda ab: jnp.sum(solve(ab)[:, -1] ** 2))(ab))
-    forward = _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves)[1]
-    np.testing.assert_array_equal(ys, forward)
-    with pytest.raises(Exception, match="Engine.DIFFRAX"):
-        jax.block_until_ready(jax.grad(lambda ab: jnp.sum(solve(ab, saves)[:, 3] ** 2))(ab))
+    def forward_loss(ab, y0):
+        return jnp.sum(weights * _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves).ys ** 2)
+
+    h = 1e-6
+    for i, j in ((0, 0), (1, 1), (2, 0)):
+        e = jnp.zeros_like(ab).at[i, j].set(1.0)
+        fd = (loss(ab + h * e) - loss(ab - h * e)) / (2 * h)
+        assert float(g_ab[i, j]) == pytest.approx(float(fd), rel=1e-6)
+        tangent = jax.jvp(lambda a: forward_loss(a, y0), (ab,), (e,))[1]
+        assert float(g_ab[i, j]) == pytest.approx(float(tangent), rel=1e-8)
+    e = jnp.zeros_like(y0).at[1, 0].set(1.0)
+    tangent = jax.jvp(lambda y: forward_loss(ab, y), (y0,), (e,))[1]
+    assert float(g_y0[1, 0]) == pytest.approx(float(tangent), rel=1e-8)
 
 
-def test_auto_engine_gives_way_to_diffrax_where_needed():
-    vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    y0 = _states(8)
+def test_engine_choice():
+    """One choice point: by default the ensemble engine wherever it supports the solve
+    (concrete or traced), diffrax where it does not; an engine named that cannot run a
+    solve says why."""
+    from mlvjax.solve import choose_engine
 
-    def final_speed(amplitude, engine=Engine.AUTO, saveat=None):
-        r = mlvjax.FourierRotor(period=2 * np.pi, sin=amplitude[None])
-        sol = mlvjax.simulate(vehicle, r, y0, 10.0, saveat=saveat,
-                              batch=mlvjax.BatchSettings(engine=engine))
-        return sol.v1[:, -1].sum()
-
-    # reverse mode: diffrax under AUTO; the ensemble engine's discrete adjoint when asked
-    # for, equal to it
-    g = jax.grad(final_speed)(np.float64(1.0))
-    g_ensemble = jax.grad(lambda a: final_speed(a, Engine.ENSEMBLE))(np.float64(1.0))
-    np.testing.assert_allclose(g_ensemble, g, rtol=1e-7)
-    assert not _use_ensemble(Engine.AUTO, mlvjax.SolverSettings(), diffrax.SaveAt(t1=True),
-                             concrete=False)
-    assert _use_ensemble(Engine.ENSEMBLE, mlvjax.SolverSettings(), diffrax.SaveAt(t1=True),
-                         concrete=False)
+    form, plain, t1 = mlvjax.PhiForm(), mlvjax.SolverSettings(), diffrax.SaveAt(t1=True)
     implicit = mlvjax.SolverSettings(solver=diffrax.Kvaerno5())
-    assert not _use_ensemble(Engine.AUTO, implicit, diffrax.SaveAt(t1=True), concrete=True)
-    assert _use_ensemble(Engine.AUTO, mlvjax.SolverSettings(), diffrax.SaveAt(t1=True),
-                         concrete=True)
-    with pytest.raises(ValueError, match="not an explicit Runge-Kutta"):
+    assert isinstance(choose_engine(None, plain, t1, form), mlvjax.EnsembleEngine)
+    forward = plain.replace(adjoint=diffrax.ForwardMode())
+    assert isinstance(choose_engine(None, forward, t1, form), mlvjax.EnsembleEngine)
+    for settings, saveat in ((implicit, t1), (plain, diffrax.SaveAt(steps=True)),
+                             (plain.replace(adjoint=diffrax.BacksolveAdjoint()), t1)):
+        assert isinstance(choose_engine(None, settings, saveat, form), mlvjax.DiffraxEngine)
+    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), _states(8)
+    with pytest.raises(ValueError, match="EnsembleEngine cannot run this solve: the solver Kvaerno5"):
         mlvjax.simulate(vehicle, rotor, y0, 1.0, settings=implicit, batch=ENSEMBLE)
     with pytest.raises(ValueError, match="saves at given times only"):
         mlvjax.simulate(vehicle, rotor, y0, 1.0, saveat=diffrax.SaveAt(steps=True),
                         batch=ENSEMBLE)
-    with pytest.raises(ValueError, match="engine must be an mlvjax Engine"):
-        mlvjax.BatchSettings(engine="ensemble")
+    qr = mlvjax.solve.TangentForm(qr_interval=1.0)
+    with pytest.raises(ValueError, match="DiffraxEngine cannot run this solve.*qr_interval"):
+        mlvjax.simulate(vehicle, rotor, mlvjax.solve.tangent_state(y0, logs=True), 1.0, form=qr,
+                        batch=DIFFRAX)
 
 
 def test_solution_to_xarray_labels_a_batch():
@@ -272,7 +276,7 @@ def test_hold_changes_no_value_and_no_derivative():
 
 @pytest.mark.slow
 def test_discrete_adjoint_matches_diffrax_and_central_differences():
-    """jax.grad of a function of simulate's final states with Engine.ENSEMBLE runs the
+    """jax.grad of a function of simulate's final states by default runs the
     ensemble engine's discrete adjoint (sharded over the devices): it equals diffrax's
     reverse-mode gradient
     and central differences (at tight tolerances, so that the differences are accurate to
@@ -281,7 +285,7 @@ def test_discrete_adjoint_matches_diffrax_and_central_differences():
     y0 = _states(8, seed=9, v_max=3.0)
     tight = mlvjax.SolverSettings(rtol=1e-12, atol=1e-14)
 
-    def loss(coef, y0=y0, t1=20.0, engine=Engine.ENSEMBLE):
+    def loss(coef, y0=y0, t1=20.0, engine=None):
         rotor = mlvjax.FourierRotor(2 * np.pi, sin=coef[:2], cos=coef[2:])
         sol = mlvjax.simulate(vehicle, rotor, y0, t1, settings=tight,
                               batch=mlvjax.BatchSettings(engine=engine))
@@ -289,7 +293,7 @@ def test_discrete_adjoint_matches_diffrax_and_central_differences():
 
     coef = np.array([1.0, 0.3, 0.2, -0.1])
     g = jax.grad(loss)(coef)
-    g_diffrax = jax.grad(lambda c: loss(c, engine=Engine.DIFFRAX))(coef)
+    g_diffrax = jax.grad(lambda c: loss(c, engine=mlvjax.DiffraxEngine()))(coef)
     np.testing.assert_allclose(g, g_diffrax, rtol=1e-6)
     h = 1e-5
     fd = [(loss(coef + h * e) - loss(coef - h * e)) / (2 * h) for e in np.eye(4)]
@@ -322,13 +326,13 @@ def test_adjoint_checkpoint_segments_do_not_change_the_gradient():
     def loss(ab, y0, max_steps, tape_bytes=0):
         settings = mlvjax.SolverSettings(max_steps=max_steps)
         ys = _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0,
-                                   tape_bytes=tape_bytes)[1]
+                                   tape_bytes=tape_bytes).ys
         return jnp.sum(ys[:, -1, 0] ** 2 + ys[:, -1, 1])
 
     ab = jnp.asarray([[4.0, 0.1], [9.0, 0.3], [1.0, 0.05]])
     y0 = jnp.asarray([[1.0, 0.0], [0.0, 2.0], [0.5, 0.5]])
     settings = mlvjax.SolverSettings(max_steps=1024)
-    steps = _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0)[3]
+    steps = _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0).num_steps
     assert 8 * 33 < int(np.max(steps)) < 1001
     grad = jax.grad(loss, argnums=(0, 1))
     segments, whole = grad(ab, y0, 1024), grad(ab, y0, 10**6)

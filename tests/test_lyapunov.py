@@ -216,7 +216,7 @@ def test_spectrum_in_one_solve_equals_the_segmented_one(k):
     with pytest.raises(ValueError, match="qr_interval"):
         mlvjax.simulate(VEHICLE, ROTOR, tangent_state(y0, logs=True), T,
                         form=TangentForm(qr_interval=1.0),
-                        batch=mlvjax.BatchSettings(engine=mlvjax.Engine.DIFFRAX))
+                        batch=mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()))
 
 
 @pytest.mark.slow
@@ -231,7 +231,7 @@ def test_continuous_qr_frame_equals_the_qr_of_the_tangents():
     y0, T, n = _states(4, 9), 1.5, 4
     V = mlvjax.sensitivities(VEHICLE, ROTOR, y0, T, settings=mlvjax.PRECISE).jacobian
     logs, Q = _log_diagonal(V)
-    for engine in (mlvjax.Engine.ENSEMBLE, mlvjax.Engine.DIFFRAX):
+    for engine in (mlvjax.EnsembleEngine(), mlvjax.DiffraxEngine()):
         sol = mlvjax.simulate(VEHICLE, ROTOR, tangent_state(y0, logs=True), T, form=TangentForm(frame=True),
                               settings=mlvjax.PRECISE, batch=mlvjax.BatchSettings(engine=engine))
         end = np.asarray(sol.ys[:, -1])

@@ -275,8 +275,8 @@ def test_sharded_batch_gradient_equals_the_one_device_gradient():
     waveform = motor.FourierWaveform(P, motor.MotorLimits(1.0), 2)
     y0 = jnp.asarray(np.column_stack([np.linspace(1, 4, 7), np.zeros(7), np.full((7, 2), 0.3)]))
     raw = waveform.sinusoid() + 0.1
-    sharded = mlvjax.BatchSettings(engine=mlvjax.Engine.ENSEMBLE)
-    one = mlvjax.BatchSettings(engine=mlvjax.Engine.ENSEMBLE, devices=jax.devices()[:1])
+    sharded = mlvjax.BatchSettings()
+    one = mlvjax.BatchSettings(devices=jax.devices()[:1])
 
     def loss(r, batch, agg):
         sol = mlvjax.simulate(vehicle, waveform.rotor(r), y0, 15.0, batch=batch)
@@ -285,7 +285,7 @@ def test_sharded_batch_gradient_equals_the_one_device_gradient():
     for agg in (mlvjax.design.Mean(), SoftMin(0.3)):
         v, g = jax.value_and_grad(loss)(raw, sharded, agg)
         v_one, g_one = jax.value_and_grad(loss)(raw, one, agg)
-        v_dfx, g_dfx = jax.value_and_grad(loss)(raw, mlvjax.BatchSettings(), agg)
+        v_dfx, g_dfx = jax.value_and_grad(loss)(raw, mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()), agg)
         assert float(v) == pytest.approx(float(v_one), rel=1e-12)
         np.testing.assert_allclose(np.asarray(g), np.asarray(g_one), rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(np.asarray(g), np.asarray(g_dfx), rtol=1e-6, atol=1e-10)

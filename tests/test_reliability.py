@@ -170,6 +170,25 @@ def test_unreached_states_are_inf_everywhere(form):
         assert np.all(np.isposinf(arr[1])) and np.all(np.isfinite(arr[[0, 2]]))
 
 
+@pytest.mark.parametrize("engine", [mlvjax.EnsembleEngine(), mlvjax.DiffraxEngine()])
+def test_unreached_saves_are_inf_whatever_the_saveat(engine):
+    """A failed trajectory's saves past its stop are inf on both engines, with SaveAt(ts=...,
+    t1=True) too (diffrax writes the stopping state into the next free slot, with its own
+    time); the t1 save's time is where it stopped."""
+    vehicle, rotor = fig7_vehicle(), fig7_rotor()
+    saveat = diffrax.SaveAt(t0=True, ts=np.linspace(0.0, 200.0, 6), t1=True)
+    with pytest.warns(mlvjax.SolveFailedWarning):
+        sol = mlvjax.simulate(vehicle, rotor, _failing_batch(), 200.0, saveat=saveat,
+                              settings=mlvjax.SolverSettings(max_steps=6000),
+                              batch=mlvjax.BatchSettings(engine=engine))
+    ys, ts = np.asarray(sol.ys), np.asarray(sol.ts)
+    reached = np.all(np.isfinite(ys[1]), axis=-1)
+    assert reached[0] and not reached[-1] and 1 <= reached.sum() < 7
+    np.testing.assert_array_equal(ts[1, :-1][reached[:-1]], np.r_[0.0, np.linspace(0.0, 200.0, 6)][reached[:-1]])
+    assert np.all(np.isinf(ts[1, :-1][~reached[:-1]])) and 0 < ts[1, -1] < 200.0
+    assert np.all(np.isfinite(ys[[0, 2]]))
+
+
 def test_gradient_through_a_failed_solve_is_not_finite():
     vehicle = fig7_vehicle()
 

@@ -112,7 +112,7 @@ def test_results_do_not_depend_on_chunk_size(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     s = Sample(names=("v1", "phi1"), kind="random", lo=(0.5, -2.0), hi=(4.0, 2.0), n=90, seed=1)
     a = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "a", points_per_chunk=90, progress=False)
-    b = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "b", points_per_chunk=16, batch=mlvjax.BatchSettings(chunk_size=3),
+    b = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "b", points_per_chunk=16, batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=3)),
              progress=False)
     _same(a, b, exact=False)
 

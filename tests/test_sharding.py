@@ -26,14 +26,20 @@ SCRIPT = textwrap.dedent(
     settings = mlvjax.SolverSettings(rtol=1e-9, atol=1e-11)
     out = {}
     for name, batch in {
-        "one_device": mlvjax.BatchSettings(devices=jax.devices()[:1], chunk_size=n),
-        "sharded_chunk4": mlvjax.BatchSettings(chunk_size=4),
-        "sharded_chunk3_calls": mlvjax.BatchSettings(chunk_size=3, max_batch_per_call=10),
+        "one_device": mlvjax.BatchSettings(devices=jax.devices()[:1], engine=mlvjax.EnsembleEngine(n)),
+        "sharded_chunk4": mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(4)),
+        "sharded_chunk3_calls": mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(3), max_batch_per_call=10),
     }.items():
         sol = mlvjax.simulate(fig7_vehicle(), fig7_rotor(), y0, 60.0, saveat=ts, settings=settings,
                               batch=batch)
         out[name] = {"ys": np.asarray(sol.ys).tolist(), "steps": np.asarray(sol.num_steps).tolist(),
                      "ok": bool(np.all(sol.success))}
+    # under jit: the same sharded program (shard_map inside the jit), the same numbers
+    plain = mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(4))
+    solve = lambda y: mlvjax.simulate(fig7_vehicle(), fig7_rotor(), y, 60.0, saveat=ts, settings=settings,
+                                      batch=plain).ys
+    out["jit_equal"] = bool(np.array_equal(np.asarray(jax.jit(solve)(y0)), np.asarray(solve(y0))))
+    out["jit_sharded"] = "shard_map" in str(jax.make_jaxpr(solve)(y0))
     # reverse mode through the sharded ensemble engine: the shared rotor's and the vehicle's
     # cotangents summed outside the sharded program, with no collective inside it
     def total(vehicle, rotor, batch):
@@ -41,14 +47,13 @@ SCRIPT = textwrap.dedent(
         return jnp.sum(sol.v1[..., -1])
 
     grad = lambda batch: jax.grad(total, argnums=(0, 1))(fig7_vehicle(), fig7_rotor(), batch)
-    ensemble = mlvjax.Engine.ENSEMBLE
-    sharded = mlvjax.BatchSettings(chunk_size=4, engine=ensemble)
+    sharded = mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(4))
     if sys.argv[1] == "gradients":
         out["grad"] = {
             name: [np.asarray(g).tolist() for g in jax.tree.leaves(grad(batch))]
             for name, batch in {
-                "one_device": mlvjax.BatchSettings(devices=jax.devices()[:1], chunk_size=n,
-                                                   engine=ensemble),
+                "one_device": mlvjax.BatchSettings(devices=jax.devices()[:1],
+                                                   engine=mlvjax.EnsembleEngine(n)),
                 "sharded": sharded,
             }.items()
         }
@@ -78,6 +83,7 @@ def test_sharded_and_chunked_equal_unsharded(gradients):
         # move a step-size decision; allow one step of difference per trajectory
         assert np.max(np.abs(np.subtract(out[name]["steps"], out["one_device"]["steps"]))) <= 1
     assert gradients == ("grad" in out)
+    assert out["jit_equal"] and out["jit_sharded"]
     if gradients:
         for got, want in zip(out["grad"]["sharded"], out["grad"]["one_device"]):
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14 * np.max(np.abs(want)))

@@ -105,7 +105,7 @@ def test_batch_of_initial_conditions_equals_loop(fig7):
     vehicle, rotor, _ = fig7
     y0 = _batch_inputs().reshape(2, 3, 4)
     ts = np.linspace(0, 30, 7)
-    batch = mlvjax.simulate(vehicle, rotor, y0, 30.0, saveat=ts, batch=mlvjax.BatchSettings(chunk_size=2))
+    batch = mlvjax.simulate(vehicle, rotor, y0, 30.0, saveat=ts, batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=2)))
     assert batch.ys.shape == (2, 3, 7, 4) and batch.result.shape == (2, 3)
     for i in range(2):
         for j in range(3):
@@ -204,12 +204,19 @@ def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig7):
         (dict(t1=0.0), "t1 must be > t0"),
         (dict(t1=-1.0, t0=0.0), "t1 must be > t0"),
         (dict(saveat=[0.0, 20.0]), "saveat times must lie in"),
+        # a diffrax.SaveAt's times are checked as an array's
+        (dict(saveat=diffrax.SaveAt(ts=[0.6, 0.1])), "saveat times must be non-decreasing"),
+        (dict(saveat=diffrax.SaveAt(ts=[-1.0, 0.5], t1=True)), "saveat times must lie in"),
+        (dict(saveat=diffrax.SaveAt(ts=[0.5, 50.0])), "saveat times must lie in"),
+        (dict(saveat=diffrax.SaveAt(ts=[0.5, np.inf])), "saveat must be finite"),
         (dict(form="polar"), "form must be a mlvjax form"),
         (dict(rotor="sin"), "rotor must be a mlvjax rotor"),
         (dict(form=mlvjax.GeneralForm()), "takes a vehicle of type GeneralVehicle"),
         (dict(form=mlvjax.FullForm(), kinematics=True), "takes a vehicle of type GeneralVehicle"),
         (dict(settings=diffrax.Tsit5()), "settings must be a mlvjax SolverSettings"),
         (dict(batch={"chunk_size": 4}), "batch must be a mlvjax BatchSettings"),
+        (dict(batch=mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()),
+              form=mlvjax.solve.TangentForm(qr_interval=1.0), y0=np.zeros(25)), "DiffraxEngine cannot run"),
     ],
 )
 def test_bad_simulate_input_raises_before_compiling(fig7, kwargs, match):
@@ -232,9 +239,12 @@ def test_bad_simulate_input_raises_before_compiling(fig7, kwargs, match):
         (lambda: mlvjax.SolverSettings(max_steps=10.5), "max_steps must be an integer >= 1"),
         (lambda: mlvjax.SolverSettings(solver=diffrax.Tsit5), "solver must be a diffrax solver instance"),
         (lambda: mlvjax.SolverSettings().replace(rtool=1e-9), "no field"),
-        (lambda: mlvjax.BatchSettings(chunk_size=0), "chunk_size must be an integer >= 1"),
+        (lambda: mlvjax.EnsembleEngine(chunk_size=0), "EnsembleEngine: chunk_size must be an integer >= 1"),
+        (lambda: mlvjax.DiffraxEngine(chunk_size=2.5), "DiffraxEngine: chunk_size must be an integer >= 1"),
         (lambda: mlvjax.BatchSettings(devices=[]), "devices must name at least one"),
-        (lambda: mlvjax.BatchSettings(adjoint_tape_mib=-1), "adjoint_tape_mib must be an integer >= 0"),
+        (lambda: mlvjax.EnsembleEngine(tape_mib=-1), "tape_mib must be an integer >= 0"),
+        (lambda: mlvjax.BatchSettings(engine="ensemble"), "engine must be an mlvjax engine"),
+        (lambda: mlvjax.BatchSettings(devices=["cpu0"]), "devices must be JAX devices"),
         (lambda: mlvjax.FullForm(alpha=-1.0), "alpha must be a number >= 0"),
     ],
 )

@@ -1,6 +1,6 @@
-"""Gradients of objectives: reverse or forward mode, chosen by a diffrax adjoint. (With
-``BatchSettings(engine=Engine.ENSEMBLE)`` a batch's reverse-mode gradient is the ensemble
-engine's discrete adjoint, which ``simulate`` spreads over the devices.)"""
+"""Gradients of objectives: reverse or forward mode, chosen by a diffrax adjoint (a
+batch's reverse-mode gradient is by default the ensemble engine's discrete adjoint, which
+``simulate`` spreads over the devices)."""
 
 from collections.abc import Callable
 

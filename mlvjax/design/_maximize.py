@@ -289,9 +289,9 @@ def optimize_design(build: Callable, raw0, y0, T, *, objective: dict | None = No
     a rotor waveform (``mlvjax.design.FourierWaveform``, ...) or
     ``lambda raw: (design.vehicle(raw), rotor)`` for a vehicle (``VehicleDesign``).
     raw0: the start (a waveform's ``sinusoid()``, a design's ``initial()``). objective:
-    keyword arguments of ``speed_objective`` (measure, aggregate, settings, batch; for a
-    batch of initial states y0, ``batch=BatchSettings(engine=Engine.ENSEMBLE)`` spreads each
-    gradient over the devices). The rest goes to ``maximize``.
+    keyword arguments of ``speed_objective`` (measure, aggregate, settings, batch; a batch of
+    initial states y0 has each gradient spread over the devices by default). The rest goes
+    to ``maximize``.
     """
     objective = dict(objective or {})
 

@@ -126,9 +126,9 @@ def speed_objective(vehicle, rotor, y0, T, *, measure: AbstractMeasure = FinalSp
     y0: shape (*batch, N+2) initial states (and/or a batch of vehicles or rotors).
     T: final time. measure: ``FinalSpeed()`` or ``CubeRate(window)``. aggregate: ``Mean()``
     or ``SoftMin(temperature)``. settings: the integrator (its adjoint sets how gradients
-    are taken). batch: how the batch is solved (``BatchSettings(engine=Engine.ENSEMBLE)``:
-    gradients by the ensemble engine's discrete adjoint, sharded over the devices). aux: an ``ObjectiveAux``. A failed solve makes the value non-finite (never a
-    silent number).
+    are taken). batch: how the batch is solved (by default gradients by the ensemble engine's
+    discrete adjoint, sharded over the devices). aux: an ``ObjectiveAux``. A failed solve
+    makes the value non-finite (never a silent number).
     """
     if not isinstance(measure, AbstractMeasure):
         raise ValueError(f"measure must be a mlvjax measure such as FinalSpeed(), got {measure!r}")

@@ -2,9 +2,10 @@
 
 Everything that integrates the equations of motion goes through here: ``SolverSettings``
 (solver, tolerances, max_steps, adjoint; the defaults defined once) and ``BatchSettings``
-(chunking, calls, devices), the forms (``PhiForm``, ``ThetaForm``, ``GeneralForm``,
-``FullForm``, ``EnergyForm``; ``TangentForm`` adds the variational equations to any of
-them), ``simulate`` and its ``Solution``.
+(the engine, calls, devices), the engines (``EnsembleEngine``, ``DiffraxEngine``), the forms
+(``PhiForm``, ``ThetaForm``, ``GeneralForm``, ``FullForm``, ``EnergyForm``; ``TangentForm``
+adds the variational equations to any of them, ``WithPose`` the pose), ``simulate`` and its
+``Solution``.
 """
 
 from ._forms import (
@@ -16,17 +17,19 @@ from ._forms import (
     TangentControl,
     TangentForm,
     ThetaForm,
+    WithPose,
     split_tangent_state,
     tangent_state,
 )
-from ._settings import (
-    PRECISE,
-    REFERENCE,
+from ._engines import (
+    AbstractEngine,
     BatchSettings,
-    Engine,
-    SolverSettings,
+    DiffraxEngine,
+    EnsembleEngine,
     check_settings,
+    choose_engine,
 )
+from ._settings import PRECISE, REFERENCE, SolverSettings
 from ._simulate import ode_term, simulate
 from ._solution import (
     RESULT_NAMES,
@@ -37,8 +40,8 @@ from ._solution import (
 )
 
 __all__ = [
-    "AbstractForm", "BatchSettings", "Engine", "EnergyForm", "FullForm", "GeneralForm", "PRECISE",
+    "AbstractEngine", "AbstractForm", "BatchSettings", "DiffraxEngine", "EnergyForm", "EnsembleEngine", "FullForm", "GeneralForm", "PRECISE",
     "PhiForm", "REFERENCE", "RESULT_NAMES", "Solution", "SolveFailedWarning", "SolverSettings",
-    "TangentControl", "TangentForm", "ThetaForm", "check_settings", "count_failures", "ode_term", "result_code",
+    "TangentControl", "TangentForm", "ThetaForm", "WithPose", "check_settings", "choose_engine", "count_failures", "ode_term", "result_code",
     "simulate", "split_tangent_state", "tangent_state",
 ]

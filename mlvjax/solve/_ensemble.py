@@ -15,10 +15,9 @@ a non-finite error rejects the step, the end clipped within 100 ulp of t1). Resu
 diffrax's (successful, max_steps_reached) and the step counts count the same steps.
 
 It serves solves of explicit FSAL Runge-Kutta methods (Tsit5, Dopri5, ...) saved at given
-times (``SaveAt(t0=, ts=, t1=)``); final states are differentiable in reverse mode by a
-discrete adjoint (``solve_final``). diffrax stays the engine for implicit solvers, dense or
-per-step saves, events, forward-mode derivatives and, by default, under JAX
-transformations.
+times (``SaveAt(t0=, ts=, t1=)``, ``EnsembleEngine.supports``): ``solve_lanes`` is an
+ordinary while loop (forward mode passes through it), ``solve_final`` the same solve with
+its final and saved states differentiable in reverse mode by a discrete adjoint.
 """
 
 import math
@@ -33,7 +32,7 @@ from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
 from .._hold import hold
 from ._settings import SolverSettings, usual_error_scale
-from ._solution import mark_unreached, result_code
+from ._solution import Outcome, mark_unreached, result_code
 
 _SUCCESS = int(result_code(diffrax.RESULTS.successful))
 _MAX_STEPS = int(result_code(diffrax.RESULTS.max_steps_reached))
@@ -43,22 +42,6 @@ _RENORMALISE_EVERY = 8  # loop iterations between renormalisations (see _Lockste
 # more than solves like the standard batch's to T = 200 need (up to ~4400 iterations);
 # longer ones solve their earlier segments again
 _TAPE_ITERATIONS = 6000
-_SAVES_HAVE_NO_GRADIENT = (
-    "the ensemble engine differentiates final states (and t0 saves) only: a gradient through "
-    "states saved at ts needs Engine.DIFFRAX (or ts in separate final-state solves)")
-
-
-def unsupported_reason(settings: SolverSettings, saveat: diffrax.SaveAt) -> str | None:
-    """Why the ensemble engine cannot run a solve with these settings, or None."""
-    solver = settings.solver
-    if not isinstance(solver, diffrax.AbstractERK) or isinstance(solver.tableau, tuple):
-        return f"the solver {type(solver).__name__} is not an explicit Runge-Kutta method"
-    if not solver.tableau.fsal:
-        return f"the solver {type(solver).__name__} is not first-same-as-last"
-    subs = saveat.subs
-    if subs.steps or saveat.dense:
-        return "it saves at given times only (not steps= or dense=)"
-    return None
 
 
 def _stages(tableau):
@@ -160,8 +143,13 @@ class _Lockstep:
         step's VJP XLA's CPU runtime would otherwise recompute them and their cotangents in
         every kernel that uses them (the backward pass about 2x faster; the forward pass,
         which computes each once anyway, is slower held)."""
+        return self.step_and_stages(tp, dt, y, args)[0]
+
+    def step_and_stages(self, tp, dt, y, args):
+        """(y after the step, its stages times dt (stages, n, C)): the step and what its
+        dense interpolation reads, with the stages held (see ``step_state``)."""
         fs = self.stages(tp, dt, y, self.f(tp, y, args), args, held=True)
-        return y + dt * _weighted(fs, self.b_sol)
+        return y + dt * _weighted(fs, self.b_sol), jnp.stack(fs) * dt
 
     def advance(self, s, args):
         """One loop iteration; returns the new lane state, the accepted lanes, the step's
@@ -179,8 +167,10 @@ class _Lockstep:
         scale = (self.error_scale or usual_error_scale)(y, y_scale, rtol, atol)
         scaled_error = jnp.sqrt(jnp.mean((y_err / scale) ** 2, axis=0))
         keep = scaled_error < 1
-        factor = jnp.clip(0.9 * (1 / scaled_error) ** (1 / self.error_order),
-                          jnp.where(keep, 1.0, 0.2), jnp.where(keep, 10.0, 0.9))
+        # the step factor without derivatives, as diffrax's controller: forward mode then
+        # differentiates the computed map with its steps held, as the discrete adjoint does
+        factor = jax.lax.stop_gradient(jnp.clip(0.9 * (1 / scaled_error) ** (1 / self.error_order),
+                                                jnp.where(keep, 1.0, 0.2), jnp.where(keep, 10.0, 0.9)))
         next_t0 = jnp.where(keep, tn, tp)
         new_tprev = jnp.minimum(next_t0, t1)
         new_tnext = next_t0 + dt * factor
@@ -233,29 +223,62 @@ class _Saves:
         return (jnp.full((self.n_lanes, max(self.n_ts, 1), self.n), jnp.inf, self.dtype),
                 jnp.zeros((self.n_lanes,), jnp.int32))
 
+    def interpolate(self, tp, tn, y, y_new, ks, t):
+        """The step from (tp, y) to (tn, y_new) with stages ks (stages, n, C) at the times t
+        (C,), by the solver's dense interpolation (linear in y, y_new and ks): (n, C)."""
+        def lane(tl, tr, yl, yr, k, tq):
+            return self.interp_cls(t0=tl, t1=tr, y0=yl, y1=yr, k=k).evaluate(tq)
+
+        return jax.vmap(lane, in_axes=(0, 0, 1, 1, 2, 0), out_axes=1)(tp, tn, y, y_new, ks, t)
+
+    def _at(self, index):
+        return self.ts[jnp.clip(index, 0, self.n_ts - 1)]
+
     def update(self, carry, accept, tp, tn, y, y_new, fs):
         """The saves at the times in (tp, tn] of the lanes that accepted the step."""
         if not self.n_ts:
             return carry
-        ts, n_ts, lanes = self.ts, self.n_ts, jnp.arange(self.n_lanes)
+        n_ts, lanes = self.n_ts, jnp.arange(self.n_lanes)
         ks = jnp.stack(fs) * (tn - tp)
 
-        def interpolate(t):
-            lane = lambda tl, tr, yl, yr, k, tq: self.interp_cls(t0=tl, t1=tr, y0=yl, y1=yr, k=k).evaluate(tq)
-            return jax.vmap(lane, in_axes=(0, 0, 1, 1, 2, 0), out_axes=1)(tp, tn, y, y_new, ks, t)
-
         def pending(state):
-            return accept & (state[1] < n_ts) & (ts[jnp.minimum(state[1], n_ts - 1)] <= tn)
+            return accept & (state[1] < n_ts) & (self._at(state[1]) <= tn)
 
         def save_one(state):
             saved, index = state
             todo = pending(state)
-            y_q = interpolate(ts[jnp.minimum(index, n_ts - 1)])
+            y_q = self.interpolate(tp, tn, y, y_new, ks, self._at(index))
             where = jnp.where(todo, index, n_ts)  # out of bounds: dropped
             saved = saved.at[lanes, where].set(y_q.T, mode="drop")  # contiguous rows of n
             return saved, index + todo
 
         return jax.lax.while_loop(lambda st: jnp.any(pending(st)), save_one, carry)
+
+    def cotangents(self, g_saved, index, accept, tp, tn, y, y_new, ks):
+        """The cotangents on (y, y_new, ks) of the saves one accepted step made, walked back
+        from each lane's ``index`` (its last save + 1) to its first save in the step (a
+        time > tp, or >= t0 for a lane's first step); returns them and the new index."""
+        lanes = jnp.arange(self.n_lanes)
+        first = tp <= self.t0
+
+        def pending(state):
+            i = state[0] - 1
+            return accept & (i >= 0) & ((self._at(i) > tp) | first)
+
+        def back_one(state):
+            index, g_y, g_yn, g_k = state
+            todo = pending(state)
+            i = index - 1
+            cot = jnp.where(todo, g_saved[lanes, jnp.maximum(i, 0)].T, 0.0)  # (n, C)
+            _, vjp = jax.vjp(lambda a, b, k: self.interpolate(tp, tn, a, b, k, self._at(i)),
+                             y, y_new, ks)
+            # masked: a lane not saving may have a step of size 0 (0/0 in its coefficients)
+            dy, dyn, dk = (jnp.where(todo, d, 0.0) for d in vjp(cot))
+            return index - todo, g_y + dy, g_yn + dyn, g_k + dk
+
+        zeros = (jnp.zeros_like(y), jnp.zeros_like(y_new), jnp.zeros_like(ks))
+        index, *gs = jax.lax.while_loop(lambda st: jnp.any(pending(st)), back_one, (index, *zeros))
+        return index, gs
 
     def outputs(self, carry, y0, t_end, y_end, reached):
         """(ts (C, n_save), ys (C, n_save, n)) from the saves, y0 (C, n) and where each lane
@@ -282,15 +305,15 @@ class _Saves:
 
 
 def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat, rows_vf=None,
-                renormalise=None, error_scale=None, held_stages=False):
-    """Solve a chunk of lanes in lockstep (forward only; ``solve_final`` is the
-    differentiable solve without renormalisation).
+                renormalise=None, error_scale=None, held_stages=False) -> Outcome:
+    """Solve a chunk of lanes in lockstep, as an ordinary while loop (forward mode passes
+    through it; ``solve_final`` is the same solve differentiable in reverse mode).
 
     vf(t, y, *args): the vector field of one trajectory; args: its arguments, batched along
     a leading lane axis as ``lane_axes`` says (one ``eqx.filter_vmap`` in_axes entry per
     arg); y0: (C, n); rows_vf: the vector field of all lanes at once (see ``_Lockstep``).
-    Returns (ts (C, n_save), ys (C, n_save, n), result (C,), num_steps, num_accepted,
-    num_rejected), like ``vmap`` of one diffrax solve, unreached saves inf. renormalise,
+    Returns the ``Outcome`` (ts (C, n_save), ys (C, n_save, n), per-lane result and step
+    counts), like ``vmap`` of one diffrax solve, unreached saves inf. renormalise,
     error_scale, held_stages: see ``_Lockstep`` (the saves interpolate each step as it was
     taken, before the renormalisation).
     """
@@ -308,67 +331,69 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
                                (engine.init(y0, args), saves.init()))
     result, n_steps, n_acc, n_rej = engine.outcome(s)
     ts, ys = saves.outputs(sv, y0, s["tprev"], s["y"].T, result == _SUCCESS)
-    return ts, ys, result, n_steps, n_acc, n_rej
+    return Outcome(ts, ys, result, n_steps, n_acc, n_rej)
 
 
-def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_vf=None,
-                error_scale=None, tape_bytes=0, saveat=None, held_stages=False):
-    """A chunk of lanes solved as ``solve_lanes`` (same steps, same numbers; saveat: default
-    ``SaveAt(t1=True)``), its final states (and t0 saves) differentiable in reverse mode by a
-    discrete adjoint. The saves at ``saveat``'s ts are constants to it: a cotangent on them
-    is an error at run time (a gradient of the final state alongside the saves, as a
-    scan's sensitivities, costs the solve with saves and one backward pass).
+class _DiscreteAdjoint:
+    """The reverse-mode solve of ``solve_final``: its forward pass (the lockstep loop, with
+    checkpoints and a tape of its steps when recording) and its backward pass (the steps
+    walked back with the VJP of one Runge-Kutta step of the accepted lanes).
 
-    The backward pass is itself a lockstep loop: the forward pass keeps the lane state every
-    K iterations (K ~ sqrt(max_steps)) and, in a ring of as many K-iteration segments as
-    ``tape_bytes`` holds (at most those covering _TAPE_ITERATIONS), its steps (tp, dt, y,
-    accepted); the backward pass takes each segment's steps, last first, from that tape or
-    else by replaying the segment from its checkpoint, and walks them back with ``jax.vjp`` of one Runge-Kutta step of the
-    accepted lanes. Step sizes and accept decisions are held fixed, as diffrax's controller
-    does (its step factor is under ``stop_gradient``), so the gradient is that of the
-    computed map, the one diffrax's ``RecursiveCheckpointAdjoint`` gives. Only the leaves of
-    args that the caller differentiates get cotangents (JAX's symbolic zeros tell the
-    others, which the step VJPs then treat as constants). Cotangents for t0 and t1 are the
-    continuous ones (-lambda(t0) . f(t0, y0), g . f(t1, y1)); none for the
-    tolerances. Forward mode (``jax.jvp``) is not supported: use
-    ``SolverSettings(adjoint=diffrax.ForwardMode())``, which ``simulate`` solves with diffrax.
-    Returns (ts (C, n_save), ys (C, n_save, n) with unreached saves inf, result, num_steps,
-    num_accepted, num_rejected), as ``solve_lanes``.
+    The forward pass keeps the lane state every K iterations (K ~ sqrt(max_steps)) and, in a
+    ring of as many K-iteration segments as ``tape_bytes`` holds (at most those covering
+    _TAPE_ITERATIONS), its steps (tp, dt, y, accepted); the backward pass takes each
+    segment's steps, last first, from that tape or else by replaying the segment from its
+    checkpoint. equinox's checkpointed while loop (``eqxi.while_loop(kind="checkpointed")``)
+    is not used: it transposes the whole loop body, controller and saves included, where
+    this one differentiates only each accepted lane's step, reads a tape and replays the
+    steps in lockstep.
     """
-    saveat = diffrax.SaveAt(t1=True) if saveat is None else saveat
-    dyn, static = eqx.partition(args, eqx.is_inexact_array)
-    consts = (settings, jnp.asarray(t0, y0.dtype), jnp.asarray(t1, y0.dtype), saveat)
-    cdyn, cstatic = eqx.partition(consts, eqx.is_inexact_array)
-    K = max(16, math.isqrt(settings.max_steps) + 1)
-    n_ck = -(-settings.max_steps // K) + 1
 
-    def engine(cdyn):
-        settings_, t0_, t1_, _ = eqx.combine(cdyn, cstatic)
-        return _Lockstep(vf, settings_, lane_axes, t0_, t1_, y0.dtype, rows_vf,
-                         error_scale=error_scale, held_stages=held_stages)
+    def __init__(self, vf, settings, args, lane_axes, y0, t0, t1, rows_vf, error_scale,
+                 tape_bytes, saveat, held_stages):
+        self.vf, self.settings, self.lane_axes, self.rows_vf = vf, settings, lane_axes, rows_vf
+        self.error_scale, self.held_stages, self.saveat = error_scale, held_stages, saveat
+        self.dyn, self.static = eqx.partition(args, eqx.is_inexact_array)
+        consts = (settings, jnp.asarray(t0, y0.dtype), jnp.asarray(t1, y0.dtype), saveat)
+        self.cdyn, self.cstatic = eqx.partition(consts, eqx.is_inexact_array)
+        self.K = max(16, math.isqrt(settings.max_steps) + 1)
+        self.n_ck = -(-settings.max_steps // self.K) + 1
+        self.n_lanes, self.n = y0.shape
+        self.dtype = y0.dtype
+        self.n_tape = min(self.n_ck, -(-_TAPE_ITERATIONS // self.K),
+                          tape_bytes // (self.K * self.n_lanes * ((self.n + 2) * y0.dtype.itemsize + 1)))
 
-    n_lanes, n = y0.shape
-    n_tape = min(n_ck, -(-_TAPE_ITERATIONS // K),
-                 tape_bytes // (K * n_lanes * ((n + 2) * y0.dtype.itemsize + 1)))
+    def engine(self, cdyn):
+        settings, t0, t1, _ = eqx.combine(cdyn, self.cstatic)
+        return _Lockstep(self.vf, settings, self.lane_axes, t0, t1, self.dtype, self.rows_vf,
+                         error_scale=self.error_scale, held_stages=self.held_stages)
 
-    def steps_buffer(shape):
+    def saves(self, cdyn):
+        _, t0, _, saveat = eqx.combine(cdyn, self.cstatic)
+        return _Saves(self.settings, saveat, t0, self.n_lanes, self.n, self.dtype)
+
+    def steps_buffer(self, shape):
         """(tp, dt, y, accept) of shape + (K, ...) iterations: a segment's steps."""
-        return (jnp.zeros(shape + (K, n_lanes), y0.dtype), jnp.zeros(shape + (K, n_lanes), y0.dtype),
-                jnp.zeros(shape + (K, n, n_lanes), y0.dtype), jnp.zeros(shape + (K, n_lanes), bool))
+        K, n, C, dtype = self.K, self.n, self.n_lanes, self.dtype
+        return (jnp.zeros(shape + (K, C), dtype), jnp.zeros(shape + (K, C), dtype),
+                jnp.zeros(shape + (K, n, C), dtype), jnp.zeros(shape + (K, C), bool))
 
-    def forward(dyn, y0, cdyn, record):
-        eng, args_ = engine(cdyn), eqx.combine(dyn, static)
-        saves = _Saves(settings, eqx.combine(cdyn, cstatic)[3], eng.t0, n_lanes, n, y0.dtype)
-        s0 = eng.init(y0, args_)
+    def forward(self, dyn, y0, cdyn, record):
+        """(y1 (C, n), t_end, result, n_steps, n_acc, n_rej, saved, index), and with
+        ``record`` the checkpoints, the tape and the iteration count."""
+        K, n_ck, n_tape = self.K, self.n_ck, self.n_tape
+        eng, args = self.engine(cdyn), eqx.combine(dyn, self.static)
+        saves = self.saves(cdyn)
+        s0 = eng.init(y0, args)
         ck = jax.tree.map(lambda x: jnp.zeros((n_ck,) + x.shape, x.dtype), s0) if record else None
-        tape = steps_buffer((n_tape,)) if record and n_tape else None
+        tape = self.steps_buffer((n_tape,)) if record and n_tape else None
 
         def body(c):
             s, it, ck, tape, sv = c
             if record:
                 ck = jax.lax.cond(it % K == 0, lambda: jax.tree.map(
                     lambda b, x: b.at[it // K].set(x), ck, s), lambda: ck)
-            s_new, accept, (tp, tn, y, y_new, fs) = eng.advance(s, args_)
+            s_new, accept, (tp, tn, y, y_new, fs) = eng.advance(s, args)
             if tape is not None:  # the last n_tape segments' steps, slot (it // K) % n_tape
                 slot, j = (it // K) % n_tape, it % K
                 tape = jax.tree.map(lambda b, x: b.at[slot, j].set(x), tape, (tp, tn - tp, y, accept))
@@ -379,48 +404,32 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
             (s0, jnp.asarray(0, jnp.int32), ck, tape, saves.init()))
         return (s["y"].T, s["tprev"], *eng.outcome(s), *sv), (ck, tape, n_it)
 
-    @jax.custom_vjp
-    def run(dyn, y0, cdyn):
-        return forward(dyn, y0, cdyn, record=False)[0]
-
-    def run_fwd(dyn, y0, cdyn):
-        # symbolic zeros: which leaves of the arguments are differentiated (perturbed)
-        is_primal = lambda x: isinstance(x, CustomVJPPrimal)  # noqa: E731
-        perturbed = jax.tree.map(lambda p: p.perturbed, dyn, is_leaf=is_primal)
-        dyn, y0, cdyn = jax.tree.map(lambda p: p.value, (dyn, y0, cdyn), is_leaf=is_primal)
-        out, (ck, tape, n_it) = forward(dyn, y0, cdyn, record=True)
-        return out, (dyn, y0, cdyn, ck, tape, n_it, out[0], perturbed)
-
-    def run_bwd(res, g):
-        dyn_all, y0_, cdyn, ck, tape, n_it, y1, perturbed = res
-        eng, args_ = engine(cdyn), eqx.combine(dyn_all, static)
+    def backward(self, dyn_all, y0, cdyn, ck, tape, n_it, y1, index, perturbed, g_y1, g_saved):
+        """The cotangents of (dyn, y0, cdyn) from those of the final states g_y1 (C, n) and
+        of the saves g_saved (C, n_ts, n; None: no cotangent on them)."""
+        K, n_tape, n_lanes = self.K, self.n_tape, self.n_lanes
+        eng, args = self.engine(cdyn), eqx.combine(dyn_all, self.static)
+        saves = self.saves(cdyn)
         # cotangents for the differentiated leaves only (the others' cost nothing: a
         # Fourier rotor's period, say, or a vehicle not differentiated)
         dyn, fixed = eqx.partition(dyn_all, perturbed)
-        static_ = eqx.combine(fixed, static)
-        g_y1, g_saved = g[0], g[6]  # the final states' cotangent and the saves'
-        if isinstance(g_y1, SymbolicZero):
-            g_y1 = jnp.zeros(g_y1.shape, g_y1.aval.dtype)
-        lam = g_y1.T
-        if not isinstance(g_saved, SymbolicZero):  # (zeros where only the final state is used)
-            lam = eqx.error_if(lam, jnp.any(g_saved != 0), _SAVES_HAVE_NO_GRADIENT)
+        static = eqx.combine(fixed, self.static)
         lam_dyn = jax.tree.map(jnp.zeros_like, dyn)
-
         n_seg = (n_it + K - 1) // K
 
         def segment(c):
-            k, lam, lam_dyn = c
+            k, lam, lam_dyn, index = c
             m = jnp.minimum(K, n_it - k * K)
 
             def replay():  # the segment's steps again, from its checkpoint
                 def one(j, c):
                     s, (tps, dts, ys, accs) = c
-                    s_new, accept, (tp, tn, y, _, _) = eng.advance(s, args_)
+                    s_new, accept, (tp, tn, y, _, _) = eng.advance(s, args)
                     return s_new, (tps.at[j].set(tp), dts.at[j].set(tn - tp), ys.at[j].set(y),
                                    accs.at[j].set(accept))
 
                 return jax.lax.fori_loop(0, m, one, (jax.tree.map(lambda b: b[k], ck),
-                                                     steps_buffer(())))[1]
+                                                     self.steps_buffer(())))[1]
 
             if tape is None:
                 tps, dts, ys, accs = replay()
@@ -429,33 +438,85 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
                     k >= n_seg - n_tape, lambda: jax.tree.map(lambda b: b[k % n_tape], tape), replay)
 
             def back(i, c):
-                lam, lam_dyn = c
+                lam, lam_dyn, index = c
                 j = m - 1 - i
                 acc = accs[j]
                 # the step's entries of the tape, materialised once: XLA's CPU runtime would
-                # otherwise fuse their dynamic slices into each of the ~100 kernels of the
-                # step's VJP (suite (c)'s gradient 0.58-0.60 -> 0.51-0.53 s)
+                # otherwise fuse their dynamic slices into each of the step VJP's kernels
                 tp, dt, y = hold(tps[j], dts[j], ys[j])
-                _, vjp = jax.vjp(lambda y, d: eng.step_state(tp, dt, y, eqx.combine(d, static_)), y, dyn)
-                dy, dd = vjp(jnp.where(acc, lam, 0.0))
-                return jnp.where(acc, dy, lam), jax.tree.map(jnp.add, lam_dyn, dd)
+                lam_acc = jnp.where(acc, lam, 0.0)
+                if g_saved is None:
+                    _, vjp = jax.vjp(lambda y, d: eng.step_state(tp, dt, y, eqx.combine(d, static)),
+                                     y, dyn)
+                    dy, dd = vjp(lam_acc)
+                else:  # the saves this step made enter through its dense interpolation
+                    (y_new, ks), vjp = jax.vjp(
+                        lambda y, d: eng.step_and_stages(tp, dt, y, eqx.combine(d, static)), y, dyn)
+                    index, (g_y, g_yn, g_k) = saves.cotangents(g_saved, index, acc, tp, tp + dt,
+                                                               y, y_new, ks)
+                    dy, dd = vjp((lam_acc + g_yn, g_k))
+                    dy = dy + g_y
+                return jnp.where(acc, dy, lam), jax.tree.map(jnp.add, lam_dyn, dd), index
 
-            lam, lam_dyn = jax.lax.fori_loop(0, m, back, (lam, lam_dyn))
-            return k - 1, lam, lam_dyn
+            lam, lam_dyn, index = jax.lax.fori_loop(0, m, back, (lam, lam_dyn, index))
+            return k - 1, lam, lam_dyn, index
 
-        _, lam, lam_dyn = jax.lax.while_loop(lambda c: c[0] >= 0, segment,
-                                             (n_seg - 1, lam, lam_dyn))
-        # t0, t1: the continuous cotangents; the tolerances and dt0: none
-        g_t0 = -jnp.sum(lam * eng.f(jnp.full((n_lanes,), eng.t0), y0_.T, args_))
-        g_t1 = jnp.sum(g_y1.T * eng.f(jnp.full((n_lanes,), eng.t1), y1.T, args_))
+        _, lam, lam_dyn, _ = jax.lax.while_loop(lambda c: c[0] >= 0, segment,
+                                                (n_seg - 1, g_y1.T, lam_dyn, index))
+        # t0, t1: the continuous cotangents; the tolerances, dt0 and the save times: none
+        g_t0 = -jnp.sum(lam * eng.f(jnp.full((n_lanes,), eng.t0), y0.T, args))
+        g_t1 = jnp.sum(g_y1.T * eng.f(jnp.full((n_lanes,), eng.t1), y1.T, args))
         g_settings, g_saveat = jax.tree.map(jnp.zeros_like, (cdyn[0], cdyn[3]))
         return lam_dyn, lam.T, (g_settings, g_t0, g_t1, g_saveat)
 
+
+def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_vf=None,
+                error_scale=None, tape_bytes=0, saveat=None, held_stages=False) -> Outcome:
+    """A chunk of lanes solved as ``solve_lanes`` (same steps, same numbers; saveat: default
+    ``SaveAt(t1=True)``), its final and saved states differentiable in reverse mode by a
+    discrete adjoint (``_DiscreteAdjoint``): a cotangent on a save at ``saveat``'s ts enters
+    the backward pass at the step that made it, through the VJP of its dense interpolation.
+
+    Step sizes and accept decisions are held fixed, as diffrax's controller does (its step
+    factor is under ``stop_gradient``), so the gradient is that of the computed map, the
+    one diffrax's ``RecursiveCheckpointAdjoint`` gives. Only the leaves of args that the
+    caller differentiates get cotangents (JAX's symbolic zeros tell the others, which the
+    step VJPs then treat as constants). Cotangents for t0 and t1 are the continuous ones
+    (-lambda(t0) . f(t0, y0), g . f(t1, y1)); none for the tolerances or the save times.
+    Forward mode (``jax.jvp``) is JAX's error for a custom VJP (``simulate`` names the
+    setting, ``SolverSettings(adjoint=diffrax.ForwardMode())``, under which the engine
+    solves by ``solve_lanes``).
+    """
+    saveat = diffrax.SaveAt(t1=True) if saveat is None else saveat
+    adj = _DiscreteAdjoint(vf, settings, args, lane_axes, y0, t0, t1, rows_vf, error_scale,
+                           tape_bytes, saveat, held_stages)
+
+    @jax.custom_vjp
+    def run(dyn, y0, cdyn):
+        return adj.forward(dyn, y0, cdyn, record=False)[0]
+
+    def run_fwd(dyn, y0, cdyn):
+        # symbolic zeros: which leaves of the arguments are differentiated (perturbed)
+        is_primal = lambda x: isinstance(x, CustomVJPPrimal)  # noqa: E731
+        perturbed = jax.tree.map(lambda p: p.perturbed, dyn, is_leaf=is_primal)
+        dyn, y0, cdyn = jax.tree.map(lambda p: p.value, (dyn, y0, cdyn), is_leaf=is_primal)
+        out, (ck, tape, n_it) = adj.forward(dyn, y0, cdyn, record=True)
+        return out, (dyn, y0, cdyn, ck, tape, n_it, out[0], out[7], perturbed)
+
+    def run_bwd(res, g):
+        dyn, y0, cdyn, ck, tape, n_it, y1, index, perturbed = res
+        g_y1, g_saved = g[0], g[6]
+        if isinstance(g_y1, SymbolicZero):
+            g_y1 = jnp.zeros(g_y1.shape, g_y1.aval.dtype)
+        g_saved = None if isinstance(g_saved, SymbolicZero) or not adj.saves(cdyn).n_ts else g_saved
+        return adj.backward(dyn, y0, cdyn, ck, tape, n_it, y1, index, perturbed, g_y1, g_saved)
+
     run.defvjp(run_fwd, run_bwd, symbolic_zeros=True)
-    y1, t_end, result, n_steps, n_acc, n_rej, *sv = run(dyn, y0, cdyn)
+    y1, t_end, result, n_steps, n_acc, n_rej, *sv = run(adj.dyn, y0, adj.cdyn)
+    n_lanes, n = y0.shape
     ts, ys = _Saves(settings, saveat, jnp.asarray(t0, y0.dtype), n_lanes, n, y0.dtype).outputs(
         sv, y0, jax.lax.stop_gradient(t_end), y1, result == _SUCCESS)
-    return jax.lax.stop_gradient(ts), ys, result, n_steps, n_acc, n_rej
+    return Outcome(jax.lax.stop_gradient(ts), ys, result, n_steps, n_acc, n_rej)
 
 
 def initial_difficulty(form, params, y0, params_axis):

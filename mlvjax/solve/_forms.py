@@ -28,6 +28,8 @@ import jax.numpy as jnp
 from .._hold import hold
 from ..model import (
     GeneralVehicle,
+    kinematics_rates,
+    kinematics_row_rates,
     ReducedVehicle,
     Vehicle,
     energy_level,
@@ -433,6 +435,96 @@ class TangentForm(AbstractForm):
             return y_new, f_new
 
         return self.qr_interval, fn
+
+
+class WithPose(AbstractForm):
+    """A base form with the pose of the sleigh's wheel pair C appended to its state: [y,
+    x, y, psi], x' = v1 cos psi, y' = v1 sin psi, psi' = omega (eq_kin), v1 and omega the
+    base state's first two entries (``simulate(..., kinematics=True)`` solves
+    ``WithPose(form)``). The pose takes the usual error scale; everything else is the
+    base's.
+
+    base: a form in the physical time that does not hold the pose itself (default
+    ``PhiForm()``).
+    """
+
+    base: AbstractForm = PhiForm()
+    holds_pose: ClassVar[bool] = True
+
+    def __check_init__(self):
+        if not isinstance(self.base, AbstractForm) or isinstance(self.base, WithPose):
+            raise ValueError(f"WithPose: base must be a form other than WithPose, got {self.base!r}")
+        if self.base.holds_pose:
+            raise ValueError(f"form {self.base.name} holds x, y, psi in its state: leave kinematics off")
+        if self.base.rescaled_time:
+            raise ValueError(f"kinematics=True needs the physical time t; form {self.base.name} uses tau")
+
+    @property
+    def vehicle_types(self):
+        return self.base.vehicle_types
+
+    @property
+    def layout(self):
+        return f"{self.base.layout}, x, y, psi"
+
+    @property
+    def inertial(self):
+        return self.base.inertial
+
+    @property
+    def held_stages(self):
+        return self.base.held_stages
+
+    @property
+    def name(self) -> str:
+        return f"WithPose({self.base.name})"
+
+    def state_size(self, N: int) -> int:
+        return self.base.state_size(N) + 3
+
+    def vector_field(self, t, y, params, rotor):
+        core = self.base.vector_field(t, y[:-3], params, rotor)
+        return jnp.concatenate([core, kinematics_rates(y[0], y[1], y[-1])])  # eq_kin
+
+    @property
+    def rates(self):
+        base_rates = self.base.rates
+        if base_rates is None:
+            return None
+
+        def rates(y, params, kdot):
+            return [*base_rates(y[:-3], params, kdot), *kinematics_row_rates(y[0], y[1], y[-1])]
+
+        return rates
+
+    def error_scale(self, N: int):
+        scale = self.base.error_scale(N)
+        if scale is None:
+            return None
+
+        def with_pose(y0, y1, rtol, atol):
+            pose = usual_error_scale(y0[-3:], y1[-3:], rtol, atol)
+            return jnp.concatenate([scale(y0[:-3], y1[:-3], rtol, atol), pose])
+
+        return with_pose
+
+    @property
+    def renormalise(self):
+        if self.base.renormalise is None:
+            return None
+        interval, fn = self.base.renormalise
+
+        def with_pose(y, f, params):
+            y_new, f_new = fn(y[:-3], f[:-3], params)
+            return y_new + y[-3:], f_new + f[-3:]
+
+        return interval, with_pose
+
+    def to_phi(self, ys, params):
+        return self.base.to_phi(ys[..., :-3], params)
+
+    def pose(self, ys):
+        return ys[..., -3], ys[..., -2], ys[..., -1]
 
 
 def tangent_state(y0, V0=None, logs: bool = False) -> jax.Array:

@@ -1,8 +1,8 @@
 """How a solve is run: one settings object for the integrator, one for batching.
 
 Every function of mlvjax that solves an ODE takes a ``SolverSettings`` (``settings=``)
-and, where it solves batches, a ``BatchSettings`` (``batch=``). The defaults are defined here
-once; three named levels cover what the package needs:
+and, where it solves batches, a ``BatchSettings`` (``batch=``, in ``_engines``). The
+integrator's defaults are defined here once; three named levels cover what the package needs:
 
 - ``SolverSettings()``: Tsit5, rtol 1e-8, atol 1e-10 (simulations, scans, objectives);
 - ``PRECISE``: rtol 1e-10, atol 1e-12, up to 1e7 steps (U-turn root finding, the search
@@ -10,8 +10,8 @@ once; three named levels cover what the package needs:
 - ``REFERENCE``: rtol 1e-12, atol 1e-14 (separatrices and the paper's inertial figures).
 """
 
+import contextlib
 import dataclasses
-import enum
 from collections.abc import Callable
 from typing import Any
 
@@ -130,92 +130,19 @@ PRECISE = SolverSettings(rtol=1e-10, atol=1e-12, max_steps=10_000_000)
 REFERENCE = SolverSettings(rtol=1e-12, atol=1e-14)
 
 
-class Engine(enum.Enum):
-    """Which engine ``simulate`` solves a batch with (``BatchSettings.engine``).
-
-    AUTO: the ensemble engine for concrete solves it applies to, diffrax otherwise (under
-    grad, jit and vmap of ``simulate`` too);
-    ENSEMBLE: the ensemble engine (a ValueError says why when it does not apply), also under
-    JAX transformations: reverse-mode gradients of final states by its discrete adjoint,
-    sharded over the devices (suite (c): 3.7-4.0x a forward solve against diffrax's
-    33-44x; it compiles slower, about 12 s against 4-5 s);
-    DIFFRAX: ``diffrax.diffeqsolve`` under ``vmap``, always.
-    """
-
-    AUTO = "auto"
-    ENSEMBLE = "ensemble"
-    DIFFRAX = "diffrax"
+_JVP_OF_VJP = "forward-mode autodiff (jvp) to a custom_vjp"
 
 
-@dataclasses.dataclass(frozen=True)
-class BatchSettings:
-    """How a batch of trajectories is spread over the hardware.
-
-    chunk_size: trajectories solved in lockstep (default: see ``default_chunk``, at most
-        the batch per device); smaller chunks waste less on lockstep, larger ones less on
-        dispatch.
-    max_batch_per_call: larger batches are solved in several compiled calls of this size,
-        so memory stays bounded.
-    devices: the JAX devices to spread a batch over (default: all of the default backend).
-    progress: a progress bar over the calls of a large batch.
-    engine: ``Engine.AUTO`` (default), ``Engine.ENSEMBLE`` or ``Engine.DIFFRAX``.
-    adjoint_tape_mib: memory (MiB, an integer >= 0; default 1024) that the ensemble
-        engine's reverse mode may fill per call with the forward pass's steps, so that its
-        backward pass reads them instead of solving each segment again from its checkpoint
-        (about a forward solve saved), shared by the call's chunks; a chunk takes at most
-        what 6000 loop iterations' steps need (about 150 MiB for 512 lanes of N = 2;
-        the standard batch to T = 200 takes up to ~4400). Beyond it, the last segments'
-        steps are kept and the earlier ones solved again; 0 solves them all again. A
-        chunk's share is allocated (and zeroed: about 0.25 s per GiB on a CPU core)
-        whatever its steps need.
-    """
-
-    chunk_size: int | None = None
-    max_batch_per_call: int = 65536
-    devices: tuple | None = None
-    progress: bool = False
-    engine: Engine = Engine.AUTO
-    adjoint_tape_mib: int = 1024
-
-    def __post_init__(self):
-        if self.chunk_size is not None:
-            object.__setattr__(self, "chunk_size", as_count("chunk_size", self.chunk_size))
-        object.__setattr__(self, "max_batch_per_call",
-                           as_count("max_batch_per_call", self.max_batch_per_call))
-        object.__setattr__(self, "adjoint_tape_mib",
-                           as_count("adjoint_tape_mib", self.adjoint_tape_mib, minimum=0))
-        if self.devices is not None:
-            devices = tuple(self.devices)
-            if not devices:
-                raise ValueError("devices must name at least one JAX device (or be None)")
-            object.__setattr__(self, "devices", devices)
-        if not isinstance(self.engine, Engine):
-            raise ValueError(f"engine must be an mlvjax Engine (Engine.AUTO, Engine.ENSEMBLE, "
-                             f"Engine.DIFFRAX), got {self.engine!r}")
-
-    def default_chunk(self, ensemble: bool, per_device: int) -> int:
-        """The chunk size when none is given, for ``per_device`` trajectories a device:
-        256 for vmapped diffrax; for the ensemble engine on a CPU 512 lanes, down to 256 so
-        that a device gets two chunks (sorted chunks then balance the devices; measured:
-        4096 trajectories 1926 traj/s at 512 against 1631-1758 at 256-1024; 1024
-        trajectories 1707 at 256 against 1238 at 512 and 1016 at 128), and 16384 on an
-        accelerator, where lanes are nearly free until the device is full."""
-        if not ensemble:
-            return min(256, per_device)
-        if all(d.platform == "cpu" for d in self.device_list()):
-            return min(per_device, max(256, min(512, -(-per_device // 2))))
-        return min(16384, per_device)
-
-    def device_list(self) -> list:
-        return list(jax.devices() if self.devices is None else self.devices)
-
-
-def check_settings(settings: Any, batch: Any = None) -> None:
-    """A ValueError naming the argument when ``settings`` / ``batch`` are not settings
-    objects (a common slip: passing ``diffrax.Tsit5()`` as ``settings=``)."""
-    if not isinstance(settings, SolverSettings):
-        hint = (" (wrap it: SolverSettings(solver=...))"
-                if isinstance(settings, diffrax.AbstractSolver) else "")
-        raise ValueError(f"settings must be a mlvjax SolverSettings, got {type(settings).__name__}{hint}")
-    if batch is not None and not isinstance(batch, BatchSettings):
-        raise ValueError(f"batch must be a mlvjax BatchSettings, got {type(batch).__name__}")
+@contextlib.contextmanager
+def reverse_mode_only(settings: SolverSettings):
+    """JAX's error for ``jax.jvp`` through a reverse-mode solve, as a ValueError that names
+    the setting to change."""
+    try:
+        yield
+    except TypeError as e:
+        if _JVP_OF_VJP not in str(e):
+            raise
+        raise ValueError(
+            f"jax.jvp (forward mode) through a solve differentiated in reverse mode (adjoint "
+            f"{type(settings.adjoint).__name__}): use SolverSettings(adjoint=diffrax.ForwardMode())"
+        ) from None

@@ -1,19 +1,14 @@
 """Solving the equations of motion, for one trajectory or a batch.
 
 A batch (leading axes on y0, on the vehicle's leaves and/or on the rotor's leaves, broadcast
-together) is flattened, padded, cut into chunks of ``BatchSettings.chunk_size``
-trajectories, and spread over every JAX device with ``shard_map``; on each device
-``lax.map`` walks over its chunks, and each chunk is solved in lockstep, by the ensemble
-engine (``_ensemble``; the points sorted by a cheap difficulty predictor first, so that a
-chunk's lanes take similar numbers of steps) or by ``vmap`` of ``diffrax.diffeqsolve``
-(``BatchSettings.engine``: by default the ensemble engine for every concrete solve, single
-ones too, so a batch gives what its trajectories give one by one). Under a JAX
-transformation (grad, jit, vmap of ``simulate``) the default is diffrax, on the default
-device only (reverse-mode autodiff cannot pass through ``shard_map`` around diffrax's
-checkpointed loop); ``Engine.ENSEMBLE`` keeps the ensemble engine there, sharded, its
-final states differentiated by a discrete adjoint (``_ensemble.solve_final``). Very large
-batches are split further into calls of at most ``max_batch_per_call`` trajectories, so
-device memory stays bounded. Every trajectory's diffrax result code and
+together) is flattened, padded, cut into chunks of the engine's ``chunk_size`` trajectories,
+and spread over every JAX device with ``shard_map``; on each device ``lax.map`` walks over
+its chunks, and each chunk is solved in lockstep by the solve's engine (``_engines``: the
+ensemble engine wherever it applies, concrete or traced, its points sorted by a cheap
+difficulty predictor first so that a chunk's lanes take similar numbers of steps; else
+``vmap`` of ``diffrax.diffeqsolve``). Under ``jit`` the same program is traced, sharded
+alike. Very large batches are split further into calls of at most ``max_batch_per_call``
+trajectories, so device memory stays bounded. Every trajectory's diffrax result code and
 step counts are returned: a failed trajectory is flagged (and warned about), never raised
 for the whole batch.
 """
@@ -31,110 +26,40 @@ from tqdm.auto import tqdm
 
 from .._batching import batch_shape, broadcast_batch, reshape_batch
 from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_concrete
-from ..model import AbstractRotor, ZeroRotor, kinematics_row_rates, with_kinematics
-from ._ensemble import initial_difficulty, solve_final, solve_lanes, unsupported_reason
-from ._forms import AbstractForm, PhiForm
-from ._settings import (
+from ..model import AbstractRotor, ZeroRotor
+from ._engines import (
+    AbstractEngine,
     BatchSettings,
-    Engine,
-    SolverSettings,
+    DiffraxEngine,
     check_settings,
-    usual_error_scale,
+    choose_engine,
+    solve_one,
 )
-from ._solution import Solution, SolveFailedWarning, mark_unreached, result_code
+from ._ensemble import initial_difficulty
+from ._forms import AbstractForm, PhiForm, WithPose
+from ._settings import SolverSettings, reverse_mode_only
+from ._solution import Outcome, Solution, SolveFailedWarning
 
 
-def _vector_field(form: AbstractForm, kinematics: bool):
-    """vf(t, y, params, rotor) of a form, with (x, y, psi) appended when ``kinematics``."""
-    return with_kinematics(form.vector_field) if kinematics else form.vector_field
-
-
-def _rows_field(form: AbstractForm, kinematics: bool, rotor_axis):
-    """The vector field of a chunk on rows, f(t (C,), y (n, C), params, rotor) -> (n, C), for
-    a form with ``rates`` (None otherwise): params batched along a leading lane axis, the
-    rotor as ``rotor_axis`` says (k'(t) by ``vmap`` over the lanes)."""
-    if form.rates is None:
-        return None
-
-    def field(t, y, params, rotor):
-        kdot = eqx.filter_vmap(lambda r, s: r.kdot(s), in_axes=(rotor_axis, 0))(rotor, t)
-        rows = list(y)
-        out = form.rates(rows[:-3] if kinematics else rows, params, kdot)
-        if kinematics:  # eq_kin
-            out += kinematics_row_rates(rows[0], rows[1], rows[-1])
-        return jnp.stack(out)
-
-    return field
-
-
-def _renormalise(form: AbstractForm, kinematics: bool):
-    """The form's ``renormalise`` for the engine's state rows (the form's, then (x, y, psi)
-    when ``kinematics``), args = (params, rotor); None if the form has none."""
-    if form.renormalise is None:
-        return None
-    interval, fn = form.renormalise
-
-    def rows_fn(y, f, params, rotor):
-        if not kinematics:
-            return fn(y, f, params)
-        y_new, f_new = fn(y[:-3], f[:-3], params)
-        return y_new + y[-3:], f_new + f[-3:]
-
-    return interval, rows_fn
-
-
-def ode_term(form: AbstractForm, kinematics: bool) -> diffrax.ODETerm:
-    """The diffrax term of a form (args = (params, rotor)), with (x, y, psi) appended to the
-    state when ``kinematics`` (eq_kin)."""
-    vf = _vector_field(form, kinematics)
-    return diffrax.ODETerm(lambda t, y, args: vf(t, y, *args))
-
-
-def _error_scale(form: AbstractForm, kinematics: bool, N: int):
-    """The form's ``error_scale`` for the engine's state (the form's entries, then (x, y,
-    psi) with the usual scale when ``kinematics``); None if the form has none."""
-    scale = form.error_scale(N)
-    if scale is None or not kinematics:
-        return scale
-
-    def with_pose(y0, y1, rtol, atol):
-        pose = usual_error_scale(y0[-3:], y1[-3:], rtol, atol)
-        return jnp.concatenate([scale(y0[:-3], y1[:-3], rtol, atol), pose])
-
-    return with_pose
-
-
-def _solve_one(form, kinematics, settings: SolverSettings, params, rotor, y0, t0, t1, saveat):
-    """One trajectory: its save times, states (inf where the solve did not reach them, with
-    non-finite derivatives), result code and step counts."""
-    sol = settings.diffeqsolve(ode_term(form, kinematics), t0, t1, y0, args=(params, rotor),
-                               saveat=saveat, error_scale=_error_scale(form, kinematics, params.N))
-    stats = sol.stats
-    code = result_code(sol.result)
-    # a failed solve stops before t1: diffrax marks the requested times past the stop with
-    # inf, but puts the state where it stopped at a t1 save; neither was reached
-    unreached = ~jnp.isfinite(sol.ts)
-    if saveat.subs.t1:
-        unreached = unreached.at[-1].set(True)
-    ys = mark_unreached(sol.ys, (unreached & (code != 0))[..., None])
-    return (sol.ts, ys, code, stats["num_steps"], stats["num_accepted_steps"],
-            stats["num_rejected_steps"])
+def ode_term(form: AbstractForm) -> diffrax.ODETerm:
+    """The diffrax term of a form (args = (params, rotor))."""
+    return diffrax.ODETerm(lambda t, y, args: form.vector_field(t, y, *args))
 
 
 @eqx.filter_jit
-def _solve_single(form, kinematics, settings, params, rotor, y0, t0, t1, saveat):
-    return _solve_one(form, kinematics, settings, params, rotor, y0, t0, t1, saveat)
+def _solve_single(form, settings, params, rotor, y0, t0, t1, saveat):
+    return solve_one(form, settings, params, rotor, y0, t0, t1, saveat)
 
 
 @eqx.filter_jit
-def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, shared,
+def _solve_chunked(form, engine: AbstractEngine, mesh, n_chunks, in_axes, args, shared,
                    tape_bytes):
     """Solve ``args`` = (params, rotor, y0), batched along the leading axis
-    (n_devices * n_chunks * chunk) where ``in_axes`` says so (the rotor may be shared):
-    a chunk in lockstep (the ensemble engine, or ``vmap`` of a diffrax solve), ``lax.map``
-    over the chunks of a device, ``shard_map`` over the devices of ``mesh`` (``mesh=None``:
-    all on the default device). ``shared`` = (settings, t0, t1, saveat); ``tape_bytes``: the
-    memory a chunk's discrete adjoint may keep the forward pass's steps in (``solve_final``)."""
+    (n_devices * n_chunks * chunk) where ``in_axes`` says so (the rotor may be shared): a
+    chunk in lockstep by ``engine``, ``lax.map`` over the chunks of a device, ``shard_map``
+    over the devices of ``mesh`` (``mesh=None``: all on the default device). ``shared`` =
+    (settings, t0, t1, saveat); ``tape_bytes``: the memory a chunk's discrete adjoint may
+    keep the forward pass's steps in."""
     arrays, static = eqx.partition((args, shared), eqx.is_array)
 
     def per_device(arrays):
@@ -142,28 +67,10 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
         local = args[-1].shape[0]
         chunks = reshape_batch(tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
                                1, (n_chunks, local // n_chunks))
-        rows = _rows_field(form, kinematics, in_axes[1])
-        renormalise = _renormalise(form, kinematics)
-        error_scale = _error_scale(form, kinematics, args[0].N)
-        if ensemble and renormalise is None:  # final states differentiable (discrete adjoint)
-            def solve(p, r, y):
-                return solve_final(_vector_field(form, kinematics), settings, (p, r),
-                                   in_axes[:2], y, t0, t1, rows_vf=rows, error_scale=error_scale,
-                                   tape_bytes=tape_bytes, saveat=saveat,
-                                   held_stages=form.held_stages)
-        elif ensemble:
-            def solve(p, r, y):
-                return solve_lanes(_vector_field(form, kinematics), settings, (p, r),
-                                   in_axes[:2], y, t0, t1, saveat, rows_vf=rows,
-                                   renormalise=renormalise, error_scale=error_scale,
-                                   held_stages=form.held_stages)
-        else:
-            solve = eqx.filter_vmap(
-                lambda p, r, y: _solve_one(form, kinematics, settings, p, r, y, t0, t1, saveat),
-                in_axes=in_axes)
 
         def solve_chunk(chunk):  # the chunk's batched parts, the shared ones from args
-            return solve(*(a if ax is None else c for ax, a, c in zip(in_axes, args, chunk)))
+            part = tuple(a if ax is None else c for ax, a, c in zip(in_axes, args, chunk))
+            return engine.solve_chunk(form, settings, saveat, part, in_axes, t0, t1, tape_bytes)
 
         out = jax.lax.map(solve_chunk, chunks)
         return reshape_batch(out, 2, (local,))
@@ -194,17 +101,8 @@ def _solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, args, sh
 _SAVE_STATE = diffrax.SaveAt(t1=True).subs.fn  # diffrax's default: save the state y
 
 
-def _as_saveat(saveat, t0, t1) -> diffrax.SaveAt:
-    if saveat is None:
-        return diffrax.SaveAt(t1=True)
-    if isinstance(saveat, diffrax.SaveAt):
-        if not isinstance(saveat.subs, diffrax.SubSaveAt) or saveat.subs.fn is not _SAVE_STATE:
-            raise ValueError("saveat: a diffrax.SaveAt must save the state at times (ts, t0, t1, "
-                             "steps), without subs lists or fn=")
-        return saveat
-    ts = as_float_array("saveat", saveat, ndim_min=1)
-    if ts.ndim != 1 or ts.shape[0] == 0:
-        raise ValueError(f"saveat times must be a non-empty 1-D array, got shape {ts.shape}")
+def _check_times(ts, t0, t1) -> None:
+    """Save times: finite, non-decreasing, in [t0, t1] (checked where concrete)."""
     check_finite("saveat", ts)
     if is_concrete(ts, t0, t1):
         arr = np.asarray(ts)
@@ -215,10 +113,33 @@ def _as_saveat(saveat, t0, t1) -> diffrax.SaveAt:
                 f"saveat times must lie in [t0, t1] = [{float(t0)}, {float(t1)}], got "
                 f"[{arr[0]}, {arr[-1]}]"
             )
+
+
+def _as_saveat(saveat, t0, t1) -> diffrax.SaveAt:
+    """saveat as a ``diffrax.SaveAt``, its times checked alike whichever way it came."""
+    if saveat is None:
+        return diffrax.SaveAt(t1=True)
+    if isinstance(saveat, diffrax.SaveAt):
+        subs = saveat.subs
+        if not isinstance(subs, diffrax.SubSaveAt) or subs.fn is not _SAVE_STATE:
+            raise ValueError("saveat: a diffrax.SaveAt must save the state at times (ts, t0, t1, "
+                             "steps), without subs lists or fn=")
+        if subs.ts is not None:
+            ts = as_float_array("saveat ts", subs.ts, ndim_min=1)
+            if ts.ndim != 1 or ts.shape[0] == 0:
+                raise ValueError(f"saveat ts must be a non-empty 1-D array, got shape {ts.shape}")
+            _check_times(ts, t0, t1)
+        return saveat
+    ts = as_float_array("saveat", saveat, ndim_min=1)
+    if ts.ndim != 1 or ts.shape[0] == 0:
+        raise ValueError(f"saveat times must be a non-empty 1-D array, got shape {ts.shape}")
+    _check_times(ts, t0, t1)
     return diffrax.SaveAt(ts=ts)
 
 
 def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
+    """The checked inputs of a solve: (form, y0, t0, t1), the form ``WithPose(form)`` with
+    ``kinematics`` (y0 then takes x, y, psi = 0 where it has none)."""
     if not isinstance(form, AbstractForm):
         raise ValueError(f"form must be a mlvjax form such as PhiForm() (AbstractForm), got {form!r}")
     if not isinstance(vehicle, form.vehicle_types):
@@ -230,23 +151,20 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
         raise ValueError(f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}")
     if is_concrete(rotor, t0) and batch_shape(rotor) == ():
         rotor.check_at(t0)
-    if kinematics and form.holds_pose:
-        raise ValueError(f"form {form.name} holds x, y, psi in its state: leave kinematics off")
     if form.inertial and not isinstance(rotor, ZeroRotor):
         raise ValueError(f"form {form.name} holds for k = 0 only: rotor must be a ZeroRotor")
-    if kinematics and form.rescaled_time:
-        raise ValueError(f"kinematics=True needs the physical time t; form {form.name} uses tau")
+    if kinematics:
+        form = WithPose(form)  # refuses a base that holds the pose or runs in tau
     N = vehicle.N
     y0 = as_float_array("y0", y0, ndim_min=1)
-    n_core = form.state_size(N)
-    if kinematics and y0.shape[-1] == n_core:
+    n_state = form.state_size(N)
+    n_base = form.base.state_size(N) if isinstance(form, WithPose) else n_state
+    if isinstance(form, WithPose) and y0.shape[-1] == n_base:
         y0 = jnp.concatenate([y0, jnp.zeros(y0.shape[:-1] + (3,))], axis=-1)
-    n_state = n_core + 3 * bool(kinematics)
     if y0.shape[-1] != n_state:
-        layout = form.layout + (" [, x, y, psi]" if kinematics else "")
         raise ValueError(
-            f"y0 must have {n_core} entries" + (f" or {n_state}" if kinematics else "")
-            + f" on its last axis ({layout}) for a vehicle with N = {N}, got {y0.shape[-1]}"
+            f"y0 must have {n_base} entries" + (f" or {n_state}" if n_base != n_state else "")
+            + f" on its last axis ({form.layout}) for a vehicle with N = {N}, got {y0.shape[-1]}"
         )
     check_finite("y0", y0)
     t0 = as_float_array("t0", t0)
@@ -257,7 +175,7 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
         check_finite(name, t)
     if is_concrete(t0, t1) and not float(t1) > float(t0):
         raise ValueError(f"t1 must be > t0, got t0 = {float(t0)}, t1 = {float(t1)}")
-    return y0, t0, t1
+    return form, y0, t0, t1
 
 
 def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
@@ -274,44 +192,38 @@ def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
         ``kinematics=True`` (x, y, psi) may follow (default 0, 0, 0).
     saveat: None (final state only), an array of times in [t0, t1], or a ``diffrax.SaveAt``.
     form: the formulation (``PhiForm()``, ``ThetaForm()``, ``GeneralForm()``,
-        ``FullForm(alpha)``, ``EnergyForm()``).
+        ``FullForm(alpha)``, ``EnergyForm()``, ``TangentForm(base)``, ``WithPose(base)``).
+    kinematics: solve the pose (x, y, psi) too (eq_kin): the form ``WithPose(form)``.
     settings: the integrator (``SolverSettings``: solver, tolerances, dt0, max_steps,
-        adjoint for gradients).
-    batch: how a batch is spread (``BatchSettings``: chunk size, calls, devices, progress).
+        adjoint: reverse mode by default, ``diffrax.ForwardMode()`` for ``jax.jvp``).
+    batch: how a batch is solved (``BatchSettings``: the engine, calls, devices, progress).
 
     The batch shape is the broadcast of y0's leading axes and the vehicle's and rotor's batch
-    shapes; results are identical to one-by-one solves. ``jax.grad`` flows through to the
-    rotor's and vehicle's leaves and to y0.
+    shapes. A batch gives its trajectories' one-by-one results to rounding (about 1e-14:
+    a chunk's lanes share their kernels, whose summation order varies with the chunk).
+    ``jax.jit``, ``jax.grad`` (through final and saved states) and ``jax.vmap`` pass through,
+    on the same engine as a plain call, to the rotor's and vehicle's leaves and to y0.
     """
     check_settings(settings, batch)
-    y0, t0, t1 = _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics)
+    form, y0, t0, t1 = _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics)
     saveat = _as_saveat(saveat, t0, t1)
-    kinematics = bool(kinematics)
     params = vehicle.reduced()
     shape = broadcast_batch_shapes(
         {"y0": y0.shape[:-1], "vehicle": params.batch_shape, "rotor": batch_shape(rotor)}
     )
     shared = (settings, t0, t1, saveat)
-    # one engine for a concrete solve whatever its batch size, so that a batch gives what
-    # its trajectories give one by one
-    ensemble = _use_ensemble(batch.engine, settings, saveat,
-                             concrete=is_concrete(params, rotor, y0, shared))
-    if form.renormalise is not None and not ensemble:
-        raise ValueError(
-            f"{type(form).__name__} re-orthonormalises inside the solve (qr_interval), which "
-            "only the ensemble engine does: give concrete inputs, an explicit first-same-as-"
-            "last solver and saves at given times, and not BatchSettings(engine=Engine.DIFFRAX)")
-    if shape == () and not ensemble:
-        out = _solve_single(form, kinematics, settings, params, rotor, y0, t0, t1, saveat)
-    else:
-        out = _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, shared)
-    ts, ys, result, n_steps, n_acc, n_rej = out
+    engine = choose_engine(batch.engine, settings, saveat, form)
+    with reverse_mode_only(settings):
+        if shape == () and isinstance(engine, DiffraxEngine):
+            out = _solve_single(form, settings, params, rotor, y0, t0, t1, saveat)
+        else:
+            out = _solve_batch(form, engine, batch, params, rotor, y0, shape, shared)
     sol = Solution(
-        ts=ts, ys=ys, params=broadcast_batch(params, shape) if shape else params,
-        result=result, num_steps=n_steps, num_accepted_steps=n_acc,
-        num_rejected_steps=n_rej, N=vehicle.N, form=form, kinematics=kinematics,
+        ts=out.ts, ys=out.ys, params=broadcast_batch(params, shape) if shape else params,
+        result=out.result, num_steps=out.num_steps, num_accepted_steps=out.num_accepted_steps,
+        num_rejected_steps=out.num_rejected_steps, N=vehicle.N, form=form,
     )
-    if is_concrete(result):
+    if is_concrete(out.result):
         failed = sol.failures()
         if failed:
             warnings.warn(
@@ -324,39 +236,33 @@ def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
 
 
 def _layout(n_total: int, n_dev: int, batch: BatchSettings,
-            ensemble: bool) -> tuple[int, int, int]:
+            engine: AbstractEngine) -> tuple[int, int, int]:
     """(calls, chunks per device per call, trajectories per call) for a batch."""
-    chunk_size = batch.chunk_size or batch.default_chunk(ensemble, math.ceil(n_total / n_dev))
+    chunk_size = engine.chunk_size or engine.default_chunk(math.ceil(n_total / n_dev),
+                                                           batch.device_list())
     per_dev_chunk = n_dev * chunk_size
     n_calls = math.ceil(n_total / max(batch.max_batch_per_call, per_dev_chunk))
     n_chunks = math.ceil(n_total / (n_calls * per_dev_chunk))
     return n_calls, n_chunks, n_chunks * per_dev_chunk
 
 
-def _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, shared):
+def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outcome:
     """Flatten the batch, pad it, and solve it in calls of at most max_batch_per_call."""
     n_total = math.prod(shape)
     devices = batch.device_list()
     n_dev = max(1, min(len(devices), n_total))
-    # shard_map cannot be transposed through diffrax's checkpointed while loop (reverse-mode
-    # AD fails), so under any JAX transformation a diffrax batch runs on the default device;
-    # the ensemble engine's discrete adjoint (a custom VJP) runs sharded
-    if not ensemble and not is_concrete(params, rotor, y0, shared):
-        n_dev = 1
-    # lineax's linear solves inside diffrax's implicit solvers fail under shard_map
-    # ("pytree does not match out_structure", diffrax 0.7.2 / lineax 0.1.1): one device
-    if shared[0].is_implicit:
+    if not engine.shardable(shared[0], is_concrete(params, rotor, y0, shared)):
         n_dev = 1
     mesh = Mesh(np.asarray(devices[:n_dev]), ("batch",)) if n_dev > 1 else None
-    n_calls, n_chunks, per_call = _layout(n_total, n_dev, batch, ensemble)
+    n_calls, n_chunks, per_call = _layout(n_total, n_dev, batch, engine)
 
     rotor_batched = batch_shape(rotor) != ()
     if rotor_batched:
         rotor = reshape_batch(broadcast_batch(rotor, shape), len(shape), (n_total,))
     # one vehicle for the whole batch, concrete (so not differentiated), is shared by the
-    # lanes instead of copied to each (the ensemble's backward pass reads fewer arrays: suite
-    # (c)'s gradient 0.52-0.59 -> 0.48-0.50 s); a traced one keeps a copy per lane, whose
-    # cotangents then add up lane by lane rather than across the lanes at every step
+    # lanes instead of copied to each (the ensemble's backward pass reads fewer arrays); a
+    # traced one keeps a copy per lane, whose cotangents then add up lane by lane rather
+    # than across the lanes at every step
     params_batched = params.batch_shape != () or not is_concrete(params)
     if params_batched:
         params = reshape_batch(broadcast_batch(params, shape), len(shape), (n_total,))
@@ -368,13 +274,13 @@ def _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, sh
     order = None
     # more than one chunk: similar lanes together (in the traced program too when the
     # initial states or vehicles are traced, as under jit or grad in them)
-    if ensemble and n_total > chunk:
+    if engine.sorts_batch and n_total > chunk:
         difficulty = _difficulty(form, in_axes, args)
         order = (np.argsort(np.asarray(difficulty), kind="stable") if is_concrete(difficulty)
                  else jnp.argsort(difficulty, stable=True))
     placed, where = _placement(n_total, n_calls * per_call, chunk, n_dev, n_chunks, order)
     # under reverse mode every chunk's tape lives until the backward pass: the budget is shared
-    tape_bytes = batch.adjoint_tape_mib * 2**20 // (n_calls * n_dev * n_chunks)
+    tape_bytes = engine.tape_budget() // (n_calls * n_dev * n_chunks)
     args = _map_batched(lambda x: x[placed], args, in_axes)
     outs = []
     calls = range(n_calls)
@@ -382,8 +288,7 @@ def _solve_batch(form, kinematics, ensemble, batch, params, rotor, y0, shape, sh
         calls = tqdm(calls, desc="simulate", unit="call", total=n_calls)
     for i in calls:
         part = _map_batched(lambda x: x[i * per_call : (i + 1) * per_call], args, in_axes)
-        outs.append(_solve_chunked(form, kinematics, ensemble, mesh, n_chunks, in_axes, part,
-                                   shared, tape_bytes))
+        outs.append(_solve_chunked(form, engine, mesh, n_chunks, in_axes, part, shared, tape_bytes))
     out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
     return reshape_batch(jax.tree.map(lambda x: x[where], out), 1, tuple(shape))
 
@@ -415,21 +320,6 @@ def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None):
         return placed, where
     return (jnp.zeros(n_padded, order.dtype).at[position].set(ranked),
             jnp.zeros(n_total, order.dtype).at[order].set(position[:n_total]))
-
-
-def _use_ensemble(engine: Engine, settings, saveat, concrete: bool) -> bool:
-    """Whether a batch runs on the ensemble engine (see ``Engine``)."""
-    if engine is Engine.DIFFRAX:
-        return False
-    reason = unsupported_reason(settings, saveat)
-    if engine is Engine.ENSEMBLE and reason is not None:
-        raise ValueError(f"engine=Engine.ENSEMBLE cannot run this solve: {reason}; "
-                         "use Engine.AUTO or Engine.DIFFRAX")
-    # AUTO: the ensemble engine for concrete solves; under grad/jit/vmap diffrax (its
-    # discrete adjoint compiles in a third of the time of the ensemble engine's, and it
-    # differentiates saves along the way); Engine.ENSEMBLE asks for the ensemble engine
-    # there too: its discrete adjoint for final states, sharded, 4.5x faster to run
-    return reason is None and (engine is Engine.ENSEMBLE or concrete)
 
 
 @eqx.filter_jit

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model import theta_from_phi
-from ._forms import AbstractForm
+from ._forms import AbstractForm, WithPose
 
 # diffrax's documented result names (diffrax.RESULTS); codes by public pytree flattening
 _DIFFRAX_RESULTS = (
@@ -50,6 +50,19 @@ def count_failures(result) -> dict[str, int]:
     return {RESULT_NAMES.get(int(c), f"code {int(c)}"): int(n) for c, n in zip(codes, counts) if c != 0}
 
 
+class Outcome(eqx.Module):
+    """What an engine returns for a chunk of lanes (leading lane axis) or one trajectory:
+    the save times (inf where unreached, the t1 save's where the solve stopped), the states
+    (inf where unreached), the diffrax result codes and the step counts."""
+
+    ts: jax.Array
+    ys: jax.Array
+    result: jax.Array
+    num_steps: jax.Array
+    num_accepted_steps: jax.Array
+    num_rejected_steps: jax.Array
+
+
 class SolveFailedWarning(UserWarning):
     """Some trajectories of a solve did not reach t1 (see ``Solution.result``)."""
 
@@ -58,14 +71,13 @@ class Solution(eqx.Module):
     """What ``simulate`` returns.
 
     ts: shape (*batch, n_save), the save times.
-    ys: shape (*batch, n_save, n_state), the states in the solve's form, with (x, y, psi)
-        at the end when kinematics were on.
+    ys: shape (*batch, n_save, n_state), the states in the solve's form (``WithPose(base)``
+        with ``kinematics=True``: the base's state, then x, y, psi).
     result: shape (*batch,), the diffrax result code of each trajectory (0 = success; see
         ``RESULT_NAMES`` and ``failures()``).
     num_steps, num_accepted_steps, num_rejected_steps: shape (*batch,), step counts.
     params: the parameters solved with (``vehicle.reduced()``, broadcast to the batch shape).
-    N: number of trailers; form: the ``AbstractForm`` solved; kinematics: whether
-    (x, y, psi) were appended to the state. With ``EnergyForm()`` ts is the rescaled time
+    N: number of trailers; form: the ``AbstractForm`` solved. With ``EnergyForm()`` ts is the rescaled time
     tau; the physical time is then ``sol.t``.
     """
 
@@ -78,7 +90,11 @@ class Solution(eqx.Module):
     num_rejected_steps: jax.Array
     N: int = eqx.field(static=True)
     form: AbstractForm = eqx.field(static=True)
-    kinematics: bool = eqx.field(static=True)
+
+    @property
+    def kinematics(self) -> bool:
+        """Whether (x, y, psi) were appended to the state (``WithPose``)."""
+        return isinstance(self.form, WithPose)
 
     @property
     def canonical(self) -> jax.Array:
@@ -116,11 +132,9 @@ class Solution(eqx.Module):
         return mark_unreached(theta_from_phi(phi), jnp.isinf(phi))
 
     def _pose(self, i: int) -> jax.Array:
-        if self.form.holds_pose:
-            return self.form.pose(self.ys)[i]
-        if not self.kinematics:
+        if not self.form.holds_pose:
             raise ValueError("x, y, psi were not solved: call simulate(..., kinematics=True)")
-        return self.ys[..., self.form.state_size(self.N) + i]
+        return self.form.pose(self.ys)[i]
 
     @property
     def x(self) -> jax.Array:
@@ -184,7 +198,7 @@ class Solution(eqx.Module):
                 "theta": (per_trailer, np.asarray(self.theta), {"long_name": "theta_i of eq_theta_i"}),
                 "result": (bdims, np.asarray(self.result), {"long_name": "diffrax result code (0: reached t1)"}),
                 "num_steps": (bdims, np.asarray(self.num_steps), {"long_name": "integrator steps"})}
-        if self.kinematics or self.form.holds_pose:
+        if self.form.holds_pose:
             for name, text in (("x", "x of the sleigh's wheel pair"), ("y", "y of the sleigh's wheel pair"),
                                ("psi", "heading of the sleigh")):
                 data[name] = (per_save, np.asarray(getattr(self, name)), {"long_name": text})

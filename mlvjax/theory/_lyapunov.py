@@ -41,7 +41,7 @@ import numpy as np
 from .._batching import broadcast_batch
 from ..solve import (
     BatchSettings,
-    Engine,
+    EnsembleEngine,
     PhiForm,
     SolverSettings,
     TangentControl,
@@ -51,7 +51,6 @@ from ..solve import (
     split_tangent_state,
     tangent_state,
 )
-from ..solve._ensemble import unsupported_reason
 from ..solve._simulate import _as_saveat, _check_inputs
 
 
@@ -107,9 +106,8 @@ def parameter_sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
     trajectory of a batch y0 (..., n) (vehicle and rotor may be batched alike), by
     ``jax.grad`` of the sum of the final speeds: the vehicle and the rotor are broadcast to
     one copy per trajectory first, so that the gradient with respect to copy i is
-    trajectory i's own. batch: its engine AUTO or ENSEMBLE: the ensemble engine's discrete
-    adjoint, sharded, where that engine applies; DIFFRAX (or AUTO where the ensemble engine
-    does not apply): diffrax's, on one device."""
+    trajectory i's own, by the solve's engine (by default the ensemble engine's discrete
+    adjoint, sharded, wherever it applies)."""
     sol, (g_vehicle, g_rotor, g_y0) = solve_with_final_speed_gradients(
         vehicle, rotor, y0, t1, parameters=True, form=form, settings=settings, batch=batch)
     return ParameterSensitivities(v1=np.asarray(sol.v1[..., -1]), vehicle=g_vehicle, rotor=g_rotor,
@@ -134,13 +132,10 @@ def solve_with_final_speed_gradients(vehicle, rotor, y0, t1, *, saveat=None, par
     programs around it could wait on each other until XLA's CPU runtime aborted the
     process, measured on the third call at 2048 trajectories)."""
     check_settings(settings, batch)
-    y0, _, t1 = _check_inputs(form, vehicle, rotor, y0, 0.0, t1, False)
+    _, y0, _, t1 = _check_inputs(form, vehicle, rotor, y0, 0.0, t1, False)
     shape = y0.shape[:-1]
     subs = _as_saveat(saveat, 0.0, t1).subs
     saveat = diffrax.SaveAt(t0=subs.t0, ts=subs.ts, steps=subs.steps, t1=True)
-    if batch.engine is Engine.AUTO:  # (under grad AUTO would mean diffrax)
-        ensemble = unsupported_reason(settings, saveat) is None
-        batch = dataclasses.replace(batch, engine=Engine.ENSEMBLE if ensemble else Engine.DIFFRAX)
     if parameters:
         vehicle, rotor = broadcast_batch(vehicle, shape), broadcast_batch(rotor, shape)
     diff, fixed = eqx.partition((vehicle, rotor), eqx.is_inexact_array if parameters else False)
@@ -229,8 +224,9 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
     # 8894 for Benettin, whose fastest-shrinking column needs steps of its own), fewer
     # exponents by Benettin inside the solve (the largest alone, interval 4: 1.9 s against
     # 3.4 s by segments)
-    in_one_solve = (batch.engine is not Engine.DIFFRAX
-                    and unsupported_reason(settings, diffrax.SaveAt(ts=ends)) is None)
+    engine = EnsembleEngine() if batch.engine is None else batch.engine
+    in_one_solve = (isinstance(engine, EnsembleEngine)
+                    and engine.supports(settings, diffrax.SaveAt(ts=ends), form) is None)
     tform = TangentForm(form, None if k == n else k, control=control, frame=in_one_solve and k == n)
     run = _spectrum_in_one_solve if in_one_solve else _spectrum_by_segments
     running, result, steps, D = run(vehicle, rotor, y0, V, ends if history or not in_one_solve
@@ -259,7 +255,7 @@ def _spectrum_in_one_solve(vehicle, rotor, y0, V, ends, interval, tform, setting
     n, k = V.shape[-2:]
     sol = simulate(vehicle, rotor, tangent_state(y0, V, logs=True), float(ends[-1]), saveat=ends,
                    form=dataclasses.replace(tform, qr_interval=float(interval)), settings=settings,
-                   batch=dataclasses.replace(batch, engine=Engine.ENSEMBLE))
+                   batch=batch)
     ys = np.moveaxis(np.asarray(sol.ys), -2, 0)  # (n_saves, ..., state)
     ok = np.all(np.isfinite(ys), axis=-1)
     _, Vt, D = split_tangent_state(ys[..., :-k], n, k)

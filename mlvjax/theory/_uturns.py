@@ -14,6 +14,7 @@ from ..solve import (
     PRECISE,
     PhiForm,
     SolverSettings,
+    WithPose,
     check_settings,
     ode_term,
     result_code,
@@ -41,7 +42,7 @@ def _solve_to_event(settings: SolverSettings, params, rotor, y0, t0, t1, armed, 
     event = diffrax.Event(conds, root_finder=optx.Newton(rtol=1e-13, atol=1e-13))
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True),
                                   diffrax.SubSaveAt(ts=jnp.linspace(t0, t1, n_save))])
-    sol = settings.diffeqsolve(ode_term(PhiForm(), True), t0, t1, y0, args=(params, rotor),
+    sol = settings.diffeqsolve(ode_term(WithPose(PhiForm())), t0, t1, y0, args=(params, rotor),
                                saveat=saveat, event=event)
     (t_end, path_t), (y_end, path_y) = sol.ts, sol.ys
     return t_end[-1], y_end[-1], result_code(sol.result), path_t, path_y

@@ -1,0 +1,292 @@
+"""The engines that solve a chunk of trajectories: ``EnsembleEngine`` and ``DiffraxEngine``.
+
+An engine says whether it can run a solve (``supports(settings, saveat, form)``: None, or
+the reason it cannot) and solves one chunk of lanes in lockstep (``solve_chunk``); the knobs
+that belong to one engine (the chunk's lanes, the adjoint's tape) live on it. ``simulate``
+asks once (``choose_engine``): the engine ``BatchSettings.engine`` names, or by default the
+ensemble engine wherever it applies, concrete or traced (under ``jit``, ``grad``, ``vmap``),
+and diffrax elsewhere, in the manner of dynamiqs' methods and diffrax's adjoints.
+"""
+
+import abc
+import dataclasses
+from typing import Any, ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .._checks import as_count
+from ._ensemble import solve_final, solve_lanes
+from ._forms import AbstractForm
+from ._settings import SolverSettings
+from ._solution import Outcome, mark_unreached, result_code
+
+
+def _rows_field(form: AbstractForm, rotor_axis):
+    """The vector field of a chunk on rows, f(t (C,), y (n, C), params, rotor) -> (n, C), for
+    a form with ``rates`` (None otherwise): params batched along a leading lane axis, the
+    rotor as ``rotor_axis`` says (k'(t) by ``vmap`` over the lanes)."""
+    rates = form.rates
+    if rates is None:
+        return None
+
+    def field(t, y, params, rotor):
+        kdot = eqx.filter_vmap(lambda r, s: r.kdot(s), in_axes=(rotor_axis, 0))(rotor, t)
+        return jnp.stack(rates(list(y), params, kdot))
+
+    return field
+
+
+class AbstractEngine(eqx.Module):
+    """How a chunk of trajectories is solved.
+
+    chunk_size: the trajectories solved in lockstep (an integer >= 1; None: the engine's
+    ``default_chunk``). Smaller chunks waste less on lockstep, larger ones less on dispatch.
+    """
+
+    chunk_size: int | None = eqx.field(static=True, default=None)
+    sorts_batch: ClassVar[bool] = False  # chunks of like trajectories (see initial_difficulty)
+
+    @abc.abstractmethod
+    def supports(self, settings: SolverSettings, saveat: diffrax.SaveAt,
+                 form: AbstractForm) -> str | None:
+        """None when this engine can run the solve, else the reason it cannot."""
+
+    @abc.abstractmethod
+    def default_chunk(self, per_device: int, devices: list) -> int:
+        """The chunk size when none is given, for ``per_device`` trajectories a device."""
+
+    @abc.abstractmethod
+    def shardable(self, settings: SolverSettings, concrete: bool) -> bool:
+        """Whether a batch may be spread over several devices by ``shard_map``."""
+
+    @abc.abstractmethod
+    def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1,
+                    tape_bytes: int) -> Outcome:
+        """Solve the lanes of ``args`` = (params, rotor, y0), batched along a leading lane
+        axis as ``lane_axes`` (one ``eqx.filter_vmap`` in_axes entry per arg) says."""
+
+    def tape_budget(self) -> int:
+        """The bytes one call's reverse mode may keep the forward pass's steps in."""
+        return 0
+
+
+def _check_chunk(engine: AbstractEngine, chunk_size) -> int | None:
+    return None if chunk_size is None else as_count(f"{type(engine).__name__}: chunk_size", chunk_size)
+
+
+class EnsembleEngine(AbstractEngine):
+    """The lockstep ensemble engine (``solve._ensemble``): a chunk of lanes as one
+    ``(n, C)`` array stepped by one while loop, with diffrax's tableau, controller rule and
+    dense interpolation. It runs explicit first-same-as-last Runge-Kutta solvers (Tsit5,
+    Dopri5, ...) saved at given times; reverse-mode derivatives by its discrete adjoint
+    (``SolverSettings.adjoint`` = ``diffrax.RecursiveCheckpointAdjoint()``, the default:
+    the same gradient, of final and saved states), forward mode with
+    ``diffrax.ForwardMode()``.
+
+    chunk_size: lanes per chunk (default: 512 on a CPU, down to 256 so that every device
+        gets two chunks; 16384 on an accelerator, where lanes are nearly free).
+    tape_mib: memory (MiB, an integer >= 0) that one call's reverse mode may fill with the
+        forward pass's steps, shared by its chunks, so that the backward pass reads them
+        instead of solving each segment again from its checkpoint (about a forward solve
+        saved). A chunk takes at most what 6000 loop iterations need (about 150 MiB for 512
+        lanes of N = 2); beyond the budget the last segments are kept and the earlier ones
+        solved again; 0 solves them all again. The share is allocated whatever the steps
+        need.
+    """
+
+    tape_mib: int = eqx.field(static=True, default=1024)
+    sorts_batch: ClassVar[bool] = True
+
+    def __init__(self, chunk_size: int | None = None, tape_mib: int = 1024):
+        self.chunk_size = _check_chunk(self, chunk_size)
+        self.tape_mib = as_count("EnsembleEngine: tape_mib", tape_mib, minimum=0)
+
+    def tape_budget(self) -> int:
+        return self.tape_mib * 2**20
+
+    def supports(self, settings, saveat, form):
+        solver = settings.solver
+        if not isinstance(solver, diffrax.AbstractERK) or isinstance(solver.tableau, tuple):
+            return f"the solver {type(solver).__name__} is not an explicit Runge-Kutta method"
+        if not solver.tableau.fsal:
+            return f"the solver {type(solver).__name__} is not first-same-as-last"
+        if saveat.subs.steps or saveat.dense:
+            return "it saves at given times only (not steps= or dense=)"
+        if not isinstance(settings.adjoint, (diffrax.RecursiveCheckpointAdjoint, diffrax.ForwardMode)):
+            return (f"adjoint {type(settings.adjoint).__name__}: it differentiates by its discrete "
+                    "adjoint (RecursiveCheckpointAdjoint) or by forward mode (ForwardMode)")
+        return None
+
+    def default_chunk(self, per_device, devices):
+        if all(d.platform == "cpu" for d in devices):
+            return min(per_device, max(256, min(512, -(-per_device // 2))))
+        return min(16384, per_device)
+
+    def shardable(self, settings, concrete):
+        return not settings.is_implicit
+
+    def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
+        params = args[0]
+        common = dict(rows_vf=_rows_field(form, lane_axes[1]), error_scale=form.error_scale(params.N),
+                      held_stages=form.held_stages)
+        if form.renormalise is not None or isinstance(settings.adjoint, diffrax.ForwardMode):
+            # an ordinary while loop: forward mode passes through it
+            renormalise = None
+            if form.renormalise is not None:
+                interval, fn = form.renormalise
+                renormalise = (interval, lambda y, f, params, rotor: fn(y, f, params))
+            return solve_lanes(form.vector_field, settings, args[:2], lane_axes[:2], args[2], t0, t1,
+                               saveat, renormalise=renormalise, **common)
+        return solve_final(form.vector_field, settings, args[:2], lane_axes[:2], args[2], t0, t1,
+                           tape_bytes=tape_bytes, saveat=saveat, **common)
+
+
+def solve_one(form, settings: SolverSettings, params, rotor, y0, t0, t1, saveat) -> Outcome:
+    """One trajectory by ``diffrax.diffeqsolve``: its save times, states (inf where the solve
+    did not reach them, with non-finite derivatives), result code and step counts."""
+    term = diffrax.ODETerm(lambda t, y, args: form.vector_field(t, y, *args))
+    sol = settings.diffeqsolve(term, t0, t1, y0, args=(params, rotor), saveat=saveat,
+                               error_scale=form.error_scale(params.N))
+    code = result_code(sol.result)
+    # a failed solve stops before t1: diffrax marks the requested times past the stop with
+    # inf, but writes the state where it stopped into the next free slot and into a t1 save;
+    # a save was reached where its time is the one requested
+    # a save at a requested time (t0, ts) was reached where its time is that time, a step's
+    # save where its time is finite, a t1 save where the solve succeeded (its time stays
+    # where the solve stopped); the times of unreached requested saves are inf
+    subs, requested = saveat.subs, []
+    if subs.t0:
+        requested.append(jnp.reshape(t0, (1,)))
+    if subs.ts is not None:
+        requested.append(jnp.asarray(subs.ts, sol.ts.dtype))
+    n_req = sum(r.shape[0] for r in requested)
+    missed = [jnp.concatenate(requested) != sol.ts[:n_req]] if requested else []
+    if subs.steps:
+        missed.append(~jnp.isfinite(sol.ts[n_req : sol.ts.shape[0] - bool(subs.t1)]))
+    if subs.t1:
+        missed.append(jnp.reshape(code != 0, (1,)))
+    unreached = jnp.concatenate(missed)
+    ys = mark_unreached(sol.ys, unreached[..., None])
+    ts = sol.ts.at[:n_req].set(jnp.where(unreached[:n_req], jnp.inf, sol.ts[:n_req]))
+    if subs.t1:  # where the solve stopped: the latest time diffrax wrote
+        stop = jnp.max(jnp.where(jnp.isfinite(sol.ts), sol.ts, -jnp.inf))
+        ts = ts.at[-1].set(jnp.where(code != 0, stop, ts[-1]))
+    stats = sol.stats
+    return Outcome(ts, ys, code, stats["num_steps"], stats["num_accepted_steps"],
+                   stats["num_rejected_steps"])
+
+
+class DiffraxEngine(AbstractEngine):
+    """``diffrax.diffeqsolve`` under ``vmap``: any solver, adjoint and ``SaveAt``; the
+    engine for implicit solvers, dense or per-step saves and diffrax's other adjoints.
+
+    chunk_size: lanes per chunk (default 256, at most the batch per device).
+    """
+
+    def __init__(self, chunk_size: int | None = None):
+        self.chunk_size = _check_chunk(self, chunk_size)
+
+    def supports(self, settings, saveat, form):
+        if form.renormalise is not None:
+            return (f"{type(form).__name__} re-orthonormalises inside the solve (qr_interval), "
+                    "which only the ensemble engine does")
+        return None
+
+    def default_chunk(self, per_device, devices):
+        return min(256, per_device)
+
+    def shardable(self, settings, concrete):
+        # reverse-mode autodiff cannot be transposed through shard_map around diffrax's
+        # checkpointed while loop, and lineax's linear solves inside diffrax's implicit
+        # solvers fail under shard_map: one device for those
+        return concrete and not settings.is_implicit
+
+    def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
+        return eqx.filter_vmap(
+            lambda p, r, y: solve_one(form, settings, p, r, y, t0, t1, saveat),
+            in_axes=lane_axes)(*args)
+
+
+class BatchSettings(eqx.Module):
+    """How a batch of trajectories is solved and spread over the hardware (frozen;
+    ``replace`` makes a modified copy).
+
+    engine: an engine (``EnsembleEngine(chunk_size=, tape_mib=)``, ``DiffraxEngine(chunk_size=)``),
+        or None (default): the ensemble engine wherever it applies (explicit first-same-as-last
+        Runge-Kutta solvers, saves at given times, reverse mode by its discrete adjoint or
+        forward mode), under ``jit``, ``grad`` and ``vmap`` too, and diffrax elsewhere.
+    max_batch_per_call: larger batches are solved in several compiled calls of this size,
+        so memory stays bounded.
+    devices: the JAX devices to spread a batch over (default: all of the default backend).
+    progress: a progress bar over the calls of a large batch.
+    """
+
+    engine: Any
+    max_batch_per_call: int = eqx.field(static=True)
+    devices: tuple | None = eqx.field(static=True)
+    progress: bool = eqx.field(static=True)
+
+    def __init__(self, engine=None, max_batch_per_call: int = 65536, devices=None,
+                 progress: bool = False):
+        if engine is not None and not isinstance(engine, AbstractEngine):
+            raise ValueError("engine must be an mlvjax engine (EnsembleEngine(), DiffraxEngine()) "
+                             f"or None, got {engine!r}")
+        self.engine = engine
+        self.max_batch_per_call = as_count("max_batch_per_call", max_batch_per_call)
+        if devices is not None:
+            devices = tuple(devices)
+            if not devices:
+                raise ValueError("devices must name at least one JAX device (or be None)")
+            bad = [d for d in devices if not isinstance(d, jax.Device)]
+            if bad:
+                raise ValueError(f"devices must be JAX devices (jax.devices()), got {bad[0]!r}")
+        self.devices = devices
+        if not isinstance(progress, bool):
+            raise ValueError(f"progress must be True or False, got {progress!r}")
+        self.progress = progress
+
+    def replace(self, **changes) -> "BatchSettings":
+        """A copy with some fields changed (checked like the constructor's)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - set(fields))
+        if unknown:
+            raise ValueError(f"BatchSettings has no field(s) {unknown}; fields: {sorted(fields)}")
+        return BatchSettings(**{**fields, **changes})
+
+    def device_list(self) -> list:
+        return list(jax.devices() if self.devices is None else self.devices)
+
+
+_AUTOMATIC = (EnsembleEngine(), DiffraxEngine())
+
+
+def choose_engine(engine: AbstractEngine | None, settings, saveat, form) -> AbstractEngine:
+    """The engine of a solve: ``engine`` itself (a ValueError with its reason when it cannot
+    run the solve), or for None the first of the ensemble and the diffrax engine that can."""
+    if engine is not None:
+        reason = engine.supports(settings, saveat, form)
+        if reason is not None:
+            raise ValueError(f"batch: engine {type(engine).__name__} cannot run this solve: "
+                             f"{reason}; leave BatchSettings(engine=None) to choose one that can")
+        return engine
+    reasons = []
+    for candidate in _AUTOMATIC:
+        reason = candidate.supports(settings, saveat, form)
+        if reason is None:
+            return candidate
+        reasons.append(f"{type(candidate).__name__}: {reason}")
+    raise ValueError("no engine can run this solve (" + "; ".join(reasons) + ")")
+
+
+def check_settings(settings: Any, batch: Any = None) -> None:
+    """A ValueError naming the argument when ``settings`` / ``batch`` are not settings
+    objects (a common slip: passing ``diffrax.Tsit5()`` as ``settings=``)."""
+    if not isinstance(settings, SolverSettings):
+        hint = (" (wrap it: SolverSettings(solver=...))"
+                if isinstance(settings, diffrax.AbstractSolver) else "")
+        raise ValueError(f"settings must be a mlvjax SolverSettings, got {type(settings).__name__}{hint}")
+    if batch is not None and not isinstance(batch, BatchSettings):
+        raise ValueError(f"batch must be a mlvjax BatchSettings, got {type(batch).__name__}")
