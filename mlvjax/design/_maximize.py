@@ -202,6 +202,11 @@ def _value_and_grad_jit(objective, params):
     return jax.value_and_grad(objective, has_aux=True)(params)
 
 
+def _on_host(tree):
+    """The tree with its arrays as numpy arrays."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x) if eqx.is_array(x) else x, tree)
+
+
 def _steps_since_best(history, tol) -> int:
     """Steps since the last relative improvement of the running best by more than tol."""
     best, last = -np.inf, 0
@@ -263,7 +268,11 @@ def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransform
             s.grad_norm.append(g)
             if value > s.best_value:
                 s.best, s.best_value = s.params, value
-            s.params, s.opt_state, s.step = new_params, new_state, s.step + 1
+            # on the host between steps: a solve sharded over several devices returns its
+            # gradient replicated over them, and fed back as such it would compile the step
+            # again for that placement
+            s.params, s.opt_state = _on_host(new_params), _on_host(new_state)
+            s.step += 1
             store.save(s)
             bar.update(1)
             bar.set_postfix(value=f"{value:.6g}", best=f"{s.best_value:.6g}")

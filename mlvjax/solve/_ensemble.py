@@ -44,6 +44,31 @@ _RENORMALISE_EVERY = 8  # loop iterations between renormalisations (see _Lockste
 _TAPE_ITERATIONS = 6000
 
 
+class _TracedOnce:
+    """``rows(t, y, *args)`` traced once per structure of its arguments and inlined
+    (``jax.jit(inline=True)`` over their arrays, the other leaves closed over): the vector
+    field is evaluated in the forward steps, the backward pass's replays and every step's
+    VJP, and tracing it each time was a third of the gradient's compile time; inlined, the
+    program XLA compiles is the same."""
+
+    def __init__(self, rows):
+        self.rows, self.cache = rows, {}
+
+    def __call__(self, t, y, *args):
+        dyn, static = eqx.partition(args, eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(static)
+        key = (treedef, tuple(leaves))
+        try:
+            fn = self.cache.get(key)
+        except TypeError:  # an unhashable leaf: traced as it comes
+            return self.rows(t, y, *args)
+        if fn is None:
+            rows = self.rows
+            fn = self.cache[key] = jax.jit(lambda t, y, dyn: rows(t, y, *eqx.combine(dyn, static)),
+                                           inline=True)
+        return fn(t, y, dyn)
+
+
 def _stages(tableau):
     """The tableau as Python floats: a (list of rows), b_sol, b_error, c (without c1 = 0)."""
     a = [np.asarray(row, dtype=np.float64).tolist() for row in tableau.a_lower]
@@ -89,7 +114,8 @@ class _Lockstep:
         self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
         self.error_order = solver.error_order(diffrax.ODETerm(lambda t, y, args: y))
-        self.rows = rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + self.lane_axes, out_axes=1)
+        rows = rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + self.lane_axes, out_axes=1)
+        self.rows = rows if isinstance(rows, _TracedOnce) else _TracedOnce(rows)
         self.t0 = jnp.asarray(t0, dtype)
         self.t1 = jnp.asarray(t1, dtype)
         self.clip_floor = _t1_clip_floor(self.t1)
@@ -351,7 +377,10 @@ class _DiscreteAdjoint:
 
     def __init__(self, vf, settings, args, lane_axes, y0, t0, t1, rows_vf, error_scale,
                  tape_bytes, saveat, held_stages):
-        self.vf, self.settings, self.lane_axes, self.rows_vf = vf, settings, lane_axes, rows_vf
+        self.vf, self.settings, self.lane_axes = vf, settings, lane_axes
+        # one rows function for the forward and backward passes' engines (traced once)
+        self.rows_vf = _TracedOnce(rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + tuple(lane_axes),
+                                                              out_axes=1))
         self.error_scale, self.held_stages, self.saveat = error_scale, held_stages, saveat
         self.dyn, self.static = eqx.partition(args, eqx.is_inexact_array)
         consts = (settings, jnp.asarray(t0, y0.dtype), jnp.asarray(t1, y0.dtype), saveat)
