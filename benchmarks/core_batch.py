@@ -48,18 +48,30 @@ def main(argv=None):
     p.add_argument("--n", type=int, default=4096, help="number of trajectories")
     p.add_argument("--t1", type=float, default=200.0)
     p.add_argument("--repeat", type=int, default=3, help="timed repeats (best is reported)")
-    p.add_argument("--n-ref", type=int, default=64, help="trajectories checked against the reference")
+    p.add_argument(
+        "--n-ref", type=int, default=64, help="trajectories checked against the reference"
+    )
     args = p.parse_args(argv)
 
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     y0 = initial_conditions(args.n)
     rtol, atol = 1e-8, 1e-10
-    print(f"jax {jax.__version__}, diffrax {diffrax.__version__}, devices {jax.devices()}, "
-          f"{os.cpu_count()} CPUs, {platform.processor() or platform.machine()}")
+    print(
+        f"jax {jax.__version__}, diffrax {diffrax.__version__}, devices {jax.devices()}, "
+        f"{os.cpu_count()} CPUs, {platform.processor() or platform.machine()}"
+    )
     print(f"N = 2, batch {args.n}, t1 = {args.t1}, rtol {rtol}, atol {atol}")
 
     # Reference: a tight solve of a subset (diffrax Dopri8, rtol 1e-12).
-    ref = np.asarray(mlvjax.simulate(vehicle, rotor, y0[: args.n_ref], args.t1, settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-14, solver=diffrax.Dopri8())).ys[:, -1])
+    ref = np.asarray(
+        mlvjax.simulate(
+            vehicle,
+            rotor,
+            y0[: args.n_ref],
+            args.t1,
+            settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-14, solver=diffrax.Dopri8()),
+        ).ys[:, -1]
+    )
 
     def err(y):
         return float(np.max(np.abs(y[: args.n_ref] - ref) / (1e-10 + np.abs(ref))))
@@ -74,24 +86,45 @@ def main(argv=None):
     rows.append(("numba DP5(4), prange", t_nb, float(np.mean(steps_nb)), err(y_nb), 0.0))
 
     for name, solver in (("mlvjax Dopri5", diffrax.Dopri5()), ("mlvjax Tsit5", diffrax.Tsit5())):
+
         def run():
-            sol = mlvjax.simulate(vehicle, rotor, y0, args.t1, settings=mlvjax.SolverSettings(rtol=rtol, atol=atol, solver=solver))
+            sol = mlvjax.simulate(
+                vehicle,
+                rotor,
+                y0,
+                args.t1,
+                settings=mlvjax.SolverSettings(rtol=rtol, atol=atol, solver=solver),
+            )
             return jax.block_until_ready(sol)
+
         t = time.perf_counter()
         run()
         t_first = time.perf_counter() - t
         t_run, sol = best_of(run, args.repeat)
         assert bool(np.all(sol.success)), sol.failures()
-        rows.append((name, t_run, float(np.mean(sol.num_steps)), err(np.asarray(sol.ys[:, -1])),
-                     t_first - t_run))
+        rows.append(
+            (
+                name,
+                t_run,
+                float(np.mean(sol.num_steps)),
+                err(np.asarray(sol.ys[:, -1])),
+                t_first - t_run,
+            )
+        )
 
-    print(f"\n{'method':24s} {'traj/s':>10s} {'vs numba':>9s} {'steps':>8s} "
-          f"{'max rel err':>12s} {'compile s':>10s}")
+    print(
+        f"\n{'method':24s} {'traj/s':>10s} {'vs numba':>9s} {'steps':>8s} "
+        f"{'max rel err':>12s} {'compile s':>10s}"
+    )
     for name, t, steps, e, compile_s in rows:
-        print(f"{name:24s} {args.n / t:10.0f} {t_nb / t:9.2f} {steps:8.0f} {e:12.2e} "
-              f"{compile_s:10.2f}")
-    print("\n'vs numba' is throughput relative to the numba baseline in this process "
-          "(> 1 is faster); errors are against diffrax Dopri8 at rtol 1e-12.")
+        print(
+            f"{name:24s} {args.n / t:10.0f} {t_nb / t:9.2f} {steps:8.0f} {e:12.2e} "
+            f"{compile_s:10.2f}"
+        )
+    print(
+        "\n'vs numba' is throughput relative to the numba baseline in this process "
+        "(> 1 is faster); errors are against diffrax Dopri8 at rtol 1e-12."
+    )
 
 
 if __name__ == "__main__":

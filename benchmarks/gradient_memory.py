@@ -55,16 +55,23 @@ def main(argv=None):
     args = p.parse_args(argv)
     import jax
 
-    print(f"jax {jax.__version__}, {platform.processor() or platform.machine()}, "
-          f"python {platform.python_version()}")
-    print(f"{'T':>8s} {'steps':>8s} {'RSS fwd MB':>11s} {'RSS grad MB':>12s} "
-          f"{'grad/fwd':>9s} {'all steps MB':>13s}")
+    print(
+        f"jax {jax.__version__}, {platform.processor() or platform.machine()}, "
+        f"python {platform.python_version()}"
+    )
+    print(
+        f"{'T':>8s} {'steps':>8s} {'RSS fwd MB':>11s} {'RSS grad MB':>12s} "
+        f"{'grad/fwd':>9s} {'all steps MB':>13s}"
+    )
     for T in args.T:
-        out = subprocess.run([sys.executable, "-c", CHILD, str(T)], capture_output=True, text=True,
-                             check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", CHILD, str(T)], capture_output=True, text=True, check=True
+        )
         r = json.loads(out.stdout.strip().splitlines()[-1])
-        print(f"{r['T']:8.0f} {r['steps']:8d} {r['rss_forward_mb']:11.0f} {r['rss_gradient_mb']:12.0f} "
-              f"{r['grad_over_forward']:9.2f} {r['all_steps_mb']:13.1f}")
+        print(
+            f"{r['T']:8.0f} {r['steps']:8d} {r['rss_forward_mb']:11.0f} {r['rss_gradient_mb']:12.0f} "
+            f"{r['grad_over_forward']:9.2f} {r['all_steps_mb']:13.1f}"
+        )
 
 
 if __name__ == "__main__":

@@ -36,8 +36,12 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--batch-max", type=float, default=1e4, help="largest t1 for the batch")
     p.add_argument("--implicit-max", type=float, default=1e5, help="largest t1 for Kvaerno5")
-    p.add_argument("--ref-max", type=float, default=1e5,
-                   help="largest t1 with a Dopri8 rtol 1e-12 reference (it costs ~10x a solve)")
+    p.add_argument(
+        "--ref-max",
+        type=float,
+        default=1e5,
+        help="largest t1 with a Dopri8 rtol 1e-12 reference (it costs ~10x a solve)",
+    )
     p.add_argument("--t-min", type=float, default=1e2)
     p.add_argument("--solvers", nargs="+", default=["Tsit5", "Dopri5", "Kvaerno5"])
     args = p.parse_args(argv)
@@ -46,15 +50,27 @@ def main(argv=None):
     batch = np.tile(y0, (args.batch, 1))
     batch[:, 0] = np.linspace(5, 15, args.batch)
     print(f"jax {jax.__version__}, diffrax {diffrax.__version__}, devices {len(jax.devices())}")
-    print(f"{'solver':9s} {'t1':>7s} {'steps':>9s} {'steps/period':>12s} {'s/period (1)':>12s} "
-          f"{'s/period (batch)':>16s} {'rel err v1':>10s}")
-    t1s = [10.0 ** k for k in range(int(round(math.log10(args.t_min))),
-                                    int(round(math.log10(args.t_max))) + 1)]
+    print(
+        f"{'solver':9s} {'t1':>7s} {'steps':>9s} {'steps/period':>12s} {'s/period (1)':>12s} "
+        f"{'s/period (batch)':>16s} {'rel err v1':>10s}"
+    )
+    t1s = [
+        10.0**k
+        for k in range(int(round(math.log10(args.t_min))), int(round(math.log10(args.t_max))) + 1)
+    ]
     solvers = {name: getattr(diffrax, name)() for name in args.solvers}
     for t1 in t1s:
         v_ref = np.nan
         if t1 <= args.ref_max:
-            ref = mlvjax.simulate(vehicle, rotor, y0, t1, settings=mlvjax.SolverSettings(solver=diffrax.Dopri8(), rtol=1e-12, atol=1e-14, max_steps=10**8))
+            ref = mlvjax.simulate(
+                vehicle,
+                rotor,
+                y0,
+                t1,
+                settings=mlvjax.SolverSettings(
+                    solver=diffrax.Dopri8(), rtol=1e-12, atol=1e-14, max_steps=10**8
+                ),
+            )
             v_ref = float(ref.v1[-1])
         for name, solver in solvers.items():
             if name == "Kvaerno5" and t1 > args.implicit_max:
@@ -64,11 +80,16 @@ def main(argv=None):
             periods = t1 / P
             per_b = "-"
             if t1 <= args.batch_max:
-                wall_b, _ = timed(lambda: mlvjax.simulate(vehicle, rotor, batch, t1, settings=settings))
+                wall_b, _ = timed(
+                    lambda: mlvjax.simulate(vehicle, rotor, batch, t1, settings=settings)
+                )
                 per_b = f"{wall_b / periods:.2e}"
-            print(f"{name:9s} {t1:7.0e} {int(sol.num_steps):9d} {int(sol.num_steps) / periods:12.1f} "
-                  f"{wall / periods:12.2e} {per_b:>16s} "
-                  f"{abs(float(sol.v1[-1]) - v_ref) / v_ref:10.1e}", flush=True)
+            print(
+                f"{name:9s} {t1:7.0e} {int(sol.num_steps):9d} {int(sol.num_steps) / periods:12.1f} "
+                f"{wall / periods:12.2e} {per_b:>16s} "
+                f"{abs(float(sol.v1[-1]) - v_ref) / v_ref:10.1e}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

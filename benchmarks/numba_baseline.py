@@ -27,7 +27,12 @@ B1, B3, B4, B5, B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
 H0 = 0.01  # first step
 FAC_MIN, FAC_MAX = 0.2, 5.0  # step-size factor bounds, after accepted and rejected steps alike
 E1, E3, E4, E5, E6, E7 = (
-    71 / 57600, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40,
+    71 / 57600,
+    -71 / 16695,
+    71 / 1920,
+    -17253 / 339200,
+    22 / 525,
+    -1 / 40,
 )
 
 
@@ -79,9 +84,16 @@ def solve_one(y0, t0, t1, rtol, atol, max_steps, b, mass, J, mu, c, cos_c, sin_c
     """One adaptive DP5(4) solve to t1; returns (y(t1), steps taken, success)."""
     n = y0.shape[0]
     y = y0.copy()
-    k1 = np.empty(n); k2 = np.empty(n); k3 = np.empty(n); k4 = np.empty(n)
-    k5 = np.empty(n); k6 = np.empty(n); k7 = np.empty(n)
-    tmp = np.empty(n); y1 = np.empty(n); err = np.empty(n)
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    k5 = np.empty(n)
+    k6 = np.empty(n)
+    k7 = np.empty(n)
+    tmp = np.empty(n)
+    y1 = np.empty(n)
+    err = np.empty(n)
     t = t0
     rhs(t, y, k1, b, mass, J, mu, c, cos_c, sin_c, period)
     h = H0
@@ -102,15 +114,17 @@ def solve_one(y0, t0, t1, rtol, atol, max_steps, b, mass, J, mu, c, cos_c, sin_c
             tmp[i] = y[i] + h * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i])
         rhs(t + C5 * h, tmp, k5, b, mass, J, mu, c, cos_c, sin_c, period)
         for i in range(n):
-            tmp[i] = y[i] + h * (A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i]
-                                 + A65 * k5[i])
+            tmp[i] = y[i] + h * (
+                A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i]
+            )
         rhs(t + h, tmp, k6, b, mass, J, mu, c, cos_c, sin_c, period)
         for i in range(n):
             y1[i] = y[i] + h * (B1 * k1[i] + B3 * k3[i] + B4 * k4[i] + B5 * k5[i] + B6 * k6[i])
         rhs(t + h, y1, k7, b, mass, J, mu, c, cos_c, sin_c, period)
         for i in range(n):
-            err[i] = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i]
-                          + E7 * k7[i])
+            err[i] = h * (
+                E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i]
+            )
         e = _rms_err(y, y1, err, rtol, atol)
         steps += 1
         if e <= 1.0:
@@ -131,8 +145,9 @@ def solve_batch(y0s, t0, t1, rtol, atol, max_steps, b, mass, J, mu, c, cos_c, si
     steps = np.empty(n_traj, dtype=np.int64)
     ok = np.empty(n_traj, dtype=np.bool_)
     for i in prange(n_traj):
-        y, s, good = solve_one(y0s[i], t0, t1, rtol, atol, max_steps, b, mass, J, mu, c,
-                               cos_c, sin_c, period)
+        y, s, good = solve_one(
+            y0s[i], t0, t1, rtol, atol, max_steps, b, mass, J, mu, c, cos_c, sin_c, period
+        )
         out[i] = y
         steps[i] = s
         ok[i] = good
@@ -143,10 +158,21 @@ def solve(vehicle, rotor, y0s, t1, *, t0=0.0, rtol=1e-8, atol=1e-10, max_steps=1
     """Solve a batch for an mlvjax Vehicle and FourierRotor; returns (y(t1), steps, ok)."""
     red = vehicle.reduced()
     args = (
-        float(red.b), float(red.mass), float(red.J),
-        np.asarray(red.mu, dtype=np.float64), np.asarray(red.c, dtype=np.float64),
-        np.asarray(rotor.cos, dtype=np.float64), np.asarray(rotor.sin, dtype=np.float64),
+        float(red.b),
+        float(red.mass),
+        float(red.J),
+        np.asarray(red.mu, dtype=np.float64),
+        np.asarray(red.c, dtype=np.float64),
+        np.asarray(rotor.cos, dtype=np.float64),
+        np.asarray(rotor.sin, dtype=np.float64),
         float(rotor.period),
     )
-    return solve_batch(np.ascontiguousarray(y0s, dtype=np.float64), float(t0), float(t1),
-                       float(rtol), float(atol), int(max_steps), *args)
+    return solve_batch(
+        np.ascontiguousarray(y0s, dtype=np.float64),
+        float(t0),
+        float(t1),
+        float(rtol),
+        float(atol),
+        int(max_steps),
+        *args,
+    )

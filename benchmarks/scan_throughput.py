@@ -43,8 +43,14 @@ print(json.dumps({"n": n, "wall_s": time.perf_counter() - t,
 def _sample(n):
     from mlvjax.scan import Sample
 
-    return Sample(names=("v1", "omega", "phi1", "phi2"), kind="random", lo=(0.5, -1, -1, -1),
-                  hi=(10, 1, 1, 1), n=n, seed=0)
+    return Sample(
+        names=("v1", "omega", "phi1", "phi2"),
+        kind="random",
+        lo=(0.5, -1, -1, -1),
+        hi=(10, 1, 1, 1),
+        n=n,
+        seed=0,
+    )
 
 
 def _problem():
@@ -79,9 +85,12 @@ def overhead(n: int, tmp: Path) -> None:
     scan(vehicle, rotor, y0, T, sample, tmp / "scan", points_per_chunk=per, progress=False)
     t_scan = time.perf_counter() - t
     ratio = t_scan / t_bare
-    print(f"(1) {n} points, chunks of {per}: bare simulate {n / t_bare:.0f} pt/s, scan "
-          f"{n / t_scan:.0f} pt/s: scan/bare time {ratio:.3f} (target <= 1.15: "
-          f"{'met' if ratio <= 1.15 else 'MISSED'})", flush=True)
+    print(
+        f"(1) {n} points, chunks of {per}: bare simulate {n / t_bare:.0f} pt/s, scan "
+        f"{n / t_scan:.0f} pt/s: scan/bare time {ratio:.3f} (target <= 1.15: "
+        f"{'met' if ratio <= 1.15 else 'MISSED'})",
+        flush=True,
+    )
 
 
 def _warm(task):
@@ -89,8 +98,16 @@ def _warm(task):
 
     from mlvjax.scan._scan import scan
 
-    scan(task[0], task[1], task[2], task[3], _sample(1024), task[4] + f"-{os.getpid()}",
-         points_per_chunk=1024, progress=False)
+    scan(
+        task[0],
+        task[1],
+        task[2],
+        task[3],
+        _sample(1024),
+        task[4] + f"-{os.getpid()}",
+        points_per_chunk=1024,
+        progress=False,
+    )
     return os.getpid()
 
 
@@ -103,34 +120,60 @@ def workers(n: int, tmp: Path) -> None:
         with local_client(k, cores=k) as client:
             client.run(_warm, (vehicle, rotor, y0, T, str(tmp / f"warm{k}")))
             t = time.perf_counter()
-            scan(vehicle, rotor, y0, T, _sample(n), tmp / f"workers{k}", points_per_chunk=1024,
-                 client=client, progress=False)
+            scan(
+                vehicle,
+                rotor,
+                y0,
+                T,
+                _sample(n),
+                tmp / f"workers{k}",
+                points_per_chunk=1024,
+                client=client,
+                progress=False,
+            )
             times[k] = time.perf_counter() - t
         print(f"(2) {k} worker(s), one core each: {n / times[k]:.0f} pt/s", flush=True)
     ratio = times[1] / times[2]
-    print(f"(2) 2 workers / 1 worker: {ratio:.2f}x (target >= 1.8: "
-          f"{'met' if ratio >= 1.8 else 'MISSED'})", flush=True)
+    print(
+        f"(2) 2 workers / 1 worker: {ratio:.2f}x (target >= 1.8: "
+        f"{'met' if ratio >= 1.8 else 'MISSED'})",
+        flush=True,
+    )
 
 
 def memory(ns: list[int], tmp: Path) -> None:
     rows = []
     for n in ns:
-        out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(tmp / f"mem{n}")],
-                             capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", CHILD, str(n), str(tmp / f"mem{n}")],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         r = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(r)
-        print(f"(3) {n:8d} points: {r['wall_s']:7.1f} s, {n / r['wall_s']:6.0f} pt/s (with "
-              f"compilation), peak RSS {r['rss_mb']:.0f} MB", flush=True)
-    print(f"(3) peak RSS {rows[-1]['rss_mb'] / rows[0]['rss_mb']:.2f}x from {ns[0]} to {ns[-1]} "
-          "points (target: flat)")
+        print(
+            f"(3) {n:8d} points: {r['wall_s']:7.1f} s, {n / r['wall_s']:6.0f} pt/s (with "
+            f"compilation), peak RSS {r['rss_mb']:.0f} MB",
+            flush=True,
+        )
+    print(
+        f"(3) peak RSS {rows[-1]['rss_mb'] / rows[0]['rss_mb']:.2f}x from {ns[0]} to {ns[-1]} "
+        "points (target: flat)"
+    )
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=100_000, help="points of (1)")
     p.add_argument("--n-workers", type=int, default=20_000, help="points of (2)")
-    p.add_argument("--memory", type=int, nargs="+", default=[10_000, 100_000],
-                   help="points of (3), each in a fresh process")
+    p.add_argument(
+        "--memory",
+        type=int,
+        nargs="+",
+        default=[10_000, 100_000],
+        help="points of (3), each in a fresh process",
+    )
     p.add_argument("--only", nargs="+", choices=["1", "2", "3"])
     args = p.parse_args(argv)
     import dask
@@ -139,9 +182,11 @@ def main(argv=None):
 
     import mlvjax
 
-    print(f"mlvjax {mlvjax.__version__}, jax {jax.__version__}, zarr {zarr.__version__}, dask "
-          f"{dask.__version__}; {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
-          f"devices {jax.devices()}")
+    print(
+        f"mlvjax {mlvjax.__version__}, jax {jax.__version__}, zarr {zarr.__version__}, dask "
+        f"{dask.__version__}; {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
+        f"devices {jax.devices()}"
+    )
     only = set(args.only or "123")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -46,7 +46,9 @@ ROWS: list[dict] = []
 
 
 def row(case, measured, target=None, ok=None, note=""):
-    ROWS.append({"case": case, "measured": measured, "target": target or "", "ok": ok, "note": note})
+    ROWS.append(
+        {"case": case, "measured": measured, "target": target or "", "ok": ok, "note": note}
+    )
     mark = "" if ok is None else ("met" if ok else "MISSED")
     print(f"  {case:58s} {measured:>26s} {target or '':>14s} {mark:>6s} {note}", flush=True)
 
@@ -58,7 +60,15 @@ def peak_rss_mb():
 def standard_batch(n, repeat):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     y0 = initial_conditions(n)
-    ref = np.asarray(mlvjax.simulate(vehicle, rotor, y0[:32], 200.0, settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-14, solver=diffrax.Dopri8())).ys[:, -1])
+    ref = np.asarray(
+        mlvjax.simulate(
+            vehicle,
+            rotor,
+            y0[:32],
+            200.0,
+            settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-14, solver=diffrax.Dopri8()),
+        ).ys[:, -1]
+    )
 
     def err(y):
         return float(np.max(np.abs(y[:32] - ref) / (1e-10 + np.abs(ref))))
@@ -75,13 +85,22 @@ def standard_batch(n, repeat):
     t_mx, sol = best_of(run, repeat)
     ratio = t_nb / t_mx
     row("(a) numba DP5(4) prange, 4096 trajectories", f"{n / t_nb:.0f} traj/s, err {err(y_nb):.1e}")
-    row("(a) mlvjax Tsit5, same batch, plain call", f"{n / t_mx:.0f} traj/s, err {err(np.asarray(sol.ys[:, -1])):.1e}",
-        ">= 4x numba", ratio >= 4.0, f"{ratio:.2f}x numba")
+    row(
+        "(a) mlvjax Tsit5, same batch, plain call",
+        f"{n / t_mx:.0f} traj/s, err {err(np.asarray(sol.ys[:, -1])):.1e}",
+        ">= 4x numba",
+        ratio >= 4.0,
+        f"{ratio:.2f}x numba",
+    )
     jitted = jax.jit(lambda y: mlvjax.simulate(vehicle, rotor, y, 200.0).ys)
     jax.block_until_ready(jitted(y0))
     t_jit, _ = best_of(lambda: jax.block_until_ready(jitted(y0)), repeat)
-    row("(a) the same under jax.jit, default settings", f"{n / t_jit:.0f} traj/s = {t_jit / t_mx:.2f}x plain",
-        "<= 1.1x plain", t_jit / t_mx <= 1.1)
+    row(
+        "(a) the same under jax.jit, default settings",
+        f"{n / t_jit:.0f} traj/s = {t_jit / t_mx:.2f}x plain",
+        "<= 1.1x plain",
+        t_jit / t_mx <= 1.1,
+    )
     from scipy.integrate import solve_ivp
 
     from mlvjax.model import reduced_vector_field
@@ -90,14 +109,32 @@ def standard_batch(n, repeat):
     f = jax.jit(lambda t, y: reduced_vector_field(t, y, red, rotor))
     m = 16
     start = time.perf_counter()
-    y_sp = np.array([solve_ivp(lambda t, y: np.asarray(f(t, y)), (0, 200.0), y, method="RK45",
-                               rtol=1e-8, atol=1e-10).y[:, -1] for y in y0[:m]])
+    y_sp = np.array(
+        [
+            solve_ivp(
+                lambda t, y: np.asarray(f(t, y)),
+                (0, 200.0),
+                y,
+                method="RK45",
+                rtol=1e-8,
+                atol=1e-10,
+            ).y[:, -1]
+            for y in y0[:m]
+        ]
+    )
     per = (time.perf_counter() - start) / m
     e_sp = float(np.max(np.abs(y_sp - ref[:m]) / (1e-10 + np.abs(ref[:m]))))
-    row("(a) scipy solve_ivp RK45 loop (jitted JAX RHS), 16 traj.", f"{per * 1e3:.0f} ms/traj, err {e_sp:.1e}",
-        note=f"mlvjax is {per / (t_mx / n):.0f}x faster per trajectory")
-    return {"numba_traj_s": n / t_nb, "mlvjax_traj_s": n / t_mx, "jit_traj_s": n / t_jit,
-            "first_call_s": first}
+    row(
+        "(a) scipy solve_ivp RK45 loop (jitted JAX RHS), 16 traj.",
+        f"{per * 1e3:.0f} ms/traj, err {e_sp:.1e}",
+        note=f"mlvjax is {per / (t_mx / n):.0f}x faster per trajectory",
+    )
+    return {
+        "numba_traj_s": n / t_nb,
+        "mlvjax_traj_s": n / t_mx,
+        "jit_traj_s": n / t_jit,
+        "first_call_s": first,
+    }
 
 
 def long_horizon(t1_long, batch):
@@ -105,18 +142,29 @@ def long_horizon(t1_long, batch):
     out = {}
     ys = np.tile(y0, (batch, 1))
     ys[:, 0] = np.linspace(5, 15, batch)
-    for label, y, t1s in (("one trajectory", y0, (1e3, t1_long)), (f"batch of {batch}", ys, (1e3, t1_long))):
+    for label, y, t1s in (
+        ("one trajectory", y0, (1e3, t1_long)),
+        (f"batch of {batch}", ys, (1e3, t1_long)),
+    ):
         per_period = []
         for k, t1 in enumerate(t1s):
-            run = lambda: jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y, t1, settings=mlvjax.SolverSettings(max_steps=10**8)))  # noqa: E731
+            run = lambda: jax.block_until_ready(
+                mlvjax.simulate(
+                    vehicle, rotor, y, t1, settings=mlvjax.SolverSettings(max_steps=10**8)
+                )
+            )  # noqa: E731
             if k == 0:
                 run()  # compiles; t1 is a traced argument, so the longer run reuses it
             t, sol = best_of(run, 1)
             per_period.append((t / (t1 / P), float(np.mean(sol.num_steps)) / (t1 / P)))
         growth = per_period[1][0] / per_period[0][0]
-        row(f"(b) {label}: s per rotor period, t1 = 1e3 -> {t1s[1]:.0e}",
-            f"{per_period[0][0]:.2e} -> {per_period[1][0]:.2e}", "flat in t", growth <= 1.5,
-            f"x{growth:.2f}; steps/period {per_period[0][1]:.0f} -> {per_period[1][1]:.0f}")
+        row(
+            f"(b) {label}: s per rotor period, t1 = 1e3 -> {t1s[1]:.0e}",
+            f"{per_period[0][0]:.2e} -> {per_period[1][0]:.2e}",
+            "flat in t",
+            growth <= 1.5,
+            f"x{growth:.2f}; steps/period {per_period[0][1]:.0f} -> {per_period[1][1]:.0f}",
+        )
         out[label] = per_period
     return out
 
@@ -136,9 +184,19 @@ def gradient(batch, steps=20):
         return mlvjax.FourierRotor(P, cos=c[:16], sin=c[16:])
 
     def total(c, adjoint=None, engine=None):
-        settings = mlvjax.SolverSettings() if adjoint is None else mlvjax.SolverSettings(adjoint=adjoint)
-        return jnp.sum(mlvjax.simulate(vehicle, rotor(c), y0, 200.0, settings=settings,
-                                       batch=mlvjax.BatchSettings(engine=engine)).v1[..., -1])
+        settings = (
+            mlvjax.SolverSettings() if adjoint is None else mlvjax.SolverSettings(adjoint=adjoint)
+        )
+        return jnp.sum(
+            mlvjax.simulate(
+                vehicle,
+                rotor(c),
+                y0,
+                200.0,
+                settings=settings,
+                batch=mlvjax.BatchSettings(engine=engine),
+            ).v1[..., -1]
+        )
 
     def fit(c):  # the spread of t^(-1/3) v1 over 50 saves (Fig. 7's growth law), least squares
         w = mlvjax.simulate(vehicle, rotor(c), y0, 200.0, saveat=ts).v1 * ts ** (-1 / 3)
@@ -152,18 +210,34 @@ def gradient(batch, steps=20):
     fwd_jit = jax.jit(total)
     t_fwd_jit, _ = timed(lambda: fwd_jit(coef))
     row(f"(c) forward solve, batch {batch}, T = 200: plain", f"{t_fwd:.2f} s")
-    row("(c) the same under jax.jit", f"{t_fwd_jit:.2f} s = {t_fwd_jit / t_fwd:.2f}x plain", "<= 1.1x plain",
-        t_fwd_jit / t_fwd <= 1.1)
+    row(
+        "(c) the same under jax.jit",
+        f"{t_fwd_jit:.2f} s = {t_fwd_jit / t_fwd:.2f}x plain",
+        "<= 1.1x plain",
+        t_fwd_jit / t_fwd <= 1.1,
+    )
     grad = jax.grad(total)
     t_rev, g_rev = timed(lambda: grad(coef))
-    row("(c) jax.grad, 32 coefficients, default settings", f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
-        "<= 3x forward", t_rev / t_fwd <= 3, "the ensemble engine's discrete adjoint, sharded")
+    row(
+        "(c) jax.grad, 32 coefficients, default settings",
+        f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
+        "<= 3x forward",
+        t_rev / t_fwd <= 3,
+        "the ensemble engine's discrete adjoint, sharded",
+    )
     named = jax.grad(lambda c: total(c, engine=mlvjax.EnsembleEngine()))
     t_named, _ = timed(lambda: named(coef))
-    row("(c) the same, EnsembleEngine() named", f"{t_named:.2f} s",
-        note=f"default / named {t_rev / t_named:.2f}x (target <= 1.1x)")
-    row("(c) default gradient within 1.1x of the named engine's", f"{t_rev / t_named:.2f}x", "<= 1.1x",
-        t_rev / t_named <= 1.1)
+    row(
+        "(c) the same, EnsembleEngine() named",
+        f"{t_named:.2f} s",
+        note=f"default / named {t_rev / t_named:.2f}x (target <= 1.1x)",
+    )
+    row(
+        "(c) default gradient within 1.1x of the named engine's",
+        f"{t_rev / t_named:.2f}x",
+        "<= 1.1x",
+        t_rev / t_named <= 1.1,
+    )
 
     # a learning rate small enough that the waveform, and so the solve's steps, stay those
     # the gradient alone was timed at: the loop's own cost, not a harder problem's
@@ -186,32 +260,58 @@ def gradient(batch, steps=20):
         c, state, value = step(c, state)
     jax.block_until_ready(value)
     per_step = (time.perf_counter() - start) / steps
-    row(f"(c) jit(value_and_grad) in an optax loop, {steps} steps", f"{per_step:.2f} s/step = "
-        f"{per_step / t_rev:.2f}x grad", "<= 1.2x grad", per_step / t_rev <= 1.2)
+    row(
+        f"(c) jit(value_and_grad) in an optax loop, {steps} steps",
+        f"{per_step:.2f} s/step = {per_step / t_rev:.2f}x grad",
+        "<= 1.2x grad",
+        per_step / t_rev <= 1.2,
+    )
 
     t_fit_fwd, _ = timed(lambda: fit(coef))
     fit_grad = jax.grad(fit)
     t_fit, _ = timed(lambda: fit_grad(coef))
-    row("(c) jax.grad through 50 saves in [20, 200] (t^(-1/3) v1 fit)",
-        f"{t_fit:.2f} s = {t_fit / t_fit_fwd:.1f}x fwd", "<= 4x forward", t_fit / t_fit_fwd <= 4,
-        f"forward with the same saves {t_fit_fwd:.2f} s")
+    row(
+        "(c) jax.grad through 50 saves in [20, 200] (t^(-1/3) v1 fit)",
+        f"{t_fit:.2f} s = {t_fit / t_fit_fwd:.1f}x fwd",
+        "<= 4x forward",
+        t_fit / t_fit_fwd <= 4,
+        f"forward with the same saves {t_fit_fwd:.2f} s",
+    )
 
     dfx = jax.jit(jax.grad(lambda c: total(c, engine=mlvjax.DiffraxEngine())))
     t_dfx, g_dfx = timed(lambda: dfx(coef), 1)
     agree_dfx = float(jnp.max(jnp.abs(g_rev - g_dfx)) / jnp.max(jnp.abs(g_dfx)))
-    row("(c) jax.grad with DiffraxEngine() (diffrax's reverse mode)", f"{t_dfx:.2f} s = {t_dfx / t_fwd:.1f}x fwd",
-        note=f"one device; agrees with the default gradient to {agree_dfx:.1e}")
+    row(
+        "(c) jax.grad with DiffraxEngine() (diffrax's reverse mode)",
+        f"{t_dfx:.2f} s = {t_dfx / t_fwd:.1f}x fwd",
+        note=f"one device; agrees with the default gradient to {agree_dfx:.1e}",
+    )
     fm = jax.jit(jax.jacfwd(lambda c: total(c, diffrax.ForwardMode())))
     t_fm, g_fm = timed(lambda: fm(coef))
     agree = float(jnp.max(jnp.abs(g_rev - g_fm)) / jnp.max(jnp.abs(g_rev)))
-    row("(c) jax.jacfwd, ForwardMode (the ensemble engine's while loop)", f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
-        note=f"modes agree to {agree:.1e}")
-    cold = float(subprocess.run([sys.executable, "-c", COMPILE_GRADIENT], capture_output=True, text=True,
-                                check=True).stdout.split()[-1])
+    row(
+        "(c) jax.jacfwd, ForwardMode (the ensemble engine's while loop)",
+        f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
+        note=f"modes agree to {agree:.1e}",
+    )
+    cold = float(
+        subprocess.run(
+            [sys.executable, "-c", COMPILE_GRADIENT], capture_output=True, text=True, check=True
+        ).stdout.split()[-1]
+    )
     row("(c) compile of the default gradient, cold", f"{cold:.2f} s", "<= 10 s", cold <= 10)
-    return {"forward_s": t_fwd, "forward_jit_s": t_fwd_jit, "reverse_s": t_rev, "reverse_named_s": t_named,
-            "optax_step_s": per_step, "fit_forward_s": t_fit_fwd, "fit_grad_s": t_fit,
-            "reverse_diffrax_s": t_dfx, "forward_mode_s": t_fm, "compile_gradient_s": cold}
+    return {
+        "forward_s": t_fwd,
+        "forward_jit_s": t_fwd_jit,
+        "reverse_s": t_rev,
+        "reverse_named_s": t_named,
+        "optax_step_s": per_step,
+        "fit_forward_s": t_fit_fwd,
+        "fit_grad_s": t_fit,
+        "reverse_diffrax_s": t_dfx,
+        "forward_mode_s": t_fm,
+        "compile_gradient_s": cold,
+    }
 
 
 COMPILE_GRADIENT = """
@@ -241,8 +341,14 @@ def n_scaling(batch):
     for N in (1, 2, 4, 8, 16, 32):
         vehicle = random_vehicles(N, 1, rng)
         vehicle = jax.tree_util.tree_map(lambda x: x[0], vehicle)
-        y0 = np.concatenate([rng.uniform(2, 10, (batch, 1)), rng.uniform(-0.5, 0.5, (batch, 1)),
-                             rng.uniform(-0.3, 0.3, (batch, N))], axis=1)
+        y0 = np.concatenate(
+            [
+                rng.uniform(2, 10, (batch, 1)),
+                rng.uniform(-0.5, 0.5, (batch, 1)),
+                rng.uniform(-0.3, 0.3, (batch, N)),
+            ],
+            axis=1,
+        )
         run = lambda: jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y0, 50.0))  # noqa: E731
         run()
         t, sol = best_of(run, 1)
@@ -252,9 +358,13 @@ def n_scaling(batch):
     ratios = {N: out[N] / base for N in out}
     linear = ratios[32] <= 32 * 1.2 / 1  # no worse than linear from N = 1
     per_N = (out[32] - out[8]) / (32 - 8)
-    row("(d) ns per step per trajectory, N = 1, 2, 4, 8, 16, 32",
-        " ".join(f"{out[N]:.0f}" for N in out), "linear in N", linear,
-        f"N=32 / N=1 = {ratios[32]:.1f}; +{per_N:.0f} ns per trailer (N 8..32)")
+    row(
+        "(d) ns per step per trajectory, N = 1, 2, 4, 8, 16, 32",
+        " ".join(f"{out[N]:.0f}" for N in out),
+        "linear in N",
+        linear,
+        f"N=32 / N=1 = {ratios[32]:.1f}; +{per_N:.0f} ns per trailer (N 8..32)",
+    )
     return out
 
 
@@ -271,10 +381,19 @@ def batch_sizes(sizes):
     # scaling: a larger batch never costs more per trajectory (small batches may cost more:
     # their few chunks pay for the lockstep of their slowest lanes)
     growth = max(b / a for a, b in zip(per, per[1:]))
-    row(f"(e) ms per trajectory, batch {sizes[0]} .. {sizes[-1]}", " ".join(f"{v[0]:.2f}" for v in out.values()),
-        "no growth", growth <= 1.3, f"largest step up {growth:.2f}x; max/min {max(per) / min(per):.2f}")
-    row("(e) peak RSS (MB) after each batch size", " ".join(f"{v[1]:.0f}" for v in out.values()), "flat",
-        out[sizes[-1]][1] <= 1.5 * out[sizes[0]][1])
+    row(
+        f"(e) ms per trajectory, batch {sizes[0]} .. {sizes[-1]}",
+        " ".join(f"{v[0]:.2f}" for v in out.values()),
+        "no growth",
+        growth <= 1.3,
+        f"largest step up {growth:.2f}x; max/min {max(per) / min(per):.2f}",
+    )
+    row(
+        "(e) peak RSS (MB) after each batch size",
+        " ".join(f"{v[1]:.0f}" for v in out.values()),
+        "flat",
+        out[sizes[-1]][1] <= 1.5 * out[sizes[0]][1],
+    )
     return out
 
 
@@ -297,11 +416,25 @@ print((t1 - t0) - (time.perf_counter() - t1))
 
 def compile_times():
     with tempfile.TemporaryDirectory() as cache:
-        times = [float(subprocess.run([sys.executable, "-c", COMPILE, cache], capture_output=True,
-                                      text=True, check=True).stdout.split()[-1]) for _ in range(2)]
+        times = [
+            float(
+                subprocess.run(
+                    [sys.executable, "-c", COMPILE, cache],
+                    capture_output=True,
+                    text=True,
+                    check=True,
+                ).stdout.split()[-1]
+            )
+            for _ in range(2)
+        ]
     row("(f) compile time of a batched solve: cold", f"{times[0]:.2f} s", "<= 10 s", times[0] <= 10)
-    row("(f) compile time from the persistent cache", f"{times[1]:.2f} s", "<= 2 s", times[1] <= 2,
-        "the CLI turns the cache on")
+    row(
+        "(f) compile time from the persistent cache",
+        f"{times[1]:.2f} s",
+        "<= 2 s",
+        times[1] <= 2,
+        "the CLI turns the cache on",
+    )
     return times
 
 
@@ -314,10 +447,14 @@ def main(argv=None):
     import numba
     import scipy
 
-    print(f"jax {jax.__version__}, diffrax {diffrax.__version__}, numba {numba.__version__}, "
-          f"scipy {scipy.__version__}")
-    print(f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), devices {jax.devices()}, "
-          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    print(
+        f"jax {jax.__version__}, diffrax {diffrax.__version__}, numba {numba.__version__}, "
+        f"scipy {scipy.__version__}"
+    )
+    print(
+        f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), devices {jax.devices()}, "
+        f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}"
+    )
     print(f"  {'case':58s} {'measured':>26s} {'target':>14s} {'':>6s} note")
     parts = {
         "a": lambda: standard_batch(4096, 5),
@@ -330,9 +467,17 @@ def main(argv=None):
     results = {k: fn() for k, fn in parts.items() if not args.only or k in args.only}
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"rows": ROWS, "results": {k: str(v) for k, v in results.items()},
-                       "jax": jax.__version__, "machine": platform.processor() or platform.machine(),
-                       "cpus": os.cpu_count()}, f, indent=1)
+            json.dump(
+                {
+                    "rows": ROWS,
+                    "results": {k: str(v) for k, v in results.items()},
+                    "jax": jax.__version__,
+                    "machine": platform.processor() or platform.machine(),
+                    "cpus": os.cpu_count(),
+                },
+                f,
+                indent=1,
+            )
 
 
 if __name__ == "__main__":

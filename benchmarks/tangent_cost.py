@@ -40,24 +40,41 @@ def main(argv=None):
     from mlvjax.model.presets import fig7_rotor, fig7_vehicle
     from mlvjax.solve import TangentControl
 
-    print(f"mlvjax {mlvjax.__version__}, jax {jax.__version__}; {os.cpu_count()} CPUs "
-          f"({platform.processor() or platform.machine()}), devices {jax.devices()}")
+    print(
+        f"mlvjax {mlvjax.__version__}, jax {jax.__version__}; {os.cpu_count()} CPUs "
+        f"({platform.processor() or platform.machine()}), devices {jax.devices()}"
+    )
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     rng = np.random.default_rng(0)
     n, T = args.n, args.t1
-    y0 = np.column_stack([rng.uniform(0.5, 10, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))])
+    y0 = np.column_stack(
+        [rng.uniform(0.5, 10, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))]
+    )
     cases = {
         "plain solve": lambda: np.asarray(mlvjax.simulate(vehicle, rotor, y0, T).ys),
         "sensitivities": lambda: mlvjax.sensitivities(vehicle, rotor, y0, T).jacobian,
-        "parameter sens. (rev.)": lambda: mlvjax.parameter_sensitivities(vehicle, rotor, y0, T).d_v1_d_y0,
-        "spectrum, interval 1": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=1.0).exponents,
-        "spectrum, interval 2": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=2.0).exponents,
-        "sensitivities, compon.": lambda: mlvjax.sensitivities(
-            vehicle, rotor, y0, T, control=TangentControl.COMPONENTWISE).jacobian,
-        "spectrum, 1, compon.": lambda: mlvjax.lyapunov_spectrum(
-            vehicle, rotor, y0, T, interval=1.0, control=TangentControl.COMPONENTWISE).exponents,
-        "largest, interval 4": lambda: mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=4.0,
-                                                                n_exponents=1).exponents,
+        "parameter sens. (rev.)": lambda: (
+            mlvjax.parameter_sensitivities(vehicle, rotor, y0, T).d_v1_d_y0
+        ),
+        "spectrum, interval 1": lambda: (
+            mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=1.0).exponents
+        ),
+        "spectrum, interval 2": lambda: (
+            mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=2.0).exponents
+        ),
+        "sensitivities, compon.": lambda: (
+            mlvjax.sensitivities(
+                vehicle, rotor, y0, T, control=TangentControl.COMPONENTWISE
+            ).jacobian
+        ),
+        "spectrum, 1, compon.": lambda: (
+            mlvjax.lyapunov_spectrum(
+                vehicle, rotor, y0, T, interval=1.0, control=TangentControl.COMPONENTWISE
+            ).exponents
+        ),
+        "largest, interval 4": lambda: (
+            mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=4.0, n_exponents=1).exponents
+        ),
     }
     times = {}
     for name, fn in cases.items():
@@ -75,9 +92,16 @@ def main(argv=None):
 
 def _report(name, seconds, baseline, n, against, target):
     ratio = seconds / baseline
-    verdict = "" if target is None else f" (target <= {target:g}: {'met' if ratio <= target else 'MISSED'})"
-    print(f"{name:26s} {seconds:7.2f} s  {n / seconds:7.0f} traj/s  {ratio:5.2f}x {against}" + verdict,
-          flush=True)
+    verdict = (
+        ""
+        if target is None
+        else f" (target <= {target:g}: {'met' if ratio <= target else 'MISSED'})"
+    )
+    print(
+        f"{name:26s} {seconds:7.2f} s  {n / seconds:7.0f} traj/s  {ratio:5.2f}x {against}"
+        + verdict,
+        flush=True,
+    )
 
 
 def _scans(vehicle, rotor, T, n):
@@ -87,10 +111,19 @@ def _scans(vehicle, rotor, T, n):
 
     from mlvjax.scan import Sample, TangentOutputs, scan
 
-    sample = Sample(names=("v1", "omega", "phi1", "phi2"), kind="random", lo=(0.5, -1, -1, -1),
-                    hi=(10, 1, 1, 1), n=n, seed=0)
-    cases = {"scan, plain": TangentOutputs(), "scan + sensitivity": TangentOutputs(sensitivity=True),
-             "scan + spectrum": TangentOutputs(lyapunov=True)}
+    sample = Sample(
+        names=("v1", "omega", "phi1", "phi2"),
+        kind="random",
+        lo=(0.5, -1, -1, -1),
+        hi=(10, 1, 1, 1),
+        n=n,
+        seed=0,
+    )
+    cases = {
+        "scan, plain": TangentOutputs(),
+        "scan + sensitivity": TangentOutputs(sensitivity=True),
+        "scan + spectrum": TangentOutputs(lyapunov=True),
+    }
     targets = {"scan + sensitivity": 3.0, "scan + spectrum": 6.0}
     times = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -99,8 +132,16 @@ def _scans(vehicle, rotor, T, n):
             for r in range(3):  # the first compiles
                 store = os.path.join(tmp, f"{k}-{r}")
                 start = time.perf_counter()
-                scan(vehicle, rotor, [1.0, 0.0, 0.0, 0.0], T, sample, store, progress=False,
-                     tangents=tangents)
+                scan(
+                    vehicle,
+                    rotor,
+                    [1.0, 0.0, 0.0, 0.0],
+                    T,
+                    sample,
+                    store,
+                    progress=False,
+                    tangents=tangents,
+                )
                 runs.append(time.perf_counter() - start)
             times[name] = min(runs[1:])
             _report(name, times[name], times["scan, plain"], n, "plain scan", targets.get(name))

@@ -30,13 +30,23 @@ PAGES = {  # page: text its rendered DOM must hold
     "index.html": ["mlvjax", "Getting started", "The paper"],
     "api.html": ["mlvjax.solve", "simulate", "SolverSettings"],
 }
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--hide-scrollbars"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--hide-scrollbars",
+]
 
 
 def browser() -> str | None:
-    return os.environ.get("CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
+    return (
+        os.environ.get("CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
+    )
 
 
 class _Quiet(http.server.SimpleHTTPRequestHandler):
@@ -53,14 +63,20 @@ def serve(root: Path):
 
 def chromium(exe: str, url: str, *args: str) -> subprocess.CompletedProcess:
     with tempfile.TemporaryDirectory() as profile:
-        return subprocess.run([exe, *FLAGS, f"--user-data-dir={profile}", *args, url],
-                              capture_output=True, text=True, timeout=120)
+        return subprocess.run(
+            [exe, *FLAGS, f"--user-data-dir={profile}", *args, url],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
 
 
 # Counts the page's images and how many of them failed to load, once the page has loaded.
-IMAGES_JS = ("<script>window.addEventListener('load',()=>{const i=[...document.images];"
-             "document.title='images '+i.length+' broken '+i.filter(x=>!x.naturalWidth).length;});"
-             "</script>")
+IMAGES_JS = (
+    "<script>window.addEventListener('load',()=>{const i=[...document.images];"
+    "document.title='images '+i.length+' broken '+i.filter(x=>!x.naturalWidth).length;});"
+    "</script>"
+)
 
 
 def check(site: Path, out: Path) -> list[str]:
@@ -87,9 +103,13 @@ def check(site: Path, out: Path) -> list[str]:
             print(f"{page}: screenshot {shot} ({pixels.shape[1]}x{pixels.shape[0]})")
         # every image of the landing page loads (a copy of it with a counting script)
         probe = site / "_check_images.html"
-        probe.write_text((site / "index.html").read_text().replace("</head>", IMAGES_JS + "</head>"))
+        probe.write_text(
+            (site / "index.html").read_text().replace("</head>", IMAGES_JS + "</head>")
+        )
         try:
-            dom = chromium(exe, f"{base}/{probe.name}", "--dump-dom", "--virtual-time-budget=8000").stdout
+            dom = chromium(
+                exe, f"{base}/{probe.name}", "--dump-dom", "--virtual-time-budget=8000"
+            ).stdout
         finally:
             probe.unlink()
         title = dom.split("<title>", 1)[-1].split("</title>", 1)[0]

@@ -9,8 +9,7 @@ author = "The mlvjax developers"
 release = version = mlvjax.__version__
 copyright = "2026, the mlvjax developers"
 
-extensions = ["myst_nb", "sphinx.ext.autodoc", "sphinx.ext.mathjax",
-              "sphinx.ext.viewcode"]
+extensions = ["myst_nb", "sphinx.ext.autodoc", "sphinx.ext.mathjax", "sphinx.ext.viewcode"]
 source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb"}
 exclude_patterns = ["_build", "**.ipynb_checkpoints", "jupyter_execute"]
 myst_enable_extensions = ["dollarmath", "colon_fence"]

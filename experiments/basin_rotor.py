@@ -51,8 +51,9 @@ BASIN = dict(names=("v1", "omega"), lo=(-4.0, -2.0), hi=(4.0, 2.0))
 
 def states(sample: Sample, vehicle) -> np.ndarray:
     """The initial states of a sample of (v1, omega) over BASE."""
-    _, _, y0 = apply_points(sample.names, sample.points(0, sample.n_points), vehicle,
-                            mlvjax.ZeroRotor(), BASE)
+    _, _, y0 = apply_points(
+        sample.names, sample.points(0, sample.n_points), vehicle, mlvjax.ZeroRotor(), BASE
+    )
     return np.asarray(y0)
 
 
@@ -82,26 +83,46 @@ def main(argv=None):
     rotors, report = {"sinusoid": sinusoid}, {"delta_sinusoid": delta_sin}
     for name, (y0, objective) in objectives.items():
         start = time.perf_counter()
-        result = optimize_design(lambda raw: (vehicle, waveform.rotor(raw)), waveform.sinusoid(),
-                                 jnp.asarray(y0), T, objective=objective, steps=args.steps,
-                                 optimizer=adam_cosine(args.lr, args.steps), patience=args.steps,
-                                 checkpoint=out / f"design_{name}.npz", progress=False)
+        result = optimize_design(
+            lambda raw: (vehicle, waveform.rotor(raw)),
+            waveform.sinusoid(),
+            jnp.asarray(y0),
+            T,
+            objective=objective,
+            steps=args.steps,
+            optimizer=adam_cosine(args.lr, args.steps),
+            patience=args.steps,
+            checkpoint=out / f"design_{name}.npz",
+            progress=False,
+        )
         rotors[name] = result.rotor
-        report[f"design_{name}"] = {"objective_start": result.history[0], "objective_end": result.value,
-                                    "steps": result.steps, "stopped": result.stopped,
-                                    "seconds": time.perf_counter() - start}
+        report[f"design_{name}"] = {
+            "objective_start": result.history[0],
+            "objective_end": result.value,
+            "steps": result.steps,
+            "stopped": result.stopped,
+            "seconds": time.perf_counter() - start,
+        }
         print(name, json.dumps(report[f"design_{name}"]), flush=True)
 
     scans = []
     for name, rotor in rotors.items():
         _, aux = speed_objective(vehicle, rotor, judge, T, measure=measure)
         rate = np.asarray(aux.per_trajectory)
-        ds = scan(vehicle, rotor, BASE, T, Sample(kind="grid", shape=(args.grid, args.grid), **BASIN),
-                  out / f"scan_{name}", progress=False).load()
+        ds = scan(
+            vehicle,
+            rotor,
+            BASE,
+            T,
+            Sample(kind="grid", shape=(args.grid, args.grid), **BASIN),
+            out / f"scan_{name}",
+            progress=False,
+        ).load()
         report[name] = {
             "mean_kdot_sq": float(rotor.mean_kdot_sq()),
             "eval_fraction_rate_ge_half_delta_sin": float(np.mean(rate >= 0.5 * delta_sin)),
-            "eval_worst_rate": float(np.min(rate)), "eval_mean_rate": float(np.mean(rate)),
+            "eval_worst_rate": float(np.min(rate)),
+            "eval_mean_rate": float(np.mean(rate)),
             "eval_soft_min_rate": float(SoftMin(0.05 * delta_sin)(jnp.asarray(rate))),
             "eval_failed": int(np.sum(~np.isfinite(rate))),
             "scan_fates": fate_counts(ds),

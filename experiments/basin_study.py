@@ -38,15 +38,42 @@ def main(argv=None):
     out = Path(args.out)
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     studies = {
-        "initial_states": (rotor, [1.0, 0.0, 0.5, 0.5], 100.0,
-                           Sample(names=("v1", "omega"), kind="grid", lo=(-5.0, -3.0), hi=(5.0, 3.0),
-                                  shape=(args.n, args.n))),
-        "trailer_lengths": (rotor, [-2.0, 0.5, 0.5, 0.5], 100.0,
-                            Sample(names=("vehicle.c[0]", "vehicle.c[1]"), kind="grid", lo=(0.5, 0.5),
-                                   hi=(1.5, 1.5), shape=(args.n_params, args.n_params))),
-        "inertial": (mlvjax.ZeroRotor(), [1.0, 0.0, 0.0, 0.0], 300.0,
-                     Sample(names=("phi1", "phi2"), kind="grid", lo=(-math.pi, -math.pi),
-                            hi=(math.pi, math.pi), shape=(args.n_params, args.n_params))),
+        "initial_states": (
+            rotor,
+            [1.0, 0.0, 0.5, 0.5],
+            100.0,
+            Sample(
+                names=("v1", "omega"),
+                kind="grid",
+                lo=(-5.0, -3.0),
+                hi=(5.0, 3.0),
+                shape=(args.n, args.n),
+            ),
+        ),
+        "trailer_lengths": (
+            rotor,
+            [-2.0, 0.5, 0.5, 0.5],
+            100.0,
+            Sample(
+                names=("vehicle.c[0]", "vehicle.c[1]"),
+                kind="grid",
+                lo=(0.5, 0.5),
+                hi=(1.5, 1.5),
+                shape=(args.n_params, args.n_params),
+            ),
+        ),
+        "inertial": (
+            mlvjax.ZeroRotor(),
+            [1.0, 0.0, 0.0, 0.0],
+            300.0,
+            Sample(
+                names=("phi1", "phi2"),
+                kind="grid",
+                lo=(-math.pi, -math.pi),
+                hi=(math.pi, math.pi),
+                shape=(args.n_params, args.n_params),
+            ),
+        ),
     }
     report = {}
     for name, (r, y0, T, sample) in studies.items():
@@ -56,9 +83,13 @@ def main(argv=None):
         solve_s = float(chunk_seconds(out / name).sum())
         u_turns = [k for k in ds.data_vars if k.startswith("u_turns_")]
         report[name] = {
-            "points": sample.n_points, "T": T, "wall_s_this_run": wall, "solve_s": solve_s,
+            "points": sample.n_points,
+            "T": T,
+            "wall_s_this_run": wall,
+            "solve_s": solve_s,
             "points_per_s": sample.n_points / solve_s,
-            "fates": fate_counts(ds), "failed": int((ds.result != 0).sum()),
+            "fates": fate_counts(ds),
+            "failed": int((ds.result != 0).sum()),
             "u_turns_max": {k: int(ds[k].max()) for k in u_turns},
             "u_turns_mean": {k: float(ds[k].mean()) for k in u_turns},
             "jackknife_fraction": float(ds.jackknife.mean()),

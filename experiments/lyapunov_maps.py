@@ -37,14 +37,32 @@ def main(argv=None):
     edge = math.pi * (1 - 1 / n)
     both = TangentOutputs(sensitivity=True, lyapunov=True, interval=1.0)
     studies = {
-        "rotor_amplitude_period": (fig7_rotor(), [2.0, 0.0, 0.3, -0.3], both,
-                                   Sample(names=("rotor.sin[0]", "rotor.period"), kind="grid",
-                                          lo=(0.25, 2.0), hi=(2.0, 12.0), shape=(n, n))),
-        "inertial_angles": (mlvjax.ZeroRotor(), [1.0, 0.0, 0.0, 0.0], both,
-                            # cell centres of the torus: off the invariant lines phi_i = +-pi,
-                            # where a motion stays on the folded-back fixed points' manifold
-                            Sample(names=("phi1", "phi2"), kind="grid", lo=(-edge, -edge),
-                                   hi=(edge, edge), shape=(n, n))),
+        "rotor_amplitude_period": (
+            fig7_rotor(),
+            [2.0, 0.0, 0.3, -0.3],
+            both,
+            Sample(
+                names=("rotor.sin[0]", "rotor.period"),
+                kind="grid",
+                lo=(0.25, 2.0),
+                hi=(2.0, 12.0),
+                shape=(n, n),
+            ),
+        ),
+        "inertial_angles": (
+            mlvjax.ZeroRotor(),
+            [1.0, 0.0, 0.0, 0.0],
+            both,
+            # cell centres of the torus: off the invariant lines phi_i = +-pi,
+            # where a motion stays on the folded-back fixed points' manifold
+            Sample(
+                names=("phi1", "phi2"),
+                kind="grid",
+                lo=(-edge, -edge),
+                hi=(edge, edge),
+                shape=(n, n),
+            ),
+        ),
     }
     report = {}
     for name, (rotor, y0, tangents, sample) in studies.items():
@@ -52,11 +70,16 @@ def main(argv=None):
         ds = scan(vehicle, rotor, y0, 100.0, sample, out / name, tangents=tangents).load()
         lam = ds.lyapunov.isel(exponent=0).values
         report[name] = {
-            "points": sample.n_points, "wall_s": time.perf_counter() - start,
-            "fates": fate_counts(ds), "failed": int((ds.result != 0).sum()),
+            "points": sample.n_points,
+            "wall_s": time.perf_counter() - start,
+            "fates": fate_counts(ds),
+            "failed": int((ds.result != 0).sum()),
             "largest_exponent_range": [float(np.nanmin(lam)), float(np.nanmax(lam))],
-            "phase_volume_check_max_rel": float(np.nanmax(np.abs(
-                ds.lyapunov.sum("exponent").values / ds.divergence_mean.values - 1))),
+            "phase_volume_check_max_rel": float(
+                np.nanmax(
+                    np.abs(ds.lyapunov.sum("exponent").values / ds.divergence_mean.values - 1)
+                )
+            ),
         }
         print(name, json.dumps(report[name]), flush=True)
         plot_basin(ds, out / f"{name}.png")

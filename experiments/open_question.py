@@ -26,17 +26,23 @@ def main(argv=None):
     args = p.parse_args(argv)
     rng = np.random.default_rng(2026)
     rows = []
-    print(f"{'N':>3s} {'trajectories':>13s} {'at node':>9s} {'max distance':>13s} {'failed':>7s} {'s':>6s}")
+    print(
+        f"{'N':>3s} {'trajectories':>13s} {'at node':>9s} {'max distance':>13s} {'failed':>7s} {'s':>6s}"
+    )
     for N in range(2, 9):
         n = args.n_vehicles
         c = rng.uniform(0.3, 3.0, (n, N))
-        vehicles = mlvjax.Vehicle.from_reduced(b=np.full(n, 0.5), m=np.full(n, 3.0), J=np.ones(n), c=c)
+        vehicles = mlvjax.Vehicle.from_reduced(
+            b=np.full(n, 0.5), m=np.full(n, 3.0), J=np.ones(n), c=c
+        )
         start = time.perf_counter()
         row = theory.attractor_search(vehicles, args.n_angles, tau_max=args.tau, seed=N)
         row["seconds"] = time.perf_counter() - start
         rows.append(row)
-        print(f"{N:3d} {row['trajectories']:13d} {row['fraction_at_node']:9.4%} "
-              f"{row['max_distance']:13.2e} {row['failed']:7d} {row['seconds']:6.1f}")
+        print(
+            f"{N:3d} {row['trajectories']:13d} {row['fraction_at_node']:9.4%} "
+            f"{row['max_distance']:13.2e} {row['failed']:7d} {row['seconds']:6.1f}"
+        )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "open_question.json").write_text(json.dumps(rows, indent=2))

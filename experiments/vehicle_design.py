@@ -38,12 +38,20 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     base, rotor = fig7_vehicle(), fig7_rotor()
     y0 = jnp.array([2.0, 0.0, 0.0, 0.0])
-    design = VehicleDesign(base, {"a0": (0.1, 1.5), "c": (0.5, 1.5), "a_fraction": (0.05, 0.95)},
-                           mass_shares=True)
+    design = VehicleDesign(
+        base, {"a0": (0.1, 1.5), "c": (0.5, 1.5), "a_fraction": (0.05, 0.95)}, mass_shares=True
+    )
     start = time.perf_counter()
-    result = optimize_design(lambda raw: (design.vehicle(raw), rotor), design.initial(), y0, args.T,
-                             steps=args.steps, optimizer=adam_cosine(0.05, args.steps),
-                             checkpoint=out / "checkpoint.npz", progress=False)
+    result = optimize_design(
+        lambda raw: (design.vehicle(raw), rotor),
+        design.initial(),
+        y0,
+        args.T,
+        steps=args.steps,
+        optimizer=adam_cosine(0.05, args.steps),
+        checkpoint=out / "checkpoint.npz",
+        progress=False,
+    )
     seconds = time.perf_counter() - start
     best = result.vehicle
 
@@ -54,11 +62,19 @@ def main(argv=None):
     base_v1 = float(mlvjax.simulate(base, rotor, y0, args.T).v1[-1])
     red = best.reduced()
     report = {
-        "T": args.T, "steps": result.steps, "stopped": result.stopped, "seconds": seconds,
-        "v1_T_base": base_v1, "v1_T_optimised": result.value, "gain": result.value / base_v1,
-        "a0": float(best.a0), "a0_scan_argmax": float(a0_grid[np.argmax(v1_scan)]),
+        "T": args.T,
+        "steps": result.steps,
+        "stopped": result.stopped,
+        "seconds": seconds,
+        "v1_T_base": base_v1,
+        "v1_T_optimised": result.value,
+        "gain": result.value / base_v1,
+        "a0": float(best.a0),
+        "a0_scan_argmax": float(a0_grid[np.argmax(v1_scan)]),
         "v1_T_scan_max": float(np.max(v1_scan)),
-        "m0": float(best.m0), "m": np.asarray(best.m).tolist(), "c": np.asarray(best.c).tolist(),
+        "m0": float(best.m0),
+        "m": np.asarray(best.m).tolist(),
+        "c": np.asarray(best.c).tolist(),
         "a_fraction": (np.asarray(best.a) / (2 * np.asarray(best.c))).tolist(),
         "b_v1_over_J_Omega_at_T": float(red.b * result.value / red.J),
     }

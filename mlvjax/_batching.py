@@ -26,9 +26,7 @@ def batch_shape(module: Any) -> tuple[int, ...]:
     try:
         return tuple(np.broadcast_shapes(*shapes))
     except ValueError:
-        listing = ", ".join(
-            f"{n} {jnp.shape(getattr(module, n))}" for n in event_ndim
-        )
+        listing = ", ".join(f"{n} {jnp.shape(getattr(module, n))}" for n in event_ndim)
         raise ValueError(
             f"{type(module).__name__}: the batch axes of its fields do not broadcast ({listing})"
         ) from None
@@ -43,7 +41,7 @@ def broadcast_batch(module: Any, shape: tuple[int, ...]) -> Any:
     leaves = []
     for name in names:
         x = jnp.asarray(getattr(module, name))
-        event = x.shape[x.ndim - event_ndim[name]:]
+        event = x.shape[x.ndim - event_ndim[name] :]
         leaves.append(jnp.broadcast_to(x, tuple(shape) + event))
     return eqx.tree_at(lambda m: [getattr(m, n) for n in names], module, leaves)
 

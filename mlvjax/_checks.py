@@ -33,10 +33,14 @@ def as_float_array(name: str, x: Any, ndim_min: int = 0) -> jax.Array:
         if np.iscomplexobj(arr):
             raise ValueError(f"{name} must be real, got a complex value")
         if arr.ndim < ndim_min:
-            raise ValueError(f"{name} must have at least {ndim_min} dimension(s), got shape {arr.shape}")
+            raise ValueError(
+                f"{name} must have at least {ndim_min} dimension(s), got shape {arr.shape}"
+            )
     out = jnp.asarray(x, dtype=jnp.float64)
     if out.ndim < ndim_min:
-        raise ValueError(f"{name} must have at least {ndim_min} dimension(s), got shape {out.shape}")
+        raise ValueError(
+            f"{name} must have at least {ndim_min} dimension(s), got shape {out.shape}"
+        )
     return out
 
 

@@ -43,12 +43,19 @@ def describe(module) -> dict:
     module that holds a Python function (``FunctionRotor``) a fingerprint of what it
     computes: the jaxpr of its ``k`` with the constants it closes over."""
     fields = [f for f in type(module).__dataclass_fields__ if not f.startswith("_")]
-    out = {"class": type(module).__name__,
-           **{f: np.asarray(getattr(module, f)).tolist() for f in fields
-              if hasattr(getattr(module, f), "shape")}}
+    out = {
+        "class": type(module).__name__,
+        **{
+            f: np.asarray(getattr(module, f)).tolist()
+            for f in fields
+            if hasattr(getattr(module, f), "shape")
+        },
+    }
     if any(callable(getattr(module, f)) for f in fields):
         closed = jax.make_jaxpr(module.k)(jax.numpy.zeros(()))
-        out["k_jaxpr"] = fingerprint(str(closed.jaxpr), [np.asarray(c).tolist() for c in closed.consts])
+        out["k_jaxpr"] = fingerprint(
+            str(closed.jaxpr), [np.asarray(c).tolist() for c in closed.consts]
+        )
     return out
 
 
@@ -73,5 +80,10 @@ def create_exclusive(path: Path, data: bytes) -> bool:
 
 def versions() -> dict:
     """The versions of the package and of what its numbers depend on."""
-    return {"mlvjax": __version__, "jax": jax.__version__, "diffrax": diffrax.__version__,
-            "equinox": equinox.__version__, "numpy": np.__version__}
+    return {
+        "mlvjax": __version__,
+        "jax": jax.__version__,
+        "diffrax": diffrax.__version__,
+        "equinox": equinox.__version__,
+        "numpy": np.__version__,
+    }

@@ -42,7 +42,9 @@ def _default_cpu_devices() -> None:
     """
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
-    n = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    n = max(
+        1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    )
     requested = os.environ.get(CPU_DEVICES_ENV)
     if requested is not None:
         try:
@@ -50,8 +52,11 @@ def _default_cpu_devices() -> None:
             if n < 1:
                 raise ValueError
         except ValueError:
-            warnings.warn(f"{CPU_DEVICES_ENV}={requested!r} ignored: it must be an integer >= 1; "
-                          f"using one CPU device per core ({n})", stacklevel=3)
+            warnings.warn(
+                f"{CPU_DEVICES_ENV}={requested!r} ignored: it must be an integer >= 1; "
+                f"using one CPU device per core ({n})",
+                stacklevel=3,
+            )
     if set_cpu_devices(n):
         return
     have = len(jax.devices("cpu"))
@@ -76,8 +81,10 @@ def _default_cpu_devices() -> None:
 #   more than it gains (one device: 361 ms wall on both cores against 245 ms sequential;
 #   suite (c)'s gradient on 2 devices 0.50-0.52 s against 0.54-0.57 s; the standard batch
 #   unchanged; a gradient's compile about 6 % longer; twelfth session).
-CPU_FLAGS = (("xla_cpu_prefer_vector_width", "--xla_cpu_prefer_vector_width=512"),
-             ("xla_cpu_scheduler_type", "--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED"))
+CPU_FLAGS = (
+    ("xla_cpu_prefer_vector_width", "--xla_cpu_prefer_vector_width=512"),
+    ("xla_cpu_scheduler_type", "--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED"),
+)
 
 
 def _default_cpu_flags() -> None:

@@ -10,8 +10,13 @@ def random_vehicle(N: int, seed: int) -> mlvjax.Vehicle:
     rng = np.random.default_rng(seed)
     c = rng.uniform(0.5, 1.5, N)
     return mlvjax.Vehicle(
-        m0=rng.uniform(0.5, 2), I0=rng.uniform(0.3, 2), a0=rng.uniform(0.2, 1.0),
-        m=rng.uniform(0.5, 2, N), I=rng.uniform(0.2, 2, N), a=rng.uniform(0.1, 1.9) * c, c=c,
+        m0=rng.uniform(0.5, 2),
+        I0=rng.uniform(0.3, 2),
+        a0=rng.uniform(0.2, 1.0),
+        m=rng.uniform(0.5, 2, N),
+        I=rng.uniform(0.2, 2, N),
+        a=rng.uniform(0.1, 1.9) * c,
+        c=c,
     )
 
 

@@ -38,7 +38,7 @@ def test_simulate_with_config(tmp_path, monkeypatch, capsys):
     )
     assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path)]) == 0
     ds = xr.open_zarr(tmp_path / "sleigh.zarr")
-    E = 0.5 * 3.0 * ds.v1.values ** 2 + 0.5 * 1.0 * ds.omega.values ** 2
+    E = 0.5 * 3.0 * ds.v1.values**2 + 0.5 * 1.0 * ds.omega.values**2
     assert np.max(np.abs(E / E[0] - 1)) < 1e-6
 
 
@@ -54,7 +54,11 @@ def test_figures_command_writes_fig1(tmp_path, monkeypatch):
     assert cli.main(["figures", "--only", "fig3", "--out", str(tmp_path)]) == 0
     data = np.load(tmp_path / "fig3_phase_portrait.npz")
     assert (tmp_path / "fig3_phase_portrait.png").stat().st_size > 10_000
-    assert sorted(set(data["kinds"])) == ["saddle (1 unstable)", "saddle (2 unstable)", "stable node"]
+    assert sorted(set(data["kinds"])) == [
+        "saddle (1 unstable)",
+        "saddle (2 unstable)",
+        "stable node",
+    ]
     assert cli.main(["figures", "--only", "fig99", "--out", str(tmp_path)]) == 2
 
 
@@ -87,7 +91,9 @@ def test_written_config_reads_back_to_the_same_run(tmp_path, monkeypatch):
 
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     src = tmp_path / "run.toml"
-    src.write_text("[rotor]\nkind = 'piecewise_linear'\nvalues = [0.0, 1.0, -1.0]\n[solve]\nt1 = 20.0\nn_save = 21\n")
+    src.write_text(
+        "[rotor]\nkind = 'piecewise_linear'\nvalues = [0.0, 1.0, -1.0]\n[solve]\nt1 = 20.0\nn_save = 21\n"
+    )
     assert cli.main(["simulate", "--config", str(src), "--out", str(tmp_path / "a")]) == 0
     written = tmp_path / "a" / "config.toml"
     assert config.load(config.RunConfig, written) == config.load(config.RunConfig, src)
@@ -97,19 +103,36 @@ def test_written_config_reads_back_to_the_same_run(tmp_path, monkeypatch):
         np.testing.assert_array_equal(a[k].values, b[k].values)
 
 
-@pytest.mark.parametrize("kind, data", [
-    ("RunConfig", {}),
-    ("RunConfig", {"vehicle": {"reduced": {"b": 0.5, "m": 3.0, "J": 1.0, "c": [1.0]}},
-                   "initial": {"phi": [0.1]}}),
-    ("RunConfig", {"rotor": {"kind": "piecewise_linear", "values": [0.0, 1.0, -1.0]}}),
-    ("ScanConfig", {}),
-    ("ScanConfig", {"scan": {"kind": "random", "n": 100}}),
-    ("ScanConfig", {"scan": {"kind": "lowdiscrepancy", "n": 10, "seed": 3, "points_per_chunk": 4}}),
-    ("OptimizeConfig", {}),
-    ("OptimizeConfig", {"objective": {"kind": "final_speed"}, "optimizer": {"name": "lbfgs"}}),
-    ("OptimizeConfig", {"waveform": {"family": "fourier"}, "motor": {"k_max": 2.0},
-                        "objective": {"aggregate": "softmin", "temperature": 0.1}}),
-])
+@pytest.mark.parametrize(
+    "kind, data",
+    [
+        ("RunConfig", {}),
+        (
+            "RunConfig",
+            {
+                "vehicle": {"reduced": {"b": 0.5, "m": 3.0, "J": 1.0, "c": [1.0]}},
+                "initial": {"phi": [0.1]},
+            },
+        ),
+        ("RunConfig", {"rotor": {"kind": "piecewise_linear", "values": [0.0, 1.0, -1.0]}}),
+        ("ScanConfig", {}),
+        ("ScanConfig", {"scan": {"kind": "random", "n": 100}}),
+        (
+            "ScanConfig",
+            {"scan": {"kind": "lowdiscrepancy", "n": 10, "seed": 3, "points_per_chunk": 4}},
+        ),
+        ("OptimizeConfig", {}),
+        ("OptimizeConfig", {"objective": {"kind": "final_speed"}, "optimizer": {"name": "lbfgs"}}),
+        (
+            "OptimizeConfig",
+            {
+                "waveform": {"family": "fourier"},
+                "motor": {"k_max": 2.0},
+                "objective": {"aggregate": "softmin", "temperature": 0.1},
+            },
+        ),
+    ],
+)
 def test_every_resolved_config_reads_back(kind, data):
     """The resolved config (every default filled in, as each job writes it to config.toml)
     is a valid config of the same problem for every kind of table: keys that do not
@@ -128,20 +151,23 @@ def test_every_resolved_config_reads_back(kind, data):
         assert ("shape = [64, 64]" in text) == (data == {})
 
 
-@pytest.mark.parametrize("text, key", [
-    ("[solve]\nt1 = '5'\n", "[solve] t1"),                      # mistyped
-    ("[solve]\nn_save = 11.5\n", "[solve] n_save"),              # no silent coercion
-    ("[solve]\ntol = 1e-9\n", "[solve] tol"),                    # unknown key
-    ("[vehicle]\nm0 = 1.0\n", "missing ['I0', 'a0']"),           # partial section
-    ("[rotor]\nkind = 'zero'\nsin = [1.0]\n", "[rotor] sin"),   # key of another kind
-    ("[rotor]\nkind = 'square'\n", "[rotor]"),
-    ("[solve]\nsolver = 'Euler2'\n", "[solve] solver: must name a diffrax solver"),
-    ("[extra]\nx = 1\n", "[extra]"),
-    ("[rotor]\nzero = 1.0\n", "[rotor] zero"),                 # a key named like a kind
-    ("[initial]\nv1 = 'fast'\n", "[initial] v1:"),             # a union: float | list
-    ("[vehicle]\nreduced = { b = 'x', m = 3.0, J = 1.0, c = [] }\n", "[vehicle] reduced.b"),
-    ("[solve\n", "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("[solve]\nt1 = '5'\n", "[solve] t1"),  # mistyped
+        ("[solve]\nn_save = 11.5\n", "[solve] n_save"),  # no silent coercion
+        ("[solve]\ntol = 1e-9\n", "[solve] tol"),  # unknown key
+        ("[vehicle]\nm0 = 1.0\n", "missing ['I0', 'a0']"),  # partial section
+        ("[rotor]\nkind = 'zero'\nsin = [1.0]\n", "[rotor] sin"),  # key of another kind
+        ("[rotor]\nkind = 'square'\n", "[rotor]"),
+        ("[solve]\nsolver = 'Euler2'\n", "[solve] solver: must name a diffrax solver"),
+        ("[extra]\nx = 1\n", "[extra]"),
+        ("[rotor]\nzero = 1.0\n", "[rotor] zero"),  # a key named like a kind
+        ("[initial]\nv1 = 'fast'\n", "[initial] v1:"),  # a union: float | list
+        ("[vehicle]\nreduced = { b = 'x', m = 3.0, J = 1.0, c = [] }\n", "[vehicle] reduced.b"),
+        ("[solve\n", "not valid TOML"),
+    ],
+)
 def test_bad_configs_are_one_line_naming_the_key(tmp_path, capsys, text, key):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
@@ -161,5 +187,10 @@ def test_custom_runs_are_titled_from_what_was_run():
 
     assert describe_rotor(mlvjax.ZeroRotor()) == "k = 0"
     assert describe_rotor(fig7_rotor()) == "k = sin t"
-    assert describe_rotor(mlvjax.FourierRotor(3.0, sin=[1.0, 0.5])) == "k: Fourier, 2 harmonics, P = 3"
-    assert describe_rotor(mlvjax.PiecewiseLinearRotor(2.0, [0.0, 1.0])) == "k: PiecewiseLinearRotor, P = 2"
+    assert (
+        describe_rotor(mlvjax.FourierRotor(3.0, sin=[1.0, 0.5])) == "k: Fourier, 2 harmonics, P = 3"
+    )
+    assert (
+        describe_rotor(mlvjax.PiecewiseLinearRotor(2.0, [0.0, 1.0]))
+        == "k: PiecewiseLinearRotor, P = 2"
+    )

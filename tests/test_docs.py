@@ -15,7 +15,9 @@ NUMBERED = ("equation", "gather", "align", "multline")
 def _numbering(tex: str):
     """([figure labels in order], [labels of numbered lines in order, None where unlabelled])."""
     tex = re.sub(r"(?<!\\)%.*", "", tex)
-    token = re.compile(r"\\begin\{(\w+\*?)\}|\\end\{(\w+\*?)\}|\\\\|\\label\{([^}]*)\}|\\notag|\\nonumber")
+    token = re.compile(
+        r"\\begin\{(\w+\*?)\}|\\end\{(\w+\*?)\}|\\\\|\\label\{([^}]*)\}|\\notag|\\nonumber"
+    )
     stack, figures, lines, line = [], [], [], None
     for m in token.finditer(tex):
         begin, end, label = m.groups()
@@ -45,7 +47,9 @@ def _numbering(tex: str):
     return figures, [x["label"] for x in lines if x["numbered"]]
 
 
-@pytest.mark.skipif(not PAPER, reason="the paper's LaTeX source (shared/paper) is not beside the checkout")
+@pytest.mark.skipif(
+    not PAPER, reason="the paper's LaTeX source (shared/paper) is not beside the checkout"
+)
 def test_numbering_table_matches_the_latex_source():
     figures, equations = _numbering(PAPER[0].read_text())
     table = (ROOT / "docs" / "paper.md").read_text()

@@ -23,8 +23,9 @@ def _inside(polygon, point) -> bool:
     return bool(np.all(cross >= 0) or np.all(cross <= 0))
 
 
-@pytest.mark.parametrize("vehicle", [fig7_vehicle(), ILLUSTRATION,
-                                     mlvjax.Vehicle(m0=1.0, I0=1.0, a0=0.5)])
+@pytest.mark.parametrize(
+    "vehicle", [fig7_vehicle(), ILLUSTRATION, mlvjax.Vehicle(m0=1.0, I0=1.0, a0=0.5)]
+)
 def test_drawn_bodies_sit_on_the_model_geometry(vehicle):
     rng = np.random.default_rng(1)
     n, N = 5, vehicle.N
@@ -38,18 +39,21 @@ def test_drawn_bodies_sit_on_the_model_geometry(vehicle):
     np.testing.assert_allclose(s.centres, centres, atol=1e-12)
     for j in range(n):
         one = s[j]
-        np.testing.assert_allclose(one.bodies, vehicle_shapes(x[j], y[j], psi[j], phi[j], vehicle).bodies,
-                                   atol=1e-12)  # batched == one by one
+        np.testing.assert_allclose(
+            one.bodies, vehicle_shapes(x[j], y[j], psi[j], phi[j], vehicle).bodies, atol=1e-12
+        )  # batched == one by one
         assert _inside(one.bodies[0], wheels[j, 0]) and _inside(one.bodies[0], centres[j, 0])
         for i in range(N):  # trailer i's body: centred between its hinges, along its axis
-            np.testing.assert_allclose(one.bodies[i + 1].mean(axis=0),
-                                       0.5 * (hinges[j, i] + hinges[j, i + 1]), atol=1e-12)
+            np.testing.assert_allclose(
+                one.bodies[i + 1].mean(axis=0), 0.5 * (hinges[j, i] + hinges[j, i + 1]), atol=1e-12
+            )
             assert _inside(one.bodies[i + 1], wheels[j, i + 1])
         # each wheel pair's axle is centred on its wheel point, across its platform's axis
         axles = one.segments[0::3]
         np.testing.assert_allclose(axles.mean(axis=1), wheels[j], atol=1e-12)
-        np.testing.assert_allclose(np.einsum("kd,kd->k", axles[:, 1] - axles[:, 0], one.tangents),
-                                   0.0, atol=1e-12)
+        np.testing.assert_allclose(
+            np.einsum("kd,kd->k", axles[:, 1] - axles[:, 0], one.tangents), 0.0, atol=1e-12
+        )
 
 
 def test_moving_frame_is_a_rotation_about_the_origin():
@@ -58,15 +62,21 @@ def test_moving_frame_is_a_rotation_about_the_origin():
     angle = 0.7
     direction = np.array([np.cos(angle), np.sin(angle)])
     local = moving_frame(points, origin, direction)
-    np.testing.assert_allclose(np.linalg.norm(local, axis=-1), np.linalg.norm(points - origin, axis=-1))
-    np.testing.assert_allclose(moving_frame(origin + 3 * direction, origin, direction), [3.0, 0.0],
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        np.linalg.norm(local, axis=-1), np.linalg.norm(points - origin, axis=-1)
+    )
+    np.testing.assert_allclose(
+        moving_frame(origin + 3 * direction, origin, direction), [3.0, 0.0], atol=1e-15
+    )
 
 
 def test_animate_writes_a_gif_frame_per_save(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     out = tmp_path / "clip"
-    assert cli.main(["animate", "--out", str(out), "--t1", "3", "--duration", "0.5", "--fps", "8"]) == 0
+    assert (
+        cli.main(["animate", "--out", str(out), "--t1", "3", "--duration", "0.5", "--fps", "8"])
+        == 0
+    )
     with Image.open(out / "animate.gif") as gif:
         assert gif.n_frames == 4 and gif.size[0] > 300
     summary = json.loads((out / "animate.json").read_text())
@@ -76,11 +86,14 @@ def test_animate_writes_a_gif_frame_per_save(tmp_path, monkeypatch, capsys):
     assert "n_save = 4" in (out / "config.toml").read_text()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--fps", "0"], "fps must be an integer in [1, 60]"),
-    (["--duration", "-1"], "duration must be in (0, 600]"),
-    (["--config", "missing.toml"], "missing.toml"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--fps", "0"], "fps must be an integer in [1, 60]"),
+        (["--duration", "-1"], "duration must be in (0, 600]"),
+        (["--config", "missing.toml"], "missing.toml"),
+    ],
+)
 def test_animate_bad_input_is_one_line(tmp_path, capsys, args, message):
     assert cli.main(["animate", "--out", str(tmp_path), *args]) == 2
     err = capsys.readouterr().err
@@ -89,8 +102,9 @@ def test_animate_bad_input_is_one_line(tmp_path, capsys, args, message):
 
 def test_schematic_is_drawn_for_any_N(tmp_path):
     for N in (0, 1, 3):
-        vehicle = mlvjax.Vehicle(m0=1.0, I0=1.0, a0=0.6, m=[1.0] * N, I=[1.0] * N,
-                                 a=[0.4] * N, c=[1.0] * N)
+        vehicle = mlvjax.Vehicle(
+            m0=1.0, I0=1.0, a0=0.6, m=[1.0] * N, I=[1.0] * N, a=[0.4] * N, c=[1.0] * N
+        )
         path = draw_schematic(tmp_path / f"schematic{N}.png", vehicle)
         with Image.open(path) as im:
             pixels = np.asarray(im.convert("L"), dtype=float)

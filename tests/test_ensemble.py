@@ -21,15 +21,18 @@ DIFFRAX = mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine(chunk_size=32))
 
 def _states(n, seed=0, v_max=6.0):
     rng = np.random.default_rng(seed)
-    return np.column_stack([rng.uniform(0.5, v_max, n), rng.uniform(-1, 1, n),
-                            rng.uniform(-1, 1, (n, 2))])
+    return np.column_stack(
+        [rng.uniform(0.5, v_max, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))]
+    )
 
 
 def _both(vehicle, rotor, y0, t1, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", mlvjax.SolveFailedWarning)
-        return (mlvjax.simulate(vehicle, rotor, y0, t1, batch=ENSEMBLE, **kw),
-                mlvjax.simulate(vehicle, rotor, y0, t1, batch=DIFFRAX, **kw))
+        return (
+            mlvjax.simulate(vehicle, rotor, y0, t1, batch=ENSEMBLE, **kw),
+            mlvjax.simulate(vehicle, rotor, y0, t1, batch=DIFFRAX, **kw),
+        )
 
 
 def _assert_agree(a, b, v1_rtol=1e-7, atol=1e-7):
@@ -59,8 +62,7 @@ def test_reduced_forms_agree(form):
     y0 = _states(64)
     if isinstance(form, mlvjax.ThetaForm):
         y0 = np.concatenate([y0[:, :2], np.asarray(mlvjax.theta_from_phi(y0[:, 2:]))], axis=1)
-    a, b = _both(vehicle, fig7_rotor(), y0, 60.0, form=form,
-                 saveat=np.linspace(0.0, 60.0, 9))
+    a, b = _both(vehicle, fig7_rotor(), y0, 60.0, form=form, saveat=np.linspace(0.0, 60.0, 9))
     _assert_agree(a, b)
     assert np.all(np.asarray(a.result) == 0)
 
@@ -79,15 +81,29 @@ def test_general_and_full_forms_agree():
 def test_energy_form_agrees():
     v = fig7_vehicle()
     el0 = np.stack([np.asarray(energy_level.to_energy_level(y, v)) for y in _states(32, seed=2)])
-    _assert_agree(*_both(v, mlvjax.ZeroRotor(), el0, 30.0, form=mlvjax.EnergyForm(),
-                         saveat=np.linspace(0.0, 30.0, 4)))
+    _assert_agree(
+        *_both(
+            v,
+            mlvjax.ZeroRotor(),
+            el0,
+            30.0,
+            form=mlvjax.EnergyForm(),
+            saveat=np.linspace(0.0, 30.0, 4),
+        )
+    )
 
 
 def test_failures_agree_and_are_marked():
     """A batch where max_steps stops some lanes: the same lanes fail with the same code,
     unreached saves are inf in both, the reached ones agree."""
-    a, b = _both(fig7_vehicle(), fig7_rotor(), _states(128, seed=4, v_max=10.0), 50.0,
-                 saveat=np.linspace(0.0, 50.0, 6), settings=mlvjax.SolverSettings(max_steps=900))
+    a, b = _both(
+        fig7_vehicle(),
+        fig7_rotor(),
+        _states(128, seed=4, v_max=10.0),
+        50.0,
+        saveat=np.linspace(0.0, 50.0, 6),
+        settings=mlvjax.SolverSettings(max_steps=900),
+    )
     codes = np.asarray(a.result)
     assert 0 < np.count_nonzero(codes) < codes.size
     _assert_agree(a, b)
@@ -95,13 +111,13 @@ def test_failures_agree_and_are_marked():
 
 
 def test_kinematics_t0_and_batched_rotor_and_vehicle():
-    vehicles = mlvjax.Vehicle(m0=[1.0, 1.5], I0=1.0, a0=0.5, m=[1.0, 1.0], I=[0.5, 0.5],
-                              a=[0.4, 0.4], c=[1.0, 1.2])
+    vehicles = mlvjax.Vehicle(
+        m0=[1.0, 1.5], I0=1.0, a0=0.5, m=[1.0, 1.0], I=[0.5, 0.5], a=[0.4, 0.4], c=[1.0, 1.2]
+    )
     rotor = mlvjax.FourierRotor(period=[2.0, 3.0, 4.0], sin=[[1.0], [0.5], [0.2]])
     y0 = _states(3 * 2, seed=5).reshape(3, 2, 4)
     save = diffrax.SaveAt(t0=True, ts=np.array([1.0, 7.5]), t1=True)
-    a, b = _both(vehicles, _column(rotor), y0, 15.0,
-                 saveat=save, kinematics=True)
+    a, b = _both(vehicles, _column(rotor), y0, 15.0, saveat=save, kinematics=True)
     assert a.ys.shape == (3, 2, 4, 7)
     _assert_agree(a, b)
 
@@ -113,8 +129,16 @@ def _column(rotor):
 
 def test_dopri5_runs_on_the_engine():
     settings = mlvjax.SolverSettings(solver=diffrax.Dopri5())
-    _assert_agree(*_both(fig7_vehicle(), fig7_rotor(), _states(40, seed=6), 60.0,
-                         settings=settings, saveat=[10.0, 60.0]))
+    _assert_agree(
+        *_both(
+            fig7_vehicle(),
+            fig7_rotor(),
+            _states(40, seed=6),
+            60.0,
+            settings=settings,
+            saveat=[10.0, 60.0],
+        )
+    )
 
 
 def test_sorting_and_chunking_do_not_change_results():
@@ -124,8 +148,13 @@ def test_sorting_and_chunking_do_not_change_results():
     y0 = _states(200, seed=7, v_max=10.0)
     perm = np.random.default_rng(0).permutation(200)
     a = mlvjax.simulate(vehicle, rotor, y0, 40.0, batch=ENSEMBLE)
-    b = mlvjax.simulate(vehicle, rotor, y0[perm], 40.0,
-                        batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=48)))
+    b = mlvjax.simulate(
+        vehicle,
+        rotor,
+        y0[perm],
+        40.0,
+        batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=48)),
+    )
     np.testing.assert_allclose(np.asarray(a.ys)[perm], np.asarray(b.ys), rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(np.asarray(a.num_steps)[perm], np.asarray(b.num_steps))
 
@@ -157,8 +186,9 @@ def test_traced_batches_are_sorted_as_concrete_ones():
     order = np.random.default_rng(1).permutation(1000)
     for n_dev, n_chunks in ((1, 4), (2, 2), (4, 3)):
         concrete = _placement(1000, 1024 * n_dev * n_chunks // 4, 256, n_dev, n_chunks, order)
-        traced = jax.jit(lambda o: _placement(1000, 1024 * n_dev * n_chunks // 4, 256, n_dev,
-                                              n_chunks, o))(jnp.asarray(order))
+        traced = jax.jit(
+            lambda o: _placement(1000, 1024 * n_dev * n_chunks // 4, 256, n_dev, n_chunks, o)
+        )(jnp.asarray(order))
         for want, got in zip(concrete, traced):
             np.testing.assert_array_equal(np.asarray(got), want)
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
@@ -195,10 +225,13 @@ def test_gradient_through_saves():
     g_ab, g_y0 = jax.grad(loss, argnums=(0, 1))(ab, y0)
     forward = _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves)
     np.testing.assert_array_equal(
-        _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys, forward.ys)
+        _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys, forward.ys
+    )
 
     def forward_loss(ab, y0):
-        return jnp.sum(weights * _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves).ys ** 2)
+        return jnp.sum(
+            weights * _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves).ys ** 2
+        )
 
     h = 1e-6
     for i, j in ((0, 0), (1, 1), (2, 0)):
@@ -223,25 +256,31 @@ def test_engine_choice():
     assert isinstance(choose_engine(None, plain, t1, form), mlvjax.EnsembleEngine)
     forward = plain.replace(adjoint=diffrax.ForwardMode())
     assert isinstance(choose_engine(None, forward, t1, form), mlvjax.EnsembleEngine)
-    for settings, saveat in ((implicit, t1), (plain, diffrax.SaveAt(steps=True)),
-                             (plain.replace(adjoint=diffrax.BacksolveAdjoint()), t1)):
+    for settings, saveat in (
+        (implicit, t1),
+        (plain, diffrax.SaveAt(steps=True)),
+        (plain.replace(adjoint=diffrax.BacksolveAdjoint()), t1),
+    ):
         assert isinstance(choose_engine(None, settings, saveat, form), mlvjax.DiffraxEngine)
     vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), _states(8)
-    with pytest.raises(ValueError, match="EnsembleEngine cannot run this solve: the solver Kvaerno5"):
+    with pytest.raises(
+        ValueError, match="EnsembleEngine cannot run this solve: the solver Kvaerno5"
+    ):
         mlvjax.simulate(vehicle, rotor, y0, 1.0, settings=implicit, batch=ENSEMBLE)
     with pytest.raises(ValueError, match="saves at given times only"):
-        mlvjax.simulate(vehicle, rotor, y0, 1.0, saveat=diffrax.SaveAt(steps=True),
-                        batch=ENSEMBLE)
+        mlvjax.simulate(vehicle, rotor, y0, 1.0, saveat=diffrax.SaveAt(steps=True), batch=ENSEMBLE)
     qr = mlvjax.solve.TangentForm(qr_interval=1.0)
     with pytest.raises(ValueError, match="DiffraxEngine cannot run this solve.*qr_interval"):
-        mlvjax.simulate(vehicle, rotor, mlvjax.solve.tangent_state(y0, logs=True), 1.0, form=qr,
-                        batch=DIFFRAX)
+        mlvjax.simulate(
+            vehicle, rotor, mlvjax.solve.tangent_state(y0, logs=True), 1.0, form=qr, batch=DIFFRAX
+        )
 
 
 def test_solution_to_xarray_labels_a_batch():
     y0 = _states(3, seed=8)
-    sol = mlvjax.simulate(fig7_vehicle(), fig7_rotor(), y0, 5.0, saveat=[0.0, 2.5, 5.0],
-                          kinematics=True)
+    sol = mlvjax.simulate(
+        fig7_vehicle(), fig7_rotor(), y0, 5.0, saveat=[0.0, 2.5, 5.0], kinematics=True
+    )
     ds = sol.to_xarray()
     assert dict(ds.sizes) == {"trajectory": 3, "time": 3, "trailer": 2}
     np.testing.assert_array_equal(ds.time, [0.0, 2.5, 5.0])
@@ -268,10 +307,13 @@ def test_hold_changes_no_value_and_no_derivative():
     z = jnp.asarray([0.3, -1.2, 4.0])
     f = lambda a: jnp.sum(jnp.sin(a) * a)  # noqa: E731
     assert np.array_equal(jax.grad(lambda a: f(hold(a)))(z), jax.grad(f)(z))
-    assert np.array_equal(jax.jvp(lambda a: f(hold(a)), (z,), (z[::-1],))[1],
-                          jax.jvp(f, (z,), (z[::-1],))[1])
-    assert np.array_equal(jax.vmap(jax.grad(lambda a: f(hold(a))))(z[:, None] * z),
-                          jax.vmap(jax.grad(f))(z[:, None] * z))
+    assert np.array_equal(
+        jax.jvp(lambda a: f(hold(a)), (z,), (z[::-1],))[1], jax.jvp(f, (z,), (z[::-1],))[1]
+    )
+    assert np.array_equal(
+        jax.vmap(jax.grad(lambda a: f(hold(a))))(z[:, None] * z),
+        jax.vmap(jax.grad(f))(z[:, None] * z),
+    )
 
 
 @pytest.mark.slow
@@ -287,8 +329,9 @@ def test_discrete_adjoint_matches_diffrax_and_central_differences():
 
     def loss(coef, y0=y0, t1=20.0, engine=None):
         rotor = mlvjax.FourierRotor(2 * np.pi, sin=coef[:2], cos=coef[2:])
-        sol = mlvjax.simulate(vehicle, rotor, y0, t1, settings=tight,
-                              batch=mlvjax.BatchSettings(engine=engine))
+        sol = mlvjax.simulate(
+            vehicle, rotor, y0, t1, settings=tight, batch=mlvjax.BatchSettings(engine=engine)
+        )
         return (sol.v1[:, -1] ** 2).sum()
 
     coef = np.array([1.0, 0.3, 0.2, -0.1])
@@ -325,8 +368,9 @@ def test_adjoint_checkpoint_segments_do_not_change_the_gradient():
 
     def loss(ab, y0, max_steps, tape_bytes=0):
         settings = mlvjax.SolverSettings(max_steps=max_steps)
-        ys = _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0,
-                                   tape_bytes=tape_bytes).ys
+        ys = _ensemble.solve_final(
+            vf, settings, (ab,), (0,), y0, 0.0, 30.0, tape_bytes=tape_bytes
+        ).ys
         return jnp.sum(ys[:, -1, 0] ** 2 + ys[:, -1, 1])
 
     ab = jnp.asarray([[4.0, 0.1], [9.0, 0.3], [1.0, 0.05]])

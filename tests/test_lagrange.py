@@ -43,8 +43,15 @@ def test_full_model_trajectories_agree_and_keep_the_constraints(alpha):
     ts = np.linspace(0, 100, 101)
     tol = mlvjax.SolverSettings(rtol=1e-11, atol=1e-12)
     reduced = mlvjax.simulate(v, rotor, y0, 100.0, saveat=ts, kinematics=True, settings=tol)
-    full = mlvjax.simulate(g, rotor, lagrange.full_from_reduced(jnp.asarray(y0), g), 100.0,
-                           saveat=ts, form=mlvjax.FullForm(alpha), settings=tol)
+    full = mlvjax.simulate(
+        g,
+        rotor,
+        lagrange.full_from_reduced(jnp.asarray(y0), g),
+        100.0,
+        saveat=ts,
+        form=mlvjax.FullForm(alpha),
+        settings=tol,
+    )
     assert bool(full.success)
     np.testing.assert_allclose(full.canonical, reduced.canonical, atol=1e-7)
     for a, b in ((full.x, reduced.x), (full.y, reduced.y), (full.psi, reduced.psi)):
@@ -74,21 +81,44 @@ def test_multipliers_are_the_lateral_wheel_forces():
     acc = jax.jvp(lambda q, qd: vel(q, qd), (q, qdot), (qdot, qddot))[1]
     masses = jnp.concatenate([g.m0[None], g.m])
     n = mlvjax.normals(q[2], q[3:])
-    np.testing.assert_allclose(jnp.sum(lam[:, None] * n, 0), jnp.sum(masses[:, None] * acc, 0), atol=1e-12)
+    np.testing.assert_allclose(
+        jnp.sum(lam[:, None] * n, 0), jnp.sum(masses[:, None] * acc, 0), atol=1e-12
+    )
 
 
 @pytest.mark.slow
 def test_general_form_batches_and_differentiates():
     g = mlvjax.GeneralVehicle.from_vehicle(random_vehicle(1, seed=2), d0=0.4, L=[2.5])
     y0 = np.array([[1.0, 0.2, 0.3], [2.0, -0.1, -0.4]])
-    batch = mlvjax.simulate(g, ROTOR, y0, 5.0, form=mlvjax.GeneralForm(), settings=mlvjax.SolverSettings(rtol=1e-11, atol=1e-12))
+    batch = mlvjax.simulate(
+        g,
+        ROTOR,
+        y0,
+        5.0,
+        form=mlvjax.GeneralForm(),
+        settings=mlvjax.SolverSettings(rtol=1e-11, atol=1e-12),
+    )
     for i in range(2):
-        one = mlvjax.simulate(g, ROTOR, y0[i], 5.0, form=mlvjax.GeneralForm(), settings=mlvjax.SolverSettings(rtol=1e-11, atol=1e-12))
+        one = mlvjax.simulate(
+            g,
+            ROTOR,
+            y0[i],
+            5.0,
+            form=mlvjax.GeneralForm(),
+            settings=mlvjax.SolverSettings(rtol=1e-11, atol=1e-12),
+        )
         np.testing.assert_allclose(batch.ys[i], one.ys, rtol=1e-9)
 
     def final_v1(d0):
         gd = mlvjax.GeneralVehicle.from_vehicle(g.vehicle(), d0=d0, L=g.L)
-        return mlvjax.simulate(gd, ROTOR, y0[0], 5.0, form=mlvjax.GeneralForm(), settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-12)).v1[-1]
+        return mlvjax.simulate(
+            gd,
+            ROTOR,
+            y0[0],
+            5.0,
+            form=mlvjax.GeneralForm(),
+            settings=mlvjax.SolverSettings(rtol=1e-12, atol=1e-12),
+        ).v1[-1]
 
     h = 1e-5
     fd = (float(final_v1(0.4 + h)) - float(final_v1(0.4 - h))) / (2 * h)
@@ -110,13 +140,14 @@ def kane_rates(N, params, state, kdot_value):
     skate constraints from geometry, independent speeds (x', psi'), the rotor as a torque
     -kdot on the sleigh (the Euler-Lagrange term of k(t) psi')."""
     t = me.dynamicsymbols._t
-    q = me.dynamicsymbols(f"x y psi phi1:{N+1}")
-    u = me.dynamicsymbols(f"ux uy upsi uphi1:{N+1}")
+    q = me.dynamicsymbols(f"x y psi phi1:{N + 1}")
+    u = me.dynamicsymbols(f"ux uy upsi uphi1:{N + 1}")
     x, y, psi, phis = q[0], q[1], q[2], q[3:]
     m0, I0, a0 = params["m0"], params["I0"], params["a0"]
     kd = sm.symbols("kdot")
     Nf = me.ReferenceFrame("N")
-    O = me.Point("O"); O.set_vel(Nf, 0)
+    O = me.Point("O")
+    O.set_vel(Nf, 0)
     S = Nf.orientnew("S", "Axis", (psi, Nf.z))
     C = O.locatenew("C", x * Nf.x + y * Nf.y)
     G0 = C.locatenew("G0", a0 * S.x)
@@ -129,9 +160,12 @@ def kane_rates(N, params, state, kdot_value):
         c, a, L = params["c"][i], params["a"][i], params["L"][i]
         W = H.locatenew(f"W{i}", -c * F.x)
         G = H.locatenew(f"G{i}", -a * F.x)
-        bodies.append(me.RigidBody(f"t{i}", G, F, params["m"][i], (me.inertia(F, 0, 0, params["I"][i]), G)))
-        frames.append(F); wheels.append(W)
-        H = H.locatenew(f"H{i+1}", -L * F.x)
+        bodies.append(
+            me.RigidBody(f"t{i}", G, F, params["m"][i], (me.inertia(F, 0, 0, params["I"][i]), G))
+        )
+        frames.append(F)
+        wheels.append(W)
+        H = H.locatenew(f"H{i + 1}", -L * F.x)
     kd_eqs = [qi.diff(t) - ui for qi, ui in zip(q, u)]
     subs_qd = {qi.diff(t): ui for qi, ui in zip(q, u)}
     for B in bodies:
@@ -145,9 +179,12 @@ def kane_rates(N, params, state, kdot_value):
         F.set_ang_vel(Nf, F.ang_vel_in(Nf).subs(subs_qd))
     u_ind = [u[0], u[2]]
     u_dep = [u[1]] + list(u[3:])
-    KM = me.KanesMethod(Nf, q_ind=q, u_ind=u_ind, u_dependent=u_dep, kd_eqs=kd_eqs,
-                        velocity_constraints=cons)
-    loads = [(S, -kd * Nf.z)]  # the rotor: d/dt (k psi') = kdot psi'' ... torque -kdot on the sleigh
+    KM = me.KanesMethod(
+        Nf, q_ind=q, u_ind=u_ind, u_dependent=u_dep, kd_eqs=kd_eqs, velocity_constraints=cons
+    )
+    loads = [
+        (S, -kd * Nf.z)
+    ]  # the rotor: d/dt (k psi') = kdot psi'' ... torque -kdot on the sleigh
     KM.kanes_equations(bodies, loads)
     Mf, ff = KM.mass_matrix_full, KM.forcing_full
     xv, yv, psiv, phiv, v1, om, phidot = state
@@ -160,19 +197,27 @@ def kane_rates(N, params, state, kdot_value):
     rates = np.linalg.solve(M, f)
     n_q = N + 3
     ud = dict(zip(KM.u, rates[n_q:]))
-    return np.array([ud[u[0]]*np.cos(psiv) + ud[u[1]]*np.sin(psiv), ud[u[2]], *rates[3:n_q]])
+    return np.array([ud[u[0]] * np.cos(psiv) + ud[u[1]] * np.sin(psiv), ud[u[2]], *rates[3:n_q]])
 
 
-@pytest.mark.parametrize("N, d0, stretch", [pytest.param(1, 0.0, 2.0, marks=pytest.mark.slow),
-                                             pytest.param(2, 0.0, 2.0, marks=pytest.mark.slow),
-                                             pytest.param(2, 0.35, 2.6, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "N, d0, stretch",
+    [
+        pytest.param(1, 0.0, 2.0, marks=pytest.mark.slow),
+        pytest.param(2, 0.0, 2.0, marks=pytest.mark.slow),
+        pytest.param(2, 0.35, 2.6, marks=pytest.mark.slow),
+    ],
+)
 def test_sympy_kanes_method_agrees(N, d0, stretch):
     """KanesMethod with dependent speeds, from the same geometry written in sympy's
     vector language, against the reduced equations (paper geometry) and the autodiff
     Lagrange-d'Alembert model (also without B1 and C1: d0 > 0, L = stretch * c)."""
     v = random_vehicle(N, seed=N)
     g = mlvjax.GeneralVehicle.from_vehicle(v, d0=d0, L=stretch * np.asarray(v.c))
-    params = {k: np.asarray(getattr(g, k)).tolist() for k in ("m0", "I0", "a0", "m", "I", "a", "c", "L", "d0")}
+    params = {
+        k: np.asarray(getattr(g, k)).tolist()
+        for k in ("m0", "I0", "a0", "m", "I", "a", "c", "L", "d0")
+    }
     rotor = mlvjax.FourierRotor(period=2.0, sin=[1.0])
     y = jnp.asarray(np.array([1.3, -0.4] + [0.5, -0.7][:N]))
     f = np.asarray(lagrange.general_vector_field(0.2, y, g, rotor))
@@ -180,4 +225,6 @@ def test_sympy_kanes_method_agrees(N, d0, stretch):
     kane = kane_rates(N, params, state, float(rotor.kdot(0.2)))
     np.testing.assert_allclose(kane, f, rtol=1e-10, atol=1e-12)
     if d0 == 0.0 and stretch == 2.0:
-        np.testing.assert_allclose(kane, mlvjax.reduced_vector_field(0.2, y, v, rotor), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(
+            kane, mlvjax.reduced_vector_field(0.2, y, v, rotor), rtol=1e-10, atol=1e-12
+        )

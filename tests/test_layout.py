@@ -24,7 +24,11 @@ def _imports(path: Path) -> list[str]:
             target = target if node.module else base + (names[0],)
             out.append(target[0] if target and target[0] in LAYERS else "")
         elif isinstance(node, (ast.Import, ast.ImportFrom)):
-            mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+            mods = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+            )
             for m in mods:
                 if m.startswith("mlvjax."):
                     part = m.split(".")[1]
@@ -40,8 +44,9 @@ def test_no_module_imports_a_layer_above_it_or_a_sibling_layer():
             continue  # the top-level namespace re-exports every layer
         own = rel[0] if len(rel) > 1 else ""
         for target in _imports(path):
-            if target != own and (LAYERS[target] >= LAYERS[own] and own != ""
-                                  or own == "" and target != ""):
+            if target != own and (
+                LAYERS[target] >= LAYERS[own] and own != "" or own == "" and target != ""
+            ):
                 bad.append(f"{'/'.join(rel)} imports mlvjax.{target}")
     assert not bad, bad
 
@@ -50,19 +55,47 @@ def test_the_library_never_imports_the_app_layer_and_pyplot_is_not_loaded():
     import subprocess
     import sys
 
-    code = ("import sys, mlvjax; import mlvjax.theory, mlvjax.design, mlvjax.scan; "
-            "print(any(m.startswith('mlvjax.app') for m in sys.modules), "
-            "'matplotlib.pyplot' in sys.modules)")
+    code = (
+        "import sys, mlvjax; import mlvjax.theory, mlvjax.design, mlvjax.scan; "
+        "print(any(m.startswith('mlvjax.app') for m in sys.modules), "
+        "'matplotlib.pyplot' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
 
 
 def test_top_level_names():
-    for name in ("Vehicle", "ReducedVehicle", "GeneralVehicle", "FourierRotor", "PiecewiseLinearRotor",
-                 "FunctionRotor", "ZeroRotor", "simulate", "Solution", "SolverSettings",
-                 "BatchSettings", "PhiForm", "ThetaForm", "GeneralForm", "FullForm", "EnergyForm",
-                 "fixed_points", "u_turns", "separatrices", "asymptotics", "energy_level", "lagrange",
-                 "presets", "model", "solve", "theory", "design", "scan", "__version__"):
+    for name in (
+        "Vehicle",
+        "ReducedVehicle",
+        "GeneralVehicle",
+        "FourierRotor",
+        "PiecewiseLinearRotor",
+        "FunctionRotor",
+        "ZeroRotor",
+        "simulate",
+        "Solution",
+        "SolverSettings",
+        "BatchSettings",
+        "PhiForm",
+        "ThetaForm",
+        "GeneralForm",
+        "FullForm",
+        "EnergyForm",
+        "fixed_points",
+        "u_turns",
+        "separatrices",
+        "asymptotics",
+        "energy_level",
+        "lagrange",
+        "presets",
+        "model",
+        "solve",
+        "theory",
+        "design",
+        "scan",
+        "__version__",
+    ):
         assert hasattr(mlvjax, name), name
     # sub-packages are not shadowed by functions of the same name
     import types

@@ -15,7 +15,9 @@ VEHICLE, ROTOR = fig7_vehicle(), fig7_rotor()
 
 def _states(n, seed):
     rng = np.random.default_rng(seed)
-    return np.column_stack([rng.uniform(0.5, 6, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))])
+    return np.column_stack(
+        [rng.uniform(0.5, 6, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))]
+    )
 
 
 def test_sensitivities_equal_central_differences():
@@ -36,8 +38,10 @@ def test_sensitivities_equal_central_differences():
 
 
 @pytest.mark.parametrize("base", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
-@pytest.mark.parametrize("k, frame, formula", [(None, False, True), (None, False, False),
-                                                (2, False, True), (None, True, True)])
+@pytest.mark.parametrize(
+    "k, frame, formula",
+    [(None, False, True), (None, False, False), (2, False, True), (None, True, True)],
+)
 def test_variational_field_on_rows_equals_the_flat_one(base, k, frame, formula, monkeypatch):
     """TangentForm's two definitions of the variational equations (and of the continuous
     QR frame's) agree: ``rates`` on rows (the ensemble engine's, J V by JVPs of the fused
@@ -77,18 +81,28 @@ def test_parameter_sensitivities_equal_central_differences_and_the_tangent_solve
         return np.asarray(mlvjax.simulate(vehicle, rotor, y0, T).v1[:, -1])
 
     dc = np.array([h, 0.0])
-    fd_c = (v1(eqx.tree_at(lambda v: v.c, VEHICLE, VEHICLE.c + dc), ROTOR)
-            - v1(eqx.tree_at(lambda v: v.c, VEHICLE, VEHICLE.c - dc), ROTOR)) / (2 * h)
-    fd_s = (v1(VEHICLE, eqx.tree_at(lambda r: r.sin, ROTOR, ROTOR.sin + h))
-            - v1(VEHICLE, eqx.tree_at(lambda r: r.sin, ROTOR, ROTOR.sin - h))) / (2 * h)
+    fd_c = (
+        v1(eqx.tree_at(lambda v: v.c, VEHICLE, VEHICLE.c + dc), ROTOR)
+        - v1(eqx.tree_at(lambda v: v.c, VEHICLE, VEHICLE.c - dc), ROTOR)
+    ) / (2 * h)
+    fd_s = (
+        v1(VEHICLE, eqx.tree_at(lambda r: r.sin, ROTOR, ROTOR.sin + h))
+        - v1(VEHICLE, eqx.tree_at(lambda r: r.sin, ROTOR, ROTOR.sin - h))
+    ) / (2 * h)
     np.testing.assert_allclose(ps.vehicle.c[:, 0], fd_c, rtol=1e-6)
     np.testing.assert_allclose(ps.rotor.sin[:, 0], fd_s, rtol=1e-6)
-    np.testing.assert_allclose(ps.d_v1_d_y0, mlvjax.sensitivities(VEHICLE, ROTOR, y0, T).d_v1, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        ps.d_v1_d_y0, mlvjax.sensitivities(VEHICLE, ROTOR, y0, T).d_v1, rtol=1e-5, atol=1e-7
+    )
     np.testing.assert_allclose(ps.v1, v1(VEHICLE, ROTOR), rtol=1e-12)
-    short = mlvjax.parameter_sensitivities(VEHICLE, ROTOR, y0, T, settings=mlvjax.SolverSettings(max_steps=400))
+    short = mlvjax.parameter_sensitivities(
+        VEHICLE, ROTOR, y0, T, settings=mlvjax.SolverSettings(max_steps=400)
+    )
     failed = short.result != 0
     assert failed.any() and not failed.all()
-    assert np.all(np.isnan(short.vehicle.c[failed])) and np.all(np.isfinite(short.vehicle.c[~failed]))
+    assert np.all(np.isnan(short.vehicle.c[failed])) and np.all(
+        np.isfinite(short.vehicle.c[~failed])
+    )
 
 
 @pytest.mark.slow
@@ -97,8 +111,13 @@ def test_few_tangents_equal_the_full_jacobian_applied():
     y0 = _states(4, 1)
     V0 = np.linalg.qr(np.random.default_rng(2).normal(size=(4, 2)))[0]
     full = mlvjax.sensitivities(VEHICLE, ROTOR, y0, 20.0)
-    sol = mlvjax.simulate(VEHICLE, ROTOR, tangent_state(y0, np.broadcast_to(V0, (4, 4, 2))), 20.0,
-                          form=TangentForm(n_tangents=2))
+    sol = mlvjax.simulate(
+        VEHICLE,
+        ROTOR,
+        tangent_state(y0, np.broadcast_to(V0, (4, 4, 2))),
+        20.0,
+        form=TangentForm(n_tangents=2),
+    )
     _, V, D = split_tangent_state(np.asarray(sol.ys[:, -1]), 4, 2)
     assert D is None
     np.testing.assert_allclose(V, full.jacobian @ V0, rtol=1e-6, atol=1e-8)
@@ -125,21 +144,28 @@ def test_tangents_at_unstable_fixed_points_equal_the_matrix_exponential():
     s = mlvjax.sensitivities(VEHICLE, zero, y0, T)
     assert np.all(s.result == 0)
     for i in range(len(y0)):
-        J = jax.jacfwd(lambda y: mlvjax.reduced_vector_field(0.0, y, VEHICLE.reduced(), zero))(y0[i])
+        J = jax.jacfwd(lambda y: mlvjax.reduced_vector_field(0.0, y, VEHICLE.reduced(), zero))(
+            y0[i]
+        )
         expected = np.asarray(jax.scipy.linalg.expm(np.asarray(J) * T))
         assert np.abs(expected).max() > 1e16
-        np.testing.assert_allclose(s.jacobian[i], expected, rtol=1e-7, atol=1e-7 * np.abs(expected).max())
+        np.testing.assert_allclose(
+            s.jacobian[i], expected, rtol=1e-7, atol=1e-7 * np.abs(expected).max()
+        )
     capped = mlvjax.SolverSettings(max_steps=5000)
     with pytest.warns(mlvjax.SolveFailedWarning, match="max_steps_reached"):
-        componentwise = mlvjax.sensitivities(VEHICLE, zero, y0, T, settings=capped,
-                                             control=mlvjax.solve.TangentControl.COMPONENTWISE)
+        componentwise = mlvjax.sensitivities(
+            VEHICLE, zero, y0, T, settings=capped, control=mlvjax.solve.TangentControl.COMPONENTWISE
+        )
     assert np.any(componentwise.result != 0)
     mild, h = np.array([[2.0, 0.1, 0.3, -0.2], [3.0, -0.2, 1.0, 0.5]]), 1e-6
     s = mlvjax.sensitivities(VEHICLE, zero, mild, 20.0)
     for j in range(4):
         e = np.eye(4)[j] * h
-        fd = (np.asarray(mlvjax.simulate(VEHICLE, zero, mild + e, 20.0).ys[:, -1])
-              - np.asarray(mlvjax.simulate(VEHICLE, zero, mild - e, 20.0).ys[:, -1])) / (2 * h)
+        fd = (
+            np.asarray(mlvjax.simulate(VEHICLE, zero, mild + e, 20.0).ys[:, -1])
+            - np.asarray(mlvjax.simulate(VEHICLE, zero, mild - e, 20.0).ys[:, -1])
+        ) / (2 * h)
         np.testing.assert_allclose(s.jacobian[..., j], fd, rtol=1e-5, atol=1e-6)
 
 
@@ -152,10 +178,14 @@ def test_normwise_and_componentwise_control_agree():
     y0 = _states(4, 8)
     a = mlvjax.sensitivities(VEHICLE, ROTOR, y0, 30.0)
     b = mlvjax.sensitivities(VEHICLE, ROTOR, y0, 30.0, control=TangentControl.COMPONENTWISE)
-    np.testing.assert_allclose(a.jacobian, b.jacobian, rtol=1e-6, atol=1e-7 * np.abs(b.jacobian).max())
+    np.testing.assert_allclose(
+        a.jacobian, b.jacobian, rtol=1e-6, atol=1e-7 * np.abs(b.jacobian).max()
+    )
     assert np.all(a.num_steps <= b.num_steps)
     La = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, 40.0, interval=2.0)
-    Lb = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, 40.0, interval=2.0, control=TangentControl.COMPONENTWISE)
+    Lb = mlvjax.lyapunov_spectrum(
+        VEHICLE, ROTOR, y0, 40.0, interval=2.0, control=TangentControl.COMPONENTWISE
+    )
     np.testing.assert_allclose(La.exponents, Lb.exponents, atol=1e-6)
 
 
@@ -183,8 +213,11 @@ def test_in_solve_renormalisation_keeps_the_step_and_the_qr(k):
     signs = np.sign(np.diagonal(R, axis1=-2, axis2=-1))
     _, V_new, _ = split_tangent_state(y_new[:, :-kk], n, kk)
     np.testing.assert_allclose(V_new, Q * signs[:, None, :], atol=1e-12)
-    np.testing.assert_allclose(y_new[:, -kk:] - state[:, -kk:],
-                               np.log(np.abs(np.diagonal(R, axis1=-2, axis2=-1))), atol=1e-12)
+    np.testing.assert_allclose(
+        y_new[:, -kk:] - state[:, -kk:],
+        np.log(np.abs(np.diagonal(R, axis1=-2, axis2=-1))),
+        atol=1e-12,
+    )
     np.testing.assert_array_equal(y_new[:, :n], state[:, :n])
     fresh = np.stack(form.rates(list(y_new.T), params, kdot)).T
     np.testing.assert_allclose(np.stack(f_new).T, fresh, rtol=1e-10, atol=1e-10)
@@ -206,7 +239,9 @@ def test_spectrum_in_one_solve_equals_the_segmented_one(k):
     ends = np.arange(interval, T + interval / 2, interval)
     args = (VEHICLE, ROTOR, y0, np.broadcast_to(np.eye(n)[:, :kk], (6, n, kk)), ends, interval)
     rest = (mlvjax.SolverSettings(), mlvjax.BatchSettings())
-    one, result_one, _, D_one = _spectrum_in_one_solve(*args, TangentForm(n_tangents=k, frame=k is None), *rest)
+    one, result_one, _, D_one = _spectrum_in_one_solve(
+        *args, TangentForm(n_tangents=k, frame=k is None), *rest
+    )
     history, result, _, D = _spectrum_by_segments(*args, TangentForm(n_tangents=k), *rest)
     assert np.all(result_one == 0) and np.all(result == 0)
     np.testing.assert_allclose(np.sort(one[-1], -1), np.sort(history[-1], -1), atol=1e-6)
@@ -214,9 +249,14 @@ def test_spectrum_in_one_solve_equals_the_segmented_one(k):
     if k is None:
         np.testing.assert_allclose(D_one, D, rtol=1e-7)
     with pytest.raises(ValueError, match="qr_interval"):
-        mlvjax.simulate(VEHICLE, ROTOR, tangent_state(y0, logs=True), T,
-                        form=TangentForm(qr_interval=1.0),
-                        batch=mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()))
+        mlvjax.simulate(
+            VEHICLE,
+            ROTOR,
+            tangent_state(y0, logs=True),
+            T,
+            form=TangentForm(qr_interval=1.0),
+            batch=mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()),
+        )
 
 
 @pytest.mark.slow
@@ -232,11 +272,20 @@ def test_continuous_qr_frame_equals_the_qr_of_the_tangents():
     V = mlvjax.sensitivities(VEHICLE, ROTOR, y0, T, settings=mlvjax.PRECISE).jacobian
     logs, Q = _log_diagonal(V)
     for engine in (mlvjax.EnsembleEngine(), mlvjax.DiffraxEngine()):
-        sol = mlvjax.simulate(VEHICLE, ROTOR, tangent_state(y0, logs=True), T, form=TangentForm(frame=True),
-                              settings=mlvjax.PRECISE, batch=mlvjax.BatchSettings(engine=engine))
+        sol = mlvjax.simulate(
+            VEHICLE,
+            ROTOR,
+            tangent_state(y0, logs=True),
+            T,
+            form=TangentForm(frame=True),
+            settings=mlvjax.PRECISE,
+            batch=mlvjax.BatchSettings(engine=engine),
+        )
         end = np.asarray(sol.ys[:, -1])
         _, Qf, D = split_tangent_state(end[:, :-n], n, n)
-        np.testing.assert_allclose(np.swapaxes(Qf, -1, -2) @ Qf, np.broadcast_to(np.eye(n), Qf.shape), atol=1e-8)
+        np.testing.assert_allclose(
+            np.swapaxes(Qf, -1, -2) @ Qf, np.broadcast_to(np.eye(n), Qf.shape), atol=1e-8
+        )
         np.testing.assert_allclose(Qf, Q, atol=1e-6)
         np.testing.assert_allclose(end[:, -n:], logs, rtol=1e-7, atol=1e-7)
         np.testing.assert_allclose(D, np.log(np.abs(np.linalg.det(V))), rtol=1e-7)
@@ -270,9 +319,18 @@ def test_largest_exponent_does_not_depend_on_the_interval_or_basis():
     # another initial tangent: the same largest exponent, to the transient's O(1/T)
     # (log |u . e_1| / T for u's component u . e_1 along the leading direction)
     T = 400.0
-    first = [mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, T, interval=5.0, n_exponents=1,
-                                      basis=np.random.default_rng(seed).normal(size=(4, 1)))
-             for seed in (5, 6)]
+    first = [
+        mlvjax.lyapunov_spectrum(
+            VEHICLE,
+            ROTOR,
+            y0,
+            T,
+            interval=5.0,
+            n_exponents=1,
+            basis=np.random.default_rng(seed).normal(size=(4, 1)),
+        )
+        for seed in (5, 6)
+    ]
     assert first[0].exponents.shape == (3, 1) and first[0].divergence_mean is None
     np.testing.assert_allclose(first[0].exponents, first[1].exponents, atol=4 / T)
 
@@ -284,18 +342,23 @@ def test_largest_exponent_matches_nearby_trajectories():
     u /= np.linalg.norm(u)
     L = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, T, interval=T, n_exponents=1, basis=u[:, None])
     a = np.asarray(mlvjax.simulate(VEHICLE, ROTOR, y0, T, settings=mlvjax.PRECISE).ys[:, -1])
-    b = np.asarray(mlvjax.simulate(VEHICLE, ROTOR, y0 + delta * u, T, settings=mlvjax.PRECISE).ys[:, -1])
+    b = np.asarray(
+        mlvjax.simulate(VEHICLE, ROTOR, y0 + delta * u, T, settings=mlvjax.PRECISE).ys[:, -1]
+    )
     fd = np.log(np.linalg.norm(b - a, axis=-1) / delta) / T
     np.testing.assert_allclose(L.exponents[:, 0], fd, atol=1e-4)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"n_exponents": 0}, "n_exponents must be in"),
-    ({"n_exponents": 5}, "n_exponents must be in"),
-    ({"interval": 0.0}, "interval must be in"),
-    ({"interval": 100.0}, "interval must be in"),
-    ({"basis": np.eye(3)}, "basis must have shape"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"n_exponents": 0}, "n_exponents must be in"),
+        ({"n_exponents": 5}, "n_exponents must be in"),
+        ({"interval": 0.0}, "interval must be in"),
+        ({"interval": 100.0}, "interval must be in"),
+        ({"basis": np.eye(3)}, "basis must have shape"),
+    ],
+)
 def test_bad_lyapunov_input_is_a_clear_error(kwargs, match):
     with pytest.raises(ValueError, match=match):
         mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, _states(2, 0), 10.0, **kwargs)

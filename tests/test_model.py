@@ -16,11 +16,17 @@ def naive_reduced_rhs(t, y, vehicle, kdot):
     mu, c = np.asarray(red.mu), np.asarray(red.c)
     N = len(c)
     v1, om, phi = y[0], y[1], y[2:]
-    theta = [(-1) ** (i + 1) * phi[i - 1] + 2 * sum((-1) ** (j + 1) * phi[j - 1] for j in range(1, i))
-             for i in range(1, N + 1)]
+    theta = [
+        (-1) ** (i + 1) * phi[i - 1] + 2 * sum((-1) ** (j + 1) * phi[j - 1] for j in range(1, i))
+        for i in range(1, N + 1)
+    ]
     Phi0 = m + sum(mu[i] * np.sin(theta[i]) ** 2 for i in range(N))
-    Phi1 = sum(mu[i] * np.sin(2 * theta[i]) * (np.sin(theta[i]) / (2 * c[i])
-               + sum(np.sin(theta[j]) / c[j] for j in range(i))) for i in range(N))
+    Phi1 = sum(
+        mu[i]
+        * np.sin(2 * theta[i])
+        * (np.sin(theta[i]) / (2 * c[i]) + sum(np.sin(theta[j]) / c[j] for j in range(i)))
+        for i in range(N)
+    )
     Phi2 = 0.5 * sum(mu[i] * np.sin(2 * theta[i]) for i in range(N))
     v1d = (b * om**2 + Phi1 * v1**2 + Phi2 * om * v1) / Phi0
     omd = (-b * om * v1 - kdot(t)) / J
@@ -29,11 +35,15 @@ def naive_reduced_rhs(t, y, vehicle, kdot):
 
 
 def test_derived_parameters():
-    v = mlvjax.Vehicle(m0=2.0, I0=0.5, a0=0.3, m=[1.0, 3.0], I=[0.7, 0.2], a=[0.4, 0.1], c=[1.0, 0.5])
+    v = mlvjax.Vehicle(
+        m0=2.0, I0=0.5, a0=0.3, m=[1.0, 3.0], I=[0.7, 0.2], a=[0.4, 0.1], c=[1.0, 0.5]
+    )
     assert float(v.J) == pytest.approx(0.5 + 2.0 * 0.09)
     assert float(v.mass) == pytest.approx(6.0)
     assert float(v.b) == pytest.approx(0.6)
-    np.testing.assert_allclose(v.mu, [(0.7 + 0.4 * (0.4 - 2)) / 1.0, (0.2 + 3 * 0.1 * (0.1 - 1)) / 0.25])
+    np.testing.assert_allclose(
+        v.mu, [(0.7 + 0.4 * (0.4 - 2)) / 1.0, (0.2 + 3 * 0.1 * (0.1 - 1)) / 0.25]
+    )
     assert v.N == 2 and v.batch_shape == ()
 
 
@@ -57,7 +67,9 @@ def test_B_is_an_involution_and_maps_agree():
             assert round(abs(np.linalg.det(B))) == 1  # unimodular
         phi = np.random.default_rng(N).uniform(-3, 3, N)
         np.testing.assert_allclose(mlvjax.theta_from_phi(jnp.asarray(phi)), B @ phi, atol=1e-14)
-        np.testing.assert_allclose(mlvjax.phi_from_theta(mlvjax.theta_from_phi(phi)), phi, atol=1e-13)
+        np.testing.assert_allclose(
+            mlvjax.phi_from_theta(mlvjax.theta_from_phi(phi)), phi, atol=1e-13
+        )
 
 
 @pytest.mark.parametrize("N", [0, 1, 2, 5, 8, 40])  # 40: past the unrolled sums, jnp.cumsum
@@ -94,17 +106,24 @@ def test_energy_rate_is_zero_without_rotor_and_kdot_omega_with(N):
     rotor = mlvjax.FourierRotor(period=2.5, cos=[0.4], sin=[0.9])
     for s in range(4):
         y = jnp.asarray(random_state(N, seed=s))
-        for r, expected in ((mlvjax.ZeroRotor(), 0.0), (rotor, -float(rotor.kdot(0.2)) * float(y[1]))):
+        for r, expected in (
+            (mlvjax.ZeroRotor(), 0.0),
+            (rotor, -float(rotor.kdot(0.2)) * float(y[1])),
+        ):
             f = mlvjax.reduced_vector_field(0.2, y, v, r)
             _, dE = jax.jvp(lambda y: mlvjax.energy(y, v), (y,), (f,))
-            assert float(dE) == pytest.approx(expected, abs=1e-12 * (1 + float(mlvjax.energy(y, v))))
+            assert float(dE) == pytest.approx(
+                expected, abs=1e-12 * (1 + float(mlvjax.energy(y, v)))
+            )
 
 
 def test_mu_zero_decouples_velocities_from_angles():
     v = mlvjax.Vehicle.from_reduced(b=0.5, m=3.0, J=1.0, c=[1.0, 1.5])
     rotor = mlvjax.FourierRotor(period=6.0, sin=[1.0])
-    f = [mlvjax.reduced_vector_field(0.1, jnp.array([1.3, -0.4, p1, p2]), v, rotor)[:2]
-         for p1, p2 in [(0.0, 0.0), (2.0, -1.0), (-2.5, 3.0)]]
+    f = [
+        mlvjax.reduced_vector_field(0.1, jnp.array([1.3, -0.4, p1, p2]), v, rotor)[:2]
+        for p1, p2 in [(0.0, 0.0), (2.0, -1.0), (-2.5, 3.0)]
+    ]
     np.testing.assert_allclose(f[0], f[1], atol=1e-14)
     np.testing.assert_allclose(f[0], f[2], atol=1e-14)
 
@@ -120,7 +139,9 @@ def test_rotors_kdot_and_mean():
         fd = (np.asarray(r.k(ts + h)) - np.asarray(r.k(ts - h))) / (2 * h)
         np.testing.assert_allclose(r.kdot(ts), fd, rtol=1e-7, atol=1e-7)
     # periodicity and node values
-    np.testing.assert_allclose(pl.k(np.array([0.0, P / 4, P / 2, 3 * P / 4, P])), [0, 1, 0.5, -1, 0], atol=1e-14)
+    np.testing.assert_allclose(
+        pl.k(np.array([0.0, P / 4, P / 2, 3 * P / 4, P])), [0, 1, 0.5, -1, 0], atol=1e-14
+    )
     np.testing.assert_allclose(four.k(ts), four.k(ts + P), atol=1e-12)
     # <kdot^2> against an independent quadrature (scipy)
     from scipy.integrate import quad
@@ -162,16 +183,22 @@ def test_fourier_rotor_harmonics_and_derivatives_match_direct_sums(M):
     loss = lambda fn: lambda p, c, s: jnp.sum(jnp.sin(fn(p, c, s, ts_short)))  # noqa: E731
     ours = loss(lambda p, c, s, t: mlvjax.FourierRotor(p, cos=c, sin=s).kdot(t))
     args = (jnp.asarray(P), jnp.asarray(a), jnp.asarray(b))
-    for got, want in zip(jax.grad(ours, argnums=(0, 1, 2))(*args),
-                         jax.grad(loss(direct_kdot), argnums=(0, 1, 2))(*args)):
+    for got, want in zip(
+        jax.grad(ours, argnums=(0, 1, 2))(*args),
+        jax.grad(loss(direct_kdot), argnums=(0, 1, 2))(*args),
+    ):
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.abs(want).max())
     tangent = (jnp.asarray(0.3), jnp.asarray(rng.normal(size=M)), jnp.asarray(rng.normal(size=M)))
-    np.testing.assert_allclose(jax.jvp(ours, args, tangent)[1], jax.jvp(loss(direct_kdot), args, tangent)[1],
-                               rtol=1e-11)
+    np.testing.assert_allclose(
+        jax.jvp(ours, args, tangent)[1], jax.jvp(loss(direct_kdot), args, tangent)[1], rtol=1e-11
+    )
     batch = mlvjax.FourierRotor([P, 1.7], cos=np.stack([a, b]), sin=np.stack([b, -a]))
-    one_by_one = [mlvjax.FourierRotor(p, cos=c, sin=s).k(ts_short)
-                  for p, c, s in ((P, a, b), (1.7, b, -a))]
-    np.testing.assert_allclose(jax.vmap(lambda r: r.k(ts_short))(batch), np.stack(one_by_one), rtol=1e-14, atol=1e-14)
+    one_by_one = [
+        mlvjax.FourierRotor(p, cos=c, sin=s).k(ts_short) for p, c, s in ((P, a, b), (1.7, b, -a))
+    ]
+    np.testing.assert_allclose(
+        jax.vmap(lambda r: r.k(ts_short))(batch), np.stack(one_by_one), rtol=1e-14, atol=1e-14
+    )
 
 
 @pytest.mark.parametrize(
@@ -233,11 +260,18 @@ def test_geometry_matches_the_paper_formulas(N):
     c, a = np.asarray(v.c), np.asarray(v.a)
     tau = [np.array([np.cos(psi + p), np.sin(psi + p)]) for p in phi]
     rC = np.array([x, y])
-    want_wheels = [rC] + [rC - 2 * sum(c[j] * tau[j] for j in range(i)) - c[i] * tau[i] for i in range(N)]
+    want_wheels = [rC] + [
+        rC - 2 * sum(c[j] * tau[j] for j in range(i)) - c[i] * tau[i] for i in range(N)
+    ]
     want_coms = [rC + float(v.a0) * np.array([np.cos(psi), np.sin(psi)])] + [
-        rC - 2 * sum(c[j] * tau[j] for j in range(i)) - a[i] * tau[i] for i in range(N)]
-    np.testing.assert_allclose(mlvjax.wheel_points(x, y, psi, phi, v.c), np.array(want_wheels), atol=1e-13)
-    np.testing.assert_allclose(mlvjax.centres_of_mass(x, y, psi, phi, v), np.array(want_coms), atol=1e-13)
+        rC - 2 * sum(c[j] * tau[j] for j in range(i)) - a[i] * tau[i] for i in range(N)
+    ]
+    np.testing.assert_allclose(
+        mlvjax.wheel_points(x, y, psi, phi, v.c), np.array(want_wheels), atol=1e-13
+    )
+    np.testing.assert_allclose(
+        mlvjax.centres_of_mass(x, y, psi, phi, v), np.array(want_coms), atol=1e-13
+    )
     hinges = np.asarray(mlvjax.hinges(x, y, psi, phi, v.c))
     assert hinges.shape == (N + 1, 2)
     np.testing.assert_allclose(np.linalg.norm(np.diff(hinges, axis=0), axis=1), 2 * c, rtol=1e-13)
@@ -260,10 +294,20 @@ def test_divergence_formula_equals_the_trace_of_the_jacobian(N):
     rotor = mlvjax.FourierRotor(3.0, sin=[0.7, 0.2])
     y = jnp.stack([jnp.asarray(random_state(N, seed=s)) for s in range(6)])  # (6, N + 2)
     theta_y = jnp.concatenate([y[:, :2], theta_from_phi(y[:, 2:])], axis=1)
-    for fn, div, states in ((reduced_vector_field, reduced_divergence, y),
-                            (theta_vector_field, theta_divergence, theta_y)):
-        want = jax.vmap(lambda z: jnp.trace(jax.jacfwd(lambda w: fn(0.4, w, vehicle, rotor))(z)))(states)
+    for fn, div, states in (
+        (reduced_vector_field, reduced_divergence, y),
+        (theta_vector_field, theta_divergence, theta_y),
+    ):
+        want = jax.vmap(lambda z: jnp.trace(jax.jacfwd(lambda w: fn(0.4, w, vehicle, rotor))(z)))(
+            states
+        )
         got = div(list(states.T), vehicle)
-        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(want))))
-    np.testing.assert_allclose(theta_divergence(list(theta_y.T), vehicle),
-                               reduced_divergence(list(y.T), vehicle), rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(
+            got, want, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(want)))
+        )
+    np.testing.assert_allclose(
+        theta_divergence(list(theta_y.T), vehicle),
+        reduced_divergence(list(y.T), vehicle),
+        rtol=1e-12,
+        atol=1e-13,
+    )

@@ -35,8 +35,11 @@ ADJOINTS = {"reverse": diffrax.RecursiveCheckpointAdjoint(), "forward": diffrax.
 @pytest.mark.parametrize("k_max", [None, 0.3])
 def test_waveforms_meet_the_limits_on_a_fine_grid(family, k_max):
     limits = motor.MotorLimits(tau_max=1.7, k_max=k_max)
-    waveform = (motor.FourierWaveform(P, limits, 5) if family == "fourier"
-                else motor.PiecewiseLinearWaveform(P, limits, 9))
+    waveform = (
+        motor.FourierWaveform(P, limits, 5)
+        if family == "fourier"
+        else motor.PiecewiseLinearWaveform(P, limits, 9)
+    )
     rng = np.random.default_rng(3)
     for _ in range(5):
         usage = motor.limit_usage(waveform.rotor(rng.normal(size=waveform.n_params)), limits)
@@ -59,11 +62,14 @@ def test_closed_form_optima():
     assert float(sin.mean_kdot_sq()) == pytest.approx(2.0, rel=1e-12)
 
 
-@pytest.mark.parametrize("nodes, k_max, expected", [
-    (8, None, 1.0),            # even M: bang-bang
-    (7, None, 6 / 7),          # odd M: one segment idle
-    (8, 0.2, (2 * 0.2 * 8 / P) ** 2),  # k_max caps every slope at 2 k_max / h
-])
+@pytest.mark.parametrize(
+    "nodes, k_max, expected",
+    [
+        (8, None, 1.0),  # even M: bang-bang
+        (7, None, 6 / 7),  # odd M: one segment idle
+        (8, 0.2, (2 * 0.2 * 8 / P) ** 2),  # k_max caps every slope at 2 k_max / h
+    ],
+)
 def test_piecewise_linear_family_optimum_is_the_closed_form(nodes, k_max, expected):
     waveform = motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0, k_max), nodes)
     assert motor.optimum_mean_kdot_sq(waveform) == pytest.approx(expected, rel=1e-12)
@@ -74,10 +80,14 @@ def test_piecewise_linear_family_optimum_is_the_closed_form(nodes, k_max, expect
 
 def test_fourier_family_optimum():
     # one harmonic: only the sinusoid, <kdot^2> = tau^2 / 2 (less the 0.03 % peak bound)
-    value, _ = family_optimum(motor.FourierWaveform(P, motor.MotorLimits(1.0), 1), restarts=1, steps=200)
+    value, _ = family_optimum(
+        motor.FourierWaveform(P, motor.MotorLimits(1.0), 1), restarts=1, steps=200
+    )
     assert value == pytest.approx(0.5, rel=1e-3)
     assert value <= 0.5
-    c2, _ = family_optimum(motor.FourierWaveform(P, motor.MotorLimits(1.0), 3), restarts=2, steps=2000)
+    c2, _ = family_optimum(
+        motor.FourierWaveform(P, motor.MotorLimits(1.0), 3), restarts=2, steps=2000
+    )
     assert 0.5 < c2 < 1.0  # more harmonics flatten the torque, never to bang-bang
 
 
@@ -85,24 +95,33 @@ def _objective(N, T, family):
     vehicle = random_vehicle(N, seed=11 + N)
     y0 = jnp.asarray(np.concatenate([[1.5, 0.2], np.full(N, 0.2)]))
     limits = motor.MotorLimits(tau_max=1.0, k_max=2.0)
-    waveform = (motor.FourierWaveform(P, limits, 3) if family == "fourier"
-                else motor.PiecewiseLinearWaveform(P, limits, 6))
+    waveform = (
+        motor.FourierWaveform(P, limits, 3)
+        if family == "fourier"
+        else motor.PiecewiseLinearWaveform(P, limits, 6)
+    )
 
     def fn(raw, adjoint=None):
-        return speed_objective(vehicle, waveform.rotor(raw), y0, T, settings=TIGHT.replace(adjoint=adjoint))
+        return speed_objective(
+            vehicle, waveform.rotor(raw), y0, T, settings=TIGHT.replace(adjoint=adjoint)
+        )
 
     rng = np.random.default_rng(N)
     raw = jnp.asarray(waveform.sinusoid() + 0.2 * rng.normal(size=waveform.n_params))
     return fn, raw, rng.normal(size=waveform.n_params)
 
 
-@pytest.mark.parametrize("N, T, mode", [
-    pytest.param(0, 500.0, "reverse", marks=pytest.mark.slow),
-    pytest.param(0, 500.0, "forward", marks=pytest.mark.slow),
-    (2, 200.0, "reverse"), (2, 200.0, "forward"),
-    pytest.param(5, 60.0, "reverse", marks=pytest.mark.slow),  # the default run's time
-    pytest.param(5, 60.0, "forward", marks=pytest.mark.slow),
-])
+@pytest.mark.parametrize(
+    "N, T, mode",
+    [
+        pytest.param(0, 500.0, "reverse", marks=pytest.mark.slow),
+        pytest.param(0, 500.0, "forward", marks=pytest.mark.slow),
+        (2, 200.0, "reverse"),
+        (2, 200.0, "forward"),
+        pytest.param(5, 60.0, "reverse", marks=pytest.mark.slow),  # the default run's time
+        pytest.param(5, 60.0, "forward", marks=pytest.mark.slow),
+    ],
+)
 def test_gradient_matches_central_differences(N, T, mode):
     fn, raw, direction = _objective(N, T, "fourier")
     (value, aux), grad = value_and_grad(fn, raw, ADJOINTS[mode])
@@ -140,7 +159,9 @@ def test_batch_objectives_mean_and_softmin():
     assert min(singles) < warm < np.mean(singles)
     rate, _ = speed_objective(vehicle, rotor, y0[0], 20.0, measure=CubeRate((5.0, 20.0)))
     sol = mlvjax.simulate(vehicle, rotor, y0[0], 20.0, saveat=[5.0, 20.0])
-    assert float(rate) == pytest.approx(float(jnp.diff(sol.v1**3)[0] / 15.0), rel=1e-6)  # restarted at t_a
+    assert float(rate) == pytest.approx(
+        float(jnp.diff(sol.v1**3)[0] / 15.0), rel=1e-6
+    )  # restarted at t_a
 
 
 def _small_problem():
@@ -149,7 +170,9 @@ def _small_problem():
     waveform = motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 8)
     y0 = jnp.array([100.0, 0.0, 0.0, 0.0])
     window = CubeRate((P, 2 * P))
-    return (lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 2 * P, measure=window)), waveform.sinusoid()
+    return (
+        lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 2 * P, measure=window)
+    ), waveform.sinusoid()
 
 
 @pytest.mark.slow
@@ -185,7 +208,9 @@ def test_maximize_improves_stops_early_and_reports_failures():
     vehicle = fig7_vehicle()
     waveform = motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 8)
     y0 = jnp.array([2.0, 0.0, 0.0, 0.0])
-    failing = lambda raw: speed_objective(vehicle, waveform.rotor(raw), y0, 50.0, settings=mlvjax.SolverSettings(max_steps=20))  # noqa: E731
+    failing = lambda raw: speed_objective(
+        vehicle, waveform.rotor(raw), y0, 50.0, settings=mlvjax.SolverSettings(max_steps=20)
+    )  # noqa: E731
     with pytest.warns(mlvjax.SolveFailedWarning):
         failed = maximize(failing, raw0, steps=5, progress=False)
     assert failed.stopped == "solve_failed" and "max_steps_reached" in failed.message
@@ -202,19 +227,29 @@ def test_maximize_takes_any_optax_transformation_lbfgs_included():
 
     lbfgs = maximize(fn, jnp.zeros(2), optimizer=optax.lbfgs(), steps=10, tol=0.0, progress=False)
     np.testing.assert_allclose(np.asarray(lbfgs.params), np.asarray(target), atol=1e-8)
-    chained = maximize(fn, jnp.zeros(2), optimizer=optax.chain(optax.clip(1.0), optax.sgd(0.2)),
-                       steps=200, tol=0.0, patience=200, progress=False)
+    chained = maximize(
+        fn,
+        jnp.zeros(2),
+        optimizer=optax.chain(optax.clip(1.0), optax.sgd(0.2)),
+        steps=200,
+        tol=0.0,
+        patience=200,
+        progress=False,
+    )
     np.testing.assert_allclose(np.asarray(chained.params), np.asarray(target), atol=1e-6)
 
 
 def test_vehicle_design_stays_in_bounds_and_keeps_the_mass():
     base = fig7_vehicle()
-    design = VehicleDesign(base, {"a0": (0.2, 1.5), "c": (0.5, 1.5), "a_fraction": (0.02, 0.95)},
-                           mass_shares=True)
+    design = VehicleDesign(
+        base, {"a0": (0.2, 1.5), "c": (0.5, 1.5), "a_fraction": (0.02, 0.95)}, mass_shares=True
+    )
     raw0 = design.initial()
     v0 = design.vehicle(raw0)
     for name in ("m0", "I0", "a0", "m", "I", "a", "c"):
-        np.testing.assert_allclose(np.asarray(getattr(v0, name)), np.asarray(getattr(base, name)), rtol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(getattr(v0, name)), np.asarray(getattr(base, name)), rtol=1e-9
+        )
     rng = np.random.default_rng(0)
     raw = jax.tree_util.tree_map(lambda x: x + 5 * rng.normal(size=np.shape(x)), raw0)
     v = design.vehicle(raw)
@@ -223,27 +258,47 @@ def test_vehicle_design_stays_in_bounds_and_keeps_the_mass():
     assert float(v.mass) == pytest.approx(float(base.mass), rel=1e-12)
     rotor = mlvjax.FourierRotor(P, sin=[1.0])
     y0 = jnp.array([2.0, 0.0, 0.0, 0.0])
-    result = optimize_design(lambda r: (design.vehicle(r), rotor), raw0, y0, 15.0, steps=8,
-                             optimizer=adam_cosine(0.1, 8), progress=False)
+    result = optimize_design(
+        lambda r: (design.vehicle(r), rotor),
+        raw0,
+        y0,
+        15.0,
+        steps=8,
+        optimizer=adam_cosine(0.1, 8),
+        progress=False,
+    )
     assert result.value > result.history[0]
 
 
-@pytest.mark.parametrize("make, match", [
-    (lambda: motor.MotorLimits(tau_max=0.0), "tau_max must be > 0"),
-    (lambda: motor.MotorLimits(tau_max=1.0, k_max=-1.0), "k_max must be > 0"),
-    (lambda: motor.FourierWaveform(P, motor.MotorLimits(1.0), 0), "harmonics"),
-    (lambda: motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 1), "nodes"),
-    (lambda: motor.PiecewiseLinearWaveform(-1.0, motor.MotorLimits(1.0), 4), "period must be > 0"),
-    (lambda: VehicleDesign(fig7_vehicle(), {"a0": (1.0, 0.5)}), r"bounds\['a0'\]"),
-    (lambda: VehicleDesign(fig7_vehicle(), {"m0": (1.0, 2.0)}, mass_shares=True), "mass_shares"),
-    (lambda: speed_objective(fig7_vehicle(), mlvjax.ZeroRotor(), np.zeros(4), 10.0,
-                             measure=CubeRate((5.0, 20.0))), "window"),
-    (lambda: SoftMin(None), "temperature"),
-    (lambda: SoftMin(0.0), "temperature must be > 0"),
-    (lambda: maximize(lambda x: (x, {}), 1.0, optimizer="adam"), "optimizer must be an optax"),
-    (lambda: mlvjax.SolverSettings(solver="Tsit5"), "solver must be a diffrax solver"),
-    (lambda: maximize(lambda x: (x, {}), 1.0, steps=0), "steps must be"),
-])
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: motor.MotorLimits(tau_max=0.0), "tau_max must be > 0"),
+        (lambda: motor.MotorLimits(tau_max=1.0, k_max=-1.0), "k_max must be > 0"),
+        (lambda: motor.FourierWaveform(P, motor.MotorLimits(1.0), 0), "harmonics"),
+        (lambda: motor.PiecewiseLinearWaveform(P, motor.MotorLimits(1.0), 1), "nodes"),
+        (
+            lambda: motor.PiecewiseLinearWaveform(-1.0, motor.MotorLimits(1.0), 4),
+            "period must be > 0",
+        ),
+        (lambda: VehicleDesign(fig7_vehicle(), {"a0": (1.0, 0.5)}), r"bounds\['a0'\]"),
+        (
+            lambda: VehicleDesign(fig7_vehicle(), {"m0": (1.0, 2.0)}, mass_shares=True),
+            "mass_shares",
+        ),
+        (
+            lambda: speed_objective(
+                fig7_vehicle(), mlvjax.ZeroRotor(), np.zeros(4), 10.0, measure=CubeRate((5.0, 20.0))
+            ),
+            "window",
+        ),
+        (lambda: SoftMin(None), "temperature"),
+        (lambda: SoftMin(0.0), "temperature must be > 0"),
+        (lambda: maximize(lambda x: (x, {}), 1.0, optimizer="adam"), "optimizer must be an optax"),
+        (lambda: mlvjax.SolverSettings(solver="Tsit5"), "solver must be a diffrax solver"),
+        (lambda: maximize(lambda x: (x, {}), 1.0, steps=0), "steps must be"),
+    ],
+)
 def test_bad_design_input_raises(make, match):
     with pytest.raises(ValueError, match=match):
         make()
@@ -257,12 +312,20 @@ def test_optimiser_reaches_bang_bang_and_doubles_the_rate():
     limits = motor.MotorLimits(1.0)
     waveform = motor.PiecewiseLinearWaveform(P, limits, 8)
     y0 = jnp.array([300.0, 0.0, 0.0, 0.0])
-    result = optimize_design(lambda r: (vehicle, waveform.rotor(r)), waveform.sinusoid(), y0, 4 * P,
-                             objective={"measure": CubeRate((P, 4 * P))}, steps=80,
-                             progress=False)
+    result = optimize_design(
+        lambda r: (vehicle, waveform.rotor(r)),
+        waveform.sinusoid(),
+        y0,
+        4 * P,
+        objective={"measure": CubeRate((P, 4 * P))},
+        steps=80,
+        progress=False,
+    )
     rotor = result.rotor
     assert float(rotor.mean_kdot_sq()) >= 0.95
-    rate = lambda r: float(speed_objective(vehicle, r, y0, 12 * P, measure=CubeRate((2 * P, 12 * P)))[0])  # noqa: E731
+    rate = lambda r: float(
+        speed_objective(vehicle, r, y0, 12 * P, measure=CubeRate((2 * P, 12 * P)))[0]
+    )  # noqa: E731
     assert rate(rotor) / rate(motor.sinusoid_rotor(P, limits)) >= 1.9
 
 
@@ -285,10 +348,19 @@ def test_sharded_batch_gradient_equals_the_one_device_gradient():
     for agg in (mlvjax.design.Mean(), SoftMin(0.3)):
         v, g = jax.value_and_grad(loss)(raw, sharded, agg)
         v_one, g_one = jax.value_and_grad(loss)(raw, one, agg)
-        v_dfx, g_dfx = jax.value_and_grad(loss)(raw, mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()), agg)
+        v_dfx, g_dfx = jax.value_and_grad(loss)(
+            raw, mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()), agg
+        )
         assert float(v) == pytest.approx(float(v_one), rel=1e-12)
         np.testing.assert_allclose(np.asarray(g), np.asarray(g_one), rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(np.asarray(g), np.asarray(g_dfx), rtol=1e-6, atol=1e-10)
-    result = optimize_design(lambda r: (vehicle, waveform.rotor(r)), raw, y0, 15.0, steps=3,
-                             progress=False, objective={"batch": sharded})
+    result = optimize_design(
+        lambda r: (vehicle, waveform.rotor(r)),
+        raw,
+        y0,
+        15.0,
+        steps=3,
+        progress=False,
+        objective={"batch": sharded},
+    )
     assert result.steps == 3 and np.isfinite(result.value)

@@ -22,7 +22,12 @@ from mlvjax.design import CubeRate, FourierWaveform, MotorLimits, maximize, spee
 from mlvjax.model.presets import fig7_initial, fig7_rotor, fig7_vehicle
 from mlvjax.scan import Sample, open_scan, scan
 
-FAST = settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FAST = settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 BAD_NUMBERS = st.sampled_from([-1.0, 0.0, np.nan, np.inf, -np.inf, "x", None, 1j, [[1.0]]])
 VEHICLE = dict(m0=1.0, I0=1.5, a0=0.7, m=[1.2, 1.2], I=[2.0, 2.0], a=[0.1, 0.2], c=[1.05, 1.10])
 
@@ -40,8 +45,10 @@ def test_bad_vehicle_fields_name_the_field(field, bad):
 
 
 @FAST
-@given(field=st.sampled_from(["b", "J", "m", "c"]),
-       bad=st.sampled_from([-1.0, np.nan, np.inf, "x"]) | st.floats(max_value=-1e-9))
+@given(
+    field=st.sampled_from(["b", "J", "m", "c"]),
+    bad=st.sampled_from([-1.0, np.nan, np.inf, "x"]) | st.floats(max_value=-1e-9),
+)
 def test_bad_reduced_vehicle_names_the_field(field, bad):
     kw = dict(b=0.5, mass=3.0, J=1.0, mu=[0.0, 0.0], c=[1.0, 1.5])
     key = "mass" if field == "m" else field
@@ -60,9 +67,12 @@ def test_bad_solver_settings_name_the_field(field, bad):
 
 
 @FAST
-@given(length=st.integers(0, 7).filter(lambda n: n != 4),
-       bad_entry=st.sampled_from([np.nan, np.inf]), where=st.integers(0, 3),
-       t1=st.sampled_from([0.0, -1.0, np.nan, np.inf]))
+@given(
+    length=st.integers(0, 7).filter(lambda n: n != 4),
+    bad_entry=st.sampled_from([np.nan, np.inf]),
+    where=st.integers(0, 3),
+    t1=st.sampled_from([0.0, -1.0, np.nan, np.inf]),
+)
 def test_bad_simulate_input_names_the_argument(fig7, length, bad_entry, where, t1):
     vehicle, rotor, y0 = fig7
     with pytest.raises(ValueError, match="y0 must have 4 entries"):
@@ -75,16 +85,27 @@ def test_bad_simulate_input_names_the_argument(fig7, length, bad_entry, where, t
         mlvjax.simulate(vehicle, rotor, y0, t1)
 
 
-SOLVE_KEYS = {"t0": float, "t1": float, "n_save": int, "rtol": float, "atol": float,
-              "solver": str, "max_steps": int}
+SOLVE_KEYS = {
+    "t0": float,
+    "t1": float,
+    "n_save": int,
+    "rtol": float,
+    "atol": float,
+    "solver": str,
+    "max_steps": int,
+}
 
 
 @FAST
-@given(key=st.sampled_from(sorted(SOLVE_KEYS)),
-       bad=st.sampled_from(["5", [1.0], {"a": 1}, True, 2.5, -3]))
+@given(
+    key=st.sampled_from(sorted(SOLVE_KEYS)),
+    bad=st.sampled_from(["5", [1.0], {"a": 1}, True, 2.5, -3]),
+)
 def test_mistyped_config_values_name_the_key(key, bad):
     expected = SOLVE_KEYS[key]
-    ok = (isinstance(bad, expected) and not isinstance(bad, bool)) or (expected is float and type(bad) is int)
+    ok = (isinstance(bad, expected) and not isinstance(bad, bool)) or (
+        expected is float and type(bad) is int
+    )
     if ok and not (key in ("n_save", "max_steps") and bad < 1):
         return  # a valid value of the right type
     with pytest.raises(ValueError, match=rf"\[solve\] {key}"):
@@ -92,11 +113,17 @@ def test_mistyped_config_values_name_the_key(key, bad):
 
 
 @FAST
-@given(section=st.sampled_from(["solve", "rotor", "initial", "vehicle"]),
-       key=st.text("abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=8))
+@given(
+    section=st.sampled_from(["solve", "rotor", "initial", "vehicle"]),
+    key=st.text("abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=8),
+)
 def test_unknown_config_keys_name_the_key(section, key):
-    known = {"solve": SOLVE_KEYS, "rotor": {"kind", "period", "cos", "sin"},
-             "initial": {"v1", "omega", "phi"}, "vehicle": set(VEHICLE) | {"reduced"}}[section]
+    known = {
+        "solve": SOLVE_KEYS,
+        "rotor": {"kind", "period", "cos", "sin"},
+        "initial": {"v1", "omega", "phi"},
+        "vehicle": set(VEHICLE) | {"reduced"},
+    }[section]
     if key in known:
         return
     with pytest.raises(ValueError, match=rf"\[{section}\] {key}"):
@@ -105,8 +132,12 @@ def test_unknown_config_keys_name_the_key(section, key):
 
 def test_inputs_accepted_or_refused_rightly():
     assert mlvjax.SolverSettings(max_steps=np.int64(7)).max_steps == 7
-    assert maximize(lambda x: (-jnp.sum(x**2), {}), jnp.ones(2), steps=np.int64(2),
-                    progress=False).steps == 2
+    assert (
+        maximize(
+            lambda x: (-jnp.sum(x**2), {}), jnp.ones(2), steps=np.int64(2), progress=False
+        ).steps
+        == 2
+    )
     with pytest.raises(ValueError, match="saveat times must be a non-empty"):
         mlvjax.simulate(fig7_vehicle(), fig7_rotor(), fig7_initial(), 1.0, saveat=[])
     with pytest.raises(ValueError, match="FunctionRotor: fn must return a scalar"):
@@ -122,8 +153,13 @@ def test_inputs_accepted_or_refused_rightly():
 
 def test_cpu_devices_variable_that_is_not_a_number_is_a_warning():
     env = dict(os.environ, MLVJAX_CPU_DEVICES="abc")
-    out = subprocess.run([sys.executable, "-W", "always", "-c", "import mlvjax, jax; print(len(jax.devices()))"],
-                         capture_output=True, text=True, env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, "-W", "always", "-c", "import mlvjax, jax; print(len(jax.devices()))"],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
     assert "MLVJAX_CPU_DEVICES='abc' ignored" in out.stderr
     assert int(out.stdout) == len(os.sched_getaffinity(0))
 
@@ -136,13 +172,19 @@ def test_cpu_flags_are_added_unless_xla_flags_set_those_options():
     ours = [flag for _, flag in CPU_FLAGS]
     code = "import os, mlvjax; print(os.environ['XLA_FLAGS'])"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
     assert out.stdout.split() == ours
-    for flags in ("--xla_cpu_prefer_vector_width=256", "--xla_cpu_enable_fast_min_max=false",
-                  "--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_DEFAULT"):
+    for flags in (
+        "--xla_cpu_prefer_vector_width=256",
+        "--xla_cpu_enable_fast_min_max=false",
+        "--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_DEFAULT",
+    ):
         env["XLA_FLAGS"] = flags
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                             check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+        )
         assert out.stdout.split() == [flags] + [f for opt, f in CPU_FLAGS if opt not in flags]
 
 
@@ -160,10 +202,22 @@ def _failing_batch():
 def test_unreached_states_are_inf_everywhere(form):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     with pytest.warns(mlvjax.SolveFailedWarning):
-        final = mlvjax.simulate(vehicle, rotor, _failing_batch(), 200.0, form=form,
-                                settings=mlvjax.SolverSettings(max_steps=6000))
-        kin = mlvjax.simulate(vehicle, rotor, _failing_batch(), 200.0, kinematics=True,
-                              settings=mlvjax.SolverSettings(max_steps=6000))
+        final = mlvjax.simulate(
+            vehicle,
+            rotor,
+            _failing_batch(),
+            200.0,
+            form=form,
+            settings=mlvjax.SolverSettings(max_steps=6000),
+        )
+        kin = mlvjax.simulate(
+            vehicle,
+            rotor,
+            _failing_batch(),
+            200.0,
+            kinematics=True,
+            settings=mlvjax.SolverSettings(max_steps=6000),
+        )
     assert list(np.asarray(final.success)) == [True, False, True]
     for arr in (final.ys, final.canonical, final.v1, final.phi, final.theta, kin.x, kin.psi):
         arr = np.asarray(arr)
@@ -178,13 +232,21 @@ def test_unreached_saves_are_inf_whatever_the_saveat(engine):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     saveat = diffrax.SaveAt(t0=True, ts=np.linspace(0.0, 200.0, 6), t1=True)
     with pytest.warns(mlvjax.SolveFailedWarning):
-        sol = mlvjax.simulate(vehicle, rotor, _failing_batch(), 200.0, saveat=saveat,
-                              settings=mlvjax.SolverSettings(max_steps=6000),
-                              batch=mlvjax.BatchSettings(engine=engine))
+        sol = mlvjax.simulate(
+            vehicle,
+            rotor,
+            _failing_batch(),
+            200.0,
+            saveat=saveat,
+            settings=mlvjax.SolverSettings(max_steps=6000),
+            batch=mlvjax.BatchSettings(engine=engine),
+        )
     ys, ts = np.asarray(sol.ys), np.asarray(sol.ts)
     reached = np.all(np.isfinite(ys[1]), axis=-1)
     assert reached[0] and not reached[-1] and 1 <= reached.sum() < 7
-    np.testing.assert_array_equal(ts[1, :-1][reached[:-1]], np.r_[0.0, np.linspace(0.0, 200.0, 6)][reached[:-1]])
+    np.testing.assert_array_equal(
+        ts[1, :-1][reached[:-1]], np.r_[0.0, np.linspace(0.0, 200.0, 6)][reached[:-1]]
+    )
     assert np.all(np.isinf(ts[1, :-1][~reached[:-1]])) and 0 < ts[1, -1] < 200.0
     assert np.all(np.isfinite(ys[[0, 2]]))
 
@@ -194,8 +256,13 @@ def test_gradient_through_a_failed_solve_is_not_finite():
 
     def final_speed(s, max_steps):
         rotor = mlvjax.FourierRotor(2 * np.pi, sin=jnp.stack([s]))
-        return mlvjax.simulate(vehicle, rotor, fig7_initial(), 50.0,
-                               settings=mlvjax.SolverSettings(max_steps=max_steps)).v1[-1]
+        return mlvjax.simulate(
+            vehicle,
+            rotor,
+            fig7_initial(),
+            50.0,
+            settings=mlvjax.SolverSettings(max_steps=max_steps),
+        ).v1[-1]
 
     assert np.isfinite(float(jax.grad(final_speed)(1.0, 100_000)))
     with warnings.catch_warnings():
@@ -210,8 +277,13 @@ def test_gradient_through_a_failed_solve_is_not_finite():
 
 def _objective(y0, T=4 * np.pi, n=4):
     waveform = FourierWaveform(2 * np.pi, MotorLimits(1.0), n)
-    fn = lambda raw: speed_objective(fig7_vehicle(), waveform.rotor(raw), y0, T,  # noqa: E731
-                                     measure=CubeRate((2 * np.pi, T)))
+    fn = lambda raw: speed_objective(
+        fig7_vehicle(),
+        waveform.rotor(raw),
+        y0,
+        T,  # noqa: E731
+        measure=CubeRate((2 * np.pi, T)),
+    )
     return fn, waveform.sinusoid()
 
 
@@ -226,8 +298,12 @@ def test_checkpoint_of_another_problem_is_refused_without_a_fingerprint(tmp_path
     other_horizon, _ = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]), T=6 * np.pi)
     import optax
 
-    for f, r, opt in ((other_state, raw, None), (other_shape, raw5, None), (other_horizon, raw, None),
-                      (fn, raw, optax.sgd(0.1))):
+    for f, r, opt in (
+        (other_state, raw, None),
+        (other_shape, raw5, None),
+        (other_horizon, raw, None),
+        (fn, raw, optax.sgd(0.1)),
+    ):
         with pytest.raises(ValueError, match="belongs to another problem"):
             maximize(f, r, steps=2, checkpoint=path, progress=False, optimizer=opt)
 
@@ -251,8 +327,9 @@ def test_non_finite_gradient_is_never_checkpointed(tmp_path):
 
     import optax
 
-    result = maximize(fn, jnp.ones(2), steps=5, checkpoint=path, progress=False,
-                      optimizer=optax.sgd(0.1))
+    result = maximize(
+        fn, jnp.ones(2), steps=5, checkpoint=path, progress=False, optimizer=optax.sgd(0.1)
+    )
     assert result.stopped == "solve_failed" and "gradient is not finite" in result.message
     with np.load(path) as z:
         assert int(z["step"]) == result.steps and np.all(np.isfinite(z["grad_norm"]))
@@ -264,8 +341,16 @@ def test_non_finite_gradient_is_never_checkpointed(tmp_path):
 
 def _small_scan(store):
     s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
-    return scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, store, points_per_chunk=2,
-                progress=False)
+    return scan(
+        fig7_vehicle(),
+        fig7_rotor(),
+        fig7_initial(),
+        5.0,
+        s,
+        store,
+        points_per_chunk=2,
+        progress=False,
+    )
 
 
 def _chunk_file(store, var, c):
@@ -278,8 +363,16 @@ def test_damaged_copied_or_foreign_chunks_are_named_and_recomputed(tmp_path):
     ref = _small_scan(store).load()
     other = tmp_path / "other"  # another scan: the same shape, another range
     s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(4.0,), shape=(6,))
-    scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, other, points_per_chunk=2,
-         progress=False)
+    scan(
+        fig7_vehicle(),
+        fig7_rotor(),
+        fig7_initial(),
+        5.0,
+        s,
+        other,
+        points_per_chunk=2,
+        progress=False,
+    )
     v1 = _chunk_file(store, "v1_final", 0)
     v1.write_bytes(v1.read_bytes()[:10])  # truncated
     index = _chunk_file(store, "point_index", 1)
@@ -312,8 +405,11 @@ def test_a_chunk_written_but_not_flagged_done_reads_as_fill_values_and_is_recomp
         assert np.all(ds.fate.values[lost] == -1) and np.all(np.isnan(ds.v1_final.values[lost]))
         assert ds.fate.dtype == ref.fate.dtype and ds.fate.attrs == ref.fate.attrs
         for k in ref.data_vars:  # the finished chunks as they were
-            np.testing.assert_array_equal(np.delete(ds[k].values, lost, axis=0),
-                                          np.delete(ref[k].values, lost, axis=0), err_msg=k)
+            np.testing.assert_array_equal(
+                np.delete(ds[k].values, lost, axis=0),
+                np.delete(ref[k].values, lost, axis=0),
+                err_msg=k,
+            )
     again = _small_scan(store).load()
     assert again.attrs["complete"]
     for k in ref.data_vars:
@@ -339,23 +435,41 @@ def _run_cli(args, capsys):
     return code, err
 
 
-@pytest.mark.parametrize("command, text, key", [
-    ("simulate", "[vehicle]\nm0 = 1.0\nI0 = 1.0\n", "missing ['a0']"),
-    ("simulate", "[rotor]\nkind = 'fourier'\nperiod = -1.0\nsin = [1.0]\n", "period must be > 0"),
-    ("optimize", "[waveform]\nfamily = 'piecewise_linear'\nharmonics = 4\n", "[waveform] harmonics"),
-    ("optimize", "[objective]\nkind = 'final_speed'\nwindow = [1.0, 2.0]\n", "window applies"),
-    ("optimize", "[objective]\naggregate = 'softmin'\n", "needs a temperature"),
-    ("optimize", "[optimizer]\nsteps = 0\n", "[optimizer] steps"),
-    ("basin", "[scan]\nnames = ['speed']\nlo = [0.0]\nhi = [1.0]\nshape = [2]\n", "speed"),
-    ("basin", "[classify]\nn_save = 2\n", "[classify] n_save"),
-    ("basin", "[scan]\nT = '100'\n", "[scan] T"),
-    ("basin", "[scan]\nkind = 'grid'\nn = 100\n", "n and seed apply to a random"),
-    ("basin", "[scan]\nkind = 'random'\nn = 10\nshape = [4, 4]\n", "shape applies to a grid"),
-    ("basin", "[scan]\nkind = 'random'\n", "needs n >= 1"),                   # at parse time
-    ("basin", "[scan]\nnames = ['v1', 'omega', 'phi1']\nlo = [0.0, 0.0, 0.0]\nhi = [1.0, 1.0, 1.0]\n",
-     "a grid of 3 names needs shape"),
-    ("optimize", "[optimizer]\nname = 'lbfgs'\nlearning_rate = 0.1\n", "apply to name = 'adam' only"),
-])
+@pytest.mark.parametrize(
+    "command, text, key",
+    [
+        ("simulate", "[vehicle]\nm0 = 1.0\nI0 = 1.0\n", "missing ['a0']"),
+        (
+            "simulate",
+            "[rotor]\nkind = 'fourier'\nperiod = -1.0\nsin = [1.0]\n",
+            "period must be > 0",
+        ),
+        (
+            "optimize",
+            "[waveform]\nfamily = 'piecewise_linear'\nharmonics = 4\n",
+            "[waveform] harmonics",
+        ),
+        ("optimize", "[objective]\nkind = 'final_speed'\nwindow = [1.0, 2.0]\n", "window applies"),
+        ("optimize", "[objective]\naggregate = 'softmin'\n", "needs a temperature"),
+        ("optimize", "[optimizer]\nsteps = 0\n", "[optimizer] steps"),
+        ("basin", "[scan]\nnames = ['speed']\nlo = [0.0]\nhi = [1.0]\nshape = [2]\n", "speed"),
+        ("basin", "[classify]\nn_save = 2\n", "[classify] n_save"),
+        ("basin", "[scan]\nT = '100'\n", "[scan] T"),
+        ("basin", "[scan]\nkind = 'grid'\nn = 100\n", "n and seed apply to a random"),
+        ("basin", "[scan]\nkind = 'random'\nn = 10\nshape = [4, 4]\n", "shape applies to a grid"),
+        ("basin", "[scan]\nkind = 'random'\n", "needs n >= 1"),  # at parse time
+        (
+            "basin",
+            "[scan]\nnames = ['v1', 'omega', 'phi1']\nlo = [0.0, 0.0, 0.0]\nhi = [1.0, 1.0, 1.0]\n",
+            "a grid of 3 names needs shape",
+        ),
+        (
+            "optimize",
+            "[optimizer]\nname = 'lbfgs'\nlearning_rate = 0.1\n",
+            "apply to name = 'adam' only",
+        ),
+    ],
+)
 def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command, text, key):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
@@ -366,10 +480,12 @@ def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command
 def test_bad_paths_are_one_line(tmp_path, capsys):
     a_file = tmp_path / "file"
     a_file.write_text("")
-    for args in (["simulate", "--config", str(tmp_path)],                 # a folder
-                 ["simulate", "--out", str(a_file), "--t1", "1"],          # --out is a file
-                 ["basin", "--maps-only", "--out", str(tmp_path / "none")],  # no store there
-                 ["simulate", "--out", str(a_file / "sub"), "--t1", "1"]):  # under a file
+    for args in (
+        ["simulate", "--config", str(tmp_path)],  # a folder
+        ["simulate", "--out", str(a_file), "--t1", "1"],  # --out is a file
+        ["basin", "--maps-only", "--out", str(tmp_path / "none")],  # no store there
+        ["simulate", "--out", str(a_file / "sub"), "--t1", "1"],
+    ):  # under a file
         code, err = _run_cli(args, capsys)
         assert code == cli.EXIT_USER_ERROR and len(err.strip().splitlines()) == 1, err
 
@@ -385,7 +501,9 @@ def test_failed_solve_writes_what_it_reached(tmp_path, capsys, monkeypatch):
     ds = xr.open_zarr(tmp_path / "short.zarr")
     summary = json.loads((tmp_path / "short.json").read_text())  # valid JSON: no Infinity
     assert summary["failed"] == "max_steps_reached" and summary["v1_final"] is None
-    states = np.column_stack([ds[k].values for k in ("v1", "omega", "x", "y", "psi")] + [ds.phi.values])
+    states = np.column_stack(
+        [ds[k].values for k in ("v1", "omega", "x", "y", "psi")] + [ds.phi.values]
+    )
     reached = np.all(np.isfinite(states), axis=-1)
     assert 0 < reached.sum() < 101 and np.all(np.isposinf(states[~reached]))
     assert np.all(reached[: reached.sum()])  # reached saves first, then the unreached ones
@@ -397,7 +515,9 @@ def test_optimize_failing_at_the_first_step(tmp_path, capsys, monkeypatch):
     cfg.write_text("[objective]\nmax_steps = 10\n[optimizer]\nsteps = 2\n")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        code, err = _run_cli(["optimize", "--config", str(cfg), "--out", str(tmp_path), "--quiet"], capsys)
+        code, err = _run_cli(
+            ["optimize", "--config", str(cfg), "--out", str(tmp_path), "--quiet"], capsys
+        )
     assert code == cli.EXIT_SOLVE_FAILED and "max_steps_reached" in err
     summary = json.loads((tmp_path / "waveform.json").read_text())
     assert summary["steps"] == 0 and summary["objective_best"] is None
@@ -412,8 +532,10 @@ def test_version(capsys):
 def test_solver_names_only_at_the_edge():
     with pytest.raises(ValueError, match="solver must be a diffrax solver instance"):
         mlvjax.SolverSettings(solver="Tsit5")
-    assert isinstance(config.parse(config.RunConfig, {"solve": {"solver": "Dopri8"}}).solve.settings().solver,
-                      diffrax.Dopri8)
+    assert isinstance(
+        config.parse(config.RunConfig, {"solve": {"solver": "Dopri8"}}).solve.settings().solver,
+        diffrax.Dopri8,
+    )
 
 
 def test_two_definitions_started_at_the_same_instant_one_is_refused(tmp_path):
@@ -446,28 +568,63 @@ def test_two_definitions_started_at_the_same_instant_one_is_refused(tmp_path):
         assert [p.name for p in store.iterdir()] == ["mlvjax-scan.json"]  # no temporary files
 
 
-def test_a_derived_vehicle_coordinate_is_refused_or_scanned_through_the_reduced_parameters(tmp_path):
+def test_a_derived_vehicle_coordinate_is_refused_or_scanned_through_the_reduced_parameters(
+    tmp_path,
+):
     s = Sample(names=("vehicle.mu[0]",), kind="grid", lo=(0.0,), hi=(2.0,), shape=(2,))
     with pytest.raises(ValueError, match="'mu' of Vehicle is derived"):
         scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, tmp_path / "a", progress=False)
-    res = scan(fig7_vehicle().reduced(), fig7_rotor(), fig7_initial(), 5.0, s, tmp_path / "b",
-               progress=False)
+    res = scan(
+        fig7_vehicle().reduced(),
+        fig7_rotor(),
+        fig7_initial(),
+        5.0,
+        s,
+        tmp_path / "b",
+        progress=False,
+    )
     v1 = res["v1_final"].values
     assert v1[0] != v1[1]  # the coordinate changes the trajectory
     base = fig7_vehicle().reduced()
-    one = mlvjax.simulate(mlvjax.ReducedVehicle(b=base.b, mass=base.mass, J=base.J,
-                                                mu=jnp.array([2.0, base.mu[1]]), c=base.c),
-                          fig7_rotor(), fig7_initial(), 5.0)
+    one = mlvjax.simulate(
+        mlvjax.ReducedVehicle(
+            b=base.b, mass=base.mass, J=base.J, mu=jnp.array([2.0, base.mu[1]]), c=base.c
+        ),
+        fig7_rotor(),
+        fig7_initial(),
+        5.0,
+    )
     np.testing.assert_allclose(v1[1], float(one.v1[-1]), rtol=1e-12)
 
 
 def test_a_function_rotor_is_fingerprinted_by_what_it_computes(tmp_path):
     s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(2.0,), shape=(2,))
     store = tmp_path / "f"
-    scan(fig7_vehicle(), mlvjax.FunctionRotor(jnp.sin, 2 * np.pi), fig7_initial(), 3.0, s, store,
-         progress=False)
-    scan(fig7_vehicle(), mlvjax.FunctionRotor(jnp.sin, 2 * np.pi), fig7_initial(), 3.0, s, store,
-         progress=False)  # the same function: the same scan, resumed
+    scan(
+        fig7_vehicle(),
+        mlvjax.FunctionRotor(jnp.sin, 2 * np.pi),
+        fig7_initial(),
+        3.0,
+        s,
+        store,
+        progress=False,
+    )
+    scan(
+        fig7_vehicle(),
+        mlvjax.FunctionRotor(jnp.sin, 2 * np.pi),
+        fig7_initial(),
+        3.0,
+        s,
+        store,
+        progress=False,
+    )  # the same function: the same scan, resumed
     with pytest.raises(ValueError, match=r"differs in \['rotor'\]"):
-        scan(fig7_vehicle(), mlvjax.FunctionRotor(lambda t: 0.5 * jnp.sin(t), 2 * np.pi),
-             fig7_initial(), 3.0, s, store, progress=False)
+        scan(
+            fig7_vehicle(),
+            mlvjax.FunctionRotor(lambda t: 0.5 * jnp.sin(t), 2 * np.pi),
+            fig7_initial(),
+            3.0,
+            s,
+            store,
+            progress=False,
+        )

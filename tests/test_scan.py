@@ -20,12 +20,16 @@ from mlvjax.theory import fixed_point_label
 Y0 = [1.0, 0.0, 0.5, 0.5]
 
 
-@pytest.mark.parametrize("kind, extra", [("grid", {"shape": (7, 5)}), ("random", {"n": 9000}),
-                                         ("lowdiscrepancy", {"n": 300})])
+@pytest.mark.parametrize(
+    "kind, extra",
+    [("grid", {"shape": (7, 5)}), ("random", {"n": 9000}), ("lowdiscrepancy", {"n": 300})],
+)
 def test_sample_points_do_not_depend_on_chunking(kind, extra):
     s = Sample(names=("v1", "phi2"), kind=kind, lo=(-1.0, 0.0), hi=(2.0, 3.0), seed=4, **extra)
     whole = s.points(0, s.n_points)
-    pieces = np.concatenate([s.points(a, min(a + 13, s.n_points)) for a in range(0, s.n_points, 13)])
+    pieces = np.concatenate(
+        [s.points(a, min(a + 13, s.n_points)) for a in range(0, s.n_points, 13)]
+    )
     np.testing.assert_array_equal(whole, pieces)
     assert whole.shape == (s.n_points, 2)
     assert np.all((whole >= [-1, 0]) & (whole <= [2, 3]))
@@ -34,7 +38,9 @@ def test_sample_points_do_not_depend_on_chunking(kind, extra):
         np.testing.assert_allclose(whole[::5, 0], np.linspace(-1, 2, 7))
     if kind == "lowdiscrepancy":  # R_2: the plastic number's powers, and an even fill
         g = 1.324717957244746
-        np.testing.assert_allclose(whole[0], [-1, 0] + 3 * np.mod(0.5 + 5 * np.array([1 / g, 1 / g**2]), 1))
+        np.testing.assert_allclose(
+            whole[0], [-1, 0] + 3 * np.mod(0.5 + 5 * np.array([1 / g, 1 / g**2]), 1)
+        )
         counts = np.histogram2d(whole[:, 0], whole[:, 1], bins=5)[0]
         assert counts.min() >= 0.8 * 300 / 25
 
@@ -42,8 +48,17 @@ def test_sample_points_do_not_depend_on_chunking(kind, extra):
 def test_scan_equals_one_by_one_and_classifies(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(4, 3))
-    ds = scan(vehicle, rotor, Y0, 40.0, s, tmp_path / "s", points_per_chunk=5, progress=False,
-              classifier=Classifier(n_save=401))
+    ds = scan(
+        vehicle,
+        rotor,
+        Y0,
+        40.0,
+        s,
+        tmp_path / "s",
+        points_per_chunk=5,
+        progress=False,
+        classifier=Classifier(n_save=401),
+    )
     assert ds.attrs["complete"] and dict(ds.sizes) == {"v1": 4, "omega": 3}
     assert np.all(ds.result.values == 0)
     np.testing.assert_array_equal(ds.point_index.values.reshape(-1), np.arange(12))
@@ -94,8 +109,12 @@ def _same(a, b, exact=True):
 
 
 def test_grid_chunks_are_blocks_of_whole_rows():
-    layout = Layout(Sample(names=("v1", "omega", "phi1"), kind="grid", lo=(0, 0, 0), hi=(1, 1, 1),
-                           shape=(3, 5, 4)), points_per_chunk=10)
+    layout = Layout(
+        Sample(
+            names=("v1", "omega", "phi1"), kind="grid", lo=(0, 0, 0), hi=(1, 1, 1), shape=(3, 5, 4)
+        ),
+        points_per_chunk=10,
+    )
     assert layout.chunk_shape == (1, 2, 4) and layout.n_chunks == 3 * 3
     covered = []
     for c in range(layout.n_chunks):
@@ -112,8 +131,17 @@ def test_results_do_not_depend_on_chunk_size(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     s = Sample(names=("v1", "phi1"), kind="random", lo=(0.5, -2.0), hi=(4.0, 2.0), n=90, seed=1)
     a = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "a", points_per_chunk=90, progress=False)
-    b = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "b", points_per_chunk=16, batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=3)),
-             progress=False)
+    b = scan(
+        vehicle,
+        rotor,
+        Y0,
+        30.0,
+        s,
+        tmp_path / "b",
+        points_per_chunk=16,
+        batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=3)),
+        progress=False,
+    )
     _same(a, b, exact=False)
 
 
@@ -138,8 +166,14 @@ def _run(tmp_path, store, workers=0, T=30.0, wait=True):
     script.write_text(SCRIPT)
     env = dict(os.environ, MLVJAX_CPU_DEVICES="2")
     cmd = [sys.executable, str(script), str(store), str(workers), str(T)]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     if wait:
         _, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, err
@@ -179,15 +213,25 @@ def test_killed_then_resumed_run_equals_an_uninterrupted_one(tmp_path, workers):
     proc.wait()
     partial = open_scan(cut)
     done = _done(cut)
-    assert not partial.attrs["complete"] and done.sum() >= 2, "the scan finished before it was killed"
+    assert not partial.attrs["complete"] and done.sum() >= 2, (
+        "the scan finished before it was killed"
+    )
     kept = {c: _chunk_mtime(cut, c) for c in np.flatnonzero(done)}
     assert np.all(partial.fate.values[~np.repeat(done, 24).reshape(16, 12)] == -1)  # fill values
     _run(tmp_path, cut, workers=workers, T=60.0)
     for c, mtime in kept.items():  # finished chunks were kept, not computed again
         assert _chunk_mtime(cut, c) == mtime
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
-    whole = scan(fig7_vehicle(), fig7_rotor(), Y0, 60.0, s, tmp_path / "whole",
-                 points_per_chunk=24, progress=False)  # here: 2 devices too, as the script
+    whole = scan(
+        fig7_vehicle(),
+        fig7_rotor(),
+        Y0,
+        60.0,
+        s,
+        tmp_path / "whole",
+        points_per_chunk=24,
+        progress=False,
+    )  # here: 2 devices too, as the script
     _same(whole, open_scan(cut), exact=False)
 
 
@@ -211,8 +255,9 @@ def _chunk_mtime(store, c):
 def test_killing_a_worker_mid_scan_still_completes_every_point_once(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
-    serial = scan(vehicle, rotor, Y0, 60.0, s, tmp_path / "serial", points_per_chunk=24,
-                  progress=False)
+    serial = scan(
+        vehicle, rotor, Y0, 60.0, s, tmp_path / "serial", points_per_chunk=24, progress=False
+    )
     import threading
 
     with local_client(2) as client:
@@ -233,10 +278,13 @@ def test_killing_a_worker_mid_scan_still_completes_every_point_once(tmp_path):
 
         killer = threading.Thread(target=kill_both)
         killer.start()
-        ds = scan(vehicle, rotor, Y0, 60.0, s, store, points_per_chunk=2, client=client,
-                  progress=False)
+        ds = scan(
+            vehicle, rotor, Y0, 60.0, s, store, points_per_chunk=2, client=client, progress=False
+        )
         killer.join()
-    assert len(pids) == 2 and done_at_kill[0] < 96, "the scan finished before its workers were killed"
+    assert len(pids) == 2 and done_at_kill[0] < 96, (
+        "the scan finished before its workers were killed"
+    )
     assert ds.attrs["complete"]
     np.testing.assert_array_equal(np.sort(ds.point_index.values.reshape(-1)), np.arange(16 * 12))
     _same(serial, ds, exact=False)
@@ -254,8 +302,15 @@ def test_bad_scan_input_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="c must be > 0"):
         scan(vehicle, rotor, Y0, 10.0, bad_c, tmp_path / "c", progress=False)
     with pytest.raises(ValueError, match="phi1..phi2"):
-        scan(vehicle, rotor, Y0, 10.0, Sample(names=("phi3",), kind="grid", lo=(0,), hi=(1,), shape=(2,)),
-             tmp_path / "p", progress=False)
+        scan(
+            vehicle,
+            rotor,
+            Y0,
+            10.0,
+            Sample(names=("phi3",), kind="grid", lo=(0,), hi=(1,), shape=(2,)),
+            tmp_path / "p",
+            progress=False,
+        )
     with pytest.raises(ValueError, match="accel_threshold"):
         Classifier(accel_threshold=0.0)
     s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(2.0,), shape=(2,))
@@ -266,7 +321,13 @@ def test_bad_scan_input_is_a_clear_error(tmp_path):
 
 def test_scan_of_rotor_and_vehicle_parameters(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    s = Sample(names=("vehicle.c[0]", "rotor.sin[0]"), kind="grid", lo=(0.6, 0.5), hi=(1.4, 2.0), shape=(3, 2))
+    s = Sample(
+        names=("vehicle.c[0]", "rotor.sin[0]"),
+        kind="grid",
+        lo=(0.6, 0.5),
+        hi=(1.4, 2.0),
+        shape=(3, 2),
+    )
     ds = scan(vehicle, rotor, Y0, 20.0, s, tmp_path / "vp", progress=False)
     point = ds.isel({"vehicle.c[0]": 2, "rotor.sin[0]": 0})
     c0, amp = float(point["vehicle.c[0]"]), float(point["rotor.sin[0]"])
@@ -275,15 +336,24 @@ def test_scan_of_rotor_and_vehicle_parameters(tmp_path):
 
 
 def eqx_c0(vehicle, c0):
-    return mlvjax.Vehicle(m0=vehicle.m0, I0=vehicle.I0, a0=vehicle.a0, m=vehicle.m, I=vehicle.I,
-                          a=vehicle.a, c=np.array([c0, float(vehicle.c[1])]))
+    return mlvjax.Vehicle(
+        m0=vehicle.m0,
+        I0=vehicle.I0,
+        a0=vehicle.a0,
+        m=vehicle.m,
+        I=vehicle.I,
+        a=vehicle.a,
+        c=np.array([c0, float(vehicle.c[1])]),
+    )
 
 
 @pytest.mark.slow  # its scan is tested in the default run: test_scan_equals_one_by_one_and_classifies
 def test_cli_basin_and_maps(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     cfg = tmp_path / "scan.toml"
-    cfg.write_text("[scan]\nshape = [6, 5]\nT = 20.0\npoints_per_chunk = 10\n[classify]\nn_save = 101\n")
+    cfg.write_text(
+        "[scan]\nshape = [6, 5]\nT = 20.0\npoints_per_chunk = 10\n[classify]\nn_save = 101\n"
+    )
     base = ["basin", "--config", str(cfg), "--out", str(tmp_path / "store"), "--quiet"]
     assert cli.main(base) == 0
     assert "fates:" in capsys.readouterr().out
@@ -308,18 +378,33 @@ def test_tangent_outputs_equal_the_theory_functions(tmp_path):
     s = Sample(names=("v1", "omega"), kind="grid", lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(4, 3))
     base, T = [1.0, 0.0, 0.2, 0.2], 10.0
     tangents = TangentOutputs(sensitivity=True, lyapunov=True, interval=2.0)
-    ds = scan(vehicle, rotor, base, T, s, tmp_path / "t", points_per_chunk=6, progress=False,
-              tangents=tangents).load()
-    plain = scan(vehicle, rotor, base, T, s, tmp_path / "p", points_per_chunk=6, progress=False).load()
+    ds = scan(
+        vehicle,
+        rotor,
+        base,
+        T,
+        s,
+        tmp_path / "t",
+        points_per_chunk=6,
+        progress=False,
+        tangents=tangents,
+    ).load()
+    plain = scan(
+        vehicle, rotor, base, T, s, tmp_path / "p", points_per_chunk=6, progress=False
+    ).load()
     y0 = np.array([[v, w, 0.2, 0.2] for v in ds.v1.values for w in ds.omega.values])
     reverse = mlvjax.parameter_sensitivities(vehicle, rotor, y0, T)
     np.testing.assert_allclose(ds.d_v1_d_y0.values.reshape(-1, 4), reverse.d_v1_d_y0, rtol=1e-9)
     forward = mlvjax.sensitivities(vehicle, rotor, y0, T)
-    np.testing.assert_allclose(ds.d_v1_d_y0.values.reshape(-1, 4), forward.d_v1, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        ds.d_v1_d_y0.values.reshape(-1, 4), forward.d_v1, rtol=1e-5, atol=1e-7
+    )
     assert list(ds.component.values) == ["v1", "omega", "phi1", "phi2"]
     spectrum = mlvjax.lyapunov_spectrum(vehicle, rotor, y0, T, interval=2.0)
     np.testing.assert_allclose(ds.lyapunov.values.reshape(-1, 4), spectrum.exponents, rtol=1e-9)
-    np.testing.assert_allclose(ds.divergence_mean.values.reshape(-1), spectrum.divergence_mean, rtol=1e-9)
+    np.testing.assert_allclose(
+        ds.divergence_mean.values.reshape(-1), spectrum.divergence_mean, rtol=1e-9
+    )
     for name in ("fate", "v1_final", "rate", "num_steps"):
         np.testing.assert_array_equal(ds[name].values, plain[name].values)
     with pytest.raises(ValueError, match="tangents"):
@@ -336,20 +421,47 @@ def test_parameter_derivative_outputs_are_central_differences_of_the_scanned_coo
     from mlvjax.scan import TangentOutputs
 
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    s = Sample(names=("vehicle.c[0]", "rotor.sin[0]"), kind="grid", lo=(0.8, 0.5), hi=(1.2, 1.5), shape=(2, 3))
+    s = Sample(
+        names=("vehicle.c[0]", "rotor.sin[0]"),
+        kind="grid",
+        lo=(0.8, 0.5),
+        hi=(1.2, 1.5),
+        shape=(2, 3),
+    )
     base, T, h = [1.0, 0.0, 0.2, 0.2], 10.0, 1e-6
-    ds = scan(vehicle, rotor, base, T, s, tmp_path / "p", points_per_chunk=6, progress=False,
-              tangents=TangentOutputs(parameters=True)).load()
+    ds = scan(
+        vehicle,
+        rotor,
+        base,
+        T,
+        s,
+        tmp_path / "p",
+        points_per_chunk=6,
+        progress=False,
+        tangents=TangentOutputs(parameters=True),
+    ).load()
     assert list(ds.parameter.values) == ["vehicle.c[0]", "rotor.sin[0]"]
     for i, c0 in enumerate(ds["vehicle.c[0]"].values):
         for j, a in enumerate(ds["rotor.sin[0]"].values):
+
             def v1(dc, da):
                 v = eqx.tree_at(lambda x: x.c, vehicle, vehicle.c.at[0].set(c0 + dc))
                 r = eqx.tree_at(lambda x: x.sin, rotor, rotor.sin.at[0].set(a + da))
                 return float(mlvjax.simulate(v, r, np.array(base), T).v1[-1])
+
             fd = [(v1(h, 0) - v1(-h, 0)) / (2 * h), (v1(0, h) - v1(0, -h)) / (2 * h)]
             np.testing.assert_allclose(ds.d_v1_d_param.values[i, j], fd, rtol=1e-6, atol=1e-8)
-    only_states = Sample(names=("v1", "omega"), kind="grid", lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(2, 2))
+    only_states = Sample(
+        names=("v1", "omega"), kind="grid", lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(2, 2)
+    )
     with pytest.raises(ValueError, match="parameters = True"):
-        scan(vehicle, rotor, base, T, only_states, tmp_path / "q", progress=False,
-             tangents=TangentOutputs(parameters=True))
+        scan(
+            vehicle,
+            rotor,
+            base,
+            T,
+            only_states,
+            tmp_path / "q",
+            progress=False,
+            tangents=TangentOutputs(parameters=True),
+        )

@@ -70,8 +70,13 @@ SCRIPT = textwrap.dedent(
 @pytest.mark.parametrize("gradients", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_sharded_and_chunked_equal_unsharded(gradients):
     env = dict(os.environ, MLVJAX_CPU_DEVICES="4")
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, "gradients" if gradients else "forward"],
-                          capture_output=True, text=True, env=env, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT, "gradients" if gradients else "forward"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout)
     ref = np.asarray(out["one_device"]["ys"])

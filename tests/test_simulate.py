@@ -37,7 +37,9 @@ def test_chaplygin_sleigh_closed_form():
     sol = mlvjax.simulate(v, mlvjax.ZeroRotor(), y0, 30.0, saveat=ts, settings=TIGHT)
     arg = b * V * ts / J + c0
     np.testing.assert_allclose(sol.v1, V * np.tanh(arg), atol=1e-10)
-    np.testing.assert_allclose(sol.omega, np.sign(y0[1]) * np.sqrt(m / J) * V / np.cosh(arg), atol=1e-10)
+    np.testing.assert_allclose(
+        sol.omega, np.sign(y0[1]) * np.sqrt(m / J) * V / np.cosh(arg), atol=1e-10
+    )
 
 
 @pytest.mark.parametrize("N", [2, 4])
@@ -48,8 +50,15 @@ def test_phi_and_theta_forms_agree_along_trajectories(N):
     ts = np.linspace(0, 50, 51)
     a = mlvjax.simulate(v, rotor, y0, 50.0, saveat=ts, settings=TIGHT)
     B = mlvjax.B_matrix(N)
-    b = mlvjax.simulate(v, rotor, np.concatenate([y0[:2], B @ y0[2:]]), 50.0, saveat=ts,
-                        form=mlvjax.ThetaForm(), settings=TIGHT)
+    b = mlvjax.simulate(
+        v,
+        rotor,
+        np.concatenate([y0[:2], B @ y0[2:]]),
+        50.0,
+        saveat=ts,
+        form=mlvjax.ThetaForm(),
+        settings=TIGHT,
+    )
     np.testing.assert_allclose(a.v1, b.v1, rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(a.omega, b.omega, rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(a.phi, b.phi, atol=1e-8)
@@ -81,8 +90,8 @@ def test_wheel_points_satisfy_the_skate_constraints(fig7):
     def points(q):
         return mlvjax.wheel_points(q[0], q[1], q[2], q[3:], vehicle.c)
 
-    q = jnp.concatenate([sol.ys[:, 2 + N:], sol.ys[:, 2:2 + N]], axis=1)
-    qdot = jnp.concatenate([f[:, 2 + N:], f[:, 2:2 + N]], axis=1)
+    q = jnp.concatenate([sol.ys[:, 2 + N :], sol.ys[:, 2 : 2 + N]], axis=1)
+    qdot = jnp.concatenate([f[:, 2 + N :], f[:, 2 : 2 + N]], axis=1)
     vel = jax.vmap(lambda q, qd: jax.jvp(points, (q,), (qd,))[1])(q, qdot)
     n = mlvjax.normals(sol.psi, sol.phi)
     speed = np.abs(np.asarray(sol.v1))[:, None]
@@ -97,7 +106,9 @@ def test_wheel_points_satisfy_the_skate_constraints(fig7):
 
 def _batch_inputs():
     rng = np.random.default_rng(3)
-    y0 = np.column_stack([rng.uniform(0.5, 5, 6), rng.uniform(-1, 1, 6), rng.uniform(-1, 1, (6, 2))])
+    y0 = np.column_stack(
+        [rng.uniform(0.5, 5, 6), rng.uniform(-1, 1, 6), rng.uniform(-1, 1, (6, 2))]
+    )
     return y0
 
 
@@ -105,7 +116,14 @@ def test_batch_of_initial_conditions_equals_loop(fig7):
     vehicle, rotor, _ = fig7
     y0 = _batch_inputs().reshape(2, 3, 4)
     ts = np.linspace(0, 30, 7)
-    batch = mlvjax.simulate(vehicle, rotor, y0, 30.0, saveat=ts, batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=2)))
+    batch = mlvjax.simulate(
+        vehicle,
+        rotor,
+        y0,
+        30.0,
+        saveat=ts,
+        batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=2)),
+    )
     assert batch.ys.shape == (2, 3, 7, 4) and batch.result.shape == (2, 3)
     for i in range(2):
         for j in range(3):
@@ -123,7 +141,9 @@ def test_batch_of_vehicles_and_rotors_equals_loop():
     y0 = np.array([2.0, 0.1, 0.3, -0.2, 0.1])
     batch = mlvjax.simulate(stacked, rotors, y0, 40.0)
     for i in range(4):
-        one = mlvjax.simulate(vehicles[i], mlvjax.FourierRotor(period=2 * np.pi, sin=[amps[i]]), y0, 40.0)
+        one = mlvjax.simulate(
+            vehicles[i], mlvjax.FourierRotor(period=2 * np.pi, sin=[amps[i]]), y0, 40.0
+        )
         np.testing.assert_allclose(batch.ys[i], one.ys, rtol=1e-9, atol=1e-12)
 
 
@@ -132,7 +152,9 @@ def test_failed_trajectory_is_flagged_not_raised(fig7):
     y0 = _batch_inputs()
     y0[2, 0] = 60.0  # much faster: needs many more steps than the others
     with pytest.warns(mlvjax.SolveFailedWarning, match="1 of 6"):
-        sol = mlvjax.simulate(vehicle, rotor, y0, 200.0, settings=mlvjax.SolverSettings(max_steps=6000))
+        sol = mlvjax.simulate(
+            vehicle, rotor, y0, 200.0, settings=mlvjax.SolverSettings(max_steps=6000)
+        )
     assert list(np.asarray(sol.success)) == [True, True, False, True, True, True]
     assert sol.failures() == {"max_steps_reached": 1}
     assert int(sol.result[2]) == int(mlvjax.solve.result_code(diffrax.RESULTS.max_steps_reached))
@@ -166,7 +188,9 @@ def test_gradients_match_finite_differences(N):
 
     rotor = rotor_with(s0)
     g_vehicle = jax.grad(lambda a0: final_v1(eqx_replace(v, a0=a0), rotor, y0))(v.a0)
-    fd_vehicle = _central_fd(lambda a0: float(final_v1(eqx_replace(v, a0=a0), rotor, y0)), float(v.a0), 1e-5)
+    fd_vehicle = _central_fd(
+        lambda a0: float(final_v1(eqx_replace(v, a0=a0), rotor, y0)), float(v.a0), 1e-5
+    )
     assert float(g_vehicle) == pytest.approx(fd_vehicle, rel=1e-6)
 
     g_y0 = jax.grad(lambda y: final_v1(v, rotor, y))(y0)
@@ -215,8 +239,14 @@ def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig7):
         (dict(form=mlvjax.FullForm(), kinematics=True), "takes a vehicle of type GeneralVehicle"),
         (dict(settings=diffrax.Tsit5()), "settings must be a mlvjax SolverSettings"),
         (dict(batch={"chunk_size": 4}), "batch must be a mlvjax BatchSettings"),
-        (dict(batch=mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()),
-              form=mlvjax.solve.TangentForm(qr_interval=1.0), y0=np.zeros(25)), "DiffraxEngine cannot run"),
+        (
+            dict(
+                batch=mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()),
+                form=mlvjax.solve.TangentForm(qr_interval=1.0),
+                y0=np.zeros(25),
+            ),
+            "DiffraxEngine cannot run",
+        ),
     ],
 )
 def test_bad_simulate_input_raises_before_compiling(fig7, kwargs, match):
@@ -237,10 +267,19 @@ def test_bad_simulate_input_raises_before_compiling(fig7, kwargs, match):
         (lambda: mlvjax.SolverSettings(rtol=[1e-8, 1e-9]), "rtol must be a scalar"),
         (lambda: mlvjax.SolverSettings(max_steps=0), "max_steps must be an integer >= 1"),
         (lambda: mlvjax.SolverSettings(max_steps=10.5), "max_steps must be an integer >= 1"),
-        (lambda: mlvjax.SolverSettings(solver=diffrax.Tsit5), "solver must be a diffrax solver instance"),
+        (
+            lambda: mlvjax.SolverSettings(solver=diffrax.Tsit5),
+            "solver must be a diffrax solver instance",
+        ),
         (lambda: mlvjax.SolverSettings().replace(rtool=1e-9), "no field"),
-        (lambda: mlvjax.EnsembleEngine(chunk_size=0), "EnsembleEngine: chunk_size must be an integer >= 1"),
-        (lambda: mlvjax.DiffraxEngine(chunk_size=2.5), "DiffraxEngine: chunk_size must be an integer >= 1"),
+        (
+            lambda: mlvjax.EnsembleEngine(chunk_size=0),
+            "EnsembleEngine: chunk_size must be an integer >= 1",
+        ),
+        (
+            lambda: mlvjax.DiffraxEngine(chunk_size=2.5),
+            "DiffraxEngine: chunk_size must be an integer >= 1",
+        ),
         (lambda: mlvjax.BatchSettings(devices=[]), "devices must name at least one"),
         (lambda: mlvjax.EnsembleEngine(tape_mib=-1), "tape_mib must be an integer >= 0"),
         (lambda: mlvjax.BatchSettings(engine="ensemble"), "engine must be an mlvjax engine"),

@@ -18,8 +18,12 @@ def test_delta_and_coefficients():
     # the laws are the coefficients times p^2 = v1^-2 (theta) and times p (omega = q v1)
     t = jnp.array(123.0)
     v1 = asymptotics.v1_law(t, v, r)
-    np.testing.assert_allclose(asymptotics.theta_law(t, v, r), beta * 0 + asymptotics.coefficients(t, v, r)[1] / v1**2)
-    assert float(asymptotics.omega_law(t, v, r)) == pytest.approx(float(asymptotics.coefficients(t, v, r)[0] / v1))
+    np.testing.assert_allclose(
+        asymptotics.theta_law(t, v, r), beta * 0 + asymptotics.coefficients(t, v, r)[1] / v1**2
+    )
+    assert float(asymptotics.omega_law(t, v, r)) == pytest.approx(
+        float(asymptotics.coefficients(t, v, r)[0] / v1)
+    )
 
 
 def test_fits_recover_known_laws():
@@ -35,8 +39,13 @@ def test_fits_recover_known_laws():
 
 def test_rate_does_not_depend_on_mu():
     mus = np.array([[0.0, 0.0], [1.0, -0.5], [-0.5, 2.0]])
-    vehicles = mlvjax.Vehicle.from_reduced(b=np.full(3, 0.7), m=np.full(3, 3.4), J=np.full(3, 2.0),
-                                           mu=mus, c=np.tile([1.05, 1.10], (3, 1)))
+    vehicles = mlvjax.Vehicle.from_reduced(
+        b=np.full(3, 0.7),
+        m=np.full(3, 3.4),
+        J=np.full(3, 2.0),
+        mu=mus,
+        c=np.tile([1.05, 1.10], (3, 1)),
+    )
     ts = np.linspace(0, 3000, 301)
     sol = mlvjax.simulate(vehicles, fig7_rotor(), [10.0, 0.0, 0.0, 0.0], 3000.0, saveat=ts)
     rates = np.asarray(asymptotics.cube_growth_rate(ts, sol.v1, 1500.0))
@@ -50,7 +59,8 @@ def test_finite_speed_factor():
     b, J = 0.7, float(v.J)
     for v1 in (5.0, 40.0):
         assert float(asymptotics.finite_speed_factor(v1, v, waves["sin t"])) == pytest.approx(
-            (b * v1) ** 2 / ((b * v1) ** 2 + J**2), rel=1e-10)
+            (b * v1) ** 2 / ((b * v1) ** 2 + J**2), rel=1e-10
+        )
     for r in waves.values():
         assert float(asymptotics.finite_speed_factor(1e6, v, r)) == pytest.approx(1.0, abs=1e-6)
 
@@ -66,8 +76,13 @@ def test_proposition_2_rate_over_the_last_decade(N, name):
     ``asymptotics.finite_speed_factor`` says: against Delta times that factor every waveform
     is within 1 % (the derivation wins over the leading-order law)."""
     vehicle = fig7_vehicle() if N == 2 else mlvjax.Vehicle(m0=1.0, I0=1.5, a0=0.7)
-    out = asymptotics.check_proposition2(vehicle, waveforms()[name], np.r_[10.0, 0.0, np.zeros(N)],
-                                         1e5, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
+    out = asymptotics.check_proposition2(
+        vehicle,
+        waveforms()[name],
+        np.r_[10.0, 0.0, np.zeros(N)],
+        1e5,
+        settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10),
+    )
     assert out["success"]
     assert abs(out["rate_finite_speed"] - 1) < 0.01
     if name != "piecewise linear":
@@ -84,12 +99,22 @@ def test_proposition_2_laws_for_omega_and_theta(name):
     v1) for the smooth waveforms. Where kdot jumps, omega and theta (continuous) cannot
     follow the law's jump: there the RMS error is the measure, and it must shrink as v1
     grows (measured at v1 ~ 300: about 5 % for omega, 12 % for theta)."""
-    out = asymptotics.check_proposition2(fig7_vehicle(), waveforms()[name], [300.0, 0.0, 0.0, 0.0],
-                                         1e4, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
+    out = asymptotics.check_proposition2(
+        fig7_vehicle(),
+        waveforms()[name],
+        [300.0, 0.0, 0.0, 0.0],
+        1e4,
+        settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10),
+    )
     assert out["success"] and abs(out["rate_last"] - 1) < 0.02
     if name == "piecewise linear":
-        slower = asymptotics.check_proposition2(fig7_vehicle(), waveforms()[name],
-                                                [100.0, 0.0, 0.0, 0.0], 1e4, settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10))
+        slower = asymptotics.check_proposition2(
+            fig7_vehicle(),
+            waveforms()[name],
+            [100.0, 0.0, 0.0, 0.0],
+            1e4,
+            settings=mlvjax.PRECISE.replace(rtol=1e-8, atol=1e-10),
+        )
         assert out["omega_rms_err"] < 0.10
         assert out["omega_rms_err"] < 0.8 * slower["omega_rms_err"]
         assert out["theta_rms_err"] < 0.8 * slower["theta_rms_err"]

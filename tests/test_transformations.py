@@ -22,8 +22,9 @@ DIFFRAX = mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine())
 
 def _states(n, seed=0, v_max=3.0):
     rng = np.random.default_rng(seed)
-    return np.column_stack([rng.uniform(0.5, v_max, n), rng.uniform(-1, 1, n),
-                            rng.uniform(-1, 1, (n, 2))])
+    return np.column_stack(
+        [rng.uniform(0.5, v_max, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))]
+    )
 
 
 def test_jit_and_vmap_take_the_engine_of_a_plain_call():
@@ -53,7 +54,15 @@ def _problem(name):
         theta = np.concatenate([y0[:, :2], np.asarray(mlvjax.theta_from_phi(y0[:, 2:]))], axis=1)
         return fig7_vehicle(), rotor, theta, 4.0, mlvjax.ThetaForm(), False, ts
     if name == "tangent":
-        return fig7_vehicle(), rotor, mlvjax.solve.tangent_state(y0), 2.0, mlvjax.solve.TangentForm(), False, ts / 2
+        return (
+            fig7_vehicle(),
+            rotor,
+            mlvjax.solve.tangent_state(y0),
+            2.0,
+            mlvjax.solve.TangentForm(),
+            False,
+            ts / 2,
+        )
     general = mlvjax.GeneralVehicle.from_vehicle(random_vehicle(2, seed=3), d0=0.3)
     if name == "general":
         return general, rotor, y0, 4.0, mlvjax.GeneralForm(), False, ts
@@ -65,11 +74,18 @@ def _problem(name):
     return fig7_vehicle(), mlvjax.ZeroRotor(), el0, 4.0, mlvjax.EnergyForm(), False, ts
 
 
-@pytest.mark.parametrize("name", ["phi", "pose", pytest.param("theta", marks=pytest.mark.slow),
-                                  pytest.param("tangent", marks=pytest.mark.slow),
-                                  pytest.param("general", marks=pytest.mark.slow),
-                                  pytest.param("full", marks=pytest.mark.slow),
-                                  pytest.param("energy", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "phi",
+        "pose",
+        pytest.param("theta", marks=pytest.mark.slow),
+        pytest.param("tangent", marks=pytest.mark.slow),
+        pytest.param("general", marks=pytest.mark.slow),
+        pytest.param("full", marks=pytest.mark.slow),
+        pytest.param("energy", marks=pytest.mark.slow),
+    ],
+)
 def test_default_gradient_through_saves_on_every_form(name):
     """jax.grad of a loss over every saved state (and so the final one) in y0 and, where the
     rotor turns, its coefficients: the default path (the ensemble engine's discrete adjoint)
@@ -80,8 +96,17 @@ def test_default_gradient_through_saves_on_every_form(name):
     weights = jnp.linspace(0.5, 1.5, ts.shape[0])[:, None]
 
     def loss(y0, rotor, settings=TIGHT, batch=mlvjax.BatchSettings()):
-        sol = mlvjax.simulate(vehicle, rotor, y0, t1, saveat=ts, form=form, kinematics=kinematics,
-                              settings=settings, batch=batch)
+        sol = mlvjax.simulate(
+            vehicle,
+            rotor,
+            y0,
+            t1,
+            saveat=ts,
+            form=form,
+            kinematics=kinematics,
+            settings=settings,
+            batch=batch,
+        )
         return jnp.sum(weights * jnp.sin(sol.ys))
 
     turns = not isinstance(rotor, mlvjax.ZeroRotor)

@@ -54,7 +54,14 @@ def test_fourier_rotor_at_large_times():
     rotor = mlvjax.FourierRotor(period=2 * np.pi, cos=[0.3, 0.1], sin=[1.0, -0.2])
     t = np.array([0.5, 1e3, 1e6 + 0.25, 3e7, 1e9])
     w = np.array([1.0, 2.0])
-    want = np.sum(w * (np.array([1.0, -0.2]) * np.cos(np.outer(t, w)) - np.array([0.3, 0.1]) * np.sin(np.outer(t, w))), axis=-1)
+    want = np.sum(
+        w
+        * (
+            np.array([1.0, -0.2]) * np.cos(np.outer(t, w))
+            - np.array([0.3, 0.1]) * np.sin(np.outer(t, w))
+        ),
+        axis=-1,
+    )
     got = np.asarray(jax.vmap(rotor.kdot)(jnp.asarray(t)))
     np.testing.assert_allclose(got, want, atol=8 * 2 * np.spacing(t).max() + 1e-15)
     np.testing.assert_allclose(got[:2], want[:2], rtol=1e-14, atol=1e-15)

@@ -34,13 +34,27 @@ def check_clip(duration: float, fps: int, fmt: str) -> None:
         try:
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
-            raise ValueError("format 'mp4' needs imageio-ffmpeg (pip install imageio-ffmpeg); "
-                             "or use format 'gif'") from None
+            raise ValueError(
+                "format 'mp4' needs imageio-ffmpeg (pip install imageio-ffmpeg); "
+                "or use format 'gif'"
+            ) from None
 
 
-def animate(vehicle, rotor, y0, t1: float, path, *, duration: float = 20.0, fps: int = 20,
-            fmt: str = "gif", dpi: int = 80, trail: float = 6.0,
-            settings: SolverSettings = SolverSettings(), title: str | None = None) -> dict:
+def animate(
+    vehicle,
+    rotor,
+    y0,
+    t1: float,
+    path,
+    *,
+    duration: float = 20.0,
+    fps: int = 20,
+    fmt: str = "gif",
+    dpi: int = 80,
+    trail: float = 6.0,
+    settings: SolverSettings = SolverSettings(),
+    title: str | None = None,
+) -> dict:
     """Solve from y0 = [v1, omega, phi] over [0, t1] and write the clip to ``path``.
 
     duration: seconds of the clip; fps: frames a second (the solve saves duration * fps
@@ -76,7 +90,7 @@ def animate(vehicle, rotor, y0, t1: float, path, *, duration: float = 20.0, fps:
     view.set_aspect("equal")
     view.set_xticks([])  # a view that moves: a scale bar, not tick labels redrawn every frame
     view.set_yticks([])
-    bar, = view.plot([], [], "k", lw=2)
+    (bar,) = view.plot([], [], "k", lw=2)
     bar_text = view.text(0, 0, f"length {unit:.3g}", ha="center", va="bottom", fontsize=8)
     fine = np.linspace(t[0], t[-1], 4000)
     kax.plot(fine, np.asarray(rotor.k(fine)) * np.ones_like(fine), color="purple", lw=1)
@@ -84,8 +98,8 @@ def animate(vehicle, rotor, y0, t1: float, path, *, duration: float = 20.0, fps:
     kax.tick_params(labelbottom=False)
     vax.plot(t, v1, "k", lw=1)
     vax.set(xlabel="t", ylabel="$v_1$", xlim=(t[0], t[-1]))
-    kdot, = kax.plot([], [], "o", color="purple")
-    vdot, = vax.plot([], [], "o", color="k")
+    (kdot,) = kax.plot([], [], "o", color="purple")
+    (vdot,) = vax.plot([], [], "o", color="k")
     stamp = view.text(0.02, 0.95, "", transform=view.transAxes, va="top", fontsize=9)
     fig.suptitle(title or "", fontsize=10)
 

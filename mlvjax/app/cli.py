@@ -1,11 +1,11 @@
 """The ``mlvjax`` command line.
 
-    mlvjax demo [--out DIR]                   Fig. 7 setup to t = 2000: figure and numbers
-    mlvjax simulate [--config FILE.toml] ...  one trajectory to a labelled .zarr and a figure
-    mlvjax animate [--config FILE.toml] ...   the vehicle moving, as a GIF (or MP4)
-    mlvjax figures [--only NAME ...]          the paper's figures built so far
-    mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits (resumable)
-    mlvjax basin [--config FILE.toml]         basin-of-attraction scan (resumable, multi-process)
+mlvjax demo [--out DIR]                   Fig. 7 setup to t = 2000: figure and numbers
+mlvjax simulate [--config FILE.toml] ...  one trajectory to a labelled .zarr and a figure
+mlvjax animate [--config FILE.toml] ...   the vehicle moving, as a GIF (or MP4)
+mlvjax figures [--only NAME ...]          the paper's figures built so far
+mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits (resumable)
+mlvjax basin [--config FILE.toml]         basin-of-attraction scan (resumable, multi-process)
 """
 
 import argparse
@@ -22,15 +22,26 @@ def _print_trajectory(s: dict, out_dir: Path) -> int:
     """Report a trajectory job; exit code 1 when its solve failed (what it reached is
     written)."""
     if s["failed"]:
-        print(f"mlvjax: error: the solve failed ({s['failed']}) after {s['num_steps']} steps, "
-              f"past its last save reached, at t = {s['t_reached']:.6g} (t1 = {s['t1']:.6g}); "
-              f"the saves it reached are in {out_dir / s['files'][0]}", file=sys.stderr)
+        print(
+            f"mlvjax: error: the solve failed ({s['failed']}) after {s['num_steps']} steps, "
+            f"past its last save reached, at t = {s['t_reached']:.6g} (t1 = {s['t1']:.6g}); "
+            f"the saves it reached are in {out_dir / s['files'][0]}",
+            file=sys.stderr,
+        )
         return EXIT_SOLVE_FAILED
-    print(f"v1(t1) = {s['v1_final']:.6g}, t1^(-1/3) v1(t1) = {s['v1_scaled_final']:.6g}"
-          + (f" (Proposition 2 limit Delta^(1/3) = {s['Delta_cbrt']:.6g})" if s.get("Delta_cbrt") else ""))
+    print(
+        f"v1(t1) = {s['v1_final']:.6g}, t1^(-1/3) v1(t1) = {s['v1_scaled_final']:.6g}"
+        + (
+            f" (Proposition 2 limit Delta^(1/3) = {s['Delta_cbrt']:.6g})"
+            if s.get("Delta_cbrt")
+            else ""
+        )
+    )
     print(f"{s['num_steps']} solver steps in {s['wall_time_s']:.1f} s (compile included)")
-    print(f"wrote {', '.join(str(out_dir / f) for f in s['files'])} and "
-          f"{s['files'][0].rsplit('.', 1)[0]}.json")
+    print(
+        f"wrote {', '.join(str(out_dir / f) for f in s['files'])} and "
+        f"{s['files'][0].rsplit('.', 1)[0]}.json"
+    )
     return 0
 
 
@@ -42,9 +53,16 @@ def cmd_demo(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    data = config.load(config.RunConfig, args.config).model_dump(exclude_unset=True) if args.config else {}
-    flags = {k: getattr(args, k) for k in ("t1", "n_save", "rtol", "atol", "solver")
-             if getattr(args, k) is not None}
+    data = (
+        config.load(config.RunConfig, args.config).model_dump(exclude_unset=True)
+        if args.config
+        else {}
+    )
+    flags = {
+        k: getattr(args, k)
+        for k in ("t1", "n_save", "rtol", "atol", "solver")
+        if getattr(args, k) is not None
+    }
     if flags:
         data["solve"] = {**data.get("solve", {}), **flags}
     cfg = config.parse(config.RunConfig, data, args.config or "simulate")
@@ -58,7 +76,11 @@ ANIMATE_T1 = 60.0  # the default time span of a clip: about ten periods of k = s
 
 def cmd_animate(args) -> int:
     check_clip(args.duration, args.fps, args.format)  # a bad flag: one line, nothing solved
-    data = config.load(config.RunConfig, args.config).model_dump(exclude_unset=True) if args.config else {}
+    data = (
+        config.load(config.RunConfig, args.config).model_dump(exclude_unset=True)
+        if args.config
+        else {}
+    )
     solve = data.get("solve", {})
     t1 = args.t1 if args.t1 is not None else solve.get("t1", ANIMATE_T1)
     data["solve"] = {**solve, "t1": t1, "n_save": max(2, round(args.duration * args.fps))}
@@ -67,10 +89,15 @@ def cmd_animate(args) -> int:
     stem = Path(args.config).stem if args.config else "animate"
     s = jobs.run_job(jobs.AnimateJob(cfg, fps=args.fps, fmt=args.format, stem=stem), out)
     if s["failed"]:
-        print(f"mlvjax: error: the solve failed ({s['failed']}) at t = {s['t1']:.6g}; the clip "
-              f"shows the part reached", file=sys.stderr)
-    print(f"{s['frames']} frames, t in [0, {s['t1']:.6g}], in {s['wall_seconds']:.1f} s: wrote "
-          f"{out / s['file']}, {out / 'config.toml'}")
+        print(
+            f"mlvjax: error: the solve failed ({s['failed']}) at t = {s['t1']:.6g}; the clip "
+            f"shows the part reached",
+            file=sys.stderr,
+        )
+    print(
+        f"{s['frames']} frames, t in [0, {s['t1']:.6g}], in {s['wall_seconds']:.1f} s: wrote "
+        f"{out / s['file']}, {out / 'config.toml'}"
+    )
     return EXIT_SOLVE_FAILED if s["failed"] else 0
 
 
@@ -80,20 +107,29 @@ def cmd_figures(args) -> int:
 
 
 def cmd_optimize(args) -> int:
-    data = config.load(config.OptimizeConfig, args.config).model_dump(exclude_unset=True) if args.config else {}
+    data = (
+        config.load(config.OptimizeConfig, args.config).model_dump(exclude_unset=True)
+        if args.config
+        else {}
+    )
     if args.steps is not None:
         data["optimizer"] = {**data.get("optimizer", {}), "steps": args.steps}
     cfg = config.parse(config.OptimizeConfig, data, args.config or "optimize")
     out = Path(args.out)
     s = jobs.run_job(jobs.OptimizeJob(cfg, progress=not args.quiet, fresh=args.fresh), out)
     if s["stopped"] == "solve_failed" and not s["steps"]:
-        print(f"mlvjax: error: {s['message']}; nothing to optimise from (wrote "
-              f"{out / 'waveform.json'})", file=sys.stderr)
+        print(
+            f"mlvjax: error: {s['message']}; nothing to optimise from (wrote "
+            f"{out / 'waveform.json'})",
+            file=sys.stderr,
+        )
         return EXIT_SOLVE_FAILED
-    print(f"{s['stopped']} after {s['steps']} steps"
-          + (f" (resumed from {s['resumed_from']})" if s["resumed_from"] else "")
-          + f": objective {s['objective_start']:.6g} -> {s['objective_best']:.6g}; "
-          f"<kdot^2> = {s['mean_kdot_sq']:.6g} = {s['kdot_sq_over_optimum']:.4f} of the family's optimum")
+    print(
+        f"{s['stopped']} after {s['steps']} steps"
+        + (f" (resumed from {s['resumed_from']})" if s["resumed_from"] else "")
+        + f": objective {s['objective_start']:.6g} -> {s['objective_best']:.6g}; "
+        f"<kdot^2> = {s['mean_kdot_sq']:.6g} = {s['kdot_sq_over_optimum']:.4f} of the family's optimum"
+    )
     if s["message"]:
         print(s["message"])
     print(f"wrote {', '.join(str(out / f) for f in s['files'])}")
@@ -101,19 +137,34 @@ def cmd_optimize(args) -> int:
 
 
 def cmd_basin(args) -> int:
-    cfg = config.load(config.ScanConfig, args.config) if args.config else config.parse(config.ScanConfig, {})
+    cfg = (
+        config.load(config.ScanConfig, args.config)
+        if args.config
+        else config.parse(config.ScanConfig, {})
+    )
     out = Path(args.out)
     if args.workers is not None and args.scheduler is not None:
-        raise ValueError("--workers and --scheduler: give one (a local cluster, or the address "
-                         "of a running one)")
+        raise ValueError(
+            "--workers and --scheduler: give one (a local cluster, or the address of a running one)"
+        )
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    s = jobs.run_job(jobs.BasinJob(cfg, workers=args.workers, scheduler=args.scheduler,
-                                   maps_only=args.maps_only, progress=not args.quiet), out)
+    s = jobs.run_job(
+        jobs.BasinJob(
+            cfg,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            maps_only=args.maps_only,
+            progress=not args.quiet,
+        ),
+        out,
+    )
     print(f"{s['points']} of {s['of']} points in {out} ({s['wall_seconds']:.1f} s this run)")
     if not s["complete"]:
-        print(f"incomplete: {s['chunks_to_go']} chunks to go (rerun to continue); maps are "
-              "drawn when all chunks are there")
+        print(
+            f"incomplete: {s['chunks_to_go']} chunks to go (rerun to continue); maps are "
+            "drawn when all chunks are there"
+        )
         return 0
     print(f"fates: {s['fates']}; failed solves: {s['failed']}")
     print(f"wrote {', '.join(str(out / f) for f in s['files'])}")
@@ -121,7 +172,9 @@ def cmd_basin(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mlvjax", description="Multilink nonholonomic vehicle simulator")
+    p = argparse.ArgumentParser(
+        prog="mlvjax", description="Multilink nonholonomic vehicle simulator"
+    )
     p.add_argument("--version", action="version", version=f"mlvjax {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -142,14 +195,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     a = sub.add_parser("animate", help="the vehicle moving: a GIF (or MP4) of one run")
-    a.add_argument("--config", help="TOML file as for simulate (its [solve] t1 and tolerances "
-                   "are used; n_save is set by the clip); default: the Fig. 7 setup")
+    a.add_argument(
+        "--config",
+        help="TOML file as for simulate (its [solve] t1 and tolerances "
+        "are used; n_save is set by the clip); default: the Fig. 7 setup",
+    )
     a.add_argument("--out", default="out/animate", help="output folder (default: out/animate)")
-    a.add_argument("--t1", type=float, help=f"final time (default: the config's, else {ANIMATE_T1:g})")
+    a.add_argument(
+        "--t1", type=float, help=f"final time (default: the config's, else {ANIMATE_T1:g})"
+    )
     a.add_argument("--duration", type=float, default=20.0, help="seconds of clip (default 20)")
     a.add_argument("--fps", type=int, default=20, help="frames a second (default 20)")
-    a.add_argument("--format", default="gif", choices=FORMATS,
-                   help="gif (Pillow) or mp4 (needs imageio-ffmpeg)")
+    a.add_argument(
+        "--format",
+        default="gif",
+        choices=FORMATS,
+        help="gif (Pillow) or mp4 (needs imageio-ffmpeg)",
+    )
     a.set_defaults(func=cmd_animate)
 
     f = sub.add_parser("figures", help="make the paper's figures built so far")
@@ -158,23 +220,39 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=cmd_figures)
 
     o = sub.add_parser("optimize", help="optimise the rotor waveform under motor limits")
-    o.add_argument("--config", help="TOML file (see mlvjax.app.config.OptimizeConfig); default: "
-                   "Fig. 7 vehicle from v1 = 300, 16-node piecewise-linear k, tau_max = 1")
+    o.add_argument(
+        "--config",
+        help="TOML file (see mlvjax.app.config.OptimizeConfig); default: "
+        "Fig. 7 vehicle from v1 = 300, 16-node piecewise-linear k, tau_max = 1",
+    )
     o.add_argument("--out", default="out/optimize", help="output folder (default: out/optimize)")
     o.add_argument("--steps", type=int, help="optimiser steps (overrides the config)")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
-    o.add_argument("--fresh", action="store_true",
-                   help="ignore (delete) the checkpoint in --out instead of resuming from it")
+    o.add_argument(
+        "--fresh",
+        action="store_true",
+        help="ignore (delete) the checkpoint in --out instead of resuming from it",
+    )
     o.set_defaults(func=cmd_optimize)
 
     b = sub.add_parser("basin", help="basin-of-attraction scan: classify many trajectories")
-    b.add_argument("--config", help="TOML file (see mlvjax.app.config.ScanConfig); default: "
-                   "Fig. 7 setup over (v1(0), omega(0)) on a 64 x 64 grid to T = 100")
+    b.add_argument(
+        "--config",
+        help="TOML file (see mlvjax.app.config.ScanConfig); default: "
+        "Fig. 7 setup over (v1(0), omega(0)) on a 64 x 64 grid to T = 100",
+    )
     b.add_argument("--out", default="out/basin", help="the scan's store (default: out/basin)")
-    b.add_argument("--workers", type=int, help="run the chunks on a Dask LocalCluster of this "
-                   "many worker processes (the cores shared among them)")
-    b.add_argument("--scheduler", help="run the chunks on the Dask cluster at this address "
-                   "(e.g. tcp://host:8786; see docs/scans.md for SLURM and GPU clusters)")
+    b.add_argument(
+        "--workers",
+        type=int,
+        help="run the chunks on a Dask LocalCluster of this "
+        "many worker processes (the cores shared among them)",
+    )
+    b.add_argument(
+        "--scheduler",
+        help="run the chunks on the Dask cluster at this address "
+        "(e.g. tcp://host:8786; see docs/scans.md for SLURM and GPU clusters)",
+    )
     b.add_argument("--maps-only", action="store_true", help="only draw the maps of a finished scan")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_basin)

@@ -123,8 +123,10 @@ class VehicleSection(_Section):
     def _inapplicable(self):
         if self.reduced is None:
             return set(), ""
-        return (set(type(self).model_fields) - {"reduced"},
-                "give either reduced or the physical parameters, not both (got {given})")
+        return (
+            set(type(self).model_fields) - {"reduced"},
+            "give either reduced or the physical parameters, not both (got {given})",
+        )
 
     def build(self) -> Vehicle:
         if self.reduced is not None:
@@ -158,8 +160,10 @@ class PiecewiseLinearRotorSection(_Section):
         return PiecewiseLinearRotor(period=self.period, values=self.values)
 
 
-RotorSection = Annotated[ZeroRotorSection | FourierRotorSection | PiecewiseLinearRotorSection,
-                         Field(discriminator="kind")]
+RotorSection = Annotated[
+    ZeroRotorSection | FourierRotorSection | PiecewiseLinearRotorSection,
+    Field(discriminator="kind"),
+]
 
 
 def _with_default(data: Any, table: str, key: str, default: str) -> Any:
@@ -185,12 +189,16 @@ class InitialSection(_Section):
         n = v1.size
         phi = np.asarray(np.zeros(N) if self.phi is None else self.phi, dtype=float)
         if phi.shape[-1:] != (N,) and not (N == 0 and phi.size == 0):
-            raise ValueError(f"[initial] phi must have N = {N} entries, got {phi.shape[-1] if phi.ndim else 1}")
+            raise ValueError(
+                f"[initial] phi must have N = {N} entries, got {phi.shape[-1] if phi.ndim else 1}"
+            )
         try:
             omega = np.broadcast_to(np.asarray(self.omega, dtype=float), (n,))
             phi = np.broadcast_to(phi.reshape(-1, N) if N else np.zeros((n, 0)), (n, N))
         except ValueError:
-            raise ValueError(f"[initial] v1, omega and phi must give the same number of states ({n})") from None
+            raise ValueError(
+                f"[initial] v1, omega and phi must give the same number of states ({n})"
+            ) from None
         y0 = np.concatenate([v1[:, None], omega[:, None], phi], axis=1)
         return y0[0] if n == 1 else y0
 
@@ -199,8 +207,9 @@ def diffrax_solver(name: str) -> diffrax.AbstractSolver:
     """A diffrax solver instance from its class name ("Tsit5", "Dopri8", "Kvaerno5", ...)."""
     cls = getattr(diffrax, name, None)
     if not (isinstance(cls, type) and issubclass(cls, diffrax.AbstractSolver)):
-        raise ValueError(f"must name a diffrax solver (Tsit5, Dopri5, Dopri8, Kvaerno5, ...), "
-                         f"got {name!r}")
+        raise ValueError(
+            f"must name a diffrax solver (Tsit5, Dopri5, Dopri8, Kvaerno5, ...), got {name!r}"
+        )
     return cls()
 
 
@@ -219,8 +228,12 @@ class SolverSection(_Section):
         return name
 
     def settings(self) -> SolverSettings:
-        return SolverSettings(solver=diffrax_solver(self.solver), rtol=self.rtol,
-                              atol=self.atol, max_steps=self.max_steps)
+        return SolverSettings(
+            solver=diffrax_solver(self.solver),
+            rtol=self.rtol,
+            atol=self.atol,
+            max_steps=self.max_steps,
+        )
 
 
 class SolveSection(SolverSection):
@@ -234,14 +247,19 @@ class SolveSection(SolverSection):
 
 def _fig7_vehicle() -> VehicleSection:
     v = presets.fig7_vehicle()
-    return VehicleSection(**{k: np.asarray(getattr(v, k)).tolist()
-                             for k in ("m0", "I0", "a0", "m", "I", "a", "c")})
+    return VehicleSection(
+        **{k: np.asarray(getattr(v, k)).tolist() for k in ("m0", "I0", "a0", "m", "I", "a", "c")}
+    )
 
 
 def _fig7_rotor() -> FourierRotorSection:
     r = presets.fig7_rotor()
-    return FourierRotorSection(kind="fourier", period=float(r.period), cos=np.asarray(r.cos).tolist(),
-                               sin=np.asarray(r.sin).tolist())
+    return FourierRotorSection(
+        kind="fourier",
+        period=float(r.period),
+        cos=np.asarray(r.cos).tolist(),
+        sin=np.asarray(r.sin).tolist(),
+    )
 
 
 def _fig7_initial() -> InitialSection:
@@ -264,8 +282,10 @@ class _Problem(_Section):
 
     def build_initial(self, N: int) -> np.ndarray:
         if "initial" not in self.model_fields_set and N != 2:
-            raise ValueError(f"[initial] is missing for a vehicle with N = {N} (the default "
-                             "initial state is the Fig. 7 one, N = 2)")
+            raise ValueError(
+                f"[initial] is missing for a vehicle with N = {N} (the default "
+                "initial state is the Fig. 7 one, N = 2)"
+            )
         return self.initial.build(N)
 
 
@@ -307,8 +327,9 @@ class FourierWaveformSection(_Section):
         return FourierWaveform(self.period, limits, self.harmonics)
 
 
-WaveformSection = Annotated[PiecewiseLinearWaveformSection | FourierWaveformSection,
-                            Field(discriminator="family")]
+WaveformSection = Annotated[
+    PiecewiseLinearWaveformSection | FourierWaveformSection, Field(discriminator="family")
+]
 
 
 class ObjectiveSection(SolverSection):
@@ -330,8 +351,10 @@ class ObjectiveSection(SolverSection):
         return self
 
     def _inapplicable(self):
-        return ({"window"} if self.kind == "final_speed" else set(),
-                "window applies to kind = 'cube_rate' only")
+        return (
+            {"window"} if self.kind == "final_speed" else set(),
+            "window applies to kind = 'cube_rate' only",
+        )
 
     def build(self) -> dict:
         """The keyword arguments of ``speed_objective``."""
@@ -351,8 +374,10 @@ class OptimizerSection(_Section):
     tol: Annotated[float, Field(ge=0)] = 1e-6
 
     def _inapplicable(self):
-        return ({"learning_rate", "schedule"} if self.name == "lbfgs" else set(),
-                "{given} apply to name = 'adam' only (L-BFGS sets its steps by a line search)")
+        return (
+            {"learning_rate", "schedule"} if self.name == "lbfgs" else set(),
+            "{given} apply to name = 'adam' only (L-BFGS sets its steps by a line search)",
+        )
 
     def build(self) -> optax.GradientTransformation:
         if self.name == "lbfgs":
@@ -408,8 +433,10 @@ class SampleSection(SolverSection):
         # the defaults of the kind, filled in so that the resolved config says them
         if self.kind == "grid" and self.shape is None:
             if len(self.names) > 2:  # 64 along each of d names would be 64^d points
-                raise ValueError(f"a grid of {len(self.names)} names needs shape (the default, "
-                                 "64 points along each name, is for one or two)")
+                raise ValueError(
+                    f"a grid of {len(self.names)} names needs shape (the default, "
+                    "64 points along each name, is for one or two)"
+                )
             object.__setattr__(self, "shape", [64] * len(self.names))
         if self.kind != "grid" and self.seed is None:
             object.__setattr__(self, "seed", 0)
@@ -418,14 +445,23 @@ class SampleSection(SolverSection):
 
     def _inapplicable(self):
         if self.kind == "grid":
-            return {"n", "seed"}, "n and seed apply to a random or lowdiscrepancy sample, not a grid"
+            return {
+                "n",
+                "seed",
+            }, "n and seed apply to a random or lowdiscrepancy sample, not a grid"
         return {"shape"}, f"shape applies to a grid, not a {self.kind} sample (give n)"
 
     def sample(self) -> Sample:
         grid = self.kind == "grid"
-        return Sample(names=tuple(self.names), kind=self.kind, lo=self.lo, hi=self.hi,
-                      shape=tuple(self.shape) if grid else (), n=0 if grid else self.n,
-                      seed=0 if grid else self.seed)
+        return Sample(
+            names=tuple(self.names),
+            kind=self.kind,
+            lo=self.lo,
+            hi=self.hi,
+            shape=tuple(self.shape) if grid else (),
+            n=0 if grid else self.n,
+            seed=0 if grid else self.seed,
+        )
 
 
 class ClassifySection(_Section):
@@ -475,7 +511,7 @@ _UNION_MEMBERS = ("float", "int", "str", "bool", "list", "dict", "none", "tuple"
 
 
 def _key(err: dict) -> str:
-    """"[table] key" of a pydantic error, without the parts that pydantic adds to the path
+    """ "[table] key" of a pydantic error, without the parts that pydantic adds to the path
     (the tag of a discriminated table, the member of a union such as float | list[float])."""
     loc = [str(x) for x in err["loc"]]
     if len(loc) > 2 and loc[0] in _TAGGED_TABLES:
@@ -493,7 +529,9 @@ def _message(e: pydantic.ValidationError, source: str) -> str:
     err = e.errors()[0]
     key = _key(err)
     msg = err["msg"].removeprefix("Value error, ")
-    given = f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
+    given = (
+        f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
+    )
     more = f" (and {e.error_count() - 1} more)" if e.error_count() > 1 else ""
     return f"{source}: {key}: {msg}{given}{more}".replace(": : ", ": ")
 

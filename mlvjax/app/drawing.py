@@ -64,16 +64,25 @@ def vehicle_shapes(x, y, psi, phi, vehicle) -> Shapes:
     # each wheel pair: an axle across the axis, a wheel at each end
     left, right = w + 1.35 * half * nrm, w - 1.35 * half * nrm
     along = 0.12 * unit * tau
-    segments = np.stack([np.stack([left, right], -2), np.stack([left - along, left + along], -2),
-                         np.stack([right - along, right + along], -2)], axis=-3)
+    segments = np.stack(
+        [
+            np.stack([left, right], -2),
+            np.stack([left - along, left + along], -2),
+            np.stack([right - along, right + along], -2),
+        ],
+        axis=-3,
+    )
     segments = segments.reshape(segments.shape[:-4] + (-1, 2, 2))  # (..., 3 (N+1), 2, 2)
-    return Shapes(np.concatenate([sleigh, trailers], axis=-3), segments, h[..., :-1, :], com, w, tau)
+    return Shapes(
+        np.concatenate([sleigh, trailers], axis=-3), segments, h[..., :-1, :], com, w, tau
+    )
 
 
 def _box(a, b, normal, half):
     """The rectangles from a to b (..., 2) of half-width half: (..., 4, 2)."""
-    return np.stack([a + half * normal, b + half * normal, b - half * normal, a - half * normal],
-                    axis=-2)
+    return np.stack(
+        [a + half * normal, b + half * normal, b - half * normal, a - half * normal], axis=-2
+    )
 
 
 class VehicleArtist:
@@ -82,14 +91,31 @@ class VehicleArtist:
 
     def __init__(self, ax, vehicle, shapes: Shapes, *, zorder: int = 3):
         unit = scale_of(vehicle)
-        self.bodies = [ax.add_patch(Polygon(b, closed=True, fc=BODY_COLOURS[i % 6],
-                                            ec=EDGE_COLOURS[i % 6], lw=1.2, zorder=zorder))
-                       for i, b in enumerate(shapes.bodies)]
-        self.wheels = ax.add_collection(LineCollection(
-            shapes.segments, colors="k", zorder=zorder + 1,
-            linewidths=[0.8, 3.5, 3.5] * len(shapes.bodies)))  # thin axle, thick wheels
-        self.hinges = [ax.add_patch(Circle(p, 0.03 * unit, fc="white", ec="k", lw=1,
-                                           zorder=zorder + 2)) for p in shapes.hinges]
+        self.bodies = [
+            ax.add_patch(
+                Polygon(
+                    b,
+                    closed=True,
+                    fc=BODY_COLOURS[i % 6],
+                    ec=EDGE_COLOURS[i % 6],
+                    lw=1.2,
+                    zorder=zorder,
+                )
+            )
+            for i, b in enumerate(shapes.bodies)
+        ]
+        self.wheels = ax.add_collection(
+            LineCollection(
+                shapes.segments,
+                colors="k",
+                zorder=zorder + 1,
+                linewidths=[0.8, 3.5, 3.5] * len(shapes.bodies),
+            )
+        )  # thin axle, thick wheels
+        self.hinges = [
+            ax.add_patch(Circle(p, 0.03 * unit, fc="white", ec="k", lw=1, zorder=zorder + 2))
+            for p in shapes.hinges
+        ]
         (self.centres,) = ax.plot(*shapes.centres.T, "o", ms=4, color="k", zorder=zorder + 2)
 
     def update(self, shapes: Shapes) -> None:

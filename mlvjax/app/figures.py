@@ -42,8 +42,11 @@ KIND_STYLE = {  # marker, colour
 # text says; (b) "different mu_1 and mu_2", which the paper does not give: ours is (0.5, 1).
 FIG4_PANELS = {
     "a": ("mu = 0 (eq. (15))", (0.0, 0.0), np.array([3.143592654, 3.143902055, 3.147201199])),
-    "b": ("mu = (0.5, 1) (not given in the paper)", (0.5, 1.0),
-          np.array([3.141602654, 3.141604201, 3.141620697])),
+    "b": (
+        "mu = (0.5, 1) (not given in the paper)",
+        (0.5, 1.0),
+        np.array([3.141602654, 3.141604201, 3.141620697]),
+    ),
 }
 FIG4_H = 0.5  # the energy level: it sets the time unit only (eq_vartheta has no h)
 FIG4_TAU = 60.0
@@ -84,7 +87,9 @@ def fig3(out: Path) -> list[Path]:
     g = np.linspace(0, 2 * np.pi, 41)
     P1, P2 = np.meshgrid(g, g, indexing="xy")
     field = jax.vmap(lambda p: manifold_vector_field(0.0, p, red))
-    F = np.asarray(field(jnp.asarray(np.stack([P1.ravel(), P2.ravel()], -1)))).reshape(P1.shape + (2,))
+    F = np.asarray(field(jnp.asarray(np.stack([P1.ravel(), P2.ravel()], -1)))).reshape(
+        P1.shape + (2,)
+    )
     fp = theory.fixed_points(vehicle)
     kinds = dict(zip(fp.labels, fp.kinds))
     seps = theory.separatrices(vehicle)
@@ -99,20 +104,38 @@ def fig3(out: Path) -> list[Path]:
         for dx in (0, 2 * np.pi):
             for dy in (0, 2 * np.pi):
                 marker, colour = _style(kinds[lab])
-                ax.plot(p[0] + dx, p[1] + dy, marker, color=colour, ms=10, mec="k",
-                        label=kinds[lab] if kinds[lab] not in shown else None)
+                ax.plot(
+                    p[0] + dx,
+                    p[1] + dy,
+                    marker,
+                    color=colour,
+                    ms=10,
+                    mec="k",
+                    label=kinds[lab] if kinds[lab] not in shown else None,
+                )
                 shown.add(kinds[lab])
-    ax.set(xlim=(0, 2 * np.pi), ylim=(0, 2 * np.pi), xlabel=r"$\varphi_1$", ylabel=r"$\varphi_2$",
-           title=r"Fig. 3: phase portrait on $\mathcal{M}_+^2$, $c_1 = 1$, $c_2 = 1.5$")
+    ax.set(
+        xlim=(0, 2 * np.pi),
+        ylim=(0, 2 * np.pi),
+        xlabel=r"$\varphi_1$",
+        ylabel=r"$\varphi_2$",
+        title=r"Fig. 3: phase portrait on $\mathcal{M}_+^2$, $c_1 = 1$, $c_2 = 1.5$",
+    )
     ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
     out.mkdir(parents=True, exist_ok=True)
     png, npz = out / "fig3_phase_portrait.png", out / "fig3_phase_portrait.npz"
     fig.savefig(png, dpi=130)
-    np.savez(npz, grid=g, field=F, fixed_points=pts, labels=np.array(labels),
-             kinds=np.array([kinds[lab] for lab in labels]),
-             separatrices=np.stack([s.phi for s in seps]),
-             separatrix_from=np.array([s.saddle for s in seps]),
-             separatrix_to=np.array([str(s.target) for s in seps]))
+    np.savez(
+        npz,
+        grid=g,
+        field=F,
+        fixed_points=pts,
+        labels=np.array(labels),
+        kinds=np.array([kinds[lab] for lab in labels]),
+        separatrices=np.stack([s.phi for s in seps]),
+        separatrix_from=np.array([s.saddle for s in seps]),
+        separatrix_to=np.array([str(s.target) for s in seps]),
+    )
     return [png, npz]
 
 
@@ -132,8 +155,9 @@ def fig4_runs():
     for case, (_, mu, x0) in FIG4_PANELS.items():
         vehicle = fig4_vehicle(mu)
         y0 = np.concatenate([x0, [0.0, FIG4_H]])
-        el = simulate(vehicle, ZeroRotor(), y0, FIG4_TAU, saveat=taus, form=EnergyForm(),
-                      settings=REFERENCE)
+        el = simulate(
+            vehicle, ZeroRotor(), y0, FIG4_TAU, saveat=taus, form=EnergyForm(), settings=REFERENCE
+        )
         t1 = float(el.t[-1])
         y0_t = np.asarray(from_energy_level(y0, vehicle.reduced()))
         turns = theory.u_turns(vehicle, ZeroRotor(), y0_t, t1, settings=REFERENCE)
@@ -160,10 +184,16 @@ def fig4_to_6(out: Path) -> list[Path]:
         for p in sorted({tuple(p) for p in near[close]}):
             ax.scatter(*p, s=40, color="k")
             ax.text(*p, _tex_label(p), fontsize=8)
-        ax.set(xlabel=r"$\vartheta$", ylabel=r"$\varphi_1$", zlabel=r"$\varphi_2$",
-               title=f"({case}) {mu_name}")
-    fig.suptitle(r"Fig. 4: separatrix of $\Sigma_-^{(\pi,\pi)}$, $b = 0.5$, $m = 3$, $J = 1$, "
-                 r"$c = (1, 1.5)$")
+        ax.set(
+            xlabel=r"$\vartheta$",
+            ylabel=r"$\varphi_1$",
+            zlabel=r"$\varphi_2$",
+            title=f"({case}) {mu_name}",
+        )
+    fig.suptitle(
+        r"Fig. 4: separatrix of $\Sigma_-^{(\pi,\pi)}$, $b = 0.5$, $m = 3$, $J = 1$, "
+        r"$c = (1, 1.5)$"
+    )
     paths = [out / "fig4_separatrix.png"]
     fig.savefig(paths[0], dpi=130)
 
@@ -201,17 +231,33 @@ def write_dataset(sol, vehicle, path: Path) -> None:
     ds = sol.to_xarray()
     paths = np.asarray(wheel_paths(sol, vehicle))  # (time, platform, 2)
     ds = ds.assign_coords(platform=("platform", np.array(platform_names(vehicle.N), dtype=object)))
-    ds["wheel_x"] = (("time", "platform"), paths[..., 0], {"long_name": "x of the platform's wheel pair"})
-    ds["wheel_y"] = (("time", "platform"), paths[..., 1], {"long_name": "y of the platform's wheel pair"})
+    ds["wheel_x"] = (
+        ("time", "platform"),
+        paths[..., 0],
+        {"long_name": "x of the platform's wheel pair"},
+    )
+    ds["wheel_y"] = (
+        ("time", "platform"),
+        paths[..., 1],
+        {"long_name": "y of the platform's wheel pair"},
+    )
     ds.attrs["versions"] = json.dumps(versions())
     # zarr format 2 with consolidated metadata: opens in one line, without warnings, in any
     # zarr reader (format 3 has no consolidated metadata in its specification yet)
     ds.to_zarr(path, mode="w", zarr_format=2, consolidated=True)
 
 
-def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
-                      settings: SolverSettings = SolverSettings(),
-                      titles: tuple[str, str] | None = None) -> dict:
+def trajectory_figure(
+    vehicle,
+    rotor,
+    y0,
+    saveat,
+    out_dir: Path,
+    stem: str,
+    *,
+    settings: SolverSettings = SolverSettings(),
+    titles: tuple[str, str] | None = None,
+) -> dict:
     """Solve one trajectory with kinematics over the save times ``saveat`` (from saveat[0]
     to saveat[-1]) and write <stem>.png (the Fig. 7 panels with Proposition 2's amplitudes
     where they apply, and the Fig. 9 wheel-pair paths) and <stem>.zarr (the labelled states
@@ -225,8 +271,9 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SolveFailedWarning)  # reported in the summary
-        sol = simulate(vehicle, rotor, y0, t1, t0=t0, saveat=saveat, settings=settings,
-                       kinematics=True)
+        sol = simulate(
+            vehicle, rotor, y0, t1, t0=t0, saveat=saveat, settings=settings, kinematics=True
+        )
     elapsed = time.perf_counter() - start
     reached = np.flatnonzero(np.all(np.isfinite(np.asarray(sol.ys)), axis=-1))
     shown = sol.select_saves(reached)
@@ -236,13 +283,16 @@ def trajectory_figure(vehicle, rotor, y0, saveat, out_dir: Path, stem: str, *,
     files = [f"{stem}.zarr"]
     if titles is None:
         y = np.asarray(y0, dtype=float)
-        run = (f"N = {vehicle.N}, {describe_rotor(rotor)}, v1(0) = {y[0]:g}, "
-               f"t in [{t0:g}, {t1:g}]")
-        titles = (run + ("; red: Proposition 2" if "env_omega" in series else ""),
-                  "wheel-pair paths (sleigh red, trailers blue, black)")
+        run = f"N = {vehicle.N}, {describe_rotor(rotor)}, v1(0) = {y[0]:g}, t in [{t0:g}, {t1:g}]"
+        titles = (
+            run + ("; red: Proposition 2" if "env_omega" in series else ""),
+            "wheel-pair paths (sleigh red, trailers blue, black)",
+        )
     if len(series["t"]) >= 2:
-        window = (np.asarray(hinges(shown.x, shown.y, shown.psi, shown.phi, vehicle.c)),
-                  np.asarray(tangents(shown.psi, shown.phi))[:, 0])
+        window = (
+            np.asarray(hinges(shown.x, shown.y, shown.psi, shown.phi, vehicle.c)),
+            np.asarray(tangents(shown.psi, shown.phi))[:, 0],
+        )
         save_demo_figure(out_dir / f"{stem}.png", series, paths, titles, window=window)
         files.append(f"{stem}.png")
     red = vehicle.reduced()
@@ -277,7 +327,9 @@ def describe_rotor(rotor) -> str:
             return "k = sin t" if sin[0] == 1 else f"k = {sin[0]:g} sin t"
         return f"k: Fourier, {len(sin)} harmonics, P = {float(rotor.period):.3g}"
     period = getattr(rotor, "period", None)
-    return f"k: {type(rotor).__name__}" + (f", P = {float(period):.3g}" if period is not None and np.ndim(period) == 0 else "")
+    return f"k: {type(rotor).__name__}" + (
+        f", P = {float(period):.3g}" if period is not None and np.ndim(period) == 0 else ""
+    )
 
 
 def _finite_or_none(x) -> float | None:
@@ -297,28 +349,50 @@ def fig7_9(out: Path) -> list[Path]:
     forms of the law, fig7_long_run.png) and the fitted exponent and prefactor of
     v1 ~ A t^gamma over [1e4, 1e5] (written to fig8_phi1_late.json)."""
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    summary = trajectory_figure(vehicle, rotor, fig7_initial(), np.linspace(0.0, 2000.0, 20001),
-                                out, "fig7_9", titles=FIG7_9_TITLES)  # the Fig. 7 setup to 2000
+    summary = trajectory_figure(
+        vehicle,
+        rotor,
+        fig7_initial(),
+        np.linspace(0.0, 2000.0, 20001),
+        out,
+        "fig7_9",
+        titles=FIG7_9_TITLES,
+    )  # the Fig. 7 setup to 2000
     (out / "fig7_9.json").write_text(json.dumps(summary, indent=2))
     dataset, png = (out / f for f in summary["files"])
 
     late = np.linspace(FIG8_T1 - FIG8_WINDOW, FIG8_T1, 3001)
     log = np.geomspace(1.0, FIG8_T1 - FIG8_WINDOW, 1000, endpoint=False)
-    sol_all = simulate(vehicle, rotor, fig7_initial(), FIG8_T1, saveat=np.concatenate([log, late]),
-                       settings=SolverSettings(max_steps=10**7))
+    sol_all = simulate(
+        vehicle,
+        rotor,
+        fig7_initial(),
+        FIG8_T1,
+        saveat=np.concatenate([log, late]),
+        settings=SolverSettings(max_steps=10**7),
+    )
     sol_all.raise_if_failed()
     fit = asymptotics.fit_power_law(sol_all.ts, sol_all.v1, FIG8_T1 / 10)
     rate = asymptotics.cube_growth_rate(sol_all.ts, sol_all.v1, FIG8_T1 / 10)
     D = float(asymptotics.Delta(vehicle, rotor))
     numbers = {
         "t_window": [FIG8_T1 / 10, FIG8_T1],
-        "exponent": float(fit["exponent"]), "exponent_err": float(fit["exponent_err"]),
-        "prefactor": float(fit["prefactor"]), "prefactor_err": float(fit["prefactor_err"]),
-        "Delta": D, "Delta_cbrt": D ** (1 / 3), "rate_of_v1_cubed_over_Delta": float(rate) / D,
+        "exponent": float(fit["exponent"]),
+        "exponent_err": float(fit["exponent_err"]),
+        "prefactor": float(fit["prefactor"]),
+        "prefactor_err": float(fit["prefactor_err"]),
+        "Delta": D,
+        "Delta_cbrt": D ** (1 / 3),
+        "rate_of_v1_cubed_over_Delta": float(rate) / D,
         # over the last 40 log-spaced saves, t in [6.3e4, 1e5] (the dense window resolves the
         # rotor's ripple)
-        "local_exponent_end": float(np.mean(asymptotics.local_exponent(
-            sol_all.ts[len(log) - 40 : len(log)], sol_all.v1[len(log) - 40 : len(log)]))),
+        "local_exponent_end": float(
+            np.mean(
+                asymptotics.local_exponent(
+                    sol_all.ts[len(log) - 40 : len(log)], sol_all.v1[len(log) - 40 : len(log)]
+                )
+            )
+        ),
     }
     sol8 = sol_all.select_saves(slice(len(log), None))
     s8 = speedup_series(sol8, vehicle, rotor, v1_0=fig7_initial()[0])
@@ -327,15 +401,20 @@ def fig7_9(out: Path) -> list[Path]:
     ax.plot(late, s8["phi"][:, 0], "k", lw=1, label=r"$\varphi_1(t)$")
     ax.plot(late, law[:, 0], "r--", lw=1, label="eq. (33) with $\\dot k(t)$, effective time")
     ax.plot(late, s8["env_phi"][:, 0], "r", late, -s8["env_phi"][:, 0], "r", lw=1)
-    ax.set(xlabel="t", ylabel=r"$\varphi_1$", title=f"Fig. 8: $\\varphi_1$ at large times (t near {FIG8_T1:.0f})")
+    ax.set(
+        xlabel="t",
+        ylabel=r"$\varphi_1$",
+        title=f"Fig. 8: $\\varphi_1$ at large times (t near {FIG8_T1:.0f})",
+    )
     ax.legend(loc="upper right", fontsize="small")
     png8, npz8 = out / "fig8_phi1_late.png", out / "fig8_phi1_late.npz"
     fig.savefig(png8, dpi=130)
     np.savez(npz8, t=late, phi=s8["phi"], law=law, envelope=s8["env_phi"])
     json8 = out / "fig8_phi1_late.json"
     json8.write_text(json.dumps(numbers, indent=2))
-    long_run = _long_run_figure(sol_all.select_saves(slice(0, len(log))), vehicle, rotor, numbers,
-                                out / "fig7_long_run.png")
+    long_run = _long_run_figure(
+        sol_all.select_saves(slice(0, len(log))), vehicle, rotor, numbers, out / "fig7_long_run.png"
+    )
     return [png, dataset, out / "fig7_9.json", png8, npz8, json8, long_run]
 
 
@@ -344,14 +423,16 @@ def _long_run_figure(sol, vehicle, rotor, numbers: dict, png: Path) -> Path:
     s = speedup_series(sol, vehicle, rotor, v1_0=fig7_initial()[0])
     fig, ax = subplots(figsize=(8, 4.6), layout="constrained")
     plot_scaled_speed(ax, s, log_t=True)
-    ax.set(ylim=(0, 3 * numbers["Delta_cbrt"]),
-           title=rf"Fig. 7 continued to t = {FIG8_T1:.0f}: $t^{{-1/3}} v_1$ = {s['v1_scaled'][-1]:.3f} at "
-                 rf"the end, $\Delta^{{1/3}}$ = {numbers['Delta_cbrt']:.3f}" "\n"
-                 rf"fit $v_1 \sim A t^\gamma$ on [1e4, 1e5]: $\gamma$ = {numbers['exponent']:.4f}, "
-                 rf"A = {numbers['prefactor']:.3f}")
+    ax.set(
+        ylim=(0, 3 * numbers["Delta_cbrt"]),
+        title=rf"Fig. 7 continued to t = {FIG8_T1:.0f}: $t^{{-1/3}} v_1$ = {s['v1_scaled'][-1]:.3f} at "
+        rf"the end, $\Delta^{{1/3}}$ = {numbers['Delta_cbrt']:.3f}"
+        "\n"
+        rf"fit $v_1 \sim A t^\gamma$ on [1e4, 1e5]: $\gamma$ = {numbers['exponent']:.4f}, "
+        rf"A = {numbers['prefactor']:.3f}",
+    )
     fig.savefig(png, dpi=130)
     return png
-
 
 
 def fig1(out: Path) -> list[Path]:

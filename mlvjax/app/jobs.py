@@ -63,9 +63,16 @@ class SimulateJob:
     def run(self, out: Path) -> dict:
         cfg = self.config
         vehicle = cfg.vehicle.build()
-        return trajectory_figure(vehicle, cfg.rotor.build(), cfg.build_initial(vehicle.N),
-                                 cfg.solve.saveat(), out, self.stem, settings=cfg.solve.settings(),
-                                 titles=self.titles)
+        return trajectory_figure(
+            vehicle,
+            cfg.rotor.build(),
+            cfg.build_initial(vehicle.N),
+            cfg.solve.saveat(),
+            out,
+            self.stem,
+            settings=cfg.solve.settings(),
+            titles=self.titles,
+        )
 
 
 @dataclasses.dataclass
@@ -87,10 +94,18 @@ class AnimateJob:
         if cfg.solve.t0 != 0.0:
             raise ValueError(f"[solve] t0 = {cfg.solve.t0}: an animation starts at t0 = 0")
         vehicle, rotor = cfg.vehicle.build(), cfg.rotor.build()
-        return animate(vehicle, rotor, cfg.build_initial(vehicle.N), cfg.solve.t1,
-                       out / f"{self.stem}.{self.fmt}", duration=cfg.solve.n_save / self.fps,
-                       fps=self.fps, fmt=self.fmt, settings=cfg.solve.settings(),
-                       title=f"N = {vehicle.N}, {describe_rotor(rotor)}")
+        return animate(
+            vehicle,
+            rotor,
+            cfg.build_initial(vehicle.N),
+            cfg.solve.t1,
+            out / f"{self.stem}.{self.fmt}",
+            duration=cfg.solve.n_save / self.fps,
+            fps=self.fps,
+            fmt=self.fmt,
+            settings=cfg.solve.settings(),
+            title=f"N = {vehicle.N}, {describe_rotor(rotor)}",
+        )
 
 
 @dataclasses.dataclass
@@ -114,9 +129,14 @@ class FiguresJob:
             files[name] = [str(Path(p).relative_to(out)) for p in FIGURES[name](out)]
             seconds[name] = time.perf_counter() - start
             if self.report:
-                print(f"{name}: {', '.join(str(out / p) for p in files[name])} ({seconds[name]:.1f} s)")
-        return {"figures": files, "seconds": seconds,
-                "files": [f for fs in files.values() for f in fs]}
+                print(
+                    f"{name}: {', '.join(str(out / p) for p in files[name])} ({seconds[name]:.1f} s)"
+                )
+        return {
+            "figures": files,
+            "seconds": seconds,
+            "files": [f for fs in files.values() for f in fs],
+        }
 
 
 @dataclasses.dataclass
@@ -141,30 +161,57 @@ class OptimizeJob:
         raw0 = waveform.sinusoid(cfg.waveform.start_harmonic)
         opt = cfg.optimizer
         result = optimize_design(
-            lambda raw: (vehicle, waveform.rotor(raw)), raw0, y0, cfg.objective.T,
-            objective=cfg.objective.build(), optimizer=opt.build(), steps=opt.steps,
-            patience=opt.patience, tol=opt.tol, checkpoint=checkpoint,
-            fingerprint=fingerprint(cfg.model_dump(), y0), progress=self.progress)
+            lambda raw: (vehicle, waveform.rotor(raw)),
+            raw0,
+            y0,
+            cfg.objective.T,
+            objective=cfg.objective.build(),
+            optimizer=opt.build(),
+            steps=opt.steps,
+            patience=opt.patience,
+            tol=opt.tol,
+            checkpoint=checkpoint,
+            fingerprint=fingerprint(cfg.model_dump(), y0),
+            progress=self.progress,
+        )
         rotor = result.rotor
         closed = optimum_mean_kdot_sq(waveform)
         optimum = closed if closed is not None else family_optimum(waveform)[0]
         kd2 = float(rotor.mean_kdot_sq())
-        np.savetxt(out / "history.csv", np.column_stack([result.history, result.grad_norm]),
-                   delimiter=",", header="objective,grad_norm", comments="")
+        np.savetxt(
+            out / "history.csv",
+            np.column_stack([result.history, result.grad_norm]),
+            delimiter=",",
+            header="objective,grad_norm",
+            comments="",
+        )
         files = ["waveform.json", "history.csv", "config.toml"]
         if result.steps:  # a solve that fails at the start leaves no history to draw
-            plot_rotor_designs([{"title": f"{cfg.waveform.family}: <kdot^2> = {kd2:.4g}", "rotor": rotor,
-                                 "history": result.history, "start": waveform.rotor(raw0),
-                                 "reference": bang_bang_rotor(waveform.period, waveform.limits)}],
-                               out / "optimize.png")
+            plot_rotor_designs(
+                [
+                    {
+                        "title": f"{cfg.waveform.family}: <kdot^2> = {kd2:.4g}",
+                        "rotor": rotor,
+                        "history": result.history,
+                        "start": waveform.rotor(raw0),
+                        "reference": bang_bang_rotor(waveform.period, waveform.limits),
+                    }
+                ],
+                out / "optimize.png",
+            )
             files.append("optimize.png")
         return {
-            "family": cfg.waveform.family, "stopped": result.stopped, "message": result.message,
-            "steps": result.steps, "resumed_from": result.resumed_from,
+            "family": cfg.waveform.family,
+            "stopped": result.stopped,
+            "message": result.message,
+            "steps": result.steps,
+            "resumed_from": result.resumed_from,
             "objective_start": float(result.history[0]) if result.steps else None,
-            "objective_best": result.value if result.steps else None, "raw": np.asarray(result.params).tolist(),
+            "objective_best": result.value if result.steps else None,
+            "raw": np.asarray(result.params).tolist(),
             "rotor": describe(rotor),
-            "mean_kdot_sq": kd2, "family_optimum_mean_kdot_sq": optimum,
+            "mean_kdot_sq": kd2,
+            "family_optimum_mean_kdot_sq": optimum,
             "kdot_sq_over_optimum": kd2 / optimum,
             "limit_usage": limit_usage(rotor, waveform.limits),
             "files": files,
@@ -196,25 +243,41 @@ class BasinJob:
                 ds = self._scan(out, client)
         n_points = int(np.prod([ds.sizes[d] for d in ds["fate"].dims]))
         done = int((np.asarray(ds["point_index"].values) >= 0).sum())
-        summary = {"points": done, "of": n_points, "complete": bool(ds.attrs["complete"]),
-                   "chunks_to_go": ds.attrs["chunks_total"] - ds.attrs["chunks_done"]}
+        summary = {
+            "points": done,
+            "of": n_points,
+            "complete": bool(ds.attrs["complete"]),
+            "chunks_to_go": ds.attrs["chunks_total"] - ds.attrs["chunks_done"],
+        }
         if not ds.attrs["complete"]:
             return {**summary, "files": []}
         plot_basin(ds, out / "basin.png")
         plot_scan_histograms(ds, out / "histograms.png")
-        return {**summary, "fates": fate_counts(ds),
-                "failed": int((np.asarray(ds["result"].values) != 0).sum()),
-                "solve_seconds": float(np.nansum(chunk_seconds(out))),
-                "files": ["basin.png", "histograms.png", "summary.json"]}
+        return {
+            **summary,
+            "fates": fate_counts(ds),
+            "failed": int((np.asarray(ds["result"].values) != 0).sum()),
+            "solve_seconds": float(np.nansum(chunk_seconds(out))),
+            "files": ["basin.png", "histograms.png", "summary.json"],
+        }
 
     def _scan(self, out: Path, client):
         cfg = self.config
         vehicle = cfg.vehicle.build()
-        return scan(vehicle, cfg.rotor.build(), cfg.build_initial(vehicle.N), cfg.scan.T,
-                    cfg.scan.sample(), out, classifier=cfg.classify.build(),
-                    tangents=cfg.tangents.build(), points_per_chunk=cfg.scan.points_per_chunk,
-                    client=client,
-                    progress=self.progress, settings=cfg.scan.settings())
+        return scan(
+            vehicle,
+            cfg.rotor.build(),
+            cfg.build_initial(vehicle.N),
+            cfg.scan.T,
+            cfg.scan.sample(),
+            out,
+            classifier=cfg.classify.build(),
+            tangents=cfg.tangents.build(),
+            points_per_chunk=cfg.scan.points_per_chunk,
+            client=client,
+            progress=self.progress,
+            settings=cfg.scan.settings(),
+        )
 
     def _client(self):
         if self.scheduler is not None:

@@ -83,7 +83,9 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
         ax.plot(t, -series["env_omega"], "r", lw=1)
         ax.plot(t, series["paper_omega"], "r--", t, -series["paper_omega"], "r--", lw=0.8)
         ax.plot([], [], "r--", lw=0.8, label="amplitude of eq. (24) as printed (in t)")
-        ax.set_ylim(-1.5 * series["env_omega"][len(t) // 10], 1.5 * series["env_omega"][len(t) // 10])
+        ax.set_ylim(
+            -1.5 * series["env_omega"][len(t) // 10], 1.5 * series["env_omega"][len(t) // 10]
+        )
         ax.legend(fontsize="small", loc="upper right")
     ax.set(xlabel="t", ylabel=r"$\omega$")
     for i in range(N):
@@ -92,7 +94,9 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
         ax.set(xlabel="t", ylabel=rf"$\varphi_{i + 1}$")
         if laws:
             ax.plot(t, series["env_phi"][:, i], "r", t, -series["env_phi"][:, i], "r", lw=1)
-            ax.plot(t, series["paper_phi"][:, i], "r--", t, -series["paper_phi"][:, i], "r--", lw=0.8)
+            ax.plot(
+                t, series["paper_phi"][:, i], "r--", t, -series["paper_phi"][:, i], "r--", lw=0.8
+            )
             scale = 1.5 * series["env_phi"][len(t) // 10, i]  # past the initial transient
             ax.set_ylim(-scale, scale)
     if N % 2:
@@ -105,9 +109,16 @@ def plot_scaled_speed(ax, series: dict[str, np.ndarray], log_t: bool = False) ->
     plot = ax.semilogx if log_t else ax.plot
     t = series["t"]
     plot(t, series["v1_scaled"], "k", lw=0.8, label="numerical solution")
-    plot(t, series["env_v1_scaled"], "r", lw=1,
-         label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$ (averaged law, effective time)")
-    plot(t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's law, eq. (24))")
+    plot(
+        t,
+        series["env_v1_scaled"],
+        "r",
+        lw=1,
+        label=r"$t^{-1/3}(v_1(0)^3 + \Delta t)^{1/3}$ (averaged law, effective time)",
+    )
+    plot(
+        t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's law, eq. (24))"
+    )
     ax.legend(fontsize="small")
     ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
 
@@ -136,8 +147,15 @@ def moving_frame(points: np.ndarray, origin: np.ndarray, direction: np.ndarray) 
     return np.stack([along, across], axis=-1)
 
 
-def plot_vehicle_window(ax, paths: np.ndarray, hinge_points: np.ndarray, heading: np.ndarray,
-                        n_instants: int = 4, lengths: float = 40.0, offsets_ax=None) -> None:
+def plot_vehicle_window(
+    ax,
+    paths: np.ndarray,
+    hinge_points: np.ndarray,
+    heading: np.ndarray,
+    n_instants: int = 4,
+    lengths: float = 40.0,
+    offsets_ax=None,
+) -> None:
     """Fig. 9's close view: the last ``lengths`` vehicle lengths of the sleigh's path in a
     frame moving with the vehicle's mean motion (its first axis along the chord of that
     stretch, so the straight drift of the whole path is taken out and the snaking of the
@@ -160,8 +178,13 @@ def plot_vehicle_window(ax, paths: np.ndarray, hinge_points: np.ndarray, heading
     origin = paths[window[0], 0]
     local = moving_frame(paths[window], origin, direction)
     for i in range(n_platforms):
-        ax.plot(local[:, i, 0], local[:, i, 1], color=PLATFORM_COLOURS[i % 6], lw=1.0,
-                label="sleigh" if i == 0 else f"trailer {i}")
+        ax.plot(
+            local[:, i, 0],
+            local[:, i, 1],
+            color=PLATFORM_COLOURS[i % 6],
+            lw=1.0,
+            label="sleigh" if i == 0 else f"trailer {i}",
+        )
     for idx in np.linspace(window[0] + len(window) // 8, window[-1], n_instants).astype(int):
         chain = moving_frame(hinge_points[idx], origin, direction)
         wheels = moving_frame(paths[idx], origin, direction)
@@ -169,14 +192,21 @@ def plot_vehicle_window(ax, paths: np.ndarray, hinge_points: np.ndarray, heading
         for i in range(n_platforms):
             ax.plot(*wheels[i], "o", color=PLATFORM_COLOURS[i % 6], ms=5, zorder=4)
         tip = moving_frame(paths[idx, 0] + 0.5 * length * heading[idx], origin, direction)
-        ax.annotate("", xy=tip, xytext=wheels[0], zorder=4,
-                    arrowprops={"arrowstyle": "-|>", "color": "red", "lw": 2})
+        ax.annotate(
+            "",
+            xy=tip,
+            xytext=wheels[0],
+            zorder=4,
+            arrowprops={"arrowstyle": "-|>", "color": "red", "lw": 2},
+        )
     ax.set(xlabel="along the mean motion", ylabel="across it (stretched)")
     ax.legend(loc="best", fontsize="small")
     if offsets_ax is not None:
         along = local[:, 0, 0]  # where every wheel pair has been (the trailers lag behind)
-        along = along[(along >= local[:, :, 0].min(axis=0).max())
-                      & (along <= local[:, :, 0].max(axis=0).min())]
+        along = along[
+            (along >= local[:, :, 0].min(axis=0).max())
+            & (along <= local[:, :, 0].max(axis=0).min())
+        ]
         for i in range(n_platforms):
             order = np.argsort(local[:, i, 0])
             n_i = np.interp(along, local[order, i, 0], local[order, i, 1])
@@ -185,16 +215,23 @@ def plot_vehicle_window(ax, paths: np.ndarray, hinge_points: np.ndarray, heading
         offsets_ax.set(xlabel="along the mean motion", ylabel="off the sleigh's path")
 
 
-def save_demo_figure(path, series, paths, titles: tuple[str, str] | None = None,
-                     window: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+def save_demo_figure(
+    path,
+    series,
+    paths,
+    titles: tuple[str, str] | None = None,
+    window: tuple[np.ndarray, np.ndarray] | None = None,
+) -> None:
     """The speedup panels (Fig. 7's layout) and the wheel-pair paths (Fig. 9's) side by
     side; with ``window`` = (hinge points, sleigh heading) the paths get a second panel, the
     close view of ``plot_vehicle_window``. titles: (left, right); default: what the panels
     show, without figure numbers (those belong to the paper's setups only)."""
     laws = "env_omega" in series
     if titles is None:
-        titles = ("velocities and angles" + ("; red: the amplitudes of Proposition 2" if laws else ""),
-                  "wheel-pair paths")
+        titles = (
+            "velocities and angles" + ("; red: the amplitudes of Proposition 2" if laws else ""),
+            "wheel-pair paths",
+        )
     fig = Figure(figsize=(14, 6.5), layout="constrained")
     left, right = fig.subfigures(1, 2, width_ratios=[1.6, 1])
     plot_speedup(left, series)
@@ -206,8 +243,11 @@ def save_demo_figure(path, series, paths, titles: tuple[str, str] | None = None,
         plot_wheel_paths(whole, paths)
         whole.set_title("the whole path", fontsize=9)
         plot_vehicle_window(close, paths, *window, offsets_ax=offsets)
-        close.set_title("the last 40 vehicle lengths, in a frame moving with the vehicle\n"
-                        "(the vehicle drawn at four instants)", fontsize=9)
+        close.set_title(
+            "the last 40 vehicle lengths, in a frame moving with the vehicle\n"
+            "(the vehicle drawn at four instants)",
+            fontsize=9,
+        )
         offsets.set_title("each wheel pair off the sleigh's path, same stretch", fontsize=9)
     right.suptitle(titles[1])
     fig.savefig(path, dpi=130)
@@ -254,9 +294,15 @@ def _fate_style(labels) -> dict:
     """cmap and norm of a fate map: one colour per class index of ``labels``."""
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
-    palette = ["0.15", "0.8"] + list(matplotlib.colormaps["tab10"].colors) + list(matplotlib.colormaps["Set3"].colors)
-    return {"cmap": ListedColormap(palette[: len(labels)]),
-            "norm": BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))}
+    palette = (
+        ["0.15", "0.8"]
+        + list(matplotlib.colormaps["tab10"].colors)
+        + list(matplotlib.colormaps["Set3"].colors)
+    )
+    return {
+        "cmap": ListedColormap(palette[: len(labels)]),
+        "norm": BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels)),
+    }
 
 
 def _basin_panels(ds) -> tuple[list, list[str]]:
@@ -266,19 +312,30 @@ def _basin_panels(ds) -> tuple[list, list[str]]:
     u_turns = [k for k in ds.data_vars if k.startswith("u_turns_")]
     trailers = sum(np.asarray(ds[k].values) for k in u_turns[1:]) if len(u_turns) > 1 else None
     v1 = np.asarray(ds["v1_final"].values)
-    candidates = [("fate", np.asarray(ds["fate"].values), "classes"),
-                  ("U-turns of the sleigh", np.asarray(ds[u_turns[0]].values), "counts")]
+    candidates = [
+        ("fate", np.asarray(ds["fate"].values), "classes"),
+        ("U-turns of the sleigh", np.asarray(ds[u_turns[0]].values), "counts"),
+    ]
     if trailers is not None:
         candidates.append(("U-turns of the trailers (sum)", trailers, "counts"))
-    candidates += [("jackknifed", np.asarray(ds["jackknife"].values).astype(int), "binary"),
-                   ("v1(T)", np.where(np.isfinite(v1), v1, np.nan), "field")]
+    candidates += [
+        ("jackknifed", np.asarray(ds["jackknife"].values).astype(int), "binary"),
+        ("v1(T)", np.where(np.isfinite(v1), v1, np.nan), "field"),
+    ]
     if "lyapunov" in ds:  # the scan's tangent outputs (TangentOutputs)
         lam = np.asarray(ds["lyapunov"].isel(exponent=0).values)
-        candidates.append(("largest Lyapunov exponent", np.where(np.isfinite(lam), lam, np.nan), "field"))
+        candidates.append(
+            ("largest Lyapunov exponent", np.where(np.isfinite(lam), lam, np.nan), "field")
+        )
     if "d_v1_d_y0" in ds:
         g = np.linalg.norm(np.asarray(ds["d_v1_d_y0"].values), axis=-1)
-        candidates.append(("log10 |d v1(T) / d y(0)|",
-                           np.where(np.isfinite(g) & (g > 0), np.log10(np.where(g > 0, g, 1.0)), np.nan), "field"))
+        candidates.append(
+            (
+                "log10 |d v1(T) / d y(0)|",
+                np.where(np.isfinite(g) & (g > 0), np.log10(np.where(g > 0, g, 1.0)), np.nan),
+                "field",
+            )
+        )
     if "d_v1_d_param" in ds:
         names = ds["parameter"].values
         for j, name in enumerate(names):
@@ -289,8 +346,10 @@ def _basin_panels(ds) -> tuple[list, list[str]]:
         finite = values[np.isfinite(values)] if kind == "field" else values
         if finite.size and np.all(finite == finite.reshape(-1)[0]):
             value = finite.reshape(-1)[0]
-            named = {"classes": lambda v: ds.attrs["labels"][int(v)],
-                     "binary": lambda v: ["no", "yes"][int(v)]}.get(kind, lambda v: f"{v:g}")
+            named = {
+                "classes": lambda v: ds.attrs["labels"][int(v)],
+                "binary": lambda v: ["no", "yes"][int(v)],
+            }.get(kind, lambda v: f"{v:g}")
             constant.append(f"{title}: {named(value)}")
         else:
             shown.append((title, values, kind))
@@ -311,8 +370,9 @@ def plot_basin(ds, path) -> None:
     grid = "point" not in ds.dims
     names = list(ds["fate"].dims) if grid else [k for k in ds.coords if k != "point"]
     panels, constant = _basin_panels(ds)
-    fig, axes = subplots(1, max(1, len(panels)), figsize=(5 * max(1, len(panels)), 4.6),
-                         squeeze=False)
+    fig, axes = subplots(
+        1, max(1, len(panels)), figsize=(5 * max(1, len(panels)), 4.6), squeeze=False
+    )
     for ax, (title, values, kind) in zip(axes[0], panels):
         if kind == "classes":
             kw = _fate_style(labels)
@@ -322,13 +382,22 @@ def plot_basin(ds, path) -> None:
             cmap = matplotlib.colormaps["viridis"].resampled(len(bounds) - 1)
             kw = {"cmap": cmap, "norm": BoundaryNorm(bounds, len(bounds) - 1)}
         elif kind == "binary":
-            kw = {"cmap": ListedColormap(["0.85", "tab:red"]), "norm": BoundaryNorm([-0.5, 0.5, 1.5], 2)}
+            kw = {
+                "cmap": ListedColormap(["0.85", "tab:red"]),
+                "norm": BoundaryNorm([-0.5, 0.5, 1.5], 2),
+            }
         else:
             kw = {"cmap": "magma"}
         if grid and len(names) == 2:
             x, y = (np.asarray(ds[n].values) for n in names)
-            im = ax.imshow(values.T, origin="lower", aspect="auto", interpolation="nearest",
-                           extent=(x[0], x[-1], y[0], y[-1]), **kw)
+            im = ax.imshow(
+                values.T,
+                origin="lower",
+                aspect="auto",
+                interpolation="nearest",
+                extent=(x[0], x[-1], y[0], y[-1]),
+                **kw,
+            )
         else:  # a sample, or a grid of another dimension: its points over two coordinates
             coords = [np.asarray(ds[n].values) for n in names]
             if grid:
@@ -342,15 +411,26 @@ def plot_basin(ds, path) -> None:
         if kind in ("classes", "binary"):
             names_of = labels if kind == "classes" else ["no", "yes"]
             present = sorted(set(np.unique(values).tolist()))
-            ax.legend(handles=[Patch(color=kw["cmap"](kw["norm"](c)), label=names_of[c]) for c in present],
-                      fontsize=7, loc="upper right", framealpha=0.85)
+            ax.legend(
+                handles=[
+                    Patch(color=kw["cmap"](kw["norm"](c)), label=names_of[c]) for c in present
+                ],
+                fontsize=7,
+                loc="upper right",
+                framealpha=0.85,
+            )
         elif kind == "counts":
             fig.colorbar(im, ax=ax, ticks=np.arange(int(values.min()), int(values.max()) + 1))
         else:
             fig.colorbar(im, ax=ax)
     if constant:
-        fig.text(0.01, 0.01, "the same at every point (not drawn): " + "; ".join(constant),
-                 fontsize=8, color="0.3")
+        fig.text(
+            0.01,
+            0.01,
+            "the same at every point (not drawn): " + "; ".join(constant),
+            fontsize=8,
+            color="0.3",
+        )
     fig.tight_layout(rect=(0, 0.04 if constant else 0, 1, 1))
     fig.savefig(path, dpi=130)
 
@@ -358,8 +438,12 @@ def plot_basin(ds, path) -> None:
 def plot_scan_histograms(ds, path) -> None:
     """Histograms of a scan's scalar outputs (finite values; failures left out); an output
     with no finite value is named instead of drawn empty."""
-    keys = [("v1_final", "v1(T)"), ("rate", "rate of v1^3 / Delta"),
-            ("entry_time", "entry time (b v1 / J >= threshold)"), ("omega_max", "max |omega|")]
+    keys = [
+        ("v1_final", "v1(T)"),
+        ("rate", "rate of v1^3 / Delta"),
+        ("entry_time", "entry time (b v1 / J >= threshold)"),
+        ("omega_max", "max |omega|"),
+    ]
     values = {k: np.asarray(ds[k].values).reshape(-1) for k, _ in keys}
     drawn = [(k, t) for k, t in keys if np.isfinite(values[k]).any()]
     empty = [t for k, t in keys if (k, t) not in drawn]
@@ -372,20 +456,30 @@ def plot_scan_histograms(ds, path) -> None:
     u_turns = [k for k in ds.data_vars if k.startswith("u_turns_")]
     top = max(int(np.asarray(ds[k].values).max()) for k in u_turns)
     for i, k in enumerate(u_turns):
-        axes[-1].hist(np.asarray(ds[k].values).reshape(-1), bins=np.arange(top + 2) - 0.5,
-                      histtype="step", color=PLATFORM_COLOURS[i % len(PLATFORM_COLOURS)],
-                      label=k.removeprefix("u_turns_"))
+        axes[-1].hist(
+            np.asarray(ds[k].values).reshape(-1),
+            bins=np.arange(top + 2) - 0.5,
+            histtype="step",
+            color=PLATFORM_COLOURS[i % len(PLATFORM_COLOURS)],
+            label=k.removeprefix("u_turns_"),
+        )
     axes[-1].set_title("U-turns per platform", fontsize=9)
     axes[-1].legend(fontsize=7)
     if empty:
-        fig.text(0.01, 0.01, "no finite value at any point (not drawn): " + "; ".join(empty),
-                 fontsize=8, color="0.3")
+        fig.text(
+            0.01,
+            0.01,
+            "no finite value at any point (not drawn): " + "; ".join(empty),
+            fontsize=8,
+            color="0.3",
+        )
     fig.tight_layout(rect=(0, 0.05 if empty else 0, 1, 1))
     fig.savefig(path, dpi=120)
 
 
-def plot_scan_comparison(scans: list[tuple[str, object]], path, variable: str = "v1_final",
-                         label: str = "v1(T)") -> None:
+def plot_scan_comparison(
+    scans: list[tuple[str, object]], path, variable: str = "v1_final", label: str = "v1(T)"
+) -> None:
     """Scans of one grid side by side (e.g. the same basin under several rotors): on top
     ``variable`` of each on one shared colour scale; beneath, the first scan's fate classes
     and, for each other scan, its difference from the scan before it (each on a diverging
@@ -401,10 +495,17 @@ def plot_scan_comparison(scans: list[tuple[str, object]], path, variable: str = 
     for j, ((title, ds), v) in enumerate(zip(scans, values)):
         names = list(ds[variable].dims)
         if len(names) != 2 or v.shape != values[0].shape:
-            raise ValueError(f"plot_scan_comparison: {title!r} is not a 2-D grid scan like the "
-                             f"first (dims {names}, shape {v.shape})")
+            raise ValueError(
+                f"plot_scan_comparison: {title!r} is not a 2-D grid scan like the "
+                f"first (dims {names}, shape {v.shape})"
+            )
         x, y = (np.asarray(ds[n].values) for n in names)
-        image = dict(origin="lower", aspect="auto", interpolation="nearest", extent=(x[0], x[-1], y[0], y[-1]))
+        image = dict(
+            origin="lower",
+            aspect="auto",
+            interpolation="nearest",
+            extent=(x[0], x[-1], y[0], y[-1]),
+        )
         im = axes[0, j].imshow(v.T, cmap="magma", norm=norm, **image)
         fig.colorbar(im, ax=axes[0, j], label=label)
         axes[0, j].set_title(f"{title}: {label}", fontsize=10)
@@ -413,9 +514,18 @@ def plot_scan_comparison(scans: list[tuple[str, object]], path, variable: str = 
             fate = np.asarray(ds["fate"].values)
             kw = _fate_style(labels)
             axes[1, 0].imshow(fate.T, **kw, **image)
-            axes[1, 0].legend(handles=[Patch(color=kw["cmap"](kw["norm"](c)), label=f"{labels[c]} ({np.mean(fate == c):.0%})")
-                                       for c in sorted(set(np.unique(fate).tolist()))],
-                              fontsize=7, loc="upper right", framealpha=0.85)
+            axes[1, 0].legend(
+                handles=[
+                    Patch(
+                        color=kw["cmap"](kw["norm"](c)),
+                        label=f"{labels[c]} ({np.mean(fate == c):.0%})",
+                    )
+                    for c in sorted(set(np.unique(fate).tolist()))
+                ],
+                fontsize=7,
+                loc="upper right",
+                framealpha=0.85,
+            )
             axes[1, 0].set_title(f"{title}: fate", fontsize=10)
         else:
             diff = v - values[j - 1]

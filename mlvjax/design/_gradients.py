@@ -10,9 +10,11 @@ import jax
 from jax.flatten_util import ravel_pytree
 
 
-
-def value_and_grad(objective: Callable, params,
-                   adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint()):
+def value_and_grad(
+    objective: Callable,
+    params,
+    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
+):
     """(value, aux), gradient of ``objective(params, adjoint) -> (value, aux)``.
 
     adjoint: a diffrax adjoint, which ``objective`` passes on to its solves
@@ -32,5 +34,3 @@ def value_and_grad(objective: Callable, params,
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise ValueError(f"adjoint must be a diffrax adjoint, got {adjoint!r}")
     return eqx.filter_value_and_grad(lambda p: objective(p, adjoint), has_aux=True)(params)
-
-

@@ -83,9 +83,13 @@ class _Checkpoint:
     def save(self, s: _LoopState) -> None:
         if self.path is None:
             return
-        arrays = {"fingerprint": np.array(self.fingerprint), "step": np.array(s.step),
-                  "best_value": np.array(s.best_value), "history": np.asarray(s.history),
-                  "grad_norm": np.asarray(s.grad_norm)}
+        arrays = {
+            "fingerprint": np.array(self.fingerprint),
+            "step": np.array(s.step),
+            "best_value": np.array(s.best_value),
+            "history": np.asarray(s.history),
+            "grad_norm": np.asarray(s.grad_norm),
+        }
         for prefix, tree in (("params", s.params), ("state", s.opt_state), ("best", s.best)):
             for i, leaf in enumerate(jax.tree_util.tree_leaves(tree)):
                 arrays[f"{prefix}/{i}"] = np.asarray(leaf)
@@ -101,24 +105,34 @@ class _Checkpoint:
                 if str(z["fingerprint"]) != self.fingerprint:
                     raise _OtherProblem
                 state = _LoopState(
-                    step=int(z["step"]), params=_restore(z, "params", fresh.params),
+                    step=int(z["step"]),
+                    params=_restore(z, "params", fresh.params),
                     opt_state=_restore(z, "state", fresh.opt_state),
-                    best=_restore(z, "best", fresh.params), best_value=float(z["best_value"]),
+                    best=_restore(z, "best", fresh.params),
+                    best_value=float(z["best_value"]),
                     history=[float(v) for v in z["history"]],
-                    grad_norm=[float(v) for v in z["grad_norm"]])
+                    grad_norm=[float(v) for v in z["grad_norm"]],
+                )
         except _OtherProblem:
             raise ValueError(
                 f"checkpoint {self.path} belongs to another problem (its fingerprint differs: "
                 "another objective, parameter shape or optimiser): remove it "
-                "(mlvjax optimize --fresh) or choose another checkpoint path") from None
+                "(mlvjax optimize --fresh) or choose another checkpoint path"
+            ) from None
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
-            raise ValueError(f"checkpoint {self.path} is damaged and cannot be resumed from "
-                             f"({type(e).__name__}: {e}); remove it (mlvjax optimize --fresh) "
-                             "to start over") from None
-        if not (len(state.history) == len(state.grad_norm) == state.step
-                and np.all(np.isfinite(state.history))):
-            raise ValueError(f"checkpoint {self.path} is inconsistent (step {state.step}, "
-                             f"{len(state.history)} values); remove it (mlvjax optimize --fresh)")
+            raise ValueError(
+                f"checkpoint {self.path} is damaged and cannot be resumed from "
+                f"({type(e).__name__}: {e}); remove it (mlvjax optimize --fresh) "
+                "to start over"
+            ) from None
+        if not (
+            len(state.history) == len(state.grad_norm) == state.step
+            and np.all(np.isfinite(state.history))
+        ):
+            raise ValueError(
+                f"checkpoint {self.path} is inconsistent (step {state.step}, "
+                f"{len(state.history)} values); remove it (mlvjax optimize --fresh)"
+            )
         return state
 
 
@@ -145,6 +159,7 @@ def problem_fingerprint(objective, optimizer, params0, opt_state0, tag: str = ""
     objective and of the optimiser's update (their constants included: the initial states,
     tolerances, horizons the objective closes over), the parameters' shapes and dtypes, and
     a user's ``tag``. It costs one trace of the objective, no solve."""
+
     def traced(fn, *args):
         closed = jax.make_jaxpr(fn)(*args)
         return str(closed.jaxpr), [np.asarray(c).tolist() for c in closed.consts]
@@ -152,8 +167,14 @@ def problem_fingerprint(objective, optimizer, params0, opt_state0, tag: str = ""
     zeros = jax.tree_util.tree_map(jnp.zeros_like, params0)
     loss = lambda p: -objective(p)[0]  # noqa: E731
     if _uses_line_search(opt_state0):
-        update = lambda p, s: optimizer.update(zeros, s, p, value=jnp.zeros(()), grad=zeros,  # noqa: E731
-                                                value_fn=loss)
+        update = lambda p, s: optimizer.update(
+            zeros,
+            s,
+            p,
+            value=jnp.zeros(()),
+            grad=zeros,  # noqa: E731
+            value_fn=loss,
+        )
     else:
         update = lambda p, s: optimizer.update(zeros, s, p)  # noqa: E731
     shapes = [(np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree_util.tree_leaves(params0)]
@@ -171,8 +192,10 @@ def _step_function(objective, optimizer, opt_state, gradient) -> Callable:
     loss = lambda p: -objective(p)[0]  # noqa: E731  (maximise: descend on -objective)
     if _uses_line_search(opt_state):
         if gradient is not None:
-            raise ValueError("gradient= needs an optimiser without a line search (the line "
-                             "search evaluates the objective itself)")
+            raise ValueError(
+                "gradient= needs an optimiser without a line search (the line "
+                "search evaluates the objective itself)"
+            )
         value_and_grad = optax.value_and_grad_from_state(loss)
 
         @eqx.filter_jit
@@ -190,8 +213,9 @@ def _step_function(objective, optimizer, opt_state, gradient) -> Callable:
         return optax.apply_updates(params, updates), state, value, optax.tree.norm(g)
 
     def step(params, state):
-        (value, _), g = (_value_and_grad_jit(objective, params) if gradient is None
-                         else gradient(params))
+        (value, _), g = (
+            _value_and_grad_jit(objective, params) if gradient is None else gradient(params)
+        )
         return update(params, state, value, g)
 
     return step
@@ -216,10 +240,20 @@ def _steps_since_best(history, tol) -> int:
     return len(history) - 1 - last if history else 0
 
 
-def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransformation | None = None,
-             steps: int = 200, patience: int = 30, tol: float = 1e-6, checkpoint=None,
-             fingerprint: str = "", progress: bool = True, callback: Callable | None = None,
-             gradient: Callable | None = None) -> OptimizeResult:
+def maximize(
+    objective: Callable,
+    params0,
+    *,
+    optimizer: optax.GradientTransformation | None = None,
+    steps: int = 200,
+    patience: int = 30,
+    tol: float = 1e-6,
+    checkpoint=None,
+    fingerprint: str = "",
+    progress: bool = True,
+    callback: Callable | None = None,
+    gradient: Callable | None = None,
+) -> OptimizeResult:
     """Maximise ``objective(params) -> (value, aux)`` with an optax transformation.
 
     optimizer: any optax ``GradientTransformation`` (default ``adam_cosine(0.01, steps)``);
@@ -244,8 +278,12 @@ def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransform
         raise ValueError(f"optimizer must be an optax GradientTransformation, got {optimizer!r}")
     opt_state0 = optimizer.init(params0)
     step_fn = _step_function(objective, optimizer, opt_state0, gradient)
-    store = _Checkpoint(checkpoint, None if checkpoint is None else
-                        problem_fingerprint(objective, optimizer, params0, opt_state0, fingerprint))
+    store = _Checkpoint(
+        checkpoint,
+        None
+        if checkpoint is None
+        else problem_fingerprint(objective, optimizer, params0, opt_state0, fingerprint),
+    )
     s = store.load(_LoopState(0, params0, opt_state0, params0, -np.inf, [], []))
     start, stopped, message = s.step, "max_steps", ""
     bar = tqdm(total=steps, initial=start, desc="optimize", disable=not progress)
@@ -261,8 +299,10 @@ def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransform
                 failed = count_failures(aux.result) if hasattr(aux, "result") else {}
                 stopped = "solve_failed"
                 what = "objective" if not np.isfinite(value) else "gradient"
-                message = (f"step {s.step}: the {what} is not finite; failed trajectories by "
-                           f"diffrax result: {failed or 'none (non-finite state)'}")
+                message = (
+                    f"step {s.step}: the {what} is not finite; failed trajectories by "
+                    f"diffrax result: {failed or 'none (non-finite state)'}"
+                )
                 break
             s.history.append(value)
             s.grad_norm.append(g)
@@ -285,13 +325,21 @@ def maximize(objective: Callable, params0, *, optimizer: optax.GradientTransform
         stopped = "interrupted"
     finally:
         bar.close()
-    return OptimizeResult(params=s.best, value=s.best_value, history=np.asarray(s.history),
-                          grad_norm=np.asarray(s.grad_norm), steps=len(s.history),
-                          stopped=stopped, resumed_from=start, message=message)
+    return OptimizeResult(
+        params=s.best,
+        value=s.best_value,
+        history=np.asarray(s.history),
+        grad_norm=np.asarray(s.grad_norm),
+        steps=len(s.history),
+        stopped=stopped,
+        resumed_from=start,
+        message=message,
+    )
 
 
-def optimize_design(build: Callable, raw0, y0, T, *, objective: dict | None = None,
-                    **maximize_kwargs) -> DesignResult:
+def optimize_design(
+    build: Callable, raw0, y0, T, *, objective: dict | None = None, **maximize_kwargs
+) -> DesignResult:
     """Maximise ``speed_objective`` over raw design parameters.
 
     build: raw -> (vehicle, rotor), e.g. ``lambda raw: (vehicle, waveform.rotor(raw))`` for

@@ -126,7 +126,9 @@ class FourierWaveform(AbstractWaveform):
         self.harmonics = _check_count("harmonics", harmonics, 1)
         n_grid = 128 * harmonics if n_grid is None else n_grid
         if not isinstance(n_grid, int) or n_grid < 4 * harmonics:
-            raise ValueError(f"n_grid must be an integer >= 4 * harmonics = {4 * harmonics}, got {n_grid!r}")
+            raise ValueError(
+                f"n_grid must be an integer >= 4 * harmonics = {4 * harmonics}, got {n_grid!r}"
+            )
         self.n_grid = n_grid
 
     @property
@@ -143,15 +145,21 @@ class FourierWaveform(AbstractWaveform):
 
     def _unscaled(self, raw):
         if raw.shape != (2 * self.harmonics,):
-            raise ValueError(f"FourierWaveform: raw must have shape ({2 * self.harmonics},), got {raw.shape}")
+            raise ValueError(
+                f"FourierWaveform: raw must have shape ({2 * self.harmonics},), got {raw.shape}"
+            )
         n = jnp.arange(1, self.harmonics + 1)
-        return FourierRotor(self.period, cos=raw[: self.harmonics] / n, sin=raw[self.harmonics :] / n)
+        return FourierRotor(
+            self.period, cos=raw[: self.harmonics] / n, sin=raw[self.harmonics :] / n
+        )
 
     def _peaks(self, unit):
         t = period_grid(self.period, self.n_grid)
         bound = 1 - 0.5 * (np.pi * self.harmonics / self.n_grid) ** 2  # Bernstein, module doc
-        return (jnp.max(jnp.abs(jax.vmap(unit.kdot)(t))) / bound,
-                jnp.max(jnp.abs(jax.vmap(unit.k)(t))) / bound)
+        return (
+            jnp.max(jnp.abs(jax.vmap(unit.kdot)(t))) / bound,
+            jnp.max(jnp.abs(jax.vmap(unit.k)(t))) / bound,
+        )
 
     def _scaled(self, unit, s):
         return FourierRotor(self.period, cos=s * unit.cos, sin=s * unit.sin)
@@ -184,7 +192,9 @@ class PiecewiseLinearWaveform(AbstractWaveform):
 
     def _unscaled(self, raw):
         if raw.shape != (self.nodes,):
-            raise ValueError(f"PiecewiseLinearWaveform: raw must have shape ({self.nodes},), got {raw.shape}")
+            raise ValueError(
+                f"PiecewiseLinearWaveform: raw must have shape ({self.nodes},), got {raw.shape}"
+            )
         centred = raw - 0.5 * (jnp.max(raw) + jnp.min(raw))
         return PiecewiseLinearRotor(self.period, centred)
 
@@ -234,7 +244,11 @@ def bang_bang_rotor(period, limits: MotorLimits) -> PiecewiseLinearRotor:
     tau_max^2, twice the tau_max^2 / 2 of a sinusoid with the same peak torque."""
     period = _check_period(period)
     tau = float(limits.tau_max)
-    n = 1 if limits.k_max is None else max(1, int(np.ceil(tau * float(period) / (4 * float(limits.k_max)) - 1e-12)))
+    n = (
+        1
+        if limits.k_max is None
+        else max(1, int(np.ceil(tau * float(period) / (4 * float(limits.k_max)) - 1e-12)))
+    )
     amplitude = tau * float(period) / (4 * n)
     return PiecewiseLinearRotor(period, np.tile([-amplitude, amplitude], n))
 
@@ -248,8 +262,13 @@ def sinusoid_rotor(period, limits: MotorLimits, n: int | None = None) -> Fourier
     period = _check_period(period)
     tau = float(limits.tau_max)
     if n is None:
-        n = 1 if limits.k_max is None else max(
-            1, int(np.ceil(tau * float(period) / (2 * np.pi * float(limits.k_max)) - 1e-12)))
+        n = (
+            1
+            if limits.k_max is None
+            else max(
+                1, int(np.ceil(tau * float(period) / (2 * np.pi * float(limits.k_max)) - 1e-12))
+            )
+        )
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"sinusoid_rotor: n must be an integer >= 1, got {n!r}")
     A = tau * float(period) / (2 * np.pi * n)
@@ -258,8 +277,9 @@ def sinusoid_rotor(period, limits: MotorLimits, n: int | None = None) -> Fourier
     return FourierRotor(period, sin=np.eye(n)[n - 1] * A)
 
 
-def family_optimum(waveform, *, restarts: int = 4, steps: int = 4000, learning_rate=0.003,
-                   seed: int = 0) -> tuple[float, jax.Array]:
+def family_optimum(
+    waveform, *, restarts: int = 4, steps: int = 4000, learning_rate=0.003, seed: int = 0
+) -> tuple[float, jax.Array]:
     """The largest <kdot^2> that a waveform family reaches under its limits, found by adam
     (cosine-decayed rate) over raw parameters from the sinusoids of periods P, P/2, P/3,
     P/4 (where the family has them) and ``restarts`` random starts (no ODE: this is

@@ -39,9 +39,9 @@ class AbstractMeasure(eqx.Module):
     returns (values, result codes, step counts) over the batch of y0."""
 
     @abc.abstractmethod
-    def __call__(self, vehicle, rotor, y0, T: float, settings: SolverSettings,
-                 batch: BatchSettings):
-        ...
+    def __call__(
+        self, vehicle, rotor, y0, T: float, settings: SolverSettings, batch: BatchSettings
+    ): ...
 
     def check(self, T: float) -> None:
         """A ValueError, before any solve, for a measure that does not fit the horizon T."""
@@ -74,9 +74,13 @@ class CubeRate(AbstractMeasure):
         # callback, which makes every call wait for the device (no parallel dispatch)
         t_a, t_b = self._window(T)
         y0 = jnp.asarray(y0)
-        first = simulate(vehicle, rotor, y0, t_a, settings=settings, batch=batch) if t_a > 0 else None
+        first = (
+            simulate(vehicle, rotor, y0, t_a, settings=settings, batch=batch) if t_a > 0 else None
+        )
         # a trajectory that failed before t_a restarts from y0 (its value is NaN'd below)
-        start = y0 if first is None else jnp.where(first.success[..., None], first.ys[..., -1, :], y0)
+        start = (
+            y0 if first is None else jnp.where(first.success[..., None], first.ys[..., -1, :], y0)
+        )
         sol = simulate(vehicle, rotor, start, t_b, t0=t_a, settings=settings, batch=batch)
         per = (sol.v1[..., -1] ** 3 - start[..., 0] ** 3) / (t_b - t_a)
         if first is None:
@@ -89,8 +93,7 @@ class AbstractAggregate(eqx.Module):
     """The batch's figure of merit from per-trajectory values."""
 
     @abc.abstractmethod
-    def __call__(self, per: jax.Array) -> jax.Array:
-        ...
+    def __call__(self, per: jax.Array) -> jax.Array: ...
 
 
 class Mean(AbstractAggregate):
@@ -117,10 +120,17 @@ class SoftMin(AbstractAggregate):
         return -T * (jax.nn.logsumexp(-per / T) - jnp.log(per.size))
 
 
-def speed_objective(vehicle, rotor, y0, T, *, measure: AbstractMeasure = FinalSpeed(),
-                    aggregate: AbstractAggregate = Mean(),
-                    settings: SolverSettings = SolverSettings(),
-                    batch: BatchSettings = BatchSettings()) -> tuple[jax.Array, ObjectiveAux]:
+def speed_objective(
+    vehicle,
+    rotor,
+    y0,
+    T,
+    *,
+    measure: AbstractMeasure = FinalSpeed(),
+    aggregate: AbstractAggregate = Mean(),
+    settings: SolverSettings = SolverSettings(),
+    batch: BatchSettings = BatchSettings(),
+) -> tuple[jax.Array, ObjectiveAux]:
     """The figure of merit of a rotor and vehicle, to maximise; returns (value, aux).
 
     y0: shape (*batch, N+2) initial states (and/or a batch of vehicles or rotors).

@@ -41,7 +41,9 @@ class VehicleDesign(eqx.Module):
             raise ValueError("VehicleDesign: base must be one Vehicle (no batch axes)")
         unknown = sorted(set(bounds) - set(_SCALARS + _ARRAYS))
         if unknown:
-            raise ValueError(f"VehicleDesign: unknown bounds {unknown}; allowed: {list(_SCALARS + _ARRAYS)}")
+            raise ValueError(
+                f"VehicleDesign: unknown bounds {unknown}; allowed: {list(_SCALARS + _ARRAYS)}"
+            )
         if mass_shares and ({"m0", "m"} & set(bounds)):
             raise ValueError("VehicleDesign: with mass_shares=True, m0 and m take no bounds")
         self.base = base
@@ -52,11 +54,17 @@ class VehicleDesign(eqx.Module):
             a = np.broadcast_to(np.asarray(a, dtype=float), shape)
             b = np.broadcast_to(np.asarray(b, dtype=float), shape)
             if not np.all(np.isfinite(a)) or not np.all(np.isfinite(b)) or not np.all(a < b):
-                raise ValueError(f"VehicleDesign: bounds[{name!r}] must satisfy lo < hi (finite), got ({a}, {b})")
+                raise ValueError(
+                    f"VehicleDesign: bounds[{name!r}] must satisfy lo < hi (finite), got ({a}, {b})"
+                )
             if name == "a_fraction" and (np.any(a <= 0) or np.any(b >= 1)):
-                raise ValueError(f"VehicleDesign: bounds['a_fraction'] must lie in (0, 1), got ({a}, {b})")
+                raise ValueError(
+                    f"VehicleDesign: bounds['a_fraction'] must lie in (0, 1), got ({a}, {b})"
+                )
             if name in ("m0", "I0", "m", "I", "c") and np.any(a <= 0):
-                raise ValueError(f"VehicleDesign: bounds[{name!r}] lower bound must be > 0, got {a}")
+                raise ValueError(
+                    f"VehicleDesign: bounds[{name!r}] lower bound must be > 0, got {a}"
+                )
             if name == "a0" and np.any(a < 0):
                 raise ValueError(f"VehicleDesign: bounds['a0'] lower bound must be >= 0, got {a}")
             lo[name], hi[name] = jnp.asarray(a), jnp.asarray(b)
@@ -68,7 +76,9 @@ class VehicleDesign(eqx.Module):
         raw = {}
         for name in self.lo:
             value = self._base_value(name)
-            frac = jnp.clip((value - self.lo[name]) / (self.hi[name] - self.lo[name]), 1e-6, 1 - 1e-6)
+            frac = jnp.clip(
+                (value - self.lo[name]) / (self.hi[name] - self.lo[name]), 1e-6, 1 - 1e-6
+            )
             raw[name] = jnp.log(frac) - jnp.log1p(-frac)
         if self.mass_shares:
             raw["mass_shares"] = jnp.log(jnp.concatenate([self.base.m0[None], self.base.m]))

@@ -118,13 +118,16 @@ def Phi_functions(theta: jax.Array, vehicle) -> tuple[jax.Array, jax.Array, jax.
     """
     Phi0, Phi1, Phi2, _ = _Phi_rows([sincos(th) for th in _rows(theta)], vehicle)
     shape = theta.shape[:-1]
-    return tuple(jnp.broadcast_to(P, jnp.broadcast_shapes(jnp.shape(P), shape))
-                 for P in (Phi0, Phi1, Phi2))
+    return tuple(
+        jnp.broadcast_to(P, jnp.broadcast_shapes(jnp.shape(P), shape)) for P in (Phi0, Phi1, Phi2)
+    )
 
 
 def _velocity_rates(v1, omega, Phi0, Phi1, Phi2, vehicle, kdot):
     """(v1', omega') of eq_dvdw (identical in eq_dvdwk), kdot = k'(t)."""
-    v1_dot = (vehicle.b * (omega * omega) + Phi1 * (v1 * v1) + Phi2 * (omega * v1)) / Phi0  # eq_dvdw
+    v1_dot = (
+        vehicle.b * (omega * omega) + Phi1 * (v1 * v1) + Phi2 * (omega * v1)
+    ) / Phi0  # eq_dvdw
     omega_dot = (-vehicle.b * (omega * v1) - kdot) * (1 / vehicle.J)  # eq_dvdw
     return v1_dot, omega_dot
 

@@ -42,7 +42,15 @@ class GeneralVehicle(_VehicleParameters):
     d0: jax.Array
 
     _event_ndim: ClassVar[dict[str, int]] = {
-        "m0": 0, "I0": 0, "a0": 0, "m": 1, "I": 1, "a": 1, "c": 1, "L": 1, "d0": 0,
+        "m0": 0,
+        "I0": 0,
+        "a0": 0,
+        "m": 1,
+        "I": 1,
+        "a": 1,
+        "c": 1,
+        "L": 1,
+        "d0": 0,
     }
 
     def __init__(self, m0, I0, a0, m=(), I=(), a=(), c=(), L=None, d0=0.0):  # noqa: E741
@@ -58,14 +66,25 @@ class GeneralVehicle(_VehicleParameters):
         check_bound("L", self.L, gt=0)
         check_bound("d0", self.d0, ge=0)
         if is_concrete(self.c, self.L) and not np.all(np.asarray(self.c) <= np.asarray(self.L)):
-            raise ValueError("GeneralVehicle: each wheel pair must lie between its hinges: c_i <= L_i")
+            raise ValueError(
+                "GeneralVehicle: each wheel pair must lie between its hinges: c_i <= L_i"
+            )
         batch_shape(self)
 
     @classmethod
     def from_vehicle(cls, vehicle: Vehicle, *, d0=0.0, L=None) -> "GeneralVehicle":
         """``vehicle`` with a hitch offset d0 and trailer lengths L (defaults: B1 and C1)."""
-        return cls(m0=vehicle.m0, I0=vehicle.I0, a0=vehicle.a0, m=vehicle.m, I=vehicle.I,
-                   a=vehicle.a, c=vehicle.c, L=L, d0=d0)
+        return cls(
+            m0=vehicle.m0,
+            I0=vehicle.I0,
+            a0=vehicle.a0,
+            m=vehicle.m,
+            I=vehicle.I,
+            a=vehicle.a,
+            c=vehicle.c,
+            L=L,
+            d0=d0,
+        )
 
     def reduced(self) -> "GeneralVehicle":
         """The parameters the equations use: all of them (no reduction beyond B1 and C1)."""

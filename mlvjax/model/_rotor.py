@@ -199,13 +199,16 @@ class FourierRotor(AbstractRotor):
         """sum_n a[n-1] cos(n x) + b[n-1] sin(n x), x = 2 pi t / P, with t reduced by the
         period first (x stays in [0, 2 pi) at any time, rotor times beyond 1e6 included)."""
         t = jnp.asarray(t)
-        return _fourier_series((2 * jnp.pi / self.period) * (t - self.period * jnp.floor(t / self.period)),
-                              a, b)
+        return _fourier_series(
+            (2 * jnp.pi / self.period) * (t - self.period * jnp.floor(t / self.period)), a, b
+        )
 
     def k(self, t):
         return self._series(t, self.cos, self.sin)
 
-    def kdot(self, t):  # d/dt cos(n x) = -(2 pi n / P) sin(n x), d/dt sin(n x) = (2 pi n / P) cos(n x)
+    def kdot(
+        self, t
+    ):  # d/dt cos(n x) = -(2 pi n / P) sin(n x), d/dt sin(n x) = (2 pi n / P) cos(n x)
         w = self._frequencies()
         return self._series(t, w * self.sin, -w * self.cos)
 
@@ -280,11 +283,14 @@ class FunctionRotor(AbstractRotor):
         try:
             out = jax.eval_shape(fn, jax.ShapeDtypeStruct((), jnp.float64))
         except Exception as e:  # noqa: BLE001  (any failure of the user's function)
-            raise ValueError(f"FunctionRotor: fn(t) fails for a scalar float t: "
-                             f"{type(e).__name__}: {e}") from None
+            raise ValueError(
+                f"FunctionRotor: fn(t) fails for a scalar float t: {type(e).__name__}: {e}"
+            ) from None
         if getattr(out, "shape", None) != ():
-            raise ValueError(f"FunctionRotor: fn must return a scalar k(t) for a scalar t, got "
-                             f"{getattr(out, 'shape', type(out).__name__)}")
+            raise ValueError(
+                f"FunctionRotor: fn must return a scalar k(t) for a scalar t, got "
+                f"{getattr(out, 'shape', type(out).__name__)}"
+            )
         self.fn = fn
         if period is not None:
             period = as_float_array("period", period)
@@ -298,8 +304,10 @@ class FunctionRotor(AbstractRotor):
         t = jnp.asarray(t, dtype=jnp.float64)
         k, kdot = self.k(t), self.kdot(t)
         if not (np.isfinite(k) and np.isfinite(kdot)):
-            raise ValueError(f"FunctionRotor: k or kdot is not finite at t = {float(t)} "
-                             f"(k = {float(k)}, kdot = {float(kdot)})")
+            raise ValueError(
+                f"FunctionRotor: k or kdot is not finite at t = {float(t)} "
+                f"(k = {float(k)}, kdot = {float(kdot)})"
+            )
 
 
 def kdot_max(rotor: AbstractRotor, n: int = 4096) -> jax.Array:

@@ -55,18 +55,22 @@ class ReducedVehicle(_VehicleParameters):
         if self.mu.shape[-1] != self.c.shape[-1]:
             raise ValueError(
                 f"ReducedVehicle: mu and c must have the same length N, got "
-                f"len(mu)={self.mu.shape[-1]}, len(c)={self.c.shape[-1]}")
+                f"len(mu)={self.mu.shape[-1]}, len(c)={self.c.shape[-1]}"
+            )
         check_bound("b", self.b, ge=0)
         check_bound("m", self.mass, gt=0)
         check_bound("J", self.J, gt=0)
         check_bound("c", self.c, gt=0)
         check_finite("mu", self.mu)
         if is_concrete(self.mass, self.mu):
-            phi0_min = np.asarray(self.mass) - np.sum(np.maximum(0.0, -np.asarray(self.mu)), axis=-1)
+            phi0_min = np.asarray(self.mass) - np.sum(
+                np.maximum(0.0, -np.asarray(self.mu)), axis=-1
+            )
             if not np.all(phi0_min > 0):
                 raise ValueError(
                     "ReducedVehicle: m + sum(negative mu_i) must be > 0 so that Phi0 > 0 "
-                    f"(eq_TC), got {phi0_min.flat[int(np.argmin(phi0_min))]}")
+                    f"(eq_TC), got {phi0_min.flat[int(np.argmin(phi0_min))]}"
+                )
         batch_shape(self)
 
     def reduced(self) -> "ReducedVehicle":
@@ -98,7 +102,13 @@ class Vehicle(_VehicleParameters):
     c: jax.Array
 
     _event_ndim: ClassVar[dict[str, int]] = {
-        "m0": 0, "I0": 0, "a0": 0, "m": 1, "I": 1, "a": 1, "c": 1,
+        "m0": 0,
+        "I0": 0,
+        "a0": 0,
+        "m": 1,
+        "I": 1,
+        "a": 1,
+        "c": 1,
     }
 
     def __init__(self, m0, I0, a0, m=(), I=(), a=(), c=()):  # noqa: E741
@@ -127,9 +137,11 @@ class Vehicle(_VehicleParameters):
             for name in ("J", "mass", "b", "mu"):  # e.g. I0 = 1e308 and a0 = 1e200: J = inf
                 value = np.asarray(getattr(self, name))
                 if not np.all(np.isfinite(value)):
-                    raise ValueError(f"Vehicle: the derived parameter {name} (eq_J_m) overflows "
-                                     f"to {value.flat[int(np.argmax(~np.isfinite(value)))]}: "
-                                     "scale the parameters down")
+                    raise ValueError(
+                        f"Vehicle: the derived parameter {name} (eq_J_m) overflows "
+                        f"to {value.flat[int(np.argmax(~np.isfinite(value)))]}: "
+                        "scale the parameters down"
+                    )
 
     @property
     def J(self) -> jax.Array:

@@ -34,9 +34,9 @@ def energy_level_vector_field(tau, y, vehicle, rotor=None) -> jax.Array:
     vt_dot = -vehicle.b / vehicle.J * s_vt  # eq_vartheta
     sign = -alternating_sign(N)  # (-1)^i
     theta = theta_from_phi(phi)
-    phi_dot = sign / vehicle.c * c_vt * sin(theta) - jnp.sqrt(
-        Phi0 / vehicle.J
-    ) * s_vt  # eq_vartheta2
+    phi_dot = (
+        sign / vehicle.c * c_vt * sin(theta) - jnp.sqrt(Phi0 / vehicle.J) * s_vt
+    )  # eq_vartheta2
     t_dot = jnp.sqrt(Phi0 / (2 * h))  # dt = sqrt(Phi0) / sqrt(2h) dtau
     return jnp.concatenate([vt_dot[None], phi_dot, t_dot[None], jnp.zeros(1)])
 

@@ -12,8 +12,13 @@ def fig7_vehicle() -> Vehicle:
     """The three-link vehicle of Figs. 7-9 (eq. param). The paper's J0, J1, J2 are read as
     the central moments of inertia I0, I1, I2 of Table 1."""
     return Vehicle(
-        m0=1.0, I0=1.5, a0=0.7,
-        m=[1.2, 1.2], I=[2.0, 2.0], a=[0.1, 0.2], c=[1.05, 1.10],
+        m0=1.0,
+        I0=1.5,
+        a0=0.7,
+        m=[1.2, 1.2],
+        I=[2.0, 2.0],
+        a=[0.1, 0.2],
+        c=[1.05, 1.10],
     )
 
 
@@ -32,9 +37,13 @@ def random_vehicles(N: int, n: int, rng: np.random.Generator) -> Vehicle:
     [0.5, 2], a0 in [0.3, 1], c_i in [0.5, 1.5] and a_i in (0, 2 c_i)."""
     c = rng.uniform(0.5, 1.5, (n, N))
     return Vehicle(
-        m0=rng.uniform(0.5, 2, n), I0=rng.uniform(0.5, 2, n), a0=rng.uniform(0.3, 1.0, n),
-        m=rng.uniform(0.5, 2, (n, N)), I=rng.uniform(0.5, 2, (n, N)),
-        a=rng.uniform(0.05, 1.95, (n, N)) * c, c=c,
+        m0=rng.uniform(0.5, 2, n),
+        I0=rng.uniform(0.5, 2, n),
+        a0=rng.uniform(0.3, 1.0, n),
+        m=rng.uniform(0.5, 2, (n, N)),
+        I=rng.uniform(0.5, 2, (n, N)),
+        a=rng.uniform(0.05, 1.95, (n, N)) * c,
+        c=c,
     )
 
 

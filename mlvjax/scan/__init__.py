@@ -18,7 +18,20 @@ from ._scan import auto_points_per_chunk, scan
 from ._store import Layout, chunk_seconds, fate_counts, open_scan
 
 __all__ = [
-    "Classifier", "KINDS", "Layout", "Sample", "apply_points", "auto_points_per_chunk",
-    "chunk_seconds", "classify", "fate_counts", "labels_for", "local_client", "open_scan",
-    "output_spec", "platform_names", "scan", "TangentOutputs",
+    "Classifier",
+    "KINDS",
+    "Layout",
+    "Sample",
+    "apply_points",
+    "auto_points_per_chunk",
+    "chunk_seconds",
+    "classify",
+    "fate_counts",
+    "labels_for",
+    "local_client",
+    "open_scan",
+    "output_spec",
+    "platform_names",
+    "scan",
+    "TangentOutputs",
 ]

@@ -12,7 +12,7 @@ from ..theory import asymptotics, fixed_point_label, platform_speeds, wrap_angle
 
 
 def platform_names(N: int) -> list[str]:
-    """"sleigh", "trailer1", .., "trailerN": the platforms, in the order of u_turns."""
+    """ "sleigh", "trailer1", .., "trailerN": the platforms, in the order of u_turns."""
     return ["sleigh"] + [f"trailer{i}" for i in range(1, N + 1)]
 
 
@@ -43,7 +43,9 @@ class TangentOutputs:
     def __post_init__(self):
         for name in ("sensitivity", "lyapunov", "parameters"):
             if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"TangentOutputs: {name} must be True or False, got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"TangentOutputs: {name} must be True or False, got {getattr(self, name)!r}"
+                )
         if not (np.isfinite(self.interval) and self.interval > 0):
             raise ValueError(f"TangentOutputs: interval must be > 0, got {self.interval!r}")
 
@@ -57,8 +59,9 @@ def parameter_coordinates(names) -> list[str]:
     return [n for n in names if n.startswith(("vehicle.", "rotor."))]
 
 
-def output_spec(N: int, labels: list[str], tangents: TangentOutputs = TangentOutputs(),
-                names=()) -> dict[str, tuple]:
+def output_spec(
+    N: int, labels: list[str], tangents: TangentOutputs = TangentOutputs(), names=()
+) -> dict[str, tuple]:
     """Every per-point output of a scan: {name: (dtype, fill value, attributes, trailing)},
     trailing None or (dimension, its coordinate values) for the outputs of ``TangentOutputs``
     (names: the sample's coordinates, whose parameters "d_v1_d_param" runs over).
@@ -68,36 +71,75 @@ def output_spec(N: int, labels: list[str], tangents: TangentOutputs = TangentOut
         "point_index": (np.int64, -1, {"long_name": "index of the point in the sample"}),
         "result": (np.int32, -1, {"long_name": "diffrax result code (0: reached T)"}),
         "num_steps": (np.int64, -1, {"long_name": "integrator steps, rejected ones included"}),
-        "fate": (np.int32, -1, {"long_name": "fate", "flag_values": list(range(len(labels))),
-                                "flag_meanings": " ".join(s.replace(" ", "_") for s in labels)}),
+        "fate": (
+            np.int32,
+            -1,
+            {
+                "long_name": "fate",
+                "flag_values": list(range(len(labels))),
+                "flag_meanings": " ".join(s.replace(" ", "_") for s in labels),
+            },
+        ),
     }
     for name in platform_names(N):
-        spec[f"u_turns_{name}"] = (np.int32, -1, {"long_name": f"U-turns of the {name} on the "
-                                                               "save grid"})
-    spec.update({
-        "jackknife": (bool, False, {"long_name": "some neighbouring platforms folded"}),
-        "v1_final": (np.float64, np.nan, {"long_name": "v1(T)", "units": "length / time"}),
-        "rate": (np.float64, np.nan, {"long_name": "growth rate of v1^3 over the window (with a "
-                                                   "rotor: over Delta)"}),
-        "entry_time": (np.float64, np.nan, {"long_name": "first save with b v1 / J >= "
-                                                         "entry_bv_over_J", "units": "time"}),
-        "omega_max": (np.float64, np.nan, {"long_name": "max |omega| over the saves",
-                                           "units": "1 / time"}),
-    })
+        spec[f"u_turns_{name}"] = (
+            np.int32,
+            -1,
+            {"long_name": f"U-turns of the {name} on the save grid"},
+        )
+    spec.update(
+        {
+            "jackknife": (bool, False, {"long_name": "some neighbouring platforms folded"}),
+            "v1_final": (np.float64, np.nan, {"long_name": "v1(T)", "units": "length / time"}),
+            "rate": (
+                np.float64,
+                np.nan,
+                {"long_name": "growth rate of v1^3 over the window (with a rotor: over Delta)"},
+            ),
+            "entry_time": (
+                np.float64,
+                np.nan,
+                {"long_name": "first save with b v1 / J >= entry_bv_over_J", "units": "time"},
+            ),
+            "omega_max": (
+                np.float64,
+                np.nan,
+                {"long_name": "max |omega| over the saves", "units": "1 / time"},
+            ),
+        }
+    )
     spec = {k: v + (None,) for k, v in spec.items()}
     components = ["v1", "omega"] + [f"phi{i}" for i in range(1, N + 1)]
     if tangents.sensitivity:
-        spec["d_v1_d_y0"] = (np.float64, np.nan, {"long_name": "d v1(T) / d y(0)"},
-                             ("component", components))
+        spec["d_v1_d_y0"] = (
+            np.float64,
+            np.nan,
+            {"long_name": "d v1(T) / d y(0)"},
+            ("component", components),
+        )
     if tangents.lyapunov:
-        spec["lyapunov"] = (np.float64, np.nan, {"long_name": "finite-time Lyapunov exponents over "
-                                                              "[0, T], descending", "units": "1 / time"},
-                            ("exponent", list(range(1, N + 3))))
-        spec["divergence_mean"] = (np.float64, np.nan, {"long_name": "time average of the vector "
-                                                                     "field's divergence", "units": "1 / time"}, None)
+        spec["lyapunov"] = (
+            np.float64,
+            np.nan,
+            {
+                "long_name": "finite-time Lyapunov exponents over [0, T], descending",
+                "units": "1 / time",
+            },
+            ("exponent", list(range(1, N + 3))),
+        )
+        spec["divergence_mean"] = (
+            np.float64,
+            np.nan,
+            {"long_name": "time average of the vector field's divergence", "units": "1 / time"},
+            None,
+        )
     if tangents.parameters:
-        spec["d_v1_d_param"] = (np.float64, np.nan, {"long_name": "d v1(T) / d (scanned parameter)"},
-                                ("parameter", parameter_coordinates(names)))
+        spec["d_v1_d_param"] = (
+            np.float64,
+            np.nan,
+            {"long_name": "d v1(T) / d (scanned parameter)"},
+            ("parameter", parameter_coordinates(names)),
+        )
     return spec
 
 
@@ -141,7 +183,8 @@ def labels_for(rotor, N: int) -> list[str]:
     if isinstance(rotor, ZeroRotor):  # code bit 0: v1 < 0 (vartheta = pi); bit i: phi_i = pi
         return ["failed", "unsettled"] + [
             fixed_point_label(np.pi * (code & 1), [np.pi * (code >> (i + 1) & 1) for i in range(N)])
-            for code in range(2 ** (N + 1))]
+            for code in range(2 ** (N + 1))
+        ]
     return ["failed", "accelerating", "not accelerating"]
 
 
@@ -174,8 +217,10 @@ def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarra
         "result": np.asarray(sol.result).astype(np.int32),
         "num_steps": np.asarray(sol.num_steps).astype(np.int64),
         "fate": fate.astype(np.int32),
-        **{f"u_turns_{name}": u_turns[:, i].astype(np.int32)
-           for i, name in enumerate(platform_names(u_turns.shape[1] - 1))},
+        **{
+            f"u_turns_{name}": u_turns[:, i].astype(np.int32)
+            for i, name in enumerate(platform_names(u_turns.shape[1] - 1))
+        },
         "jackknife": jackknife & ok,
         "v1_final": v1[:, -1],
         "rate": rate,
@@ -190,8 +235,9 @@ def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarra
 def _inertial_fates(v1, omega, phi, classifier: Classifier) -> np.ndarray:
     """k = 0: 1 ("unsettled") or 2 + the code of the fixed point reached at T (bit 0:
     v1 < 0, i.e. vartheta = pi; bit i: phi_i = pi)."""
-    settled = ((np.abs(omega[:, -1]) <= classifier.settle_tol * np.abs(v1[:, -1]))
-               & np.all(np.abs(np.sin(phi[:, -1])) <= classifier.settle_tol, axis=-1))
+    settled = (np.abs(omega[:, -1]) <= classifier.settle_tol * np.abs(v1[:, -1])) & np.all(
+        np.abs(np.sin(phi[:, -1])) <= classifier.settle_tol, axis=-1
+    )
     bits = (v1[:, -1] < 0).astype(int)
     for i in range(phi.shape[-1]):
         bits += (np.cos(phi[:, -1, i]) < 0).astype(int) << (i + 1)
@@ -205,7 +251,9 @@ def _driven_fates(ts, v1, rate_over_Delta, red, rotor, classifier: Classifier) -
     v1_window = np.mean(np.abs(v1[:, window]), axis=1)
     n = len(v1)
     rotor_b = broadcast_batch(rotor, (n,)) if rotor.batch_shape else rotor
-    F = np.asarray(jax.vmap(asymptotics.finite_speed_factor,
-                            in_axes=(0, 0, 0 if rotor.batch_shape else None))(
-        jnp.asarray(v1_window), red, rotor_b))
+    F = np.asarray(
+        jax.vmap(asymptotics.finite_speed_factor, in_axes=(0, 0, 0 if rotor.batch_shape else None))(
+            jnp.asarray(v1_window), red, rotor_b
+        )
+    )
     return np.where(rate_over_Delta >= classifier.accel_threshold * F, 1, 2)

@@ -22,9 +22,18 @@ def local_client(n_workers: int, cores: int | None = None):
         raise ValueError(f"workers must be an integer >= 1, got {n_workers!r}")
     cores = cores or os.cpu_count() or 1
     share = max(1, cores // n_workers)
-    env = {CPU_DEVICES_ENV: str(share), "OMP_NUM_THREADS": "1",
-           "XLA_FLAGS": f"--xla_force_host_platform_device_count={share}"}
-    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                           memory_limit=0, dashboard_address=None, env=env,
-                           silence_logs=logging.ERROR)
+    env = {
+        CPU_DEVICES_ENV: str(share),
+        "OMP_NUM_THREADS": "1",
+        "XLA_FLAGS": f"--xla_force_host_platform_device_count={share}",
+    }
+    cluster = LocalCluster(
+        n_workers=n_workers,
+        threads_per_worker=1,
+        processes=True,
+        memory_limit=0,
+        dashboard_address=None,
+        env=env,
+        silence_logs=logging.ERROR,
+    )
     return Client(cluster)

@@ -46,7 +46,9 @@ class Sample:
         object.__setattr__(self, "names", tuple(self.names))
         object.__setattr__(self, "lo", tuple(float(x) for x in np.atleast_1d(self.lo)))
         object.__setattr__(self, "hi", tuple(float(x) for x in np.atleast_1d(self.hi)))
-        object.__setattr__(self, "shape", tuple(int(x) for x in np.atleast_1d(self.shape)) if self.shape else ())
+        object.__setattr__(
+            self, "shape", tuple(int(x) for x in np.atleast_1d(self.shape)) if self.shape else ()
+        )
         d = len(self.names)
         if d == 0:
             raise ValueError("Sample: names must list at least one coordinate")
@@ -56,17 +58,24 @@ class Sample:
             if not COORDINATE.match(name):
                 raise ValueError(
                     f"Sample: cannot read coordinate {name!r}; use v1, omega, phiI, "
-                    "vehicle.FIELD[i] or rotor.FIELD[i]")
+                    "vehicle.FIELD[i] or rotor.FIELD[i]"
+                )
         if self.kind not in KINDS:
             raise ValueError(f"Sample: kind must be one of {KINDS}, got {self.kind!r}")
         if len(self.lo) != d or len(self.hi) != d:
-            raise ValueError(f"Sample: lo and hi need {d} entries (one per name), got {len(self.lo)}, {len(self.hi)}")
+            raise ValueError(
+                f"Sample: lo and hi need {d} entries (one per name), got {len(self.lo)}, {len(self.hi)}"
+            )
         for name, a, b in zip(self.names, self.lo, self.hi):
             if not (np.isfinite(a) and np.isfinite(b) and a <= b):
-                raise ValueError(f"Sample: the range of {name!r} must be finite with lo <= hi, got [{a}, {b}]")
+                raise ValueError(
+                    f"Sample: the range of {name!r} must be finite with lo <= hi, got [{a}, {b}]"
+                )
         if self.kind == "grid":
             if len(self.shape) != d or min(self.shape) < 1:
-                raise ValueError(f"Sample: a grid needs shape with {d} entries >= 1, got {self.shape}")
+                raise ValueError(
+                    f"Sample: a grid needs shape with {d} entries >= 1, got {self.shape}"
+                )
         elif not (isinstance(self.n, int) and self.n >= 1):
             raise ValueError(f"Sample: a {self.kind} sample needs n >= 1 points, got {self.n!r}")
 
@@ -88,17 +97,23 @@ class Sample:
     def points(self, start: int, stop: int) -> np.ndarray:
         """Points start..stop-1, shape (stop - start, len(names))."""
         if not 0 <= start <= stop <= self.n_points:
-            raise ValueError(f"Sample.points: need 0 <= start <= stop <= {self.n_points}, got {start}, {stop}")
+            raise ValueError(
+                f"Sample.points: need 0 <= start <= stop <= {self.n_points}, got {start}, {stop}"
+            )
         index = np.arange(start, stop)
         lo, hi = np.asarray(self.lo), np.asarray(self.hi)
         if self.kind == "grid":
-            return np.stack([ax[i] for ax, i in zip(self.axes(), np.unravel_index(index, self.shape))], axis=-1)
+            return np.stack(
+                [ax[i] for ax, i in zip(self.axes(), np.unravel_index(index, self.shape))], axis=-1
+            )
         d = len(self.names)
         if self.kind == "random":
             blocks = range(start // _BLOCK, (stop - 1) // _BLOCK + 1) if stop > start else []
-            u = np.concatenate([np.random.default_rng([self.seed, b]).uniform(size=(_BLOCK, d))
-                                for b in blocks] or [np.zeros((0, d))])
-            u = u[start - (start // _BLOCK) * _BLOCK:][: stop - start]
+            u = np.concatenate(
+                [np.random.default_rng([self.seed, b]).uniform(size=(_BLOCK, d)) for b in blocks]
+                or [np.zeros((0, d))]
+            )
+            u = u[start - (start // _BLOCK) * _BLOCK :][: stop - start]
         else:
             g = _plastic(d)
             alpha = g ** -np.arange(1.0, d + 1)
@@ -106,8 +121,15 @@ class Sample:
         return lo + (hi - lo) * u
 
     def to_dict(self) -> dict:
-        return {"names": list(self.names), "kind": self.kind, "lo": list(self.lo), "hi": list(self.hi),
-                "shape": list(self.shape), "n": self.n, "seed": self.seed}
+        return {
+            "names": list(self.names),
+            "kind": self.kind,
+            "lo": list(self.lo),
+            "hi": list(self.hi),
+            "shape": list(self.shape),
+            "n": self.n,
+            "seed": self.seed,
+        }
 
 
 def _plastic(d: int) -> float:
@@ -138,14 +160,24 @@ def apply_points(names, values, vehicle, rotor, y0):
             y[:, col] = values[:, j]
             continue
         obj = objects[owner]
-        own = [f for f in type(obj).__dataclass_fields__ if not f.startswith("_")
-               and hasattr(getattr(obj, f), "shape")]
+        own = [
+            f
+            for f in type(obj).__dataclass_fields__
+            if not f.startswith("_") and hasattr(getattr(obj, f), "shape")
+        ]
         if field not in own:
-            derived = " is derived from the others (eq_J_m)" if hasattr(obj, field) else " is not a field"
+            derived = (
+                " is derived from the others (eq_J_m)" if hasattr(obj, field) else " is not a field"
+            )
             raise ValueError(
                 f"coordinate {name!r}: {field!r} of {type(obj).__name__}{derived}; scan one of its "
-                f"array fields {own}" + (" (or scan a ReducedVehicle base for b, mass, J, mu, c)"
-                                         if owner == "vehicle" else ""))
+                f"array fields {own}"
+                + (
+                    " (or scan a ReducedVehicle base for b, mass, J, mu, c)"
+                    if owner == "vehicle"
+                    else ""
+                )
+            )
         base = getattr(obj, field)
         key = (owner, field)
         if key not in fields:
@@ -153,11 +185,15 @@ def apply_points(names, values, vehicle, rotor, y0):
         arr = fields[key]
         if index is None:
             if arr.ndim != 1:
-                raise ValueError(f"coordinate {name!r}: field {field!r} has entries; name one as {name}[i]")
+                raise ValueError(
+                    f"coordinate {name!r}: field {field!r} has entries; name one as {name}[i]"
+                )
             arr[:] = values[:, j]
         else:
             if arr.ndim != 2 or not int(index) < arr.shape[1]:
-                raise ValueError(f"coordinate {name!r}: index out of range for field {field!r} of shape {np.shape(base)}")
+                raise ValueError(
+                    f"coordinate {name!r}: index out of range for field {field!r} of shape {np.shape(base)}"
+                )
             arr[:, int(index)] = values[:, j]
     for owner in ("vehicle", "rotor"):
         touched = {f: a for (o, f), a in fields.items() if o == owner}
@@ -174,5 +210,8 @@ def _replace(module, touched: dict):
     try:
         return type(module)(**kwargs)
     except TypeError:
-        return eqx.tree_at(lambda m: [getattr(m, f) for f in touched], module,
-                           [jnp.asarray(a) for a in touched.values()])
+        return eqx.tree_at(
+            lambda m: [getattr(m, f) for f in touched],
+            module,
+            [jnp.asarray(a) for a in touched.values()],
+        )

@@ -66,8 +66,9 @@ from ._store import (
 )
 
 
-def auto_points_per_chunk(n_points: int, n_save: int, n_state: int, n_devices: int,
-                          memory_bytes: float = 256e6) -> int:
+def auto_points_per_chunk(
+    n_points: int, n_save: int, n_state: int, n_devices: int, memory_bytes: float = 256e6
+) -> int:
     """Points per chunk so that the saved states of a chunk (with the classifier's copies,
     about 4x) stay within memory_bytes, a multiple of 512 per device, at most 65536."""
     per_point = 4 * 8 * n_save * (n_state + 3)
@@ -117,32 +118,65 @@ class ChunkTask:
             # the scan's own solve, then one reverse pass for d v1(T) / d y(0) and the
             # parameters (the variational solve in its place: 4.6x the plain scan)
             sol, grads = solve_with_final_speed_gradients(
-                veh, rot, y, self.T, saveat=saves, parameters=tangents.parameters,
-                settings=self.settings, batch=self.batch)
+                veh,
+                rot,
+                y,
+                self.T,
+                saveat=saves,
+                parameters=tangents.parameters,
+                settings=self.settings,
+                batch=self.batch,
+            )
             sol = eqx.tree_at(lambda s: (s.ts, s.ys), sol, (sol.ts[:, :-1], sol.ys[:, :-1]))
         else:
-            sol = simulate(veh, rot, y, self.T, saveat=saves, settings=self.settings, batch=self.batch)
+            sol = simulate(
+                veh, rot, y, self.T, saveat=saves, settings=self.settings, batch=self.batch
+            )
         out = classify(sol, veh, rot, self.classifier)
         if tangents.sensitivity:
             out["d_v1_d_y0"] = grads[2] if tangents.parameters else grads
         if tangents.parameters:
             out["d_v1_d_param"] = self._parameter_columns(*grads[:2])
         if tangents.lyapunov:
-            spectrum = lyapunov_spectrum(veh, rot, y, self.T, interval=tangents.interval,
-                                         history=False, settings=self.settings, batch=self.batch)
+            spectrum = lyapunov_spectrum(
+                veh,
+                rot,
+                y,
+                self.T,
+                interval=tangents.interval,
+                history=False,
+                settings=self.settings,
+                batch=self.batch,
+            )
             out["lyapunov"], out["divergence_mean"] = spectrum.exponents, spectrum.divergence_mean
         out = {k: v[: stop - start] for k, v in out.items()}
         out["point_index"] = np.arange(start, stop)
         seconds = time.perf_counter() - tic
         write_chunk(Path(self.store), self.layout, self.fingerprint, c, out, seconds)
-        return {"chunk": c, "points": stop - start, "seconds": seconds,
-                "failed": int(np.count_nonzero(out["result"]))}
+        return {
+            "chunk": c,
+            "points": stop - start,
+            "seconds": seconds,
+            "failed": int(np.count_nonzero(out["result"])),
+        }
 
 
-def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
-         classifier: Classifier = Classifier(), points_per_chunk: int | None = None,
-         client=None, progress: bool = True, settings: SolverSettings = SolverSettings(),
-         batch: BatchSettings = BatchSettings(), tangents: TangentOutputs = TangentOutputs()):
+def scan(
+    vehicle,
+    rotor,
+    y0,
+    T: float,
+    sample: Sample,
+    store,
+    *,
+    classifier: Classifier = Classifier(),
+    points_per_chunk: int | None = None,
+    client=None,
+    progress: bool = True,
+    settings: SolverSettings = SolverSettings(),
+    batch: BatchSettings = BatchSettings(),
+    tangents: TangentOutputs = TangentOutputs(),
+):
     """Run (or continue) a scan; returns its store as an ``xarray.Dataset`` (``open_scan``).
 
     vehicle, rotor, y0: the base (one vehicle, one rotor, one state [v1, omega, phi]);
@@ -169,24 +203,35 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
         raise ValueError(f"T must be > 0, got {T}")
     y0 = np.asarray(y0, dtype=float)
     if y0.shape != (vehicle.N + 2,):
-        raise ValueError(f"y0 must be one state of {vehicle.N + 2} entries [v1, omega, phi], got shape {y0.shape}")
+        raise ValueError(
+            f"y0 must be one state of {vehicle.N + 2} entries [v1, omega, phi], got shape {y0.shape}"
+        )
     # the corners of the box: a range outside the physical bounds fails here, clearly
     apply_points(sample.names, np.array([sample.lo, sample.hi]), vehicle, rotor, y0)
     n_devices = len(batch.device_list())
     if points_per_chunk is None:
-        points_per_chunk = auto_points_per_chunk(sample.n_points, classifier.n_save, y0.size, n_devices)
+        points_per_chunk = auto_points_per_chunk(
+            sample.n_points, classifier.n_save, y0.size, n_devices
+        )
     if not (isinstance(points_per_chunk, int) and points_per_chunk >= 1):
         raise ValueError(f"points_per_chunk must be an integer >= 1, got {points_per_chunk!r}")
     store = Path(store)
     definition = {
-        "sample": sample.to_dict(), "vehicle": describe(vehicle), "rotor": describe(rotor),
-        "y0": y0.tolist(), "T": T, "classifier": asdict(classifier),
-        "points_per_chunk": points_per_chunk, "settings": settings.describe(),
+        "sample": sample.to_dict(),
+        "vehicle": describe(vehicle),
+        "rotor": describe(rotor),
+        "y0": y0.tolist(),
+        "T": T,
+        "classifier": asdict(classifier),
+        "points_per_chunk": points_per_chunk,
+        "settings": settings.describe(),
         "labels": labels_for(rotor, vehicle.N),
     }
     if tangents.parameters and not parameter_coordinates(sample.names):
-        raise ValueError(f"tangents: parameters = True needs a sample over vehicle.FIELD or "
-                         f"rotor.FIELD coordinates, got {list(sample.names)}")
+        raise ValueError(
+            f"tangents: parameters = True needs a sample over vehicle.FIELD or "
+            f"rotor.FIELD coordinates, got {list(sample.names)}"
+        )
     if tangents != TangentOutputs():  # (absent: the stores made before these outputs)
         definition["tangents"] = asdict(tangents)
     meta, created = claim(store, definition)
@@ -197,8 +242,19 @@ def scan(vehicle, rotor, y0, T: float, sample: Sample, store, *,
     status = check_store(store, meta)
     todo = status.missing + sorted(status.damaged)
     layout = Layout(sample, points_per_chunk)
-    task = ChunkTask(_as_numpy(vehicle), _as_numpy(rotor), y0, T, layout, classifier, settings,
-                     batch, str(store), meta["fingerprint"], tangents)
+    task = ChunkTask(
+        _as_numpy(vehicle),
+        _as_numpy(rotor),
+        y0,
+        T,
+        layout,
+        classifier,
+        settings,
+        batch,
+        str(store),
+        meta["fingerprint"],
+        tangents,
+    )
     total = sum(layout.point_range(c)[1] - layout.point_range(c)[0] for c in todo)
     with tqdm(total=total, desc="scan", unit="pt", disable=not progress, smoothing=0.1) as bar:
         if client is None:
@@ -223,8 +279,12 @@ def _run_on_cluster(client, task: ChunkTask, todo: list[int], bar) -> None:
     yet run ("already forgotten"); a self-contained chunk is simply run again elsewhere."""
     from distributed import as_completed
 
-    futures = [client.submit(_run_chunk, task, c, key=f"mlvjax-{task.fingerprint}-chunk-{c}",
-                             retries=2, pure=False) for c in todo]
+    futures = [
+        client.submit(
+            _run_chunk, task, c, key=f"mlvjax-{task.fingerprint}-chunk-{c}", retries=2, pure=False
+        )
+        for c in todo
+    ]
     try:
         for future in as_completed(futures):
             bar.update(future.result()["points"])

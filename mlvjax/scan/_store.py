@@ -83,8 +83,10 @@ class Layout:
 
     def region(self, c: int) -> dict[str, slice]:
         block = np.unravel_index(c, self.counts)
-        return {d: slice(int(b) * n, min((int(b) + 1) * n, s))
-                for d, b, n, s in zip(self.dims, block, self.chunk_shape, self.shape)}
+        return {
+            d: slice(int(b) * n, min((int(b) + 1) * n, s))
+            for d, b, n, s in zip(self.dims, block, self.chunk_shape, self.shape)
+        }
 
     def block_shape(self, c: int) -> tuple[int, ...]:
         return tuple(r.stop - r.start for r in self.region(c).values())
@@ -111,17 +113,27 @@ def claim(path: Path, definition: dict) -> tuple[dict, bool]:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     fp = fingerprint(definition)
-    meta = {"format": STORE_FORMAT, "fingerprint": fp, "definition": definition,
-            "versions": versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    meta = {
+        "format": STORE_FORMAT,
+        "fingerprint": fp,
+        "definition": definition,
+        "versions": versions(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
     created = create_exclusive(path / CLAIM, json.dumps(meta, indent=1).encode())
     if not created:
         meta = read_claim(path)
         if meta["fingerprint"] != fp:
             theirs = meta["definition"]
-            changed = sorted(k for k in set(definition) | set(theirs)
-                             if theirs.get(k) != json.loads(json.dumps(definition.get(k))))
-            raise ValueError(f"store {path} holds another scan (differs in {changed}): use "
-                             "another folder or remove it")
+            changed = sorted(
+                k
+                for k in set(definition) | set(theirs)
+                if theirs.get(k) != json.loads(json.dumps(definition.get(k)))
+            )
+            raise ValueError(
+                f"store {path} holds another scan (differs in {changed}): use "
+                "another folder or remove it"
+            )
     return meta, created
 
 
@@ -130,15 +142,22 @@ def read_claim(path: Path) -> dict:
     f = Path(path) / CLAIM
     if not f.exists():
         old = (Path(path) / "metadata.json").exists()
-        raise ValueError(f"{path} is not a scan store (no {CLAIM})" + (
-            "; it is a store of mlvjax 0.2 (.npz chunks): rerun the scan into a new folder"
-            if old else ""))
+        raise ValueError(
+            f"{path} is not a scan store (no {CLAIM})"
+            + (
+                "; it is a store of mlvjax 0.2 (.npz chunks): rerun the scan into a new folder"
+                if old
+                else ""
+            )
+        )
     try:
         meta = json.loads(f.read_text())
         meta["definition"]["sample"], meta["definition"]["points_per_chunk"], meta["fingerprint"]
     except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{f} is damaged ({type(e).__name__}: {e}); the store cannot be "
-                         "read: remove the folder and rerun the scan") from None
+        raise ValueError(
+            f"{f} is damaged ({type(e).__name__}: {e}); the store cannot be "
+            "read: remove the folder and rerun the scan"
+        ) from None
     return meta
 
 
@@ -160,8 +179,9 @@ def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
     data, encoding = {}, {}
     tangents = TangentOutputs(**meta["definition"].get("tangents", {}))
     extra_coords = {}
-    for name, (dtype, fill, attrs, trailing) in output_spec(N, meta["definition"]["labels"], tangents,
-                                                              layout.sample.names).items():
+    for name, (dtype, fill, attrs, trailing) in output_spec(
+        N, meta["definition"]["labels"], tangents, layout.sample.names
+    ).items():
         d, sh, ch = dims, shape, chunks
         if trailing is not None:  # a dimension of its own after the points', one chunk
             dim, values = trailing
@@ -179,21 +199,41 @@ def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
         coords = {n: ("point", pts[:, j]) for j, n in enumerate(sample.names)}
         coords["point"] = ("point", np.arange(sample.n_points))
     coords.update(extra_coords)
-    attrs = {"mlvjax_fingerprint": meta["fingerprint"], "mlvjax_format": STORE_FORMAT,
-             "labels": meta["definition"]["labels"], "definition": json.dumps(meta["definition"]),
-             "versions": json.dumps(meta["versions"]), "created": meta["created"],
-             "variables": list(data)}
+    attrs = {
+        "mlvjax_fingerprint": meta["fingerprint"],
+        "mlvjax_format": STORE_FORMAT,
+        "labels": meta["definition"]["labels"],
+        "definition": json.dumps(meta["definition"]),
+        "versions": json.dumps(meta["versions"]),
+        "created": meta["created"],
+        "variables": list(data),
+    }
     ds = xr.Dataset(data, coords=coords, attrs=attrs)
-    ds.to_zarr(Path(path) / ZARR, mode=mode, compute=False, zarr_format=3, consolidated=False,
-               encoding=encoding)
+    ds.to_zarr(
+        Path(path) / ZARR,
+        mode=mode,
+        compute=False,
+        zarr_format=3,
+        consolidated=False,
+        encoding=encoding,
+    )
     n = layout.n_chunks
-    per_chunk = xr.Dataset({
-        "done": ("chunk", da.zeros(n, dtype=bool, chunks=1)),
-        "checksum": ("chunk", da.full(n, -1, dtype=np.int64, chunks=1)),
-        "seconds": ("chunk", da.full(n, np.nan, dtype=np.float64, chunks=1)),
-    })
-    per_chunk.to_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, mode="a", compute=False, zarr_format=3,
-                      consolidated=False, encoding={k: {"chunks": (1,)} for k in per_chunk})
+    per_chunk = xr.Dataset(
+        {
+            "done": ("chunk", da.zeros(n, dtype=bool, chunks=1)),
+            "checksum": ("chunk", da.full(n, -1, dtype=np.int64, chunks=1)),
+            "seconds": ("chunk", da.full(n, np.nan, dtype=np.float64, chunks=1)),
+        }
+    )
+    per_chunk.to_zarr(
+        Path(path) / ZARR,
+        group=CHUNKS_GROUP,
+        mode="a",
+        compute=False,
+        zarr_format=3,
+        consolidated=False,
+        encoding={k: {"chunks": (1,)} for k in per_chunk},
+    )
     write_atomic(Path(path) / READY, lambda f: f.write(meta["fingerprint"].encode()))
 
 
@@ -208,8 +248,14 @@ def wait_ready(path: Path, meta: dict, N: int) -> None:
         time.sleep(0.1)
 
 
-def write_chunk(path: Path, layout: Layout, fingerprint_: str, c: int,
-                outputs: dict[str, np.ndarray], seconds: float) -> None:
+def write_chunk(
+    path: Path,
+    layout: Layout,
+    fingerprint_: str,
+    c: int,
+    outputs: dict[str, np.ndarray],
+    seconds: float,
+) -> None:
     """Write chunk c's outputs (flat over its points) into its region, then its checksum
     and time, then its done flag."""
     import xarray as xr
@@ -218,15 +264,22 @@ def write_chunk(path: Path, layout: Layout, fingerprint_: str, c: int,
     block = {k: np.asarray(v).reshape(shape + np.shape(v)[1:]) for k, v in outputs.items()}
     dims = layout.dims
     region = layout.region(c)
-    xr.Dataset({k: (dims + ((TRAILING_DIMS[k],) if k in TRAILING_DIMS else ()), v)
-                for k, v in block.items()}).to_zarr(
-        Path(path) / ZARR, region=region, mode="r+", consolidated=False)
+    xr.Dataset(
+        {
+            k: (dims + ((TRAILING_DIMS[k],) if k in TRAILING_DIMS else ()), v)
+            for k, v in block.items()
+        }
+    ).to_zarr(Path(path) / ZARR, region=region, mode="r+", consolidated=False)
     one = {"chunk": slice(c, c + 1)}
-    xr.Dataset({"checksum": ("chunk", [checksum(fingerprint_, c, block)]),
-                "seconds": ("chunk", [float(seconds)])}).to_zarr(
-        Path(path) / ZARR, group=CHUNKS_GROUP, region=one, mode="r+", consolidated=False)
+    xr.Dataset(
+        {
+            "checksum": ("chunk", [checksum(fingerprint_, c, block)]),
+            "seconds": ("chunk", [float(seconds)]),
+        }
+    ).to_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, region=one, mode="r+", consolidated=False)
     xr.Dataset({"done": ("chunk", [True])}).to_zarr(
-        Path(path) / ZARR, group=CHUNKS_GROUP, region=one, mode="r+", consolidated=False)
+        Path(path) / ZARR, group=CHUNKS_GROUP, region=one, mode="r+", consolidated=False
+    )
 
 
 @dataclass
@@ -248,8 +301,10 @@ def check_store(path: Path, meta: dict) -> StoreStatus:
         ds = xr.open_zarr(Path(path) / ZARR, consolidated=False)
         per = xr.open_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False).load()
     except Exception as e:  # noqa: BLE001 - zarr raises many kinds for damaged metadata
-        raise ValueError(f"the zarr store {path} cannot be opened ({type(e).__name__}: {e}); "
-                         "remove the folder and rerun the scan") from None
+        raise ValueError(
+            f"the zarr store {path} cannot be opened ({type(e).__name__}: {e}); "
+            "remove the folder and rerun the scan"
+        ) from None
     if ds.attrs.get("mlvjax_fingerprint") != meta["fingerprint"]:
         raise ValueError(f"the zarr store in {path} belongs to another scan than its {CLAIM}")
     done = np.asarray(per["done"].values)
@@ -298,9 +353,12 @@ def open_scan(path, *, check: bool = True):
         status = check_store(path, meta)
         if status.damaged:
             (c, why), more = next(iter(status.damaged.items())), len(status.damaged) - 1
-            raise ValueError(f"{len(status.damaged)} chunk(s) of {path} cannot be used: chunk {c} "
-                             f"{why}" + (f" (and {more} more)" if more else "")
-                             + "; rerun the scan to recompute them")
+            raise ValueError(
+                f"{len(status.damaged)} chunk(s) of {path} cannot be used: chunk {c} "
+                f"{why}"
+                + (f" (and {more} more)" if more else "")
+                + "; rerun the scan to recompute them"
+            )
         usable = status.sound
     else:
         per = xr.open_zarr(path / ZARR, group=CHUNKS_GROUP, consolidated=False)
@@ -336,7 +394,9 @@ def chunk_seconds(path) -> np.ndarray:
     """The solve time of each finished chunk (NaN for the others)."""
     import xarray as xr
 
-    return np.asarray(xr.open_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False)["seconds"].values)
+    return np.asarray(
+        xr.open_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False)["seconds"].values
+    )
 
 
 def fate_counts(ds) -> dict[str, int]:

@@ -50,8 +50,9 @@ class AbstractEngine(eqx.Module):
     sorts_batch: ClassVar[bool] = False  # chunks of like trajectories (see initial_difficulty)
 
     @abc.abstractmethod
-    def supports(self, settings: SolverSettings, saveat: diffrax.SaveAt,
-                 form: AbstractForm) -> str | None:
+    def supports(
+        self, settings: SolverSettings, saveat: diffrax.SaveAt, form: AbstractForm
+    ) -> str | None:
         """None when this engine can run the solve, else the reason it cannot."""
 
     @abc.abstractmethod
@@ -63,8 +64,9 @@ class AbstractEngine(eqx.Module):
         """Whether a batch may be spread over several devices by ``shard_map``."""
 
     @abc.abstractmethod
-    def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1,
-                    tape_bytes: int) -> Outcome:
+    def solve_chunk(
+        self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes: int
+    ) -> Outcome:
         """Solve the lanes of ``args`` = (params, rotor, y0), batched along a leading lane
         axis as ``lane_axes`` (one ``eqx.filter_vmap`` in_axes entry per arg) says."""
 
@@ -74,7 +76,9 @@ class AbstractEngine(eqx.Module):
 
 
 def _check_chunk(engine: AbstractEngine, chunk_size) -> int | None:
-    return None if chunk_size is None else as_count(f"{type(engine).__name__}: chunk_size", chunk_size)
+    return (
+        None if chunk_size is None else as_count(f"{type(engine).__name__}: chunk_size", chunk_size)
+    )
 
 
 class EnsembleEngine(AbstractEngine):
@@ -115,9 +119,13 @@ class EnsembleEngine(AbstractEngine):
             return f"the solver {type(solver).__name__} is not first-same-as-last"
         if saveat.subs.steps or saveat.dense:
             return "it saves at given times only (not steps= or dense=)"
-        if not isinstance(settings.adjoint, (diffrax.RecursiveCheckpointAdjoint, diffrax.ForwardMode)):
-            return (f"adjoint {type(settings.adjoint).__name__}: it differentiates by its discrete "
-                    "adjoint (RecursiveCheckpointAdjoint) or by forward mode (ForwardMode)")
+        if not isinstance(
+            settings.adjoint, (diffrax.RecursiveCheckpointAdjoint, diffrax.ForwardMode)
+        ):
+            return (
+                f"adjoint {type(settings.adjoint).__name__}: it differentiates by its discrete "
+                "adjoint (RecursiveCheckpointAdjoint) or by forward mode (ForwardMode)"
+            )
         return None
 
     def default_chunk(self, per_device, devices):
@@ -130,26 +138,56 @@ class EnsembleEngine(AbstractEngine):
 
     def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
         params = args[0]
-        common = dict(rows_vf=_rows_field(form, lane_axes[1]), error_scale=form.error_scale(params.N),
-                      held_stages=form.held_stages)
+        common = dict(
+            rows_vf=_rows_field(form, lane_axes[1]),
+            error_scale=form.error_scale(params.N),
+            held_stages=form.held_stages,
+        )
         if form.renormalise is not None or isinstance(settings.adjoint, diffrax.ForwardMode):
             # an ordinary while loop: forward mode passes through it
             renormalise = None
             if form.renormalise is not None:
                 interval, fn = form.renormalise
                 renormalise = (interval, lambda y, f, params, rotor: fn(y, f, params))
-            return solve_lanes(form.vector_field, settings, args[:2], lane_axes[:2], args[2], t0, t1,
-                               saveat, renormalise=renormalise, **common)
-        return solve_final(form.vector_field, settings, args[:2], lane_axes[:2], args[2], t0, t1,
-                           tape_bytes=tape_bytes, saveat=saveat, **common)
+            return solve_lanes(
+                form.vector_field,
+                settings,
+                args[:2],
+                lane_axes[:2],
+                args[2],
+                t0,
+                t1,
+                saveat,
+                renormalise=renormalise,
+                **common,
+            )
+        return solve_final(
+            form.vector_field,
+            settings,
+            args[:2],
+            lane_axes[:2],
+            args[2],
+            t0,
+            t1,
+            tape_bytes=tape_bytes,
+            saveat=saveat,
+            **common,
+        )
 
 
 def solve_one(form, settings: SolverSettings, params, rotor, y0, t0, t1, saveat) -> Outcome:
     """One trajectory by ``diffrax.diffeqsolve``: its save times, states (inf where the solve
     did not reach them, with non-finite derivatives), result code and step counts."""
     term = diffrax.ODETerm(lambda t, y, args: form.vector_field(t, y, *args))
-    sol = settings.diffeqsolve(term, t0, t1, y0, args=(params, rotor), saveat=saveat,
-                               error_scale=form.error_scale(params.N))
+    sol = settings.diffeqsolve(
+        term,
+        t0,
+        t1,
+        y0,
+        args=(params, rotor),
+        saveat=saveat,
+        error_scale=form.error_scale(params.N),
+    )
     code = result_code(sol.result)
     # a failed solve stops before t1: diffrax marks the requested times past the stop with
     # inf, but writes the state where it stopped into the next free slot and into a t1 save;
@@ -175,8 +213,9 @@ def solve_one(form, settings: SolverSettings, params, rotor, y0, t0, t1, saveat)
         stop = jnp.max(jnp.where(jnp.isfinite(sol.ts), sol.ts, -jnp.inf))
         ts = ts.at[-1].set(jnp.where(code != 0, stop, ts[-1]))
     stats = sol.stats
-    return Outcome(ts, ys, code, stats["num_steps"], stats["num_accepted_steps"],
-                   stats["num_rejected_steps"])
+    return Outcome(
+        ts, ys, code, stats["num_steps"], stats["num_accepted_steps"], stats["num_rejected_steps"]
+    )
 
 
 class DiffraxEngine(AbstractEngine):
@@ -191,8 +230,10 @@ class DiffraxEngine(AbstractEngine):
 
     def supports(self, settings, saveat, form):
         if form.renormalise is not None:
-            return (f"{type(form).__name__} re-orthonormalises inside the solve (qr_interval), "
-                    "which only the ensemble engine does")
+            return (
+                f"{type(form).__name__} re-orthonormalises inside the solve (qr_interval), "
+                "which only the ensemble engine does"
+            )
         return None
 
     def default_chunk(self, per_device, devices):
@@ -206,8 +247,8 @@ class DiffraxEngine(AbstractEngine):
 
     def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
         return eqx.filter_vmap(
-            lambda p, r, y: solve_one(form, settings, p, r, y, t0, t1, saveat),
-            in_axes=lane_axes)(*args)
+            lambda p, r, y: solve_one(form, settings, p, r, y, t0, t1, saveat), in_axes=lane_axes
+        )(*args)
 
 
 class BatchSettings(eqx.Module):
@@ -229,11 +270,14 @@ class BatchSettings(eqx.Module):
     devices: tuple | None = eqx.field(static=True)
     progress: bool = eqx.field(static=True)
 
-    def __init__(self, engine=None, max_batch_per_call: int = 65536, devices=None,
-                 progress: bool = False):
+    def __init__(
+        self, engine=None, max_batch_per_call: int = 65536, devices=None, progress: bool = False
+    ):
         if engine is not None and not isinstance(engine, AbstractEngine):
-            raise ValueError("engine must be an mlvjax engine (EnsembleEngine(), DiffraxEngine()) "
-                             f"or None, got {engine!r}")
+            raise ValueError(
+                "engine must be an mlvjax engine (EnsembleEngine(), DiffraxEngine()) "
+                f"or None, got {engine!r}"
+            )
         self.engine = engine
         self.max_batch_per_call = as_count("max_batch_per_call", max_batch_per_call)
         if devices is not None:
@@ -269,8 +313,10 @@ def choose_engine(engine: AbstractEngine | None, settings, saveat, form) -> Abst
     if engine is not None:
         reason = engine.supports(settings, saveat, form)
         if reason is not None:
-            raise ValueError(f"batch: engine {type(engine).__name__} cannot run this solve: "
-                             f"{reason}; leave BatchSettings(engine=None) to choose one that can")
+            raise ValueError(
+                f"batch: engine {type(engine).__name__} cannot run this solve: "
+                f"{reason}; leave BatchSettings(engine=None) to choose one that can"
+            )
         return engine
     reasons = []
     for candidate in _AUTOMATIC:
@@ -285,8 +331,13 @@ def check_settings(settings: Any, batch: Any = None) -> None:
     """A ValueError naming the argument when ``settings`` / ``batch`` are not settings
     objects (a common slip: passing ``diffrax.Tsit5()`` as ``settings=``)."""
     if not isinstance(settings, SolverSettings):
-        hint = (" (wrap it: SolverSettings(solver=...))"
-                if isinstance(settings, diffrax.AbstractSolver) else "")
-        raise ValueError(f"settings must be a mlvjax SolverSettings, got {type(settings).__name__}{hint}")
+        hint = (
+            " (wrap it: SolverSettings(solver=...))"
+            if isinstance(settings, diffrax.AbstractSolver)
+            else ""
+        )
+        raise ValueError(
+            f"settings must be a mlvjax SolverSettings, got {type(settings).__name__}{hint}"
+        )
     if batch is not None and not isinstance(batch, BatchSettings):
         raise ValueError(f"batch must be a mlvjax BatchSettings, got {type(batch).__name__}")

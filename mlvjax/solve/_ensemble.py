@@ -64,16 +64,21 @@ class _TracedOnce:
             return self.rows(t, y, *args)
         if fn is None:
             rows = self.rows
-            fn = self.cache[key] = jax.jit(lambda t, y, dyn: rows(t, y, *eqx.combine(dyn, static)),
-                                           inline=True)
+            fn = self.cache[key] = jax.jit(
+                lambda t, y, dyn: rows(t, y, *eqx.combine(dyn, static)), inline=True
+            )
         return fn(t, y, dyn)
 
 
 def _stages(tableau):
     """The tableau as Python floats: a (list of rows), b_sol, b_error, c (without c1 = 0)."""
     a = [np.asarray(row, dtype=np.float64).tolist() for row in tableau.a_lower]
-    return (a, np.asarray(tableau.b_sol).tolist(), np.asarray(tableau.b_error).tolist(),
-            np.asarray(tableau.c).tolist())
+    return (
+        a,
+        np.asarray(tableau.b_sol).tolist(),
+        np.asarray(tableau.b_error).tolist(),
+        np.asarray(tableau.c).tolist(),
+    )
 
 
 def _weighted(fs, weights):
@@ -108,8 +113,19 @@ class _Lockstep:
     max(|y0|, |y1|)), as ``SolverSettings.controller``. ``held_stages``: the forward
     steps' stages held (the form's ``held_stages``)."""
 
-    def __init__(self, vf, settings: SolverSettings, lane_axes, t0, t1, dtype, rows_vf=None,
-                 renormalise=None, error_scale=None, held_stages=False):
+    def __init__(
+        self,
+        vf,
+        settings: SolverSettings,
+        lane_axes,
+        t0,
+        t1,
+        dtype,
+        rows_vf=None,
+        renormalise=None,
+        error_scale=None,
+        held_stages=False,
+    ):
         solver = settings.solver
         self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
@@ -135,8 +151,9 @@ class _Lockstep:
             controller = settings.controller(self.error_scale)
 
             def first_step(y0_lane, *lane_args):
-                return controller.init(term, t0, t1, y0_lane, None, lane_args, solver.func,
-                                       self.error_order)[0]
+                return controller.init(
+                    term, t0, t1, y0_lane, None, lane_args, solver.func, self.error_order
+                )[0]
 
             tnext = eqx.filter_vmap(first_step, in_axes=(0,) + self.lane_axes)(y0, *args)
         else:
@@ -144,8 +161,14 @@ class _Lockstep:
         tprev = jnp.full((n_lanes,), t0)
         zeros = jnp.zeros((n_lanes,), jnp.int32)
         y = y0.T
-        s = dict(tprev=tprev, tnext=jnp.minimum(tnext, t1), y=y, f=self.f(tprev, y, args),
-                 n_steps=zeros, n_acc=zeros)
+        s = dict(
+            tprev=tprev,
+            tnext=jnp.minimum(tnext, t1),
+            y=y,
+            f=self.f(tprev, y, args),
+            n_steps=zeros,
+            n_acc=zeros,
+        )
         if self.renormalise:
             s["t_renorm"] = tprev + self.renormalise[0]
             s["iteration"] = jnp.asarray(0, jnp.int32)
@@ -195,13 +218,21 @@ class _Lockstep:
         keep = scaled_error < 1
         # the step factor without derivatives, as diffrax's controller: forward mode then
         # differentiates the computed map with its steps held, as the discrete adjoint does
-        factor = jax.lax.stop_gradient(jnp.clip(0.9 * (1 / scaled_error) ** (1 / self.error_order),
-                                                jnp.where(keep, 1.0, 0.2), jnp.where(keep, 10.0, 0.9)))
+        factor = jax.lax.stop_gradient(
+            jnp.clip(
+                0.9 * (1 / scaled_error) ** (1 / self.error_order),
+                jnp.where(keep, 1.0, 0.2),
+                jnp.where(keep, 10.0, 0.9),
+            )
+        )
         next_t0 = jnp.where(keep, tn, tp)
         new_tprev = jnp.minimum(next_t0, t1)
         new_tnext = next_t0 + dt * factor
-        new_tnext = jnp.where(new_tnext > self.clip_floor,
-                              jnp.where(keep, t1, new_tprev + 0.5 * (t1 - new_tprev)), new_tnext)
+        new_tnext = jnp.where(
+            new_tnext > self.clip_floor,
+            jnp.where(keep, t1, new_tprev + 0.5 * (t1 - new_tprev)),
+            new_tnext,
+        )
         accept = active & keep
         y_next, f_next = y_new, fs[-1]
         out = {}
@@ -222,9 +253,14 @@ class _Lockstep:
             out["iteration"] = s["iteration"] + 1
             passed = jnp.floor((tn - s["t_renorm"]) / interval) + 1  # the next due time > tn
             out["t_renorm"] = jnp.where(due, s["t_renorm"] + passed * interval, s["t_renorm"])
-        out.update(tprev=jnp.where(active, new_tprev, tp), tnext=jnp.where(active, new_tnext, tn),
-                   y=jnp.where(accept, y_next, y), f=jnp.where(accept, f_next, f1),
-                   n_steps=s["n_steps"] + active, n_acc=s["n_acc"] + accept)
+        out.update(
+            tprev=jnp.where(active, new_tprev, tp),
+            tnext=jnp.where(active, new_tnext, tn),
+            y=jnp.where(accept, y_next, y),
+            f=jnp.where(accept, f_next, f1),
+            n_steps=s["n_steps"] + active,
+            n_acc=s["n_acc"] + accept,
+        )
         return out, accept, (tp, tn, y, y_new, fs)
 
     def outcome(self, s):
@@ -246,12 +282,15 @@ class _Saves:
 
     def init(self):
         """(saved (C, n_ts, n), index (C,): each lane's next save)."""
-        return (jnp.full((self.n_lanes, max(self.n_ts, 1), self.n), jnp.inf, self.dtype),
-                jnp.zeros((self.n_lanes,), jnp.int32))
+        return (
+            jnp.full((self.n_lanes, max(self.n_ts, 1), self.n), jnp.inf, self.dtype),
+            jnp.zeros((self.n_lanes,), jnp.int32),
+        )
 
     def interpolate(self, tp, tn, y, y_new, ks, t):
         """The step from (tp, y) to (tn, y_new) with stages ks (stages, n, C) at the times t
         (C,), by the solver's dense interpolation (linear in y, y_new and ks): (n, C)."""
+
         def lane(tl, tr, yl, yr, k, tq):
             return self.interp_cls(t0=tl, t1=tr, y0=yl, y1=yr, k=k).evaluate(tq)
 
@@ -296,8 +335,9 @@ class _Saves:
             todo = pending(state)
             i = index - 1
             cot = jnp.where(todo, g_saved[lanes, jnp.maximum(i, 0)].T, 0.0)  # (n, C)
-            _, vjp = jax.vjp(lambda a, b, k: self.interpolate(tp, tn, a, b, k, self._at(i)),
-                             y, y_new, ks)
+            _, vjp = jax.vjp(
+                lambda a, b, k: self.interpolate(tp, tn, a, b, k, self._at(i)), y, y_new, ks
+            )
             # masked: a lane not saving may have a step of size 0 (0/0 in its coefficients)
             dy, dyn, dk = (jnp.where(todo, d, 0.0) for d in vjp(cot))
             return index - todo, g_y + dy, g_yn + dyn, g_k + dk
@@ -330,8 +370,20 @@ class _Saves:
         return ts, mark_unreached(ys, ~jnp.concatenate(parts_reached, axis=1)[..., None])
 
 
-def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, saveat, rows_vf=None,
-                renormalise=None, error_scale=None, held_stages=False) -> Outcome:
+def solve_lanes(
+    vf,
+    settings: SolverSettings,
+    args,
+    lane_axes,
+    y0,
+    t0,
+    t1,
+    saveat,
+    rows_vf=None,
+    renormalise=None,
+    error_scale=None,
+    held_stages=False,
+) -> Outcome:
     """Solve a chunk of lanes in lockstep, as an ordinary while loop (forward mode passes
     through it; ``solve_final`` is the same solve differentiable in reverse mode).
 
@@ -344,8 +396,9 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
     taken, before the renormalisation).
     """
     n_lanes, n = y0.shape
-    engine = _Lockstep(vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf, renormalise, error_scale,
-                       held_stages)
+    engine = _Lockstep(
+        vf, settings, lane_axes, t0, t1, y0.dtype, rows_vf, renormalise, error_scale, held_stages
+    )
     saves = _Saves(settings, saveat, engine.t0, n_lanes, n, y0.dtype)
 
     def body(carry):
@@ -353,8 +406,9 @@ def solve_lanes(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, savea
         s_new, accept, (tp, tn, y, y_new, fs) = engine.advance(s, args)
         return s_new, saves.update(sv, accept, tp, tn, y, y_new, fs)
 
-    s, sv = jax.lax.while_loop(lambda c: jnp.any(engine.active(c[0])), body,
-                               (engine.init(y0, args), saves.init()))
+    s, sv = jax.lax.while_loop(
+        lambda c: jnp.any(engine.active(c[0])), body, (engine.init(y0, args), saves.init())
+    )
     result, n_steps, n_acc, n_rej = engine.outcome(s)
     ts, ys = saves.outputs(sv, y0, s["tprev"], s["y"].T, result == _SUCCESS)
     return Outcome(ts, ys, result, n_steps, n_acc, n_rej)
@@ -375,12 +429,26 @@ class _DiscreteAdjoint:
     steps in lockstep.
     """
 
-    def __init__(self, vf, settings, args, lane_axes, y0, t0, t1, rows_vf, error_scale,
-                 tape_bytes, saveat, held_stages):
+    def __init__(
+        self,
+        vf,
+        settings,
+        args,
+        lane_axes,
+        y0,
+        t0,
+        t1,
+        rows_vf,
+        error_scale,
+        tape_bytes,
+        saveat,
+        held_stages,
+    ):
         self.vf, self.settings, self.lane_axes = vf, settings, lane_axes
         # one rows function for the forward and backward passes' engines (traced once)
-        self.rows_vf = _TracedOnce(rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + tuple(lane_axes),
-                                                              out_axes=1))
+        self.rows_vf = _TracedOnce(
+            rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + tuple(lane_axes), out_axes=1)
+        )
         self.error_scale, self.held_stages, self.saveat = error_scale, held_stages, saveat
         self.dyn, self.static = eqx.partition(args, eqx.is_inexact_array)
         consts = (settings, jnp.asarray(t0, y0.dtype), jnp.asarray(t1, y0.dtype), saveat)
@@ -389,13 +457,25 @@ class _DiscreteAdjoint:
         self.n_ck = -(-settings.max_steps // self.K) + 1
         self.n_lanes, self.n = y0.shape
         self.dtype = y0.dtype
-        self.n_tape = min(self.n_ck, -(-_TAPE_ITERATIONS // self.K),
-                          tape_bytes // (self.K * self.n_lanes * ((self.n + 2) * y0.dtype.itemsize + 1)))
+        self.n_tape = min(
+            self.n_ck,
+            -(-_TAPE_ITERATIONS // self.K),
+            tape_bytes // (self.K * self.n_lanes * ((self.n + 2) * y0.dtype.itemsize + 1)),
+        )
 
     def engine(self, cdyn):
         settings, t0, t1, _ = eqx.combine(cdyn, self.cstatic)
-        return _Lockstep(self.vf, settings, self.lane_axes, t0, t1, self.dtype, self.rows_vf,
-                         error_scale=self.error_scale, held_stages=self.held_stages)
+        return _Lockstep(
+            self.vf,
+            settings,
+            self.lane_axes,
+            t0,
+            t1,
+            self.dtype,
+            self.rows_vf,
+            error_scale=self.error_scale,
+            held_stages=self.held_stages,
+        )
 
     def saves(self, cdyn):
         _, t0, _, saveat = eqx.combine(cdyn, self.cstatic)
@@ -404,8 +484,12 @@ class _DiscreteAdjoint:
     def steps_buffer(self, shape):
         """(tp, dt, y, accept) of shape + (K, ...) iterations: a segment's steps."""
         K, n, C, dtype = self.K, self.n, self.n_lanes, self.dtype
-        return (jnp.zeros(shape + (K, C), dtype), jnp.zeros(shape + (K, C), dtype),
-                jnp.zeros(shape + (K, n, C), dtype), jnp.zeros(shape + (K, C), bool))
+        return (
+            jnp.zeros(shape + (K, C), dtype),
+            jnp.zeros(shape + (K, C), dtype),
+            jnp.zeros(shape + (K, n, C), dtype),
+            jnp.zeros(shape + (K, C), bool),
+        )
 
     def forward(self, dyn, y0, cdyn, record):
         """(y1 (C, n), t_end, result, n_steps, n_acc, n_rej, saved, index), and with
@@ -420,17 +504,24 @@ class _DiscreteAdjoint:
         def body(c):
             s, it, ck, tape, sv = c
             if record:
-                ck = jax.lax.cond(it % K == 0, lambda: jax.tree.map(
-                    lambda b, x: b.at[it // K].set(x), ck, s), lambda: ck)
+                ck = jax.lax.cond(
+                    it % K == 0,
+                    lambda: jax.tree.map(lambda b, x: b.at[it // K].set(x), ck, s),
+                    lambda: ck,
+                )
             s_new, accept, (tp, tn, y, y_new, fs) = eng.advance(s, args)
             if tape is not None:  # the last n_tape segments' steps, slot (it // K) % n_tape
                 slot, j = (it // K) % n_tape, it % K
-                tape = jax.tree.map(lambda b, x: b.at[slot, j].set(x), tape, (tp, tn - tp, y, accept))
+                tape = jax.tree.map(
+                    lambda b, x: b.at[slot, j].set(x), tape, (tp, tn - tp, y, accept)
+                )
             return s_new, it + 1, ck, tape, saves.update(sv, accept, tp, tn, y, y_new, fs)
 
         s, n_it, ck, tape, sv = jax.lax.while_loop(
-            lambda c: jnp.any(eng.active(c[0])), body,
-            (s0, jnp.asarray(0, jnp.int32), ck, tape, saves.init()))
+            lambda c: jnp.any(eng.active(c[0])),
+            body,
+            (s0, jnp.asarray(0, jnp.int32), ck, tape, saves.init()),
+        )
         return (s["y"].T, s["tprev"], *eng.outcome(s), *sv), (ck, tape, n_it)
 
     def backward(self, dyn_all, y0, cdyn, ck, tape, n_it, y1, index, perturbed, g_y1, g_saved):
@@ -454,17 +545,23 @@ class _DiscreteAdjoint:
                 def one(j, c):
                     s, (tps, dts, ys, accs) = c
                     s_new, accept, (tp, tn, y, _, _) = eng.advance(s, args)
-                    return s_new, (tps.at[j].set(tp), dts.at[j].set(tn - tp), ys.at[j].set(y),
-                                   accs.at[j].set(accept))
+                    return s_new, (
+                        tps.at[j].set(tp),
+                        dts.at[j].set(tn - tp),
+                        ys.at[j].set(y),
+                        accs.at[j].set(accept),
+                    )
 
-                return jax.lax.fori_loop(0, m, one, (jax.tree.map(lambda b: b[k], ck),
-                                                     self.steps_buffer(())))[1]
+                return jax.lax.fori_loop(
+                    0, m, one, (jax.tree.map(lambda b: b[k], ck), self.steps_buffer(()))
+                )[1]
 
             if tape is None:
                 tps, dts, ys, accs = replay()
             else:  # the forward pass's own record of the last n_tape segments
                 tps, dts, ys, accs = jax.lax.cond(
-                    k >= n_seg - n_tape, lambda: jax.tree.map(lambda b: b[k % n_tape], tape), replay)
+                    k >= n_seg - n_tape, lambda: jax.tree.map(lambda b: b[k % n_tape], tape), replay
+                )
 
             def back(i, c):
                 lam, lam_dyn, index = c
@@ -475,14 +572,17 @@ class _DiscreteAdjoint:
                 tp, dt, y = hold(tps[j], dts[j], ys[j])
                 lam_acc = jnp.where(acc, lam, 0.0)
                 if g_saved is None:
-                    _, vjp = jax.vjp(lambda y, d: eng.step_state(tp, dt, y, eqx.combine(d, static)),
-                                     y, dyn)
+                    _, vjp = jax.vjp(
+                        lambda y, d: eng.step_state(tp, dt, y, eqx.combine(d, static)), y, dyn
+                    )
                     dy, dd = vjp(lam_acc)
                 else:  # the saves this step made enter through its dense interpolation
                     (y_new, ks), vjp = jax.vjp(
-                        lambda y, d: eng.step_and_stages(tp, dt, y, eqx.combine(d, static)), y, dyn)
-                    index, (g_y, g_yn, g_k) = saves.cotangents(g_saved, index, acc, tp, tp + dt,
-                                                               y, y_new, ks)
+                        lambda y, d: eng.step_and_stages(tp, dt, y, eqx.combine(d, static)), y, dyn
+                    )
+                    index, (g_y, g_yn, g_k) = saves.cotangents(
+                        g_saved, index, acc, tp, tp + dt, y, y_new, ks
+                    )
                     dy, dd = vjp((lam_acc + g_yn, g_k))
                     dy = dy + g_y
                 return jnp.where(acc, dy, lam), jax.tree.map(jnp.add, lam_dyn, dd), index
@@ -490,8 +590,9 @@ class _DiscreteAdjoint:
             lam, lam_dyn, index = jax.lax.fori_loop(0, m, back, (lam, lam_dyn, index))
             return k - 1, lam, lam_dyn, index
 
-        _, lam, lam_dyn, _ = jax.lax.while_loop(lambda c: c[0] >= 0, segment,
-                                                (n_seg - 1, g_y1.T, lam_dyn, index))
+        _, lam, lam_dyn, _ = jax.lax.while_loop(
+            lambda c: c[0] >= 0, segment, (n_seg - 1, g_y1.T, lam_dyn, index)
+        )
         # t0, t1: the continuous cotangents; the tolerances, dt0 and the save times: none
         g_t0 = -jnp.sum(lam * eng.f(jnp.full((n_lanes,), eng.t0), y0.T, args))
         g_t1 = jnp.sum(g_y1.T * eng.f(jnp.full((n_lanes,), eng.t1), y1.T, args))
@@ -499,8 +600,20 @@ class _DiscreteAdjoint:
         return lam_dyn, lam.T, (g_settings, g_t0, g_t1, g_saveat)
 
 
-def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_vf=None,
-                error_scale=None, tape_bytes=0, saveat=None, held_stages=False) -> Outcome:
+def solve_final(
+    vf,
+    settings: SolverSettings,
+    args,
+    lane_axes,
+    y0,
+    t0,
+    t1,
+    rows_vf=None,
+    error_scale=None,
+    tape_bytes=0,
+    saveat=None,
+    held_stages=False,
+) -> Outcome:
     """A chunk of lanes solved as ``solve_lanes`` (same steps, same numbers; saveat: default
     ``SaveAt(t1=True)``), its final and saved states differentiable in reverse mode by a
     discrete adjoint (``_DiscreteAdjoint``): a cotangent on a save at ``saveat``'s ts enters
@@ -517,8 +630,20 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
     solves by ``solve_lanes``).
     """
     saveat = diffrax.SaveAt(t1=True) if saveat is None else saveat
-    adj = _DiscreteAdjoint(vf, settings, args, lane_axes, y0, t0, t1, rows_vf, error_scale,
-                           tape_bytes, saveat, held_stages)
+    adj = _DiscreteAdjoint(
+        vf,
+        settings,
+        args,
+        lane_axes,
+        y0,
+        t0,
+        t1,
+        rows_vf,
+        error_scale,
+        tape_bytes,
+        saveat,
+        held_stages,
+    )
 
     @jax.custom_vjp
     def run(dyn, y0, cdyn):
@@ -544,7 +669,8 @@ def solve_final(vf, settings: SolverSettings, args, lane_axes, y0, t0, t1, rows_
     y1, t_end, result, n_steps, n_acc, n_rej, *sv = run(adj.dyn, y0, adj.cdyn)
     n_lanes, n = y0.shape
     ts, ys = _Saves(settings, saveat, jnp.asarray(t0, y0.dtype), n_lanes, n, y0.dtype).outputs(
-        sv, y0, jax.lax.stop_gradient(t_end), y1, result == _SUCCESS)
+        sv, y0, jax.lax.stop_gradient(t_end), y1, result == _SUCCESS
+    )
     return Outcome(jax.lax.stop_gradient(ts), ys, result, n_steps, n_acc, n_rej)
 
 

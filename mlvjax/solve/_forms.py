@@ -78,8 +78,7 @@ class AbstractForm(eqx.Module):
     held_stages: ClassVar[bool] = False  # the ensemble engine holds each stage (see above)
 
     @abc.abstractmethod
-    def vector_field(self, t, y, params, rotor) -> jax.Array:
-        ...
+    def vector_field(self, t, y, params, rotor) -> jax.Array: ...
 
     rates = None
     divergence = None
@@ -268,20 +267,35 @@ class TangentForm(AbstractForm):
 
     def __check_init__(self):
         if not isinstance(self.base, AbstractForm) or isinstance(self.base, TangentForm):
-            raise ValueError(f"TangentForm: base must be a form other than TangentForm, got {self.base!r}")
+            raise ValueError(
+                f"TangentForm: base must be a form other than TangentForm, got {self.base!r}"
+            )
         if self.base.rescaled_time:
-            raise ValueError(f"TangentForm: base {self.base.name} runs in a rescaled time; "
-                             "Lyapunov exponents and sensitivities need the physical time")
+            raise ValueError(
+                f"TangentForm: base {self.base.name} runs in a rescaled time; "
+                "Lyapunov exponents and sensitivities need the physical time"
+            )
         if not isinstance(self.frame, bool):
             raise ValueError(f"TangentForm: frame must be True or False, got {self.frame!r}")
-        if self.n_tangents is not None and not (isinstance(self.n_tangents, int) and self.n_tangents >= 1):
-            raise ValueError(f"TangentForm: n_tangents must be an integer >= 1 or None, got {self.n_tangents!r}")
-        if self.qr_interval is not None and not (isinstance(self.qr_interval, (int, float))
-                                                 and math.isfinite(self.qr_interval) and self.qr_interval > 0):
-            raise ValueError(f"TangentForm: qr_interval must be a number > 0 or None, got {self.qr_interval!r}")
+        if self.n_tangents is not None and not (
+            isinstance(self.n_tangents, int) and self.n_tangents >= 1
+        ):
+            raise ValueError(
+                f"TangentForm: n_tangents must be an integer >= 1 or None, got {self.n_tangents!r}"
+            )
+        if self.qr_interval is not None and not (
+            isinstance(self.qr_interval, (int, float))
+            and math.isfinite(self.qr_interval)
+            and self.qr_interval > 0
+        ):
+            raise ValueError(
+                f"TangentForm: qr_interval must be a number > 0 or None, got {self.qr_interval!r}"
+            )
         if not isinstance(self.control, TangentControl):
-            raise ValueError(f"TangentForm: control must be a TangentControl (NORMWISE or "
-                             f"COMPONENTWISE), got {self.control!r}")
+            raise ValueError(
+                f"TangentForm: control must be a TangentControl (NORMWISE or "
+                f"COMPONENTWISE), got {self.control!r}"
+            )
 
     @property
     def vehicle_types(self):
@@ -301,8 +315,10 @@ class TangentForm(AbstractForm):
         if k > n:
             raise ValueError(f"TangentForm: n_tangents = {k} exceeds the state size {n}")
         if self.frame and k != n:
-            raise ValueError(f"TangentForm: frame=True needs every direction (n_tangents = {n} "
-                             f"or None), got n_tangents = {k}")
+            raise ValueError(
+                f"TangentForm: frame=True needs every direction (n_tangents = {n} "
+                f"or None), got n_tangents = {k}"
+            )
         return k
 
     def state_size(self, N: int) -> int:
@@ -391,8 +407,10 @@ class TangentForm(AbstractForm):
                 low = [(i, j) for i in range(k) for j in range(i + 1)]
                 M = dict(zip(low, hold(*[sum(q * g for q, g in zip(V[i], JV[j])) for i, j in low])))
                 S = lambda i, j: M[i, j] if i > j else -M[j, i]  # noqa: E731
-                JV = [[sum(V[i][m] * S(i, j) for i in range(k) if i != j) for m in range(n)]
-                      for j in range(k)]
+                JV = [
+                    [sum(V[i][m] * S(i, j) for i in range(k) if i != j) for m in range(n)]
+                    for j in range(k)
+                ]
                 logs = [M[j, j] for j in range(k)]
             JV = [row for col in JV for row in col]
             if k < n:
@@ -429,8 +447,12 @@ class TangentForm(AbstractForm):
                 JQ.append([gm / norm for gm in g])
                 log_r.append(jnp.log(norm))
             end = n + n * k + (k == n)
-            y_new = [*y[:n], *(e for q in Q for e in q), *y[n + n * k : end],
-                     *(acc + lr for acc, lr in zip(y[end:], log_r))]
+            y_new = [
+                *y[:n],
+                *(e for q in Q for e in q),
+                *y[n + n * k : end],
+                *(acc + lr for acc, lr in zip(y[end:], log_r)),
+            ]
             f_new = [*f[:n], *(e for jq in JQ for e in jq), *f[n + n * k :]]
             return y_new, f_new
 
@@ -453,11 +475,17 @@ class WithPose(AbstractForm):
 
     def __check_init__(self):
         if not isinstance(self.base, AbstractForm) or isinstance(self.base, WithPose):
-            raise ValueError(f"WithPose: base must be a form other than WithPose, got {self.base!r}")
+            raise ValueError(
+                f"WithPose: base must be a form other than WithPose, got {self.base!r}"
+            )
         if self.base.holds_pose:
-            raise ValueError(f"form {self.base.name} holds x, y, psi in its state: leave kinematics off")
+            raise ValueError(
+                f"form {self.base.name} holds x, y, psi in its state: leave kinematics off"
+            )
         if self.base.rescaled_time:
-            raise ValueError(f"kinematics=True needs the physical time t; form {self.base.name} uses tau")
+            raise ValueError(
+                f"kinematics=True needs the physical time t; form {self.base.name} uses tau"
+            )
 
     @property
     def vehicle_types(self):
@@ -533,7 +561,11 @@ def tangent_state(y0, V0=None, logs: bool = False) -> jax.Array:
     zero log accumulators when ``logs`` (for ``TangentForm(qr_interval=...)``)."""
     y0 = jnp.asarray(y0, dtype=float)
     n = y0.shape[-1]
-    V0 = jnp.broadcast_to(jnp.eye(n), y0.shape[:-1] + (n, n)) if V0 is None else jnp.asarray(V0, float)
+    V0 = (
+        jnp.broadcast_to(jnp.eye(n), y0.shape[:-1] + (n, n))
+        if V0 is None
+        else jnp.asarray(V0, float)
+    )
     k = V0.shape[-1]
     cols = jnp.swapaxes(V0, -1, -2).reshape(V0.shape[:-2] + (n * k,))
     parts = [y0, jnp.broadcast_to(cols, y0.shape[:-1] + cols.shape[-1:])]

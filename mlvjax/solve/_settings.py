@@ -45,13 +45,15 @@ class _ScaledPIDController(diffrax.PIDController):
 
     error_scale: Callable | None = eqx.field(static=True, default=None)
 
-    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order,
-                        controller_state):
+    def adapt_step_size(
+        self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
+    ):
         y1 = jnp.where(jnp.isnan(y1_candidate).any(), y0, y1_candidate)  # as diffrax's _scale
         usual = usual_error_scale(y0, y1, self.rtol, self.atol)
         y_error = y_error * (usual / self.error_scale(y0, y1, self.rtol, self.atol))
-        return super().adapt_step_size(t0, t1, y0, y1_candidate, args, y_error, error_order,
-                                       controller_state)
+        return super().adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
+        )
 
 
 class SolverSettings(eqx.Module):
@@ -73,15 +75,19 @@ class SolverSettings(eqx.Module):
     max_steps: int = eqx.field(static=True)
     adjoint: diffrax.AbstractAdjoint
 
-    def __init__(self, solver=None, rtol=1e-8, atol=1e-10, dt0=None,
-                 max_steps: int = 1_000_000, adjoint=None):
+    def __init__(
+        self, solver=None, rtol=1e-8, atol=1e-10, dt0=None, max_steps: int = 1_000_000, adjoint=None
+    ):
         solver = diffrax.Tsit5() if solver is None else solver
         if not isinstance(solver, diffrax.AbstractSolver):
             raise ValueError(
-                f"solver must be a diffrax solver instance such as diffrax.Tsit5(), got {solver!r}")
+                f"solver must be a diffrax solver instance such as diffrax.Tsit5(), got {solver!r}"
+            )
         adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
         if not isinstance(adjoint, diffrax.AbstractAdjoint):
-            raise ValueError(f"adjoint must be a diffrax adjoint such as diffrax.ForwardMode(), got {adjoint!r}")
+            raise ValueError(
+                f"adjoint must be a diffrax adjoint such as diffrax.ForwardMode(), got {adjoint!r}"
+            )
         self.solver = solver
         self.rtol = _as_tolerance("rtol", rtol)
         self.atol = _as_tolerance("atol", atol)
@@ -105,14 +111,25 @@ class SolverSettings(eqx.Module):
             return diffrax.PIDController(rtol=self.rtol, atol=self.atol)
         return _ScaledPIDController(rtol=self.rtol, atol=self.atol, error_scale=error_scale)
 
-    def diffeqsolve(self, term, t0, t1, y0, *, args=None, saveat, event=None,
-                    error_scale=None) -> diffrax.Solution:
+    def diffeqsolve(
+        self, term, t0, t1, y0, *, args=None, saveat, event=None, error_scale=None
+    ) -> diffrax.Solution:
         """diffrax.diffeqsolve with these settings, never raising for a failed solve
         (``throw=False``: the result code of each trajectory is returned instead)."""
         return diffrax.diffeqsolve(
-            term, self.solver, t0, t1, self.dt0, y0, args=args, saveat=saveat,
-            stepsize_controller=self.controller(error_scale), max_steps=self.max_steps,
-            adjoint=self.adjoint, event=event, throw=False,
+            term,
+            self.solver,
+            t0,
+            t1,
+            self.dt0,
+            y0,
+            args=args,
+            saveat=saveat,
+            stepsize_controller=self.controller(error_scale),
+            max_steps=self.max_steps,
+            adjoint=self.adjoint,
+            event=event,
+            throw=False,
         )
 
     @property
@@ -121,9 +138,14 @@ class SolverSettings(eqx.Module):
 
     def describe(self) -> dict:
         """A JSON description (for stores and checkpoints)."""
-        return {"solver": type(self.solver).__name__, "rtol": float(self.rtol),
-                "atol": float(self.atol), "dt0": None if self.dt0 is None else float(self.dt0),
-                "max_steps": self.max_steps, "adjoint": type(self.adjoint).__name__}
+        return {
+            "solver": type(self.solver).__name__,
+            "rtol": float(self.rtol),
+            "atol": float(self.atol),
+            "dt0": None if self.dt0 is None else float(self.dt0),
+            "max_steps": self.max_steps,
+            "adjoint": type(self.adjoint).__name__,
+        }
 
 
 PRECISE = SolverSettings(rtol=1e-10, atol=1e-12, max_steps=10_000_000)

@@ -52,8 +52,7 @@ def _solve_single(form, settings, params, rotor, y0, t0, t1, saveat):
 
 
 @eqx.filter_jit
-def _solve_chunked(form, engine: AbstractEngine, mesh, n_chunks, in_axes, args, shared,
-                   tape_bytes):
+def _solve_chunked(form, engine: AbstractEngine, mesh, n_chunks, in_axes, args, shared, tape_bytes):
     """Solve ``args`` = (params, rotor, y0), batched along the leading axis
     (n_devices * n_chunks * chunk) where ``in_axes`` says so (the rotor may be shared): a
     chunk in lockstep by ``engine``, ``lax.map`` over the chunks of a device, ``shard_map``
@@ -65,8 +64,11 @@ def _solve_chunked(form, engine: AbstractEngine, mesh, n_chunks, in_axes, args, 
     def per_device(arrays):
         args, (settings, t0, t1, saveat) = eqx.combine(arrays, static)
         local = args[-1].shape[0]
-        chunks = reshape_batch(tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
-                               1, (n_chunks, local // n_chunks))
+        chunks = reshape_batch(
+            tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
+            1,
+            (n_chunks, local // n_chunks),
+        )
 
         def solve_chunk(chunk):  # the chunk's batched parts, the shared ones from args
             part = tuple(a if ax is None else c for ax, a, c in zip(in_axes, args, chunk))
@@ -86,7 +88,9 @@ def _solve_chunked(form, engine: AbstractEngine, mesh, n_chunks, in_axes, args, 
     args_arrays, shared_arrays = arrays
     per_dev = tuple(a if ax is None else None for ax, a in zip(in_axes, args_arrays))
     batched = tuple(None if ax is None else a for ax, a in zip(in_axes, args_arrays))
-    copies = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_dev,) + x.shape), (per_dev, shared_arrays))
+    copies = jax.tree.map(
+        lambda x: jnp.broadcast_to(x, (n_dev,) + x.shape), (per_dev, shared_arrays)
+    )
 
     def sharded(batched, copies):
         per_dev, shared_arrays = jax.tree.map(lambda x: x[0], copies)
@@ -122,8 +126,10 @@ def _as_saveat(saveat, t0, t1) -> diffrax.SaveAt:
     if isinstance(saveat, diffrax.SaveAt):
         subs = saveat.subs
         if not isinstance(subs, diffrax.SubSaveAt) or subs.fn is not _SAVE_STATE:
-            raise ValueError("saveat: a diffrax.SaveAt must save the state at times (ts, t0, t1, "
-                             "steps), without subs lists or fn=")
+            raise ValueError(
+                "saveat: a diffrax.SaveAt must save the state at times (ts, t0, t1, "
+                "steps), without subs lists or fn="
+            )
         if subs.ts is not None:
             ts = as_float_array("saveat ts", subs.ts, ndim_min=1)
             if ts.ndim != 1 or ts.shape[0] == 0:
@@ -141,14 +147,18 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
     """The checked inputs of a solve: (form, y0, t0, t1), the form ``WithPose(form)`` with
     ``kinematics`` (y0 then takes x, y, psi = 0 where it has none)."""
     if not isinstance(form, AbstractForm):
-        raise ValueError(f"form must be a mlvjax form such as PhiForm() (AbstractForm), got {form!r}")
+        raise ValueError(
+            f"form must be a mlvjax form such as PhiForm() (AbstractForm), got {form!r}"
+        )
     if not isinstance(vehicle, form.vehicle_types):
         names = " or ".join(t.__name__ for t in form.vehicle_types)
         raise ValueError(
             f"form {form.name} takes a vehicle of type {names}, got {type(vehicle).__name__}"
         )
     if not isinstance(rotor, AbstractRotor):
-        raise ValueError(f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}")
+        raise ValueError(
+            f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}"
+        )
     if is_concrete(rotor, t0) and batch_shape(rotor) == ():
         rotor.check_at(t0)
     if form.inertial and not isinstance(rotor, ZeroRotor):
@@ -163,7 +173,8 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
         y0 = jnp.concatenate([y0, jnp.zeros(y0.shape[:-1] + (3,))], axis=-1)
     if y0.shape[-1] != n_state:
         raise ValueError(
-            f"y0 must have {n_base} entries" + (f" or {n_state}" if n_base != n_state else "")
+            f"y0 must have {n_base} entries"
+            + (f" or {n_state}" if n_base != n_state else "")
             + f" on its last axis ({form.layout}) for a vehicle with N = {N}, got {y0.shape[-1]}"
         )
     check_finite("y0", y0)
@@ -178,10 +189,19 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
     return form, y0, t0, t1
 
 
-def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
-             form: AbstractForm = PhiForm(), kinematics: bool = False,
-             settings: SolverSettings = SolverSettings(),
-             batch: BatchSettings = BatchSettings()) -> Solution:
+def simulate(
+    vehicle,
+    rotor: AbstractRotor,
+    y0,
+    t1,
+    *,
+    t0=0.0,
+    saveat=None,
+    form: AbstractForm = PhiForm(),
+    kinematics: bool = False,
+    settings: SolverSettings = SolverSettings(),
+    batch: BatchSettings = BatchSettings(),
+) -> Solution:
     """Integrate the equations of motion from t0 to t1.
 
     vehicle: a ``Vehicle`` (or ``ReducedVehicle``; a ``GeneralVehicle`` for ``GeneralForm``
@@ -219,9 +239,15 @@ def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
         else:
             out = _solve_batch(form, engine, batch, params, rotor, y0, shape, shared)
     sol = Solution(
-        ts=out.ts, ys=out.ys, params=broadcast_batch(params, shape) if shape else params,
-        result=out.result, num_steps=out.num_steps, num_accepted_steps=out.num_accepted_steps,
-        num_rejected_steps=out.num_rejected_steps, N=vehicle.N, form=form,
+        ts=out.ts,
+        ys=out.ys,
+        params=broadcast_batch(params, shape) if shape else params,
+        result=out.result,
+        num_steps=out.num_steps,
+        num_accepted_steps=out.num_accepted_steps,
+        num_rejected_steps=out.num_rejected_steps,
+        N=vehicle.N,
+        form=form,
     )
     if is_concrete(out.result):
         failed = sol.failures()
@@ -235,11 +261,13 @@ def simulate(vehicle, rotor: AbstractRotor, y0, t1, *, t0=0.0, saveat=None,
     return sol
 
 
-def _layout(n_total: int, n_dev: int, batch: BatchSettings,
-            engine: AbstractEngine) -> tuple[int, int, int]:
+def _layout(
+    n_total: int, n_dev: int, batch: BatchSettings, engine: AbstractEngine
+) -> tuple[int, int, int]:
     """(calls, chunks per device per call, trajectories per call) for a batch."""
-    chunk_size = engine.chunk_size or engine.default_chunk(math.ceil(n_total / n_dev),
-                                                           batch.device_list())
+    chunk_size = engine.chunk_size or engine.default_chunk(
+        math.ceil(n_total / n_dev), batch.device_list()
+    )
     per_dev_chunk = n_dev * chunk_size
     n_calls = math.ceil(n_total / max(batch.max_batch_per_call, per_dev_chunk))
     n_chunks = math.ceil(n_total / (n_calls * per_dev_chunk))
@@ -267,8 +295,11 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
     if params_batched:
         params = reshape_batch(broadcast_batch(params, shape), len(shape), (n_total,))
     y0 = jnp.broadcast_to(y0, tuple(shape) + y0.shape[-1:]).reshape(n_total, -1)
-    in_axes = (eqx.if_array(0) if params_batched else None,
-               eqx.if_array(0) if rotor_batched else None, eqx.if_array(0))
+    in_axes = (
+        eqx.if_array(0) if params_batched else None,
+        eqx.if_array(0) if rotor_batched else None,
+        eqx.if_array(0),
+    )
     args = (params, rotor, y0)
     chunk = per_call // (n_chunks * n_dev)
     order = None
@@ -276,8 +307,11 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
     # initial states or vehicles are traced, as under jit or grad in them)
     if engine.sorts_batch and n_total > chunk:
         difficulty = _difficulty(form, in_axes, args)
-        order = (np.argsort(np.asarray(difficulty), kind="stable") if is_concrete(difficulty)
-                 else jnp.argsort(difficulty, stable=True))
+        order = (
+            np.argsort(np.asarray(difficulty), kind="stable")
+            if is_concrete(difficulty)
+            else jnp.argsort(difficulty, stable=True)
+        )
     placed, where = _placement(n_total, n_calls * per_call, chunk, n_dev, n_chunks, order)
     # under reverse mode every chunk's tape lives until the backward pass: the budget is shared
     tape_bytes = engine.tape_budget() // (n_calls * n_dev * n_chunks)
@@ -318,8 +352,10 @@ def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None):
         placed[position] = ranked
         where[order] = position[:n_total]
         return placed, where
-    return (jnp.zeros(n_padded, order.dtype).at[position].set(ranked),
-            jnp.zeros(n_total, order.dtype).at[order].set(position[:n_total]))
+    return (
+        jnp.zeros(n_padded, order.dtype).at[position].set(ranked),
+        jnp.zeros(n_total, order.dtype).at[order].set(position[:n_total]),
+    )
 
 
 @eqx.filter_jit
@@ -330,5 +366,7 @@ def _difficulty(form, in_axes, args):
 
 def _map_batched(fn, args: tuple, in_axes: tuple) -> tuple:
     """``fn`` applied to every array of the parts of ``args`` that ``in_axes`` batches."""
-    return tuple(part if ax is None else jax.tree.map(lambda x: fn(x) if eqx.is_array(x) else x, part)
-                 for ax, part in zip(in_axes, args))
+    return tuple(
+        part if ax is None else jax.tree.map(lambda x: fn(x) if eqx.is_array(x) else x, part)
+        for ax, part in zip(in_axes, args)
+    )

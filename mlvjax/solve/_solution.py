@@ -13,9 +13,20 @@ from ._forms import AbstractForm, WithPose
 
 # diffrax's documented result names (diffrax.RESULTS); codes by public pytree flattening
 _DIFFRAX_RESULTS = (
-    "successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
-    "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
-    "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error",
+    "successful",
+    "max_steps_reached",
+    "singular",
+    "breakdown",
+    "stagnation",
+    "conlim",
+    "nonfinite_input",
+    "nonlinear_max_steps_reached",
+    "nonlinear_divergence",
+    "nonfinite",
+    "dt_min_reached",
+    "event_occurred",
+    "max_steps_rejected",
+    "internal_error",
 )
 
 
@@ -40,14 +51,17 @@ def result_code(item) -> jax.Array:
 
 RESULT_NAMES: dict[int, str] = {
     int(result_code(getattr(diffrax.RESULTS, name))): name
-    for name in _DIFFRAX_RESULTS if hasattr(diffrax.RESULTS, name)
+    for name in _DIFFRAX_RESULTS
+    if hasattr(diffrax.RESULTS, name)
 }
 
 
 def count_failures(result) -> dict[str, int]:
     """Failed trajectories by diffrax result name, from an array of result codes."""
     codes, counts = np.unique(np.asarray(result), return_counts=True)
-    return {RESULT_NAMES.get(int(c), f"code {int(c)}"): int(n) for c, n in zip(codes, counts) if c != 0}
+    return {
+        RESULT_NAMES.get(int(c), f"code {int(c)}"): int(n) for c, n in zip(codes, counts) if c != 0
+    }
 
 
 class Outcome(eqx.Module):
@@ -185,27 +199,56 @@ class Solution(eqx.Module):
         import xarray as xr
 
         batch = self.ts.shape[:-1]
-        bdims = ("trajectory",) if len(batch) == 1 else tuple(f"batch_{i}" for i in range(len(batch)))
+        bdims = (
+            ("trajectory",) if len(batch) == 1 else tuple(f"batch_{i}" for i in range(len(batch)))
+        )
         ts = np.asarray(self.ts, dtype=float)
         finite = np.where(np.isfinite(ts), ts, np.nan).reshape(-1, ts.shape[-1])
         with np.errstate(all="ignore"):
             time = np.nanmax(finite, axis=0) if np.isfinite(finite).any(axis=0).all() else finite[0]
         per_save, per_trailer = bdims + ("time",), bdims + ("time", "trailer")
-        data = {"t": (per_save, np.asarray(self.t), {"long_name": "physical time t"}),
-                "v1": (per_save, np.asarray(self.v1), {"long_name": "speed of the sleigh's wheel pair along its axis"}),
-                "omega": (per_save, np.asarray(self.omega), {"long_name": "angular velocity of the sleigh"}),
-                "phi": (per_trailer, np.asarray(self.phi), {"long_name": "angle of trailer i relative to the sleigh"}),
-                "theta": (per_trailer, np.asarray(self.theta), {"long_name": "theta_i of eq_theta_i"}),
-                "result": (bdims, np.asarray(self.result), {"long_name": "diffrax result code (0: reached t1)"}),
-                "num_steps": (bdims, np.asarray(self.num_steps), {"long_name": "integrator steps"})}
+        data = {
+            "t": (per_save, np.asarray(self.t), {"long_name": "physical time t"}),
+            "v1": (
+                per_save,
+                np.asarray(self.v1),
+                {"long_name": "speed of the sleigh's wheel pair along its axis"},
+            ),
+            "omega": (
+                per_save,
+                np.asarray(self.omega),
+                {"long_name": "angular velocity of the sleigh"},
+            ),
+            "phi": (
+                per_trailer,
+                np.asarray(self.phi),
+                {"long_name": "angle of trailer i relative to the sleigh"},
+            ),
+            "theta": (per_trailer, np.asarray(self.theta), {"long_name": "theta_i of eq_theta_i"}),
+            "result": (
+                bdims,
+                np.asarray(self.result),
+                {"long_name": "diffrax result code (0: reached t1)"},
+            ),
+            "num_steps": (bdims, np.asarray(self.num_steps), {"long_name": "integrator steps"}),
+        }
         if self.form.holds_pose:
-            for name, text in (("x", "x of the sleigh's wheel pair"), ("y", "y of the sleigh's wheel pair"),
-                               ("psi", "heading of the sleigh")):
+            for name, text in (
+                ("x", "x of the sleigh's wheel pair"),
+                ("y", "y of the sleigh's wheel pair"),
+                ("psi", "heading of the sleigh"),
+            ):
                 data[name] = (per_save, np.asarray(getattr(self, name)), {"long_name": text})
         coords = {"time": ("time", time), "trailer": ("trailer", np.arange(1, self.N + 1))}
-        return xr.Dataset(data, coords=coords, attrs={
-            "form": self.form.name, "N": self.N,
-            "units": "the paper's: dimensionless (any consistent set of length, mass, time)"})
+        return xr.Dataset(
+            data,
+            coords=coords,
+            attrs={
+                "form": self.form.name,
+                "N": self.N,
+                "units": "the paper's: dimensionless (any consistent set of length, mass, time)",
+            },
+        )
 
     def raise_if_failed(self) -> "Solution":
         """Raise RuntimeError listing the failures, if any; else return self."""
@@ -213,5 +256,3 @@ class Solution(eqx.Module):
         if failed:
             raise RuntimeError(f"{sum(failed.values())} trajectories failed: {failed}")
         return self
-
-

@@ -68,10 +68,14 @@ class FixedPoints:
         Jacobians and the paper's A are in the fields)."""
         width = max(len(s) for s in self.labels)
         kind_w = max(len(k) for k in self.kinds)
-        rows = [f"FixedPoints: {len(self.labels)} points, N = {self.states.shape[-1] - 1}",
-                f"  {'label':{width}s}  {'kind':{kind_w}s}  eigenvalues (real parts)"]
+        rows = [
+            f"FixedPoints: {len(self.labels)} points, N = {self.states.shape[-1] - 1}",
+            f"  {'label':{width}s}  {'kind':{kind_w}s}  eigenvalues (real parts)",
+        ]
         for lab, kind, eig in zip(self.labels, self.kinds, self.eigenvalues):
-            rows.append(f"  {lab:{width}s}  {kind:{kind_w}s}  " + " ".join(f"{e:+.4g}" for e in eig))
+            rows.append(
+                f"  {lab:{width}s}  {kind:{kind_w}s}  " + " ".join(f"{e:+.4g}" for e in eig)
+            )
         return "\n".join(rows)
 
 
@@ -147,8 +151,14 @@ def manifold_fixed_points(vehicle) -> tuple[np.ndarray, list[str]]:
     return pts, [fixed_point_label(0.0, p) for p in pts]
 
 
-def separatrices(vehicle, eps: float = 1e-7, tau_max: float = 60.0, n_save: int = 1201,
-                 tol: float = 0.05, settings: SolverSettings = REFERENCE) -> list[Separatrix]:
+def separatrices(
+    vehicle,
+    eps: float = 1e-7,
+    tau_max: float = 60.0,
+    n_save: int = 1201,
+    tol: float = 0.05,
+    settings: SolverSettings = REFERENCE,
+) -> list[Separatrix]:
     """The unstable manifolds of every saddle on M_+ (the flow eqInvariant; every point of
     Sigma_+ but the stable node, including those that repel in every direction within M_+),
     started at eps along each unstable eigenvector (both signs) and followed to tau_max, all
@@ -172,11 +182,18 @@ def separatrices(vehicle, eps: float = 1e-7, tau_max: float = 60.0, n_save: int 
         return []
     N = vehicle.N
     # M_+ in the energy-level form: vartheta = 0 stays exactly 0; h = 1/2 sets the time unit
-    y0 = np.column_stack([np.zeros(len(starts)), np.asarray(starts),
-                          np.zeros(len(starts)), np.full(len(starts), 0.5)])
+    y0 = np.column_stack(
+        [
+            np.zeros(len(starts)),
+            np.asarray(starts),
+            np.zeros(len(starts)),
+            np.full(len(starts), 0.5),
+        ]
+    )
     taus = np.linspace(0.0, tau_max, n_save)
-    sol = simulate(vehicle, ZeroRotor(), y0, tau_max, saveat=taus, form=EnergyForm(),
-                   settings=settings)
+    sol = simulate(
+        vehicle, ZeroRotor(), y0, tau_max, saveat=taus, form=EnergyForm(), settings=settings
+    )
     phis = np.asarray(sol.ys[..., 1 : 1 + N])
     out = []
     for (lab, val, v), phi in zip(meta, phis):
@@ -196,7 +213,9 @@ def separatrices(vehicle, eps: float = 1e-7, tau_max: float = 60.0, n_save: int 
     return out
 
 
-def heteroclinic_connections(seps: list[Separatrix], kinds: dict[str, str]) -> list[tuple[str, str, float]]:
+def heteroclinic_connections(
+    seps: list[Separatrix], kinds: dict[str, str]
+) -> list[tuple[str, str, float]]:
     """(from, to, closest distance over its branches) for each saddle-to-saddle connection;
     kinds maps labels to kinds (``dict(zip(fp.labels, fp.kinds))``)."""
     best: dict[tuple[str, str], float] = {}
@@ -207,8 +226,14 @@ def heteroclinic_connections(seps: list[Separatrix], kinds: dict[str, str]) -> l
     return sorted((a, b, d) for (a, b), d in best.items())
 
 
-def attractor_search(vehicles, n_angles: int, tau_max: float = 200.0, seed: int = 0,
-                     tol: float = 1e-6, settings: SolverSettings = PRECISE) -> dict[str, float]:
+def attractor_search(
+    vehicles,
+    n_angles: int,
+    tau_max: float = 200.0,
+    seed: int = 0,
+    tol: float = 1e-6,
+    settings: SolverSettings = PRECISE,
+) -> dict[str, float]:
     """The paper's open question on M_+: from n_angles random phi in [0, 2 pi)^N for each
     vehicle of a batch (leading axis), follow the flow eqInvariant to tau_max and measure the
     distance (max over i of |phi_i mod 2 pi|) to the stable node phi = 0. Returns the fraction
@@ -217,8 +242,15 @@ def attractor_search(vehicles, n_angles: int, tau_max: float = 200.0, seed: int 
     n_veh = vehicles.batch_shape[0]
     rng = np.random.default_rng(seed)
     phi0 = rng.uniform(0, 2 * np.pi, (n_veh, n_angles, N))
-    y0 = np.concatenate([np.zeros((n_veh, n_angles, 1)), phi0,
-                         np.zeros((n_veh, n_angles, 1)), np.full((n_veh, n_angles, 1), 0.5)], -1)
+    y0 = np.concatenate(
+        [
+            np.zeros((n_veh, n_angles, 1)),
+            phi0,
+            np.zeros((n_veh, n_angles, 1)),
+            np.full((n_veh, n_angles, 1), 0.5),
+        ],
+        -1,
+    )
     expanded = broadcast_batch(vehicles, (n_angles, n_veh))
     expanded = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), expanded)
     sol = simulate(expanded, ZeroRotor(), y0, tau_max, form=EnergyForm(), settings=settings)

@@ -67,21 +67,39 @@ class Sensitivities:
     num_steps: np.ndarray
 
 
-def sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
-                  control: TangentControl = TangentControl.NORMWISE,
-                  settings: SolverSettings = SolverSettings(),
-                  batch: BatchSettings = BatchSettings()) -> Sensitivities:
+def sensitivities(
+    vehicle,
+    rotor,
+    y0,
+    t1,
+    *,
+    form=PhiForm(),
+    control: TangentControl = TangentControl.NORMWISE,
+    settings: SolverSettings = SolverSettings(),
+    batch: BatchSettings = BatchSettings(),
+) -> Sensitivities:
     """d y(t1) / d y(0) for a batch of initial states y0 (..., n) (any leading axes, as for
     ``simulate``; vehicle and rotor may be batched too), by the variational equations.
     control: what the step-size control measures of the tangents (``TangentControl``)."""
     y0 = np.asarray(y0, dtype=float)
     n = y0.shape[-1]
-    sol = simulate(vehicle, rotor, tangent_state(y0), t1,
-                   form=TangentForm(form, control=control),
-                   settings=settings, batch=batch)
+    sol = simulate(
+        vehicle,
+        rotor,
+        tangent_state(y0),
+        t1,
+        form=TangentForm(form, control=control),
+        settings=settings,
+        batch=batch,
+    )
     y, V, _ = split_tangent_state(np.asarray(sol.ys[..., -1, :]), n, n)
-    return Sensitivities(final=np.asarray(y), jacobian=np.asarray(V), d_v1=np.asarray(V[..., 0, :]),
-                         result=np.asarray(sol.result), num_steps=np.asarray(sol.num_steps))
+    return Sensitivities(
+        final=np.asarray(y),
+        jacobian=np.asarray(V),
+        d_v1=np.asarray(V[..., 0, :]),
+        result=np.asarray(sol.result),
+        num_steps=np.asarray(sol.num_steps),
+    )
 
 
 @dataclass(frozen=True)
@@ -99,9 +117,16 @@ class ParameterSensitivities:
     num_steps: np.ndarray
 
 
-def parameter_sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
-                            settings: SolverSettings = SolverSettings(),
-                            batch: BatchSettings = BatchSettings()) -> ParameterSensitivities:
+def parameter_sensitivities(
+    vehicle,
+    rotor,
+    y0,
+    t1,
+    *,
+    form=PhiForm(),
+    settings: SolverSettings = SolverSettings(),
+    batch: BatchSettings = BatchSettings(),
+) -> ParameterSensitivities:
     """d v1(t1) / d (the vehicle's and the rotor's array fields, and y(0)) for each
     trajectory of a batch y0 (..., n) (vehicle and rotor may be batched alike), by
     ``jax.grad`` of the sum of the final speeds: the vehicle and the rotor are broadcast to
@@ -109,15 +134,30 @@ def parameter_sensitivities(vehicle, rotor, y0, t1, *, form=PhiForm(),
     trajectory i's own, by the solve's engine (by default the ensemble engine's discrete
     adjoint, sharded, wherever it applies)."""
     sol, (g_vehicle, g_rotor, g_y0) = solve_with_final_speed_gradients(
-        vehicle, rotor, y0, t1, parameters=True, form=form, settings=settings, batch=batch)
-    return ParameterSensitivities(v1=np.asarray(sol.v1[..., -1]), vehicle=g_vehicle, rotor=g_rotor,
-                                  d_v1_d_y0=g_y0, result=np.asarray(sol.result),
-                                  num_steps=np.asarray(sol.num_steps))
+        vehicle, rotor, y0, t1, parameters=True, form=form, settings=settings, batch=batch
+    )
+    return ParameterSensitivities(
+        v1=np.asarray(sol.v1[..., -1]),
+        vehicle=g_vehicle,
+        rotor=g_rotor,
+        d_v1_d_y0=g_y0,
+        result=np.asarray(sol.result),
+        num_steps=np.asarray(sol.num_steps),
+    )
 
 
-def solve_with_final_speed_gradients(vehicle, rotor, y0, t1, *, saveat=None, parameters=False,
-                                     form=PhiForm(), settings: SolverSettings = SolverSettings(),
-                                     batch: BatchSettings = BatchSettings()):
+def solve_with_final_speed_gradients(
+    vehicle,
+    rotor,
+    y0,
+    t1,
+    *,
+    saveat=None,
+    parameters=False,
+    form=PhiForm(),
+    settings: SolverSettings = SolverSettings(),
+    batch: BatchSettings = BatchSettings(),
+):
     """``simulate``'s solution (saveat: as simulate's; the final state is saved last) and,
     from the same solve by one reverse pass, d v1(t1) / d y(0) (..., n) per trajectory, or
     with ``parameters`` the tuple (vehicle, rotor, d v1 / d y(0)) of those derivatives, the
@@ -139,10 +179,13 @@ def solve_with_final_speed_gradients(vehicle, rotor, y0, t1, *, saveat=None, par
     if parameters:
         vehicle, rotor = broadcast_batch(vehicle, shape), broadcast_batch(rotor, shape)
     diff, fixed = eqx.partition((vehicle, rotor), eqx.is_inexact_array if parameters else False)
-    grads, sol = _final_speed_gradients((*diff, y0), (*fixed, None), t1, saveat, form, settings,
-                                        batch)
+    grads, sol = _final_speed_gradients(
+        (*diff, y0), (*fixed, None), t1, saveat, form, settings, batch
+    )
     failed = np.asarray(sol.result) != 0
-    nan_failed = lambda g: np.where(failed.reshape(failed.shape + (1,) * (g.ndim - failed.ndim)), np.nan, np.asarray(g))
+    nan_failed = lambda g: np.where(
+        failed.reshape(failed.shape + (1,) * (g.ndim - failed.ndim)), np.nan, np.asarray(g)
+    )
     grads = jax.tree.map(nan_failed, grads)
     return sol, (grads if parameters else grads[2])
 
@@ -176,12 +219,21 @@ class LyapunovSpectrum:
     num_steps: np.ndarray
 
 
-def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
-                      n_exponents: int | None = None, basis=None, history: bool = True,
-                      form=PhiForm(),
-                      control: TangentControl = TangentControl.NORMWISE,
-                      settings: SolverSettings = SolverSettings(),
-                      batch: BatchSettings = BatchSettings()) -> LyapunovSpectrum:
+def lyapunov_spectrum(
+    vehicle,
+    rotor,
+    y0,
+    t1,
+    *,
+    interval: float = 1.0,
+    n_exponents: int | None = None,
+    basis=None,
+    history: bool = True,
+    form=PhiForm(),
+    control: TangentControl = TangentControl.NORMWISE,
+    settings: SolverSettings = SolverSettings(),
+    batch: BatchSettings = BatchSettings(),
+) -> LyapunovSpectrum:
     """The Lyapunov spectrum of each trajectory from y0 (..., n) over [0, t1], by the
     continuous QR or the Benettin method (see the module doc), re-orthonormalised every
     ``interval`` (the last segment may be shorter). n_exponents: k, the largest k exponents
@@ -211,8 +263,10 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
     else:
         basis = np.asarray(basis, dtype=float)
         if basis.ndim < 2 or basis.shape[-2] != n or basis.shape[-1] < k:
-            raise ValueError(f"basis must have shape (..., {n}, >= {k}) (columns: tangent "
-                             f"vectors), got {basis.shape}")
+            raise ValueError(
+                f"basis must have shape (..., {n}, >= {k}) (columns: tangent "
+                f"vectors), got {basis.shape}"
+            )
         V = np.linalg.qr(basis)[0][..., :k]
     ends = np.append(np.arange(interval, t1, interval), t1)
     if len(ends) > 1 and t1 - ends[-2] < 1e-9 * interval:  # t1 a multiple of interval
@@ -225,18 +279,35 @@ def lyapunov_spectrum(vehicle, rotor, y0, t1, *, interval: float = 1.0,
     # exponents by Benettin inside the solve (the largest alone, interval 4: 1.9 s against
     # 3.4 s by segments)
     engine = EnsembleEngine() if batch.engine is None else batch.engine
-    in_one_solve = (isinstance(engine, EnsembleEngine)
-                    and engine.supports(settings, diffrax.SaveAt(ts=ends), form) is None)
+    in_one_solve = (
+        isinstance(engine, EnsembleEngine)
+        and engine.supports(settings, diffrax.SaveAt(ts=ends), form) is None
+    )
     tform = TangentForm(form, None if k == n else k, control=control, frame=in_one_solve and k == n)
     run = _spectrum_in_one_solve if in_one_solve else _spectrum_by_segments
-    running, result, steps, D = run(vehicle, rotor, y0, V, ends if history or not in_one_solve
-                                    else ends[-1:], interval, tform, settings, batch)
+    running, result, steps, D = run(
+        vehicle,
+        rotor,
+        y0,
+        V,
+        ends if history or not in_one_solve else ends[-1:],
+        interval,
+        tform,
+        settings,
+        batch,
+    )
     if not history:
         running, ends = running[-1:], ends[-1:]
     exponents = np.sort(running[-1], axis=-1)[..., ::-1]
     divergence = np.where(result == 0, D, np.inf) / t1 if k == n else None
-    return LyapunovSpectrum(exponents=exponents, divergence_mean=divergence, history=running,
-                            times=ends, result=result, num_steps=steps)
+    return LyapunovSpectrum(
+        exponents=exponents,
+        divergence_mean=divergence,
+        history=running,
+        times=ends,
+        result=result,
+        num_steps=steps,
+    )
 
 
 def _log_diagonal(V):
@@ -253,9 +324,16 @@ def _spectrum_in_one_solve(vehicle, rotor, y0, V, ends, interval, tform, setting
     (accumulated log R_jj + log R_jj of the state's V(t)) / t.
     Returns (history, result, num_steps, D(t1))."""
     n, k = V.shape[-2:]
-    sol = simulate(vehicle, rotor, tangent_state(y0, V, logs=True), float(ends[-1]), saveat=ends,
-                   form=dataclasses.replace(tform, qr_interval=float(interval)), settings=settings,
-                   batch=batch)
+    sol = simulate(
+        vehicle,
+        rotor,
+        tangent_state(y0, V, logs=True),
+        float(ends[-1]),
+        saveat=ends,
+        form=dataclasses.replace(tform, qr_interval=float(interval)),
+        settings=settings,
+        batch=batch,
+    )
     ys = np.moveaxis(np.asarray(sol.ys), -2, 0)  # (n_saves, ..., state)
     ok = np.all(np.isfinite(ys), axis=-1)
     _, Vt, D = split_tangent_state(ys[..., :-k], n, k)
@@ -275,8 +353,9 @@ def _spectrum_by_segments(vehicle, rotor, y0, V, ends, interval, tform, settings
     steps = np.zeros(y0.shape[:-1], dtype=np.int64)
     history, start = [], 0.0
     for end in ends:
-        sol = simulate(vehicle, rotor, state, float(end), t0=start, form=tform, settings=settings,
-                       batch=batch)
+        sol = simulate(
+            vehicle, rotor, state, float(end), t0=start, form=tform, settings=settings, batch=batch
+        )
         final = np.asarray(sol.ys[..., -1, :])
         code = np.asarray(sol.result)
         result = np.where(result == 0, code, result)

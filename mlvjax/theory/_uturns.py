@@ -36,14 +36,20 @@ def _solve_to_event(settings: SolverSettings, params, rotor, y0, t0, t1, armed, 
     (or t1); returns the end time and state, the result code and n_save states to t1."""
     N = params.c.shape[-1]
     conds = [
-        (lambda i: lambda t, y, args, **kw: jnp.where(armed[i], platform_speeds(y, params)[i], 1.0))(i)
+        (
+            lambda i: (
+                lambda t, y, args, **kw: jnp.where(armed[i], platform_speeds(y, params)[i], 1.0)
+            )
+        )(i)
         for i in range(N + 1)
     ]
     event = diffrax.Event(conds, root_finder=optx.Newton(rtol=1e-13, atol=1e-13))
-    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True),
-                                  diffrax.SubSaveAt(ts=jnp.linspace(t0, t1, n_save))])
-    sol = settings.diffeqsolve(ode_term(WithPose(PhiForm())), t0, t1, y0, args=(params, rotor),
-                               saveat=saveat, event=event)
+    saveat = diffrax.SaveAt(
+        subs=[diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(ts=jnp.linspace(t0, t1, n_save))]
+    )
+    sol = settings.diffeqsolve(
+        ode_term(WithPose(PhiForm())), t0, t1, y0, args=(params, rotor), saveat=saveat, event=event
+    )
     (t_end, path_t), (y_end, path_y) = sol.ts, sol.ys
     return t_end[-1], y_end[-1], result_code(sol.result), path_t, path_y
 
@@ -64,8 +70,17 @@ class UTurns:
     ys: np.ndarray
 
 
-def u_turns(vehicle, rotor, y0, t1, *, t0=0.0, settings: SolverSettings = PRECISE,
-            max_events=1000, n_save=2000) -> UTurns:
+def u_turns(
+    vehicle,
+    rotor,
+    y0,
+    t1,
+    *,
+    t0=0.0,
+    settings: SolverSettings = PRECISE,
+    max_events=1000,
+    n_save=2000,
+) -> UTurns:
     """U-turns (cusps) of every platform's wheel-pair path between t0 and t1, root-found by
     diffrax events: the solve stops at the first sign change of any platform speed
     (``platform_speeds``), steps past the root with every event disarmed for 1e-9 of the
@@ -92,7 +107,8 @@ def u_turns(vehicle, rotor, y0, t1, *, t0=0.0, settings: SolverSettings = PRECIS
     path_t, path_y = [], []
     for _ in range(max_events):
         t_e, y_e, result, seg_t, seg_y = _solve_to_event(
-            settings, params, rotor, y, jnp.asarray(t), jnp.asarray(t_end_all), armed, n_save)
+            settings, params, rotor, y, jnp.asarray(t), jnp.asarray(t_end_all), armed, n_save
+        )
         keep = np.isfinite(np.asarray(seg_t)) & (np.asarray(seg_t) <= float(t_e))
         path_t.append(np.asarray(seg_t)[keep])
         path_y.append(np.asarray(seg_y)[keep])
@@ -101,8 +117,14 @@ def u_turns(vehicle, rotor, y0, t1, *, t0=0.0, settings: SolverSettings = PRECIS
             t = float(t_e)
             break
         t_d, y, _, _, _ = _solve_to_event(
-            settings, params, rotor, y_e, t_e, jnp.asarray(min(float(t_e) + dead, t_end_all)),
-            disarmed)
+            settings,
+            params,
+            rotor,
+            y_e,
+            t_e,
+            jnp.asarray(min(float(t_e) + dead, t_end_all)),
+            disarmed,
+        )
         t = float(t_d)
         new_signs = np.sign(np.asarray(platform_speeds(y, params)))
         turned = np.flatnonzero(new_signs != signs)

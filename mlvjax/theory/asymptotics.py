@@ -114,7 +114,9 @@ def fit_power_law(ts, v1, t_from, t_to=None) -> dict[str, jax.Array]:
     exponent gamma (1/3 in Proposition 2), the prefactor A (Delta^(1/3)) and their standard
     errors (from the residuals; the rotor's ripple makes them small but not zero)."""
     ts = jnp.asarray(ts)
-    w = ((ts >= t_from) & (ts <= (jnp.inf if t_to is None else t_to)) & (ts > 0)).astype(jnp.float64)
+    w = ((ts >= t_from) & (ts <= (jnp.inf if t_to is None else t_to)) & (ts > 0)).astype(
+        jnp.float64
+    )
     log_t = jnp.log(jnp.where(ts > 0, ts, 1.0))
     gamma, log_a, err = _line_fit(log_t, jnp.log(jnp.abs(jnp.asarray(v1))), w)
     n = jnp.sum(w, axis=-1)
@@ -160,8 +162,16 @@ def _save_times(t1: float, period: float, n_log: int, n_dense: int) -> np.ndarra
     return np.unique(np.concatenate([[0.0], log, dense]))
 
 
-def check_proposition2(vehicle, rotor, y0, t1, *, n_log: int = 3000, n_dense: int = 400,
-                       settings: SolverSettings = PRECISE) -> dict[str, np.ndarray]:
+def check_proposition2(
+    vehicle,
+    rotor,
+    y0,
+    t1,
+    *,
+    n_log: int = 3000,
+    n_dense: int = 400,
+    settings: SolverSettings = PRECISE,
+) -> dict[str, np.ndarray]:
     """Solve to t1 and measure Proposition 2 (eq.appr, ap_phi) along the way; the vehicle
     may be a batch. Returns, per trajectory:
 
@@ -190,7 +200,9 @@ def check_proposition2(vehicle, rotor, y0, t1, *, n_log: int = 3000, n_dense: in
     rate_prev = cube_growth_rate(ts, v1, prev, last)
     in_last = ts >= last
     if red.batch_shape:
-        factor = jax.vmap(lambda v, p: finite_speed_factor(v, p, rotor))(jnp.asarray(v1[..., in_last]), red)
+        factor = jax.vmap(lambda v, p: finite_speed_factor(v, p, rotor))(
+            jnp.asarray(v1[..., in_last]), red
+        )
     else:
         factor = finite_speed_factor(jnp.asarray(v1[..., in_last]), red, rotor)
     factor = np.mean(np.asarray(factor), axis=-1)
@@ -200,20 +212,26 @@ def check_proposition2(vehicle, rotor, y0, t1, *, n_log: int = 3000, n_dense: in
     kd = np.asarray(rotor.kdot(jnp.asarray(td)))
     b = np.asarray(red.b)[..., None]
     omega_law_v1 = -kd / (b * v1[..., dense])
+
     def rel_errors(x, law):  # over the time axis -2 ... of (..., T, k): (max, rms) per k
         dev = x - law
-        return (np.max(np.abs(dev), -2) / np.max(np.abs(law), -2),
-                np.sqrt(np.mean(dev**2, -2) / np.mean(law**2, -2)))
+        return (
+            np.max(np.abs(dev), -2) / np.max(np.abs(law), -2),
+            np.sqrt(np.mean(dev**2, -2) / np.mean(law**2, -2)),
+        )
 
-    omega_err, omega_rms = (e[..., 0] for e in rel_errors(
-        np.asarray(sol.omega)[..., dense, None], omega_law_v1[..., None]))
+    omega_err, omega_rms = (
+        e[..., 0]
+        for e in rel_errors(np.asarray(sol.omega)[..., dense, None], omega_law_v1[..., None])
+    )
     N = red.N
     if N:
         sign = alternating_sign(N)
         c = np.asarray(red.c)[..., None, :]
         theta_law_v1 = sign * c * (kd / (b * v1[..., dense] ** 2))[..., None]
-        theta_err, theta_rms = (np.max(e, -1) for e in rel_errors(
-            np.asarray(sol.theta)[..., dense, :], theta_law_v1))
+        theta_err, theta_rms = (
+            np.max(e, -1) for e in rel_errors(np.asarray(sol.theta)[..., dense, :], theta_law_v1)
+        )
     else:
         theta_err = theta_rms = np.zeros_like(omega_err)
     return {
