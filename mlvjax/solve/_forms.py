@@ -28,11 +28,10 @@ import jax.numpy as jnp
 from .._hold import hold
 from ..model import (
     GeneralVehicle,
-    kinematics_rates,
-    kinematics_row_rates,
     ReducedVehicle,
     Vehicle,
     energy_level,
+    kinematics_row_rates,
     lagrange,
     phi_from_theta,
     reduced_divergence,
@@ -41,6 +40,7 @@ from ..model import (
     theta_divergence,
     theta_rates,
     theta_vector_field,
+    with_kinematics,
 )
 from ._settings import usual_error_scale
 
@@ -511,8 +511,7 @@ class WithPose(AbstractForm):
         return self.base.state_size(N) + 3
 
     def vector_field(self, t, y, params, rotor):
-        core = self.base.vector_field(t, y[:-3], params, rotor)
-        return jnp.concatenate([core, kinematics_rates(y[0], y[1], y[-1])])  # eq_kin
+        return with_kinematics(self.base.vector_field)(t, y, params, rotor)  # eq_kin
 
     @property
     def rates(self):
