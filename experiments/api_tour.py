@@ -1,4 +1,4 @@
-"""The README's API tour, runnable: one solve, a batch of 4096, a gradient.
+"""A tour of the API, runnable: one solve, a batch of 4096, a gradient.
 
 python experiments/api_tour.py
 """
