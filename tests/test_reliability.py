@@ -319,6 +319,54 @@ def test_damaged_checkpoint_names_the_file(tmp_path):
             maximize(fn, raw, steps=2, checkpoint=path, progress=False)
 
 
+def test_a_checkpoint_with_a_non_finite_best_or_gradient_norm_is_refused(tmp_path):
+    """A checkpoint whose best value or a gradient norm was edited to NaN or inf (maximize
+    never writes one) is refused as inconsistent, naming the file, not resumed from."""
+    path = tmp_path / "ck.npz"
+    fn, raw = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]))
+    maximize(fn, raw, steps=2, checkpoint=path, progress=False)
+    with np.load(path) as z:
+        saved = dict(z)
+    for key, bad in (("best_value", np.nan), ("best_value", np.inf), ("grad_norm", np.nan)):
+        arrays = dict(saved)
+        arrays[key] = np.where(np.ones_like(saved[key], bool), bad, saved[key])
+        np.savez(path, **arrays)
+        with pytest.raises(ValueError, match=rf"checkpoint {path} is inconsistent.*--fresh"):
+            maximize(fn, raw, steps=2, checkpoint=path, progress=False)
+
+
+def test_ctrl_c_during_optimize_exits_130_and_keeps_the_steps(tmp_path, monkeypatch, capsys):
+    """Ctrl-C during `mlvjax optimize` (a KeyboardInterrupt after the first step, here)
+    ends with the documented exit code 130 and the finished step written; interrupted
+    before any step ended, 130 too, saying so."""
+    from mlvjax.app import cli
+    from mlvjax.design import _maximize
+
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    cfg = tmp_path / "rotor.toml"
+    cfg.write_text(
+        "[initial]\nv1 = [100.0]\n[motor]\ntau_max = 2.0\nk_max = 1.5\n"
+        "[waveform]\nfamily = 'piecewise_linear'\nnodes = 4\n"
+        "[objective]\nT = 12.566370614359172\nwindow = [6.283185307179586, 12.566370614359172]\n"
+        "[optimizer]\nsteps = 5\n"
+    )
+    args = ["optimize", "--config", str(cfg), "--out", str(tmp_path), "--quiet"]
+
+    def interrupt(tree):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(_maximize, "_on_host", interrupt)  # Ctrl-C as the first step ends
+    assert cli.main(args) == 130
+    out = capsys.readouterr().out
+    assert "interrupted after 1 steps" in out
+    assert json.loads((tmp_path / "waveform.json").read_text())["steps"] == 1
+    monkeypatch.setattr(
+        _maximize, "_step_function", lambda *a: lambda params, state: interrupt(None)
+    )
+    assert cli.main(args + ["--fresh"]) == 130
+    assert "interrupted before the first step" in capsys.readouterr().out
+
+
 def test_non_finite_gradient_is_never_checkpointed(tmp_path):
     path = tmp_path / "ck.npz"
 

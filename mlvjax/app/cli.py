@@ -124,6 +124,9 @@ def cmd_optimize(args) -> int:
             file=sys.stderr,
         )
         return EXIT_SOLVE_FAILED
+    if not s["steps"]:  # interrupted before its first step ended
+        print(f"{s['stopped']} before the first step; wrote {out / 'waveform.json'}")
+        return EXIT_INTERRUPTED
     print(
         f"{s['stopped']} after {s['steps']} steps"
         + (f" (resumed from {s['resumed_from']})" if s["resumed_from"] else "")
@@ -133,6 +136,8 @@ def cmd_optimize(args) -> int:
     if s["message"]:
         print(s["message"])
     print(f"wrote {', '.join(str(out / f) for f in s['files'])}")
+    if s["stopped"] == "interrupted":  # Ctrl-C: the steps so far are kept, a rerun continues
+        return EXIT_INTERRUPTED
     return 0 if s["stopped"] != "solve_failed" else EXIT_SOLVE_FAILED
 
 

@@ -128,6 +128,8 @@ class _Checkpoint:
         if not (
             len(state.history) == len(state.grad_norm) == state.step
             and np.all(np.isfinite(state.history))
+            and np.all(np.isfinite(state.grad_norm))
+            and (state.step == 0 or np.isfinite(state.best_value))
         ):
             raise ValueError(
                 f"checkpoint {self.path} is inconsistent (step {state.step}, "

@@ -28,9 +28,10 @@ from ._engines import (
     EnsembleEngine,
     check_settings,
     choose_engine,
+    ode_term,
 )
 from ._settings import PRECISE, REFERENCE, SolverSettings
-from ._simulate import ode_term, simulate
+from ._simulate import simulate
 from ._solution import (
     RESULT_NAMES,
     Solution,

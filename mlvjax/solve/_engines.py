@@ -175,12 +175,16 @@ class EnsembleEngine(AbstractEngine):
         )
 
 
+def ode_term(form: AbstractForm) -> diffrax.ODETerm:
+    """The diffrax term of a form (args = (params, rotor))."""
+    return diffrax.ODETerm(lambda t, y, args: form.vector_field(t, y, *args))
+
+
 def solve_one(form, settings: SolverSettings, params, rotor, y0, t0, t1, saveat) -> Outcome:
     """One trajectory by ``diffrax.diffeqsolve``: its save times, states (inf where the solve
     did not reach them, with non-finite derivatives), result code and step counts."""
-    term = diffrax.ODETerm(lambda t, y, args: form.vector_field(t, y, *args))
     sol = settings.diffeqsolve(
-        term,
+        ode_term(form),
         t0,
         t1,
         y0,
@@ -190,9 +194,8 @@ def solve_one(form, settings: SolverSettings, params, rotor, y0, t0, t1, saveat)
     )
     code = result_code(sol.result)
     # a failed solve stops before t1: diffrax marks the requested times past the stop with
-    # inf, but writes the state where it stopped into the next free slot and into a t1 save;
-    # a save was reached where its time is the one requested
-    # a save at a requested time (t0, ts) was reached where its time is that time, a step's
+    # inf, but writes the state where it stopped into the next free slot and into a t1 save.
+    # A save at a requested time (t0, ts) was reached where its time is that time, a step's
     # save where its time is finite, a t1 save where the solve succeeded (its time stays
     # where the solve stopped); the times of unreached requested saves are inf
     subs, requested = saveat.subs, []

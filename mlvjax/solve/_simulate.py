@@ -41,11 +41,6 @@ from ._settings import SolverSettings, reverse_mode_only
 from ._solution import Outcome, Solution, SolveFailedWarning
 
 
-def ode_term(form: AbstractForm) -> diffrax.ODETerm:
-    """The diffrax term of a form (args = (params, rotor))."""
-    return diffrax.ODETerm(lambda t, y, args: form.vector_field(t, y, *args))
-
-
 @eqx.filter_jit
 def _solve_single(form, settings, params, rotor, y0, t0, t1, saveat):
     return solve_one(form, settings, params, rotor, y0, t0, t1, saveat)
