@@ -11,9 +11,16 @@ U-turns, asymptotics), ``design`` (motor limits, waveforms, objectives, the opti
 sits on top and is not imported here.
 """
 
-from . import _jax_setup  # noqa: F401  (must come first: float64, CPU devices)
-from . import design, model, scan, solve, theory
+from . import (
+    _jax_setup,  # noqa: F401  (must come first: float64, CPU devices)
+    design,
+    model,
+    scan,
+    solve,
+    theory,
+)
 from ._jax_setup import set_cpu_devices
+from ._version import __version__
 from .model import (
     AbstractRotor,
     B_inverse,
@@ -21,8 +28,8 @@ from .model import (
     FourierRotor,
     FunctionRotor,
     GeneralVehicle,
-    PiecewiseLinearRotor,
     Phi_functions,
+    PiecewiseLinearRotor,
     ReducedVehicle,
     Vehicle,
     ZeroRotor,
@@ -69,8 +76,6 @@ from .theory import (
     separatrices,
     u_turns,
 )
-
-from ._version import __version__
 
 __all__ = [
     "AbstractForm",

@@ -8,12 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import random_vehicle
 
 import mlvjax
 from mlvjax.model import energy_level, lagrange
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
-
-from helpers import random_vehicle
 
 ENSEMBLE = mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=32))
 DIFFRAX = mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine(chunk_size=32))

@@ -9,12 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import random_vehicle
 
 import mlvjax
 from mlvjax.model import energy_level, lagrange
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
-
-from helpers import random_vehicle
 
 TIGHT = mlvjax.SolverSettings(rtol=1e-12, atol=1e-14)
 DIFFRAX = mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine())

@@ -56,8 +56,7 @@ from ..design import (
     SoftMin,
     adam_cosine,
 )
-from ..model import FourierRotor, PiecewiseLinearRotor, Vehicle, ZeroRotor
-from ..model import presets
+from ..model import FourierRotor, PiecewiseLinearRotor, Vehicle, ZeroRotor, presets
 from ..scan import Classifier, Sample, TangentOutputs
 from ..solve import SolverSettings
 

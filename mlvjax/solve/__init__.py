@@ -8,6 +8,15 @@ adds the variational equations to any of them, ``WithPose`` the pose), ``simulat
 ``Solution``.
 """
 
+from ._engines import (
+    AbstractEngine,
+    BatchSettings,
+    DiffraxEngine,
+    EnsembleEngine,
+    check_settings,
+    choose_engine,
+    ode_term,
+)
 from ._forms import (
     AbstractForm,
     EnergyForm,
@@ -20,15 +29,6 @@ from ._forms import (
     WithPose,
     split_tangent_state,
     tangent_state,
-)
-from ._engines import (
-    AbstractEngine,
-    BatchSettings,
-    DiffraxEngine,
-    EnsembleEngine,
-    check_settings,
-    choose_engine,
-    ode_term,
 )
 from ._settings import PRECISE, REFERENCE, SolverSettings
 from ._simulate import simulate
