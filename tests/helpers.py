@@ -23,3 +23,12 @@ def random_vehicle(N: int, seed: int) -> mlvjax.Vehicle:
 def random_state(N: int, seed: int, v_scale: float = 2.0) -> np.ndarray:
     rng = np.random.default_rng(seed + 1000)
     return np.concatenate([[rng.normal() * v_scale, rng.normal()], rng.uniform(-3, 3, N)])
+
+
+def random_states(n: int, seed: int = 0, v_max: float = 6.0) -> np.ndarray:
+    """n states [v1, omega, phi_1, phi_2] of an N = 2 vehicle: v1 in [0.5, v_max], omega and
+    each phi in [-1, 1]."""
+    rng = np.random.default_rng(seed)
+    return np.column_stack(
+        [rng.uniform(0.5, v_max, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))]
+    )

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_vehicle
+from helpers import random_states, random_vehicle
 
 import mlvjax
 from mlvjax.model import energy_level, lagrange
@@ -16,13 +16,6 @@ from mlvjax.model.presets import fig7_rotor, fig7_vehicle
 
 ENSEMBLE = mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=32))
 DIFFRAX = mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine(chunk_size=32))
-
-
-def _states(n, seed=0, v_max=6.0):
-    rng = np.random.default_rng(seed)
-    return np.column_stack(
-        [rng.uniform(0.5, v_max, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))]
-    )
 
 
 def _both(vehicle, rotor, y0, t1, **kw):
@@ -58,7 +51,7 @@ def _assert_agree(a, b, v1_rtol=1e-7, atol=1e-7):
 @pytest.mark.parametrize("form", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
 def test_reduced_forms_agree(form):
     vehicle = fig7_vehicle()
-    y0 = _states(64)
+    y0 = random_states(64)
     if isinstance(form, mlvjax.ThetaForm):
         y0 = np.concatenate([y0[:, :2], np.asarray(mlvjax.theta_from_phi(y0[:, 2:]))], axis=1)
     a, b = _both(vehicle, fig7_rotor(), y0, 60.0, form=form, saveat=np.linspace(0.0, 60.0, 9))
@@ -69,7 +62,7 @@ def test_reduced_forms_agree(form):
 @pytest.mark.slow
 def test_general_and_full_forms_agree():
     g = mlvjax.GeneralVehicle.from_vehicle(random_vehicle(2, seed=3), d0=0.3)
-    y0 = _states(24, seed=1, v_max=2.0)
+    y0 = random_states(24, seed=1, v_max=2.0)
     rotor = mlvjax.FourierRotor(period=3.0, sin=[0.4])
     _assert_agree(*_both(g, rotor, y0, 20.0, form=mlvjax.GeneralForm(), saveat=[5.0, 20.0]))
     full0 = np.stack([np.asarray(lagrange.full_from_reduced(y, g)) for y in y0[:8]])
@@ -79,7 +72,9 @@ def test_general_and_full_forms_agree():
 @pytest.mark.slow  # the energy form is solved by the default engine in test_analysis too
 def test_energy_form_agrees():
     v = fig7_vehicle()
-    el0 = np.stack([np.asarray(energy_level.to_energy_level(y, v)) for y in _states(32, seed=2)])
+    el0 = np.stack(
+        [np.asarray(energy_level.to_energy_level(y, v)) for y in random_states(32, seed=2)]
+    )
     _assert_agree(
         *_both(
             v,
@@ -98,7 +93,7 @@ def test_failures_agree_and_are_marked():
     a, b = _both(
         fig7_vehicle(),
         fig7_rotor(),
-        _states(128, seed=4, v_max=10.0),
+        random_states(128, seed=4, v_max=10.0),
         50.0,
         saveat=np.linspace(0.0, 50.0, 6),
         settings=mlvjax.SolverSettings(max_steps=900),
@@ -114,7 +109,7 @@ def test_kinematics_t0_and_batched_rotor_and_vehicle():
         m0=[1.0, 1.5], I0=1.0, a0=0.5, m=[1.0, 1.0], I=[0.5, 0.5], a=[0.4, 0.4], c=[1.0, 1.2]
     )
     rotor = mlvjax.FourierRotor(period=[2.0, 3.0, 4.0], sin=[[1.0], [0.5], [0.2]])
-    y0 = _states(3 * 2, seed=5).reshape(3, 2, 4)
+    y0 = random_states(3 * 2, seed=5).reshape(3, 2, 4)
     save = diffrax.SaveAt(t0=True, ts=np.array([1.0, 7.5]), t1=True)
     a, b = _both(vehicles, _column(rotor), y0, 15.0, saveat=save, kinematics=True)
     assert a.ys.shape == (3, 2, 4, 7)
@@ -132,7 +127,7 @@ def test_dopri5_runs_on_the_engine():
         *_both(
             fig7_vehicle(),
             fig7_rotor(),
-            _states(40, seed=6),
+            random_states(40, seed=6),
             60.0,
             settings=settings,
             saveat=[10.0, 60.0],
@@ -144,7 +139,7 @@ def test_sorting_and_chunking_do_not_change_results():
     """The engine sorts a batch by initial speed before chunking: a permuted batch gives the
     permuted answers, and another chunk size the same answers (lanes are independent)."""
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    y0 = _states(200, seed=7, v_max=10.0)
+    y0 = random_states(200, seed=7, v_max=10.0)
     perm = np.random.default_rng(0).permutation(200)
     a = mlvjax.simulate(vehicle, rotor, y0, 40.0, batch=ENSEMBLE)
     b = mlvjax.simulate(
@@ -165,7 +160,7 @@ def test_a_shared_vehicle_solves_as_its_copies_in_every_lane():
     from mlvjax._batching import broadcast_batch
 
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    y0 = _states(64, seed=5, v_max=10.0)
+    y0 = random_states(64, seed=5, v_max=10.0)
     copies = broadcast_batch(vehicle, (64,))
     a = mlvjax.simulate(vehicle, rotor, y0, 20.0, batch=ENSEMBLE)
     b = mlvjax.simulate(copies, rotor, y0, 20.0, batch=ENSEMBLE)
@@ -191,7 +186,7 @@ def test_traced_batches_are_sorted_as_concrete_ones():
         for want, got in zip(concrete, traced):
             np.testing.assert_array_equal(np.asarray(got), want)
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    y0 = _states(100, seed=3, v_max=10.0)
+    y0 = random_states(100, seed=3, v_max=10.0)
     a = mlvjax.simulate(vehicle, rotor, y0, 20.0, batch=ENSEMBLE)
     b = jax.jit(lambda y: mlvjax.simulate(vehicle, rotor, y, 20.0, batch=ENSEMBLE))(y0)
     np.testing.assert_array_equal(np.asarray(a.ys), np.asarray(b.ys))
@@ -261,7 +256,7 @@ def test_engine_choice():
         (plain.replace(adjoint=diffrax.BacksolveAdjoint()), t1),
     ):
         assert isinstance(choose_engine(None, settings, saveat, form), mlvjax.DiffraxEngine)
-    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), _states(8)
+    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), random_states(8)
     with pytest.raises(
         ValueError, match="EnsembleEngine cannot run this solve: the solver Kvaerno5"
     ):
@@ -276,7 +271,7 @@ def test_engine_choice():
 
 
 def test_solution_to_xarray_labels_a_batch():
-    y0 = _states(3, seed=8)
+    y0 = random_states(3, seed=8)
     sol = mlvjax.simulate(
         fig7_vehicle(), fig7_rotor(), y0, 5.0, saveat=[0.0, 2.5, 5.0], kinematics=True
     )
@@ -323,7 +318,7 @@ def test_discrete_adjoint_matches_diffrax_and_central_differences():
     and central differences (at tight tolerances, so that the differences are accurate to
     1e-6), for rotor coefficients, the initial states and t1."""
     vehicle = fig7_vehicle()
-    y0 = _states(8, seed=9, v_max=3.0)
+    y0 = random_states(8, seed=9, v_max=3.0)
     tight = mlvjax.SolverSettings(rtol=1e-12, atol=1e-14)
 
     def loss(coef, y0=y0, t1=20.0, engine=None):

@@ -5,6 +5,7 @@ the eigenvalues of the Jacobian at a fixed point, and differences of nearby traj
 import jax
 import numpy as np
 import pytest
+from helpers import random_states
 
 import mlvjax
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
@@ -13,15 +14,8 @@ from mlvjax.solve import TangentForm, split_tangent_state, tangent_state
 VEHICLE, ROTOR = fig7_vehicle(), fig7_rotor()
 
 
-def _states(n, seed):
-    rng = np.random.default_rng(seed)
-    return np.column_stack(
-        [rng.uniform(0.5, 6, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))]
-    )
-
-
 def test_sensitivities_equal_central_differences():
-    y0, T, h = _states(6, 0), 30.0, 1e-6
+    y0, T, h = random_states(6, 0), 30.0, 1e-6
     s = mlvjax.sensitivities(VEHICLE, ROTOR, y0, T)
     assert np.all(s.result == 0)
     for j in range(4):
@@ -73,7 +67,7 @@ def test_parameter_sensitivities_equal_central_differences_and_the_tangent_solve
     trajectory that fails has NaN derivatives, the others are untouched by it."""
     import equinox as eqx
 
-    y0, T, h = _states(3, 4), 20.0, 1e-6
+    y0, T, h = random_states(3, 4), 20.0, 1e-6
     ps = mlvjax.parameter_sensitivities(VEHICLE, ROTOR, y0, T)
     assert np.all(ps.result == 0) and ps.vehicle.c.shape == (3, 2) and ps.rotor.sin.shape == (3, 1)
 
@@ -108,7 +102,7 @@ def test_parameter_sensitivities_equal_central_differences_and_the_tangent_solve
 @pytest.mark.slow
 def test_few_tangents_equal_the_full_jacobian_applied():
     """k tangent vectors by Jacobian-vector products == the full variational solve times V0."""
-    y0 = _states(4, 1)
+    y0 = random_states(4, 1)
     V0 = np.linalg.qr(np.random.default_rng(2).normal(size=(4, 2)))[0]
     full = mlvjax.sensitivities(VEHICLE, ROTOR, y0, 20.0)
     sol = mlvjax.simulate(
@@ -125,7 +119,7 @@ def test_few_tangents_equal_the_full_jacobian_applied():
 
 def test_exponents_sum_to_the_mean_divergence():
     """Phase-volume law: sum_i lambda_i = <div f>, the divergence integrated on its own."""
-    L = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, _states(4, 3), 200.0, interval=2.0)
+    L = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, random_states(4, 3), 200.0, interval=2.0)
     assert np.all(L.result == 0) and L.exponents.shape == (4, 4)
     np.testing.assert_allclose(L.exponents.sum(axis=-1), L.divergence_mean, rtol=1e-6)
     assert np.all(np.diff(L.exponents, axis=-1) <= 0)  # descending
@@ -175,7 +169,7 @@ def test_normwise_and_componentwise_control_agree():
     ordinary motions to the tolerance (the default normwise one on fewer steps)."""
     from mlvjax.solve import TangentControl
 
-    y0 = _states(4, 8)
+    y0 = random_states(4, 8)
     a = mlvjax.sensitivities(VEHICLE, ROTOR, y0, 30.0)
     b = mlvjax.sensitivities(VEHICLE, ROTOR, y0, 30.0, control=TangentControl.COMPONENTWISE)
     np.testing.assert_allclose(
@@ -201,7 +195,7 @@ def test_in_solve_renormalisation_keeps_the_step_and_the_qr(k):
     rng = np.random.default_rng(3)
     lanes = 5
     V = rng.normal(size=(lanes, n, kk)) * np.array([1e3, 1.0, 1e-2, 3.0])[:kk]
-    state = np.array(tangent_state(_states(lanes, 4), V, logs=True))
+    state = np.array(tangent_state(random_states(lanes, 4), V, logs=True))
     state[:, -kk:] = rng.normal(size=(lanes, kk))  # accumulators already running
     params = jax.tree.map(lambda x: np.broadcast_to(x, (lanes,) + np.shape(x)), VEHICLE.reduced())
     kdot = np.asarray(jax.vmap(ROTOR.kdot)(np.linspace(0, 3, lanes)))
@@ -234,7 +228,7 @@ def test_spectrum_in_one_solve_equals_the_segmented_one(k):
     on the whole history)."""
     from mlvjax.theory._lyapunov import _spectrum_by_segments, _spectrum_in_one_solve
 
-    y0, T, interval, n = _states(6, 5), 40.0, 2.0, 4
+    y0, T, interval, n = random_states(6, 5), 40.0, 2.0, 4
     kk = n if k is None else k
     ends = np.arange(interval, T + interval / 2, interval)
     args = (VEHICLE, ROTOR, y0, np.broadcast_to(np.eye(n)[:, :kk], (6, n, kk)), ends, interval)
@@ -268,7 +262,7 @@ def test_continuous_qr_frame_equals_the_qr_of_the_tangents():
     apart in float64 (they shrink against the first by up to exp(-12 T) here)."""
     from mlvjax.theory._lyapunov import _log_diagonal
 
-    y0, T, n = _states(4, 9), 1.5, 4
+    y0, T, n = random_states(4, 9), 1.5, 4
     V = mlvjax.sensitivities(VEHICLE, ROTOR, y0, T, settings=mlvjax.PRECISE).jacobian
     logs, Q = _log_diagonal(V)
     for engine in (mlvjax.EnsembleEngine(), mlvjax.DiffraxEngine()):
@@ -310,7 +304,7 @@ def test_exponents_at_a_fixed_point_tend_to_the_jacobian_eigenvalues():
 
 @pytest.mark.slow
 def test_largest_exponent_does_not_depend_on_the_interval_or_basis():
-    y0, T = _states(3, 4), 100.0
+    y0, T = random_states(3, 4), 100.0
     a = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, T, interval=0.5)
     b = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, T, interval=1.0)
     # the leading j-volumes grow the same whatever the re-orthonormalisation interval (while
@@ -337,7 +331,7 @@ def test_largest_exponent_does_not_depend_on_the_interval_or_basis():
 
 def test_largest_exponent_matches_nearby_trajectories():
     """One segment, one tangent u: (1/T) log |V(T) u| against two trajectories 1e-7 apart."""
-    y0, T, delta = _states(3, 6), 40.0, 1e-7
+    y0, T, delta = random_states(3, 6), 40.0, 1e-7
     u = np.array([0.3, -0.5, 0.6, 0.55])
     u /= np.linalg.norm(u)
     L = mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, y0, T, interval=T, n_exponents=1, basis=u[:, None])
@@ -361,7 +355,7 @@ def test_largest_exponent_matches_nearby_trajectories():
 )
 def test_bad_lyapunov_input_is_a_clear_error(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, _states(2, 0), 10.0, **kwargs)
+        mlvjax.lyapunov_spectrum(VEHICLE, ROTOR, random_states(2, 0), 10.0, **kwargs)
 
 
 def test_bad_parameter_sensitivities_input_is_a_clear_error():
@@ -372,4 +366,4 @@ def test_bad_parameter_sensitivities_input_is_a_clear_error():
     with pytest.raises(ValueError, match="y0"):
         mlvjax.parameter_sensitivities(VEHICLE, ROTOR, np.full((2, 4), np.nan), 10.0)
     with pytest.raises(ValueError, match="t1 must be > t0"):
-        mlvjax.parameter_sensitivities(VEHICLE, ROTOR, _states(2, 0), -1.0)
+        mlvjax.parameter_sensitivities(VEHICLE, ROTOR, random_states(2, 0), -1.0)

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_vehicle
+from helpers import random_states, random_vehicle
 
 import mlvjax
 from mlvjax.model import energy_level, lagrange
@@ -19,18 +19,11 @@ TIGHT = mlvjax.SolverSettings(rtol=1e-12, atol=1e-14)
 DIFFRAX = mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine())
 
 
-def _states(n, seed=0, v_max=3.0):
-    rng = np.random.default_rng(seed)
-    return np.column_stack(
-        [rng.uniform(0.5, v_max, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, (n, 2))]
-    )
-
-
 def test_jit_and_vmap_take_the_engine_of_a_plain_call():
     """Under jit the batch is the plain call's, bit for bit (the same engine, the same
     sorted chunks, sharded alike); vmap of a one-trajectory call gives the batch's to
     rounding, and its step counts."""
-    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), _states(12, seed=1)
+    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), random_states(12, 1, v_max=3.0)
     ts = np.linspace(0.0, 10.0, 6)
     plain = mlvjax.simulate(vehicle, rotor, y0, 10.0, saveat=ts)
     jitted = jax.jit(lambda y: mlvjax.simulate(vehicle, rotor, y, 10.0, saveat=ts))(y0)
@@ -44,7 +37,7 @@ def _problem(name):
     """(vehicle, rotor, y0, t1, form, kinematics, saveat) of a small solve of each form."""
     ts = np.linspace(0.0, 4.0, 5)
     rotor = mlvjax.FourierRotor(period=2 * np.pi, sin=[1.0], cos=[0.2])
-    y0 = _states(3, seed=2)
+    y0 = random_states(3, 2, v_max=3.0)
     if name == "phi":
         return fig7_vehicle(), rotor, y0, 4.0, mlvjax.PhiForm(), False, ts
     if name == "pose":
@@ -131,7 +124,7 @@ def test_jvp_through_reverse_mode_names_the_setting():
     (inside an outer ``jax.jit`` the jvp transforms the traced program after simulate has
     returned, and JAX's own TypeError for a custom VJP is what remains, as for diffrax); with
     that setting the ensemble engine's jvp equals its reverse mode."""
-    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), _states(4, seed=3)
+    vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), random_states(4, 3, v_max=3.0)
 
     def final(y, settings=mlvjax.SolverSettings(), batch=mlvjax.BatchSettings()):
         return jnp.sum(mlvjax.simulate(vehicle, rotor, y, 3.0, settings=settings, batch=batch).v1)

@@ -9,7 +9,6 @@ and diffrax elsewhere, in the manner of dynamiqs' methods and diffrax's adjoints
 """
 
 import abc
-import dataclasses
 from typing import Any, ClassVar
 
 import diffrax
@@ -20,7 +19,7 @@ import jax.numpy as jnp
 from .._checks import as_count
 from ._ensemble import solve_final, solve_lanes
 from ._forms import AbstractForm
-from ._settings import SolverSettings
+from ._settings import SolverSettings, replace_fields
 from ._solution import Outcome, mark_unreached, result_code
 
 
@@ -137,42 +136,22 @@ class EnsembleEngine(AbstractEngine):
         return not settings.is_implicit
 
     def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
-        params = args[0]
+        (params, rotor, y0), axes = args, lane_axes[:2]
+        solve = (form.vector_field, settings, (params, rotor), axes, y0, t0, t1)
         common = dict(
             rows_vf=_rows_field(form, lane_axes[1]),
             error_scale=form.error_scale(params.N),
             held_stages=form.held_stages,
-        )
-        if form.renormalise is not None or isinstance(settings.adjoint, diffrax.ForwardMode):
-            # an ordinary while loop: forward mode passes through it
-            renormalise = None
-            if form.renormalise is not None:
-                interval, fn = form.renormalise
-                renormalise = (interval, lambda y, f, params, rotor: fn(y, f, params))
-            return solve_lanes(
-                form.vector_field,
-                settings,
-                args[:2],
-                lane_axes[:2],
-                args[2],
-                t0,
-                t1,
-                saveat,
-                renormalise=renormalise,
-                **common,
-            )
-        return solve_final(
-            form.vector_field,
-            settings,
-            args[:2],
-            lane_axes[:2],
-            args[2],
-            t0,
-            t1,
-            tape_bytes=tape_bytes,
             saveat=saveat,
-            **common,
         )
+        if form.renormalise is None and not isinstance(settings.adjoint, diffrax.ForwardMode):
+            return solve_final(*solve, tape_bytes=tape_bytes, **common)
+        # an ordinary while loop: forward mode passes through it
+        renormalise = None
+        if form.renormalise is not None:
+            interval, fn = form.renormalise
+            renormalise = (interval, lambda y, f, params, rotor: fn(y, f, params))
+        return solve_lanes(*solve, renormalise=renormalise, **common)
 
 
 def ode_term(form: AbstractForm) -> diffrax.ODETerm:
@@ -297,11 +276,7 @@ class BatchSettings(eqx.Module):
 
     def replace(self, **changes) -> "BatchSettings":
         """A copy with some fields changed (checked like the constructor's)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        unknown = sorted(set(changes) - set(fields))
-        if unknown:
-            raise ValueError(f"BatchSettings has no field(s) {unknown}; fields: {sorted(fields)}")
-        return BatchSettings(**{**fields, **changes})
+        return replace_fields(self, changes)
 
     def device_list(self) -> list:
         return list(jax.devices() if self.devices is None else self.devices)

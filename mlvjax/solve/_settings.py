@@ -56,6 +56,17 @@ class _ScaledPIDController(diffrax.PIDController):
         )
 
 
+def replace_fields(settings, changes: dict):
+    """A settings object of the same class with ``changes`` applied, built by its
+    constructor (so checked as a new one is); a ValueError names unknown fields."""
+    fields = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}
+    unknown = sorted(set(changes) - set(fields))
+    name = type(settings).__name__
+    if unknown:
+        raise ValueError(f"{name} has no field(s) {unknown}; fields: {sorted(fields)}")
+    return type(settings)(**{**fields, **changes})
+
+
 class SolverSettings(eqx.Module):
     """The integrator of a solve (frozen; ``replace`` makes a modified copy).
 
@@ -97,11 +108,7 @@ class SolverSettings(eqx.Module):
 
     def replace(self, **changes) -> "SolverSettings":
         """A copy with some fields changed (checked like the constructor's)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        unknown = sorted(set(changes) - set(fields))
-        if unknown:
-            raise ValueError(f"SolverSettings has no field(s) {unknown}; fields: {sorted(fields)}")
-        return SolverSettings(**{**fields, **changes})
+        return replace_fields(self, changes)
 
     def controller(self, error_scale=None) -> diffrax.PIDController:
         """diffrax's PID controller with these tolerances. error_scale(y0, y1, rtol, atol):
