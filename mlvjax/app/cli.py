@@ -4,7 +4,7 @@ mlvjax demo [--out DIR]                   Fig. 7 setup to t = 2000: figure and n
 mlvjax simulate [--config FILE.toml] ...  one trajectory to a labelled .zarr and a figure
 mlvjax animate [--config FILE.toml] ...   the vehicle moving, as a GIF (or MP4)
 mlvjax figures [--only NAME ...]          the paper's figures built so far
-mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits (resumable)
+mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits: speed or steering
 mlvjax basin [--config FILE.toml]         basin-of-attraction scan (resumable, multi-process)
 """
 
@@ -127,11 +127,26 @@ def cmd_optimize(args) -> int:
     if not s["steps"]:  # interrupted before its first step ended
         print(f"{s['stopped']} before the first step; wrote {out / 'waveform.json'}")
         return EXIT_INTERRUPTED
+    if "miss" in s:  # a steering objective
+        reached = sum(s["reached"])
+        outcome = (
+            f"miss {max(s['miss']):.3g} {s['miss_unit']} (tolerance {min(s['tolerance']):.3g}, "
+            f"path {min(s['path_length']):.4g}): "
+            + (
+                "reached"
+                if reached == len(s["reached"])
+                else f"NOT reached from {len(s['reached']) - reached} of {len(s['reached'])} states"
+            )
+        )
+    else:
+        outcome = (
+            f"<kdot^2> = {s['mean_kdot_sq']:.6g} = {s['kdot_sq_over_optimum']:.4f} of the "
+            "family's optimum"
+        )
     print(
         f"{s['stopped']} after {s['steps']} steps"
         + (f" (resumed from {s['resumed_from']})" if s["resumed_from"] else "")
-        + f": objective {s['objective_start']:.6g} -> {s['objective_best']:.6g}; "
-        f"<kdot^2> = {s['mean_kdot_sq']:.6g} = {s['kdot_sq_over_optimum']:.4f} of the family's optimum"
+        + f": objective {s['objective_start']:.6g} -> {s['objective_best']:.6g}; {outcome}"
     )
     if s["message"]:
         print(s["message"])

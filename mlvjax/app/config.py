@@ -38,7 +38,7 @@ Missing sections fall back to the paper's Fig. 7 setup. ``mlvjax optimize`` adds
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import diffrax
 import numpy as np
@@ -50,10 +50,15 @@ from ..design import (
     CubeRate,
     FinalSpeed,
     FourierWaveform,
+    Heading,
+    LinearSplineWaveform,
     Mean,
     MotorLimits,
+    PassNear,
     PiecewiseLinearWaveform,
+    Reach,
     SoftMin,
+    Waypoints,
     adam_cosine,
 )
 from ..model import FourierRotor, PiecewiseLinearRotor, Vehicle, ZeroRotor, presets
@@ -312,7 +317,7 @@ class PiecewiseLinearWaveformSection(_Section):
     nodes: Annotated[int, Field(ge=2)] = 16
     start_harmonic: Annotated[int, Field(ge=1)] = 1
 
-    def build(self, limits: MotorLimits):
+    def build(self, limits: MotorLimits, T: float):
         return PiecewiseLinearWaveform(self.period, limits, self.nodes)
 
 
@@ -322,24 +327,35 @@ class FourierWaveformSection(_Section):
     harmonics: Annotated[int, Field(ge=1)] = 8
     start_harmonic: Annotated[int, Field(ge=1)] = 1
 
-    def build(self, limits: MotorLimits):
+    def build(self, limits: MotorLimits, T: float):
         return FourierWaveform(self.period, limits, self.harmonics)
 
 
+class LinearSplineWaveformSection(_Section):
+    """A torque schedule over the objective's horizon [0, T] (``LinearSplineWaveform``), for
+    the steering objectives."""
+
+    family: Literal["linear_spline"]
+    nodes: Annotated[int, Field(ge=2)] = 26
+    start_harmonic: Annotated[int, Field(ge=1)] = 1
+
+    def build(self, limits: MotorLimits, T: float):
+        return LinearSplineWaveform(T, limits, self.nodes)
+
+
 WaveformSection = Annotated[
-    PiecewiseLinearWaveformSection | FourierWaveformSection, Field(discriminator="family")
+    PiecewiseLinearWaveformSection | FourierWaveformSection | LinearSplineWaveformSection,
+    Field(discriminator="family"),
 ]
 
 
-class ObjectiveSection(SolverSection):
-    """[objective]: the measure ("cube_rate" over window, or "final_speed"), its horizon T,
-    the aggregate over a batch ("mean", or "softmin" with a temperature) and the solver."""
+class _ObjectiveBase(SolverSection):
+    """What every [objective] has: the horizon T, the aggregate over a batch of initial
+    states ("mean", or "softmin" with a temperature) and the solver."""
 
-    kind: Literal["cube_rate", "final_speed"] = "cube_rate"
-    T: float = 12 * math.pi
-    window: Annotated[list[float], Field(min_length=2, max_length=2)] = [2 * math.pi, 12 * math.pi]
+    T: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 12 * math.pi
     aggregate: Literal["mean", "softmin"] = "mean"
-    temperature: float | None = None
+    temperature: Annotated[float, Field(gt=0)] | None = None
 
     @pydantic.model_validator(mode="after")
     def _consistent(self):
@@ -348,6 +364,17 @@ class ObjectiveSection(SolverSection):
         if self.aggregate == "mean" and self.temperature is not None:
             raise ValueError("temperature applies to aggregate = 'softmin' only")
         return self
+
+    def _aggregate(self):
+        return SoftMin(self.temperature) if self.aggregate == "softmin" else Mean()
+
+
+class ObjectiveSection(_ObjectiveBase):
+    """[objective] of the speedup: the measure ("cube_rate" over window, or
+    "final_speed")."""
+
+    kind: Literal["cube_rate", "final_speed"] = "cube_rate"
+    window: Annotated[list[float], Field(min_length=2, max_length=2)] = [2 * math.pi, 12 * math.pi]
 
     def _inapplicable(self):
         return (
@@ -358,8 +385,83 @@ class ObjectiveSection(SolverSection):
     def build(self) -> dict:
         """The keyword arguments of ``speed_objective``."""
         measure = CubeRate(tuple(self.window)) if self.kind == "cube_rate" else FinalSpeed()
-        aggregate = SoftMin(self.temperature) if self.aggregate == "softmin" else Mean()
-        return {"measure": measure, "aggregate": aggregate, "settings": self.settings()}
+        return {"measure": measure, "aggregate": self._aggregate(), "settings": self.settings()}
+
+
+Point = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class SteerObjectiveSection(_ObjectiveBase):
+    """[objective] of steering (``mlvjax.design``'s pose measures): "reach" (target at T),
+    "pass" (within radius of target at some time), "heading" (psi at T, speed_weight v1(T)
+    beside it) or "waypoints" (within radius of each point in order). tolerance: the miss
+    counted as reached (default 1e-3 of the path's length; 1e-3 rad for a heading)."""
+
+    kind: Literal["reach", "pass", "heading", "waypoints"]
+    T: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 50.0
+    target: Point | None = None
+    points: Annotated[list[Point], Field(min_length=1)] | None = None
+    psi: float | None = None
+    speed_weight: Annotated[float, Field(ge=0)] = 0.0
+    radius: Annotated[float, Field(ge=0)] = 0.0
+    smoothing: Annotated[float, Field(gt=0)] = 1e-2
+    n_save: Annotated[int, Field(ge=2, le=100_000)] = 401
+    tolerance: Annotated[float, Field(gt=0)] | None = None
+
+    _KEYS: ClassVar[dict[str, set[str]]] = {
+        "reach": {"target"},
+        "pass": {"target", "radius", "smoothing", "n_save"},
+        "heading": {"psi", "speed_weight"},
+        "waypoints": {"points", "radius", "smoothing", "n_save"},
+    }
+
+    @pydantic.model_validator(mode="after")
+    def _given(self):
+        needed = {"reach": "target", "pass": "target", "heading": "psi", "waypoints": "points"}
+        if getattr(self, needed[self.kind]) is None:
+            raise ValueError(f"kind = {self.kind!r} needs {needed[self.kind]}")
+        return self
+
+    def _inapplicable(self):
+        every = set().union(*self._KEYS.values())
+        return every - self._KEYS[self.kind], f"{{given}} do not apply to kind = {self.kind!r}"
+
+    def measure(self):
+        if self.kind == "reach":
+            return Reach(self.target)
+        if self.kind == "pass":
+            return PassNear(self.target, self.radius, self.smoothing, self.n_save)
+        if self.kind == "heading":
+            return Heading(self.psi, self.speed_weight)
+        return Waypoints(self.points, self.radius, self.smoothing, self.n_save)
+
+    def build(self) -> dict:
+        """The keyword arguments of ``speed_objective``."""
+        return {
+            "measure": self.measure(),
+            "aggregate": self._aggregate(),
+            "settings": self.settings(),
+        }
+
+
+_SPEED_KINDS, _STEER_KINDS = ("cube_rate", "final_speed"), ("reach", "pass", "heading", "waypoints")
+
+
+def _objective_tag(data) -> str | None:
+    kind = data.get("kind", "cube_rate") if isinstance(data, dict) else getattr(data, "kind", None)
+    return "speed" if kind in _SPEED_KINDS else "steer" if kind in _STEER_KINDS else None
+
+
+AnyObjectiveSection = Annotated[
+    Annotated[ObjectiveSection, pydantic.Tag("speed")]
+    | Annotated[SteerObjectiveSection, pydantic.Tag("steer")],
+    pydantic.Discriminator(
+        _objective_tag,
+        custom_error_type="objective_kind",
+        custom_error_message="kind must be one of "
+        + ", ".join(repr(k) for k in _SPEED_KINDS + _STEER_KINDS),
+    ),
+]
 
 
 class OptimizerSection(_Section):
@@ -395,7 +497,7 @@ class OptimizeConfig(_Section):
     initial: InitialSection = InitialSection(v1=300.0)
     motor: MotorSection = MotorSection()
     waveform: WaveformSection = PiecewiseLinearWaveformSection(family="piecewise_linear")
-    objective: ObjectiveSection = ObjectiveSection()
+    objective: AnyObjectiveSection = ObjectiveSection()
     optimizer: OptimizerSection = OptimizerSection()
 
     @pydantic.model_validator(mode="before")
@@ -403,8 +505,23 @@ class OptimizeConfig(_Section):
     def fill_family(cls, data):
         return _with_default(data, "waveform", "family", "piecewise_linear")
 
+    @pydantic.model_validator(mode="after")
+    def _schedule_for_steering(self):
+        if self.waveform.family == "linear_spline" and not self.steering:
+            raise ValueError(
+                "[waveform] family = 'linear_spline' (a schedule over [0, T]) is for the "
+                "steering objectives: [objective] kind = 'reach', 'pass', 'heading' or "
+                "'waypoints'; the speedup's objectives take a periodic family"
+            )
+        return self
+
+    @property
+    def steering(self) -> bool:
+        """Whether the objective is on the pose (``SteerObjectiveSection``)."""
+        return isinstance(self.objective, SteerObjectiveSection)
+
     def build_waveform(self):
-        return self.waveform.build(self.motor.build())
+        return self.waveform.build(self.motor.build(), self.objective.T)
 
 
 # ------------------------------------------------------------------------------------------
@@ -505,7 +622,7 @@ class ScanConfig(_Problem):
 # reading
 
 
-_TAGGED_TABLES = ("rotor", "waveform")  # discriminated: pydantic puts the kind in the path
+_TAGGED_TABLES = ("rotor", "waveform", "objective")  # discriminated: the tag is in the path
 _UNION_MEMBERS = ("float", "int", "str", "bool", "list", "dict", "none", "tuple")
 
 
@@ -513,7 +630,7 @@ def _key(err: dict) -> str:
     """ "[table] key" of a pydantic error, without the parts that pydantic adds to the path
     (the tag of a discriminated table, the member of a union such as float | list[float])."""
     loc = [str(x) for x in err["loc"]]
-    if len(loc) > 2 and loc[0] in _TAGGED_TABLES:
+    if len(loc) >= 2 and loc[0] in _TAGGED_TABLES:
         loc = [loc[0]] + loc[2:]
     if err["type"] != "extra_forbidden":  # there the last part is the user's unknown key
         while len(loc) > 2 and (loc[-1] in _UNION_MEMBERS or "[" in loc[-1]):

@@ -9,6 +9,7 @@ import time
 import warnings
 from pathlib import Path
 
+import jax
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -224,23 +225,30 @@ def fig4_to_6(out: Path) -> list[Path]:
     return paths
 
 
-def write_dataset(sol, vehicle, path: Path) -> None:
-    """One trajectory with kinematics as a labelled zarr store (``Solution.to_xarray`` and
-    the wheel-pair paths over (time, platform), platform "sleigh", "trailer1", ..); opens
+def write_dataset(sol, vehicle, path: Path, rotor=None) -> None:
+    """Trajectories with kinematics as a labelled zarr store (``Solution.to_xarray`` and
+    the wheel-pair paths over (time, platform), platform "sleigh", "trailer1", ..; a
+    batch keeps its leading dimensions); with ``rotor``, k and kdot over time too. Opens
     with ``xarray.open_zarr(path)``."""
     ds = sol.to_xarray()
-    paths = np.asarray(wheel_paths(sol, vehicle))  # (time, platform, 2)
+    lead = ds["x"].dims  # (*batch, time)
+    paths = np.asarray(wheel_paths(sol, vehicle))  # (*batch, time, platform, 2)
     ds = ds.assign_coords(platform=("platform", np.array(platform_names(vehicle.N), dtype=object)))
-    ds["wheel_x"] = (
-        ("time", "platform"),
-        paths[..., 0],
-        {"long_name": "x of the platform's wheel pair"},
-    )
-    ds["wheel_y"] = (
-        ("time", "platform"),
-        paths[..., 1],
-        {"long_name": "y of the platform's wheel pair"},
-    )
+    for axis, name in enumerate(("wheel_x", "wheel_y")):
+        ds[name] = (
+            (*lead, "platform"),
+            paths[..., axis],
+            {"long_name": f"{name[-1]} of the platform's wheel pair"},
+        )
+    if rotor is not None:
+        t = np.asarray(ds["time"].values, dtype=float)
+        ds["k"] = ("time", np.asarray(jax.vmap(rotor.k)(t)), {"long_name": "rotor momentum k"})
+        ds["kdot"] = (
+            "time",
+            np.asarray(jax.vmap(rotor.kdot)(t)),
+            {"long_name": "rotor torque dk/dt"},
+        )
+    ds.attrs["units"] = "the paper's: any consistent set of length, mass and time"
     ds.attrs["versions"] = json.dumps(versions())
     # zarr format 2 with consolidated metadata: opens in one line, without warnings, in any
     # zarr reader (format 3 has no consolidated metadata in its specification yet)

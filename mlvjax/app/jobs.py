@@ -21,12 +21,13 @@ from ..design import (
     limit_usage,
     optimize_design,
     optimum_mean_kdot_sq,
+    steer_report,
 )
 from ..scan import chunk_seconds, fate_counts, local_client, open_scan, scan
 from .animation import animate
 from .config import OptimizeConfig, RunConfig, ScanConfig, to_toml
-from .figures import FIGURES, describe_rotor, trajectory_figure
-from .plotting import plot_basin, plot_rotor_designs, plot_scan_histograms
+from .figures import FIGURES, describe_rotor, trajectory_figure, write_dataset
+from .plotting import plot_basin, plot_rotor_designs, plot_scan_histograms, plot_steering
 
 
 def run_job(job, out) -> dict:
@@ -141,10 +142,14 @@ class FiguresJob:
 
 @dataclasses.dataclass
 class OptimizeJob:
-    """The rotor waveform under motor limits (``mlvjax optimize``): waveform.json (raw
-    parameters, rotor, <kdot^2> against the family's optimum, use of the limits),
-    history.csv and optimize.png. A checkpoint (checkpoint.npz) makes a rerun of the same
-    configuration continue where an interrupted one stopped; ``fresh`` removes it first."""
+    """The rotor waveform under motor limits (``mlvjax optimize``). For the speedup:
+    waveform.json (raw parameters, rotor, <kdot^2> against the family's optimum, use of the
+    limits), history.csv and optimize.png. For a steering objective: waveform.json (the
+    miss per initial state, the distance travelled, whether the goal is reached within the
+    tolerance), history.csv, steer.png (the path with the target or waypoints, k(t) and
+    kdot(t) against the limits, the history) and steer.zarr (the path, k and kdot,
+    labelled). A checkpoint (checkpoint.npz) makes a rerun of the same configuration
+    continue where an interrupted one stopped; ``fresh`` removes it first."""
 
     config: OptimizeConfig
     progress: bool = True
@@ -174,10 +179,6 @@ class OptimizeJob:
             fingerprint=fingerprint(cfg.model_dump(), y0),
             progress=self.progress,
         )
-        rotor = result.rotor
-        closed = optimum_mean_kdot_sq(waveform)
-        optimum = closed if closed is not None else family_optimum(waveform)[0]
-        kd2 = float(rotor.mean_kdot_sq())
         np.savetxt(
             out / "history.csv",
             np.column_stack([result.history, result.grad_norm]),
@@ -185,7 +186,26 @@ class OptimizeJob:
             header="objective,grad_norm",
             comments="",
         )
+        summary = {
+            "family": cfg.waveform.family,
+            "stopped": result.stopped,
+            "message": result.message,
+            "steps": result.steps,
+            "resumed_from": result.resumed_from,
+            "objective_start": float(result.history[0]) if result.steps else None,
+            "objective_best": result.value if result.steps else None,
+            "raw": np.asarray(result.params).tolist(),
+            "rotor": describe(result.rotor),
+            "mean_kdot_sq": float(result.rotor.mean_kdot_sq()),
+            "limit_usage": limit_usage(result.rotor, waveform.limits),
+        }
         files = ["waveform.json", "history.csv", "config.toml"]
+        if cfg.steering:
+            return {**summary, **self._steering(vehicle, waveform, y0, result, out, files)}
+        rotor = result.rotor
+        closed = optimum_mean_kdot_sq(waveform)
+        optimum = closed if closed is not None else family_optimum(waveform)[0]
+        kd2 = summary["mean_kdot_sq"]
         if result.steps:  # a solve that fails at the start leaves no history to draw
             plot_rotor_designs(
                 [
@@ -201,19 +221,49 @@ class OptimizeJob:
             )
             files.append("optimize.png")
         return {
-            "family": cfg.waveform.family,
-            "stopped": result.stopped,
-            "message": result.message,
-            "steps": result.steps,
-            "resumed_from": result.resumed_from,
-            "objective_start": float(result.history[0]) if result.steps else None,
-            "objective_best": result.value if result.steps else None,
-            "raw": np.asarray(result.params).tolist(),
-            "rotor": describe(rotor),
-            "mean_kdot_sq": kd2,
+            **summary,
             "family_optimum_mean_kdot_sq": optimum,
             "kdot_sq_over_optimum": kd2 / optimum,
-            "limit_usage": limit_usage(rotor, waveform.limits),
+            "files": files,
+        }
+
+    def _steering(self, vehicle, waveform, y0, result, out: Path, files: list) -> dict:
+        """The best waveform re-solved on dense saves: the miss, the figure, the dataset."""
+        objective = self.config.objective
+        measure = objective.measure()
+        report = steer_report(
+            measure,
+            vehicle,
+            result.rotor,
+            y0,
+            objective.T,
+            tolerance=objective.tolerance,
+            settings=objective.settings(),
+        )
+        unit = "rad" if objective.kind == "heading" else "length"
+        if result.steps:
+            plot_steering(
+                report,
+                result.rotor,
+                waveform.limits,
+                result.history,
+                out / "steer.png",
+                target=objective.target,
+                points=objective.points,
+                title=f"{objective.kind}: miss {np.max(report.miss):.3g} ({unit})",
+            )
+            files.append("steer.png")
+        path = out / "steer.zarr"
+        write_dataset(report.path, vehicle, path, rotor=result.rotor)
+        files.append("steer.zarr")
+        return {
+            "goal": objective.kind,
+            "miss": np.atleast_1d(report.miss).tolist(),
+            "miss_unit": unit,
+            "tolerance": np.atleast_1d(report.tolerance).tolist(),
+            "reached": np.atleast_1d(report.reached).tolist(),
+            "path_length": np.atleast_1d(report.path_length).tolist(),
+            "solve_steps": np.atleast_1d(report.num_steps).tolist(),
             "files": files,
         }
 

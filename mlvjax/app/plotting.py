@@ -2,6 +2,7 @@
 pyplot), so nothing here selects a backend or needs a display, and importing it changes no
 global state."""
 
+import jax
 import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
@@ -288,6 +289,131 @@ def plot_rotor_designs(cases: list[dict], path) -> None:
         hax.set_ylabel("objective / start")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
+
+
+def plot_steering(
+    report, rotor, limits, history, path, *, target=None, points=None, title: str = ""
+) -> None:
+    """A steering run: the sleigh's path (one per initial state) with the target or the
+    ordered waypoints, k(t) and kdot(t) over the horizon against the motor's limits, and
+    the objective's history. report: a ``mlvjax.design.SteerReport``."""
+    sol = report.path
+    x = np.asarray(sol.x).reshape(-1, np.shape(sol.x)[-1])
+    y = np.asarray(sol.y).reshape(x.shape)
+    t = np.asarray(sol.t).reshape(x.shape)[0]
+    fig, axes = subplots(2, 2, figsize=(10, 7.5))
+    ax = axes[0, 0]
+    for i, (xi, yi) in enumerate(zip(x, y)):
+        ax.plot(xi, yi, color="red", lw=1, label="sleigh's wheel pair" if i == 0 else None)
+        ax.plot(xi[:1], yi[:1], "o", color="red", ms=4)
+    if target is not None:
+        ax.plot(*target, "*", color="black", ms=12, label="target")
+    if points is not None:
+        p = np.asarray(points, dtype=float)
+        ax.plot(p[:, 0], p[:, 1], "k--", lw=0.6)
+        ax.plot(p[:, 0], p[:, 1], "s", color="black", ms=6, label="waypoints")
+        for j, (px, py) in enumerate(p, start=1):
+            ax.annotate(str(j), (px, py), textcoords="offset points", xytext=(5, 5), fontsize=8)
+    ax.set(xlabel="x", ylabel="y", aspect="equal", title=title)
+    ax.legend(fontsize="small", loc="best")
+    for ax, fn, bound, name in (
+        (axes[0, 1], rotor.k, limits.k_max, "k(t)"),
+        (axes[1, 0], rotor.kdot, limits.tau_max, "dk/dt"),
+    ):
+        ax.plot(t, np.asarray(jax.vmap(fn)(t)), "tab:red")
+        if bound is not None:
+            for sign in (1, -1):
+                ax.axhline(sign * float(bound), color="black", ls="--", lw=0.8)
+        ax.set(xlabel="t", ylabel=name)
+    axes[0, 1].set_title("rotor momentum (dashed: k_max)", fontsize=9)
+    axes[1, 0].set_title("rotor torque (dashed: tau_max)", fontsize=9)
+    h = np.asarray(history)
+    axes[1, 1].semilogy(np.arange(len(h)), np.abs(h), color="tab:blue")
+    axes[1, 1].set(xlabel="optimiser step", ylabel="|objective|")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+
+
+def plot_reachability(
+    grid, coast, sweeps: dict, compare: dict, path, *, shape, target, tau_max
+) -> None:
+    """The steering study (experiments/steering.py): the miss over a polar grid of targets
+    (one optimisation each; ``grid`` a ``mlvjax.design.Reachability``, ``shape`` the
+    grid's (distance, bearing) shape) with the coasting path ``coast``; the miss against
+    the horizon and the peak torque (``sweeps``: {"T": {T: miss}, "tau_max": {..}}); the
+    optimised schedule against the hand-built gait for ``target`` (``compare``:
+    {"optimised": Reachability, "gait": (bias, rotor, SteerReport)}), paths and torques."""
+    from matplotlib.colors import LogNorm
+
+    report = grid.report
+    fig, axes = subplots(2, 3, figsize=(15, 9))
+    ax = axes[0, 0]
+    tx, ty = (grid.targets[:, i].reshape(shape) for i in (0, 1))
+    # close the bearing axis so the map wraps around
+    tx, ty = np.concatenate([tx, tx[:, :1]], 1), np.concatenate([ty, ty[:, :1]], 1)
+    rel = (report.miss / report.path_length).reshape(shape)
+    rel = np.concatenate([rel, rel[:, :1]], 1)
+    mesh = ax.contourf(
+        tx,
+        ty,
+        np.clip(rel, 1e-6, 0.99),
+        levels=np.logspace(-6, 0, 13),
+        norm=LogNorm(),
+        cmap="magma",
+    )
+    fig.colorbar(mesh, ax=ax, label="miss / distance travelled")
+    hit = report.reached
+    ax.plot(grid.targets[hit, 0], grid.targets[hit, 1], "o", ms=3, color="cyan", label="reached")
+    ax.plot(grid.targets[~hit, 0], grid.targets[~hit, 1], ".", ms=2, color="0.6")
+    ax.plot(np.asarray(coast.x), np.asarray(coast.y), "k--", lw=1, label="k = 0")
+    ax.set(xlabel="x*", ylabel="y*", aspect="equal", title="targets reached in T (one batch)")
+    ax.legend(fontsize="small", loc="lower left")
+    opt, (bias, gait, gait_report) = compare["optimised"], compare["gait"]
+    t = np.asarray(gait_report.path.t)
+    ax = axes[0, 1]
+    ax.plot(
+        np.asarray(opt.report.path.x[0]),
+        np.asarray(opt.report.path.y[0]),
+        "tab:red",
+        label=f"optimised: miss {opt.report.miss[0]:.2g}",
+    )
+    ax.plot(
+        np.asarray(gait_report.path.x),
+        np.asarray(gait_report.path.y),
+        "tab:blue",
+        label=f"gait b = {bias:.3g}: miss {float(gait_report.miss):.3g}",
+    )
+    ax.plot(*target, "k*", ms=12)
+    ax.set(xlabel="x", ylabel="y", aspect="equal", title="to the target")
+    ax.legend(fontsize="small")
+    ax = axes[0, 2]
+    rotor = jax.tree_util.tree_map(lambda a: a[0] if np.ndim(a) else a, opt.rotor)
+    ax.plot(t, np.asarray(jax.vmap(rotor.kdot)(t)), "tab:red", label="optimised")
+    ax.plot(t, np.asarray(jax.vmap(gait.kdot)(t)), "tab:blue", lw=0.7, label="gait")
+    ax.set(xlabel="t", ylabel="dk/dt", title=f"torque (limit +-{float(tau_max):g})")
+    ax.legend(fontsize="small")
+    for ax, key, label in ((axes[1, 0], "T", "horizon T"), (axes[1, 1], "tau_max", "tau_max")):
+        xs = np.array(sorted(sweeps[key]))
+        ax.semilogy(xs, [max(sweeps[key][x], 1e-8) for x in xs], "o-", color="tab:red")
+        ax.set(xlabel=label, ylabel="miss", title=f"miss to the target against {label}")
+    axes[1, 1].set_xscale("log")
+    peak = np.max(np.abs(np.asarray(grid.rotor.slopes())), axis=-1) / float(tau_max)
+    ax = axes[1, 2]
+    ax.hist(
+        [peak[hit], peak[~hit]],
+        bins=np.linspace(0, 1, 21),
+        stacked=True,
+        color=["cyan", "0.6"],
+        label=["reached", "not reached"],
+    )
+    ax.set(
+        xlabel="peak |dk/dt| / tau_max",
+        ylabel="targets",
+        title="torque the optimised schedules use",
+    )
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def _fate_style(labels) -> dict:

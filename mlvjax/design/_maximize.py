@@ -339,6 +339,19 @@ def maximize(
     )
 
 
+def minimize(objective: Callable, params0, **kwargs) -> OptimizeResult:
+    """Minimise ``objective(params) -> (value, aux)``: ``maximize`` of its negative, with
+    ``value`` and ``history`` given back in the objective's own sign. Keyword arguments as
+    for ``maximize``."""
+
+    def negated(params):
+        value, aux = objective(params)
+        return -value, aux
+
+    result = maximize(negated, params0, **kwargs)
+    return dataclasses.replace(result, value=-result.value, history=-result.history)
+
+
 def optimize_design(
     build: Callable, raw0, y0, T, *, objective: dict | None = None, **maximize_kwargs
 ) -> DesignResult:

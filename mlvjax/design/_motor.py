@@ -1,12 +1,14 @@
 """Motor limits and rotor waveform families that respect them by construction.
 
 A real rotor has a peak torque |kdot| <= tau_max and a peak angular momentum |k| <= k_max
-(its speed limit). A waveform family maps unconstrained raw parameters to a rotor of fixed
-period P that meets both limits: the raw waveform is scaled by the largest factor that keeps
+(its speed limit). A periodic waveform family maps unconstrained raw parameters to a rotor
+of fixed period P that meets both limits: the raw waveform is scaled by the largest factor that keeps
 it inside them. The map is differentiable almost everywhere (through a max over the period)
 and homogeneous of degree 0, so an optimiser moves over shapes while the binding limit is
 always met with equality. Only kdot enters the reduced equations (eq_dvdw), so a constant
 offset of k costs nothing but range: the piecewise-linear family centres k on its midrange.
+The steering family ``LinearSplineWaveform`` (a schedule over [0, T], not periodic) bounds
+each slope by a tanh instead, so that small torques are reachable too.
 
 Bounds are exact, not sampled: for a piecewise-linear k the extremes of k and kdot lie on
 the nodes; for a Fourier waveform with M harmonics, the peak over a grid of n points is
@@ -23,7 +25,13 @@ import numpy as np
 import optax
 
 from .._checks import as_float_array, check_bound
-from ..model import AbstractRotor, FourierRotor, PiecewiseLinearRotor, period_grid
+from ..model import (
+    AbstractRotor,
+    FourierRotor,
+    LinearSplineRotor,
+    PiecewiseLinearRotor,
+    period_grid,
+)
 
 
 class MotorLimits(eqx.Module):
@@ -51,11 +59,35 @@ class MotorLimits(eqx.Module):
 
 
 class AbstractWaveform(eqx.Module):
-    """A family of rotors of fixed period under MotorLimits: ``rotor(raw)`` maps raw
-    parameters (a flat array of ``n_params``) to an admissible rotor."""
+    """A family of rotors under MotorLimits: ``rotor(raw)`` maps raw parameters (a flat
+    array of ``n_params``) to an admissible rotor."""
 
-    period: jax.Array
-    limits: MotorLimits
+    limits: eqx.AbstractVar[MotorLimits]
+
+    @abc.abstractmethod
+    def rotor(self, raw: jax.Array) -> AbstractRotor:
+        """The admissible rotor for raw parameters ``raw``."""
+
+    @property
+    @abc.abstractmethod
+    def n_params(self) -> int:
+        """Number of raw parameters."""
+
+    @abc.abstractmethod
+    def sinusoid(self, n: int = 1) -> jax.Array:
+        """Raw parameters of k ~ sin(2 pi n t / P) (n = 1: the usual starting point)."""
+
+    @abc.abstractmethod
+    def has_harmonic(self, n: int) -> bool:
+        """Whether the family holds sin(2 pi n t / P) (sampled, for piecewise-linear k)."""
+
+
+class AbstractPeriodicWaveform(AbstractWaveform):
+    """A family of rotors of period P scaled to the limits: the raw waveform times the
+    largest factor that keeps it inside them (module doc), so the binding limit is met with
+    equality."""
+
+    period: eqx.AbstractVar[jax.Array]
 
     def rotor(self, raw: jax.Array) -> AbstractRotor:
         """The admissible rotor for raw parameters ``raw`` (any nonzero array of n_params)."""
@@ -74,19 +106,6 @@ class AbstractWaveform(eqx.Module):
     @abc.abstractmethod
     def _scaled(self, unit, s) -> AbstractRotor:
         """The unscaled rotor times s."""
-
-    @property
-    @abc.abstractmethod
-    def n_params(self) -> int:
-        """Number of raw parameters."""
-
-    @abc.abstractmethod
-    def sinusoid(self, n: int = 1) -> jax.Array:
-        """Raw parameters of k ~ sin(2 pi n t / P) (n = 1: the usual starting point)."""
-
-    @abc.abstractmethod
-    def has_harmonic(self, n: int) -> bool:
-        """Whether the family holds sin(2 pi n t / P) (sampled, for piecewise-linear k)."""
 
 
 def _check_limits(limits):
@@ -109,7 +128,7 @@ def _check_period(period):
     return period
 
 
-class FourierWaveform(AbstractWaveform):
+class FourierWaveform(AbstractPeriodicWaveform):
     """k(t) = s sum_{n=1}^M (cos_n cos(2 pi n t / P) + sin_n sin(2 pi n t / P)) / n with the
     limits' scale s; raw = [cos_1..cos_M, sin_1..sin_M]. The 1/n makes raw the torque's
     harmonic amplitudes (up to 2 pi / P), so every harmonic moves kdot alike.
@@ -118,6 +137,8 @@ class FourierWaveform(AbstractWaveform):
     bound then costs at most 0.03 % of the amplitude).
     """
 
+    period: jax.Array
+    limits: MotorLimits
     harmonics: int = eqx.field(static=True)
     n_grid: int = eqx.field(static=True)
 
@@ -165,13 +186,15 @@ class FourierWaveform(AbstractWaveform):
         return FourierRotor(self.period, cos=s * unit.cos, sin=s * unit.sin)
 
 
-class PiecewiseLinearWaveform(AbstractWaveform):
+class PiecewiseLinearWaveform(AbstractPeriodicWaveform):
     """k linear between M nodes on a periodic grid (``PiecewiseLinearRotor``), centred on its
     midrange and scaled to the limits; raw = the M node values.
 
     nodes: M >= 2 (an even M admits the bang-bang optimum, see ``optimum_mean_kdot_sq``).
     """
 
+    period: jax.Array
+    limits: MotorLimits
     nodes: int = eqx.field(static=True)
 
     def __init__(self, period, limits: MotorLimits, nodes: int):
@@ -205,10 +228,66 @@ class PiecewiseLinearWaveform(AbstractWaveform):
         return PiecewiseLinearRotor(self.period, s * unit.values)
 
 
+class LinearSplineWaveform(AbstractWaveform):
+    """k linear between M nodes on [0, D], held outside (``LinearSplineRotor``): a torque
+    schedule over a horizon, for steering. raw = M - 1 unconstrained numbers, one a
+    segment: the slopes are tau_max tanh(raw), k their running integral from 0 centred on
+    its midrange, and with k_max the whole of k is scaled by min(1, k_max / half-range).
+    Every admissible piecewise-linear k (up to the constant offset, which only costs range:
+    kdot alone enters eq_dvdw) is some raw's image, small torques included: unlike the
+    periodic families' scaling, nothing forces a limit to be met with equality, since the
+    best steering waveform need not use the motor's whole torque.
+
+    duration: D > 0 (the objective's horizon T). nodes: M >= 2.
+    """
+
+    duration: jax.Array
+    limits: MotorLimits
+    nodes: int = eqx.field(static=True)
+
+    def __init__(self, duration, limits: MotorLimits, nodes: int):
+        self.duration = as_float_array("duration", duration)
+        check_bound("duration", self.duration, gt=0)
+        if self.duration.ndim:
+            raise ValueError(f"duration must be a scalar, got shape {self.duration.shape}")
+        self.limits = _check_limits(limits)
+        self.nodes = _check_count("nodes", nodes, 2)
+
+    @property
+    def n_params(self) -> int:
+        return self.nodes - 1
+
+    def rotor(self, raw: jax.Array) -> LinearSplineRotor:
+        raw = jnp.asarray(raw, dtype=jnp.float64)
+        if raw.shape != (self.nodes - 1,):
+            raise ValueError(
+                f"LinearSplineWaveform: raw must have shape ({self.nodes - 1},), got {raw.shape}"
+            )
+        h = self.duration / (self.nodes - 1)
+        k = jnp.concatenate([jnp.zeros(1), jnp.cumsum(self.limits.tau_max * jnp.tanh(raw) * h)])
+        half = 0.5 * (jnp.max(k) - jnp.min(k))
+        k = k - 0.5 * (jnp.max(k) + jnp.min(k))
+        if self.limits.k_max is not None:
+            safe = jnp.where(half > 0, half, 1.0)
+            k = k * jnp.minimum(1.0, self.limits.k_max / safe)
+        return LinearSplineRotor(self.duration, k)
+
+    def sinusoid(self, n: int = 1) -> jax.Array:
+        """Raw parameters of k ~ sin(2 pi n t / D) at half the peak torque."""
+        if not self.has_harmonic(n):
+            raise ValueError(f"sinusoid: n must be in 1..{(self.nodes - 1) // 4}, got {n!r}")
+        mid = (jnp.arange(self.nodes - 1) + 0.5) / (self.nodes - 1)
+        return jnp.arctanh(0.5 * jnp.cos(2 * jnp.pi * n * mid))
+
+    def has_harmonic(self, n: int) -> bool:
+        return 1 <= n <= (self.nodes - 1) // 4  # >= 4 segments per period of the harmonic
+
+
 def limit_usage(rotor: AbstractRotor, limits: MotorLimits, n: int = 65536) -> dict[str, float]:
-    """max |kdot| / tau_max and max |k| / k_max over one period sampled on n points (a fine
-    grid, independent of the families' bounds): both <= 1 for an admissible rotor."""
-    t = period_grid(rotor.period_of(), n)
+    """max |kdot| / tau_max and max |k| / k_max over one period (a ``LinearSplineRotor``'s
+    horizon) sampled on n points (a fine grid, independent of the families' bounds): both
+    <= 1 for an admissible rotor."""
+    t = period_grid(rotor.span(), n)
     out = {"torque": float(jnp.max(jnp.abs(jax.vmap(rotor.kdot)(t))) / float(limits.tau_max))}
     if limits.k_max is not None:
         out["momentum"] = float(jnp.max(jnp.abs(jax.vmap(rotor.k)(t))) / float(limits.k_max))

@@ -134,7 +134,8 @@ def speed_objective(
     """The figure of merit of a rotor and vehicle, to maximise; returns (value, aux).
 
     y0: shape (*batch, N+2) initial states (and/or a batch of vehicles or rotors).
-    T: final time. measure: ``FinalSpeed()`` or ``CubeRate(window)``. aggregate: ``Mean()``
+    T: final time. measure: ``FinalSpeed()``, ``CubeRate(window)`` or a goal on the pose
+    (``Reach``, ``PassNear``, ``Heading``, ``Waypoints``: steering). aggregate: ``Mean()``
     or ``SoftMin(temperature)``. settings: the integrator (its adjoint sets how gradients
     are taken). batch: how the batch is solved (by default gradients by the ensemble engine's
     discrete adjoint, sharded over the devices). aux: an ``ObjectiveAux``. A failed solve

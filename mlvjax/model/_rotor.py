@@ -46,6 +46,11 @@ class AbstractRotor(eqx.Module):
         t0, before compiling: a non-finite torque would otherwise surface as a million
         rejected steps). Rotors made of checked coefficients have nothing to check."""
 
+    def span(self) -> jax.Array:
+        """The interval [0, span) on which k takes all its values: the period of a periodic
+        rotor, the horizon of a ``LinearSplineRotor``."""
+        return self.period_of()
+
     def period_of(self) -> jax.Array:
         period = getattr(self, "period", None)
         if period is None:
@@ -217,6 +222,15 @@ class FourierRotor(AbstractRotor):
         return 0.5 * jnp.sum(w**2 * (self.cos**2 + self.sin**2), axis=-1)
 
 
+def _node_values(owner: str, values) -> jax.Array:
+    """Finite node values, at least 2 on the last axis (a ValueError naming ``values``)."""
+    values = as_float_array("values", values, ndim_min=1)
+    if values.shape[-1] < 2:
+        raise ValueError(f"{owner}: values needs at least 2 nodes, got {values.shape[-1]}")
+    check_finite("values", values)
+    return values
+
+
 class PiecewiseLinearRotor(AbstractRotor):
     """k(t) linear between M nodes values[j] = k(j P / M), j = 0..M-1, periodic with period P.
 
@@ -232,12 +246,7 @@ class PiecewiseLinearRotor(AbstractRotor):
     def __init__(self, period, values):
         self.period = as_float_array("period", period)
         check_bound("period", self.period, gt=0)
-        self.values = as_float_array("values", values, ndim_min=1)
-        if self.values.shape[-1] < 2:
-            raise ValueError(
-                f"PiecewiseLinearRotor: values needs at least 2 nodes, got {self.values.shape[-1]}"
-            )
-        check_finite("values", self.values)
+        self.values = _node_values("PiecewiseLinearRotor", values)
         batch_shape(self)
 
     def _segment(self, t):
@@ -264,6 +273,54 @@ class PiecewiseLinearRotor(AbstractRotor):
 
     def mean_kdot_sq(self):
         return jnp.mean(self.slopes() ** 2, axis=-1)
+
+
+class LinearSplineRotor(AbstractRotor):
+    """k(t) linear between M nodes values[j] = k(j D / (M - 1)), j = 0..M-1, on [0, D], and
+    held at its end values outside (kdot = 0 there): a torque schedule over a horizon, not a
+    periodic waveform (steering; ``PiecewiseLinearRotor`` is the periodic one).
+
+    duration: D > 0. values: shape (M,) node values, M >= 2. ``mean_kdot_sq`` is the mean of
+    kdot^2 over [0, D], the M - 1 squared slopes' mean.
+    """
+
+    duration: jax.Array
+    values: jax.Array
+
+    _event_ndim: ClassVar[dict[str, int]] = {"duration": 0, "values": 1}
+
+    def __init__(self, duration, values):
+        self.duration = as_float_array("duration", duration)
+        check_bound("duration", self.duration, gt=0)
+        self.values = _node_values("LinearSplineRotor", values)
+        batch_shape(self)
+
+    def _segment(self, t):
+        n_seg = self.values.shape[-1] - 1
+        s = jnp.clip(jnp.asarray(t) / (self.duration / n_seg), 0.0, n_seg)
+        j = jnp.clip(jnp.floor(s).astype(jnp.int32), 0, n_seg - 1)
+        inside = (jnp.asarray(t) >= 0) & (jnp.asarray(t) < self.duration)
+        return j, s - j, inside
+
+    def slopes(self) -> jax.Array:
+        """kdot on each of the M - 1 segments (shape (..., M - 1))."""
+        v = self.values
+        return jnp.diff(v, axis=-1) / (self.duration[..., None] / (v.shape[-1] - 1))
+
+    def k(self, t):
+        j, frac, _ = self._segment(t)
+        v = self.values
+        return v[j] + frac * (v[j + 1] - v[j])
+
+    def kdot(self, t):
+        j, _, inside = self._segment(t)
+        return jnp.where(inside, self.slopes()[j], 0.0)
+
+    def mean_kdot_sq(self):
+        return jnp.mean(self.slopes() ** 2, axis=-1)
+
+    def span(self) -> jax.Array:
+        return self.duration
 
 
 class FunctionRotor(AbstractRotor):
@@ -311,7 +368,8 @@ class FunctionRotor(AbstractRotor):
 
 
 def kdot_max(rotor: AbstractRotor, n: int = 4096) -> jax.Array:
-    """max |kdot| over one period, sampled on n points (exact at the nodes for
-    PiecewiseLinearRotor, whose kdot is constant on each segment)."""
-    t = period_grid(rotor.period_of(), n)
+    """max |kdot| over one period (or a ``LinearSplineRotor``'s horizon), sampled on n points
+    (exact at the nodes for the piecewise-linear rotors, whose kdot is constant on each
+    segment)."""
+    t = period_grid(rotor.span(), n)
     return jnp.max(jnp.abs(jax.vmap(rotor.kdot, in_axes=-1, out_axes=-1)(t)), axis=-1)
