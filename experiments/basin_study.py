@@ -92,7 +92,7 @@ def main(argv=None):
             "failed": int((ds.result != 0).sum()),
             "u_turns_max": {k: int(ds[k].max()) for k in u_turns},
             "u_turns_mean": {k: float(ds[k].mean()) for k in u_turns},
-            "jackknife_fraction": float(ds.jackknife.mean()),
+            "jackknife_fraction": float((ds.jackknife == 1).sum() / (ds.jackknife >= 0).sum()),
             "v1_final_range": [float(ds.v1_final.min()), float(ds.v1_final.max())],
         }
         print(name, json.dumps(report[name]))

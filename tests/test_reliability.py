@@ -219,7 +219,17 @@ def test_unreached_states_are_inf_everywhere(form):
             settings=mlvjax.SolverSettings(max_steps=6000),
         )
     assert list(np.asarray(final.success)) == [True, False, True]
-    for arr in (final.ys, final.canonical, final.v1, final.phi, final.theta, kin.x, kin.psi):
+    points = mlvjax.wheel_points(kin.x, kin.y, kin.psi, kin.phi, vehicle.c)
+    for arr in (
+        final.ys,
+        final.canonical,
+        final.v1,
+        final.phi,
+        final.theta,
+        kin.x,
+        kin.psi,
+        points,
+    ):
         arr = np.asarray(arr)
         assert np.all(np.isposinf(arr[1])) and np.all(np.isfinite(arr[[0, 2]]))
 
@@ -451,6 +461,8 @@ def test_a_chunk_written_but_not_flagged_done_reads_as_fill_values_and_is_recomp
         ds = open_scan(store, check=check)
         assert (ds.attrs["chunks_done"], ds.attrs["complete"]) == (2, False)
         assert np.all(ds.fate.values[lost] == -1) and np.all(np.isnan(ds.v1_final.values[lost]))
+        assert np.all(ds.jackknife.values[lost] == -1)  # "not computed", never "no"
+        assert set(np.unique(np.delete(ds.jackknife.values, lost))) <= {0, 1}
         assert ds.fate.dtype == ref.fate.dtype and ds.fate.attrs == ref.fate.attrs
         for k in ref.data_vars:  # the finished chunks as they were
             np.testing.assert_array_equal(
@@ -516,6 +528,12 @@ def _run_cli(args, capsys):
             "[optimizer]\nname = 'lbfgs'\nlearning_rate = 0.1\n",
             "apply to name = 'adam' only",
         ),
+        ("simulate", "[solve]\nsolver = 'Euler'\n", "one of Tsit5"),  # no error estimate
+        ("simulate", "[solve]\nsolver = 'AbstractSolver'\n", "one of Tsit5"),
+        ("simulate", "[solve]\nn_save = 1e10\n", "[solve] n_save"),
+        ("simulate", "[initial]\nv1 = []\n", "[initial] v1"),
+        ("optimize", "[initial]\nv1 = []\n", "[initial] v1"),
+        ("optimize", "[objective]\nkind = 'speed'\n", "kind must be one of"),
     ],
 )
 def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command, text, key):
@@ -523,6 +541,26 @@ def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command
     cfg.write_text(text)
     code, err = _run_cli([command, "--config", str(cfg), "--out", str(tmp_path / "out")], capsys)
     assert code == cli.EXIT_USER_ERROR and key in err and len(err.strip().splitlines()) == 1
+
+
+def test_solver_names_are_case_insensitive():
+    from mlvjax.app import config
+
+    cfg = config.parse(config.RunConfig, {"solve": {"solver": "dopri8"}})
+    assert cfg.solve.solver == "Dopri8" and isinstance(cfg.solve.settings().solver, diffrax.Dopri8)
+
+
+def test_a_config_that_is_not_utf8_is_one_line_naming_it(tmp_path, capsys):
+    cfg = tmp_path / "latin1.toml"
+    cfg.write_bytes("# r\xe9glage\n[solve]\nt1 = 1.0\n".encode("latin-1"))
+    code, err = _run_cli(["simulate", "--config", str(cfg)], capsys)
+    assert code == cli.EXIT_USER_ERROR and str(cfg) in err and "UTF-8" in err
+
+
+def test_an_empty_batch_of_states_is_refused(fig7):
+    vehicle, rotor, _ = fig7
+    with pytest.raises(ValueError, match="y0 must hold at least one state"):
+        mlvjax.simulate(vehicle, rotor, np.zeros((0, 4)), 1.0)
 
 
 def test_bad_paths_are_one_line(tmp_path, capsys):
@@ -676,3 +714,48 @@ def test_a_function_rotor_is_fingerprinted_by_what_it_computes(tmp_path):
             store,
             progress=False,
         )
+
+
+def test_a_refused_job_leaves_the_folder_as_it_was(tmp_path):
+    """A job that refuses its input writes nothing: a folder it would have created is not
+    left behind, and the config.toml of the run already there is not replaced."""
+    from mlvjax.app import jobs
+
+    class Refused:
+        summary_name = "summary.json"
+        config = config.parse(config.OptimizeConfig, {})
+
+        def run(self, out):
+            raise ValueError("refused")
+
+    with pytest.raises(ValueError, match="refused"):
+        jobs.run_job(Refused(), tmp_path / "new")
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "config.toml").write_text("# the accepted run\n")
+    with pytest.raises(ValueError, match="refused"):
+        jobs.run_job(Refused(), tmp_path / "old")
+    assert (tmp_path / "old" / "config.toml").read_text() == "# the accepted run\n"
+
+
+@pytest.mark.parametrize("T", [np.inf, np.nan, -1.0])
+def test_a_scan_with_a_bad_horizon_claims_nothing(tmp_path, T):
+    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
+    with pytest.raises(ValueError, match="T must be finite and > 0"):
+        scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), T, s, tmp_path / "s", progress=False)
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_scan_resumes_on_other_devices_and_refuses_another_engine(tmp_path):
+    """The default chunk size follows the devices of the run that starts a scan; a resume
+    on fewer devices keeps it (not "another scan"), and a resume with another engine is
+    refused by name (the engine decides the last bits of every chunk)."""
+    store = tmp_path / "s"
+    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
+    base = (fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, store)
+    first = scan(*base, progress=False)
+    one = mlvjax.BatchSettings(devices=jax.devices()[:1])
+    again = scan(*base, progress=False, batch=one)
+    np.testing.assert_array_equal(first["v1_final"].values, again["v1_final"].values)
+    with pytest.raises(ValueError, match="engine"):
+        scan(*base, progress=False, batch=mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()))

@@ -181,8 +181,8 @@ def _with_default(data: Any, table: str, key: str, default: str) -> Any:
 class InitialSection(_Section):
     """One initial state (or, for ``mlvjax optimize``, lists of equal length: a batch)."""
 
-    v1: float | list[float] = 1.0
-    omega: float | list[float] = 0.0
+    v1: float | Annotated[list[float], Field(min_length=1)] = 1.0
+    omega: float | Annotated[list[float], Field(min_length=1)] = 0.0
     phi: list[float] | list[list[float]] | None = None
 
     def build(self, N: int, batch: bool = False) -> np.ndarray:
@@ -207,14 +207,33 @@ class InitialSection(_Section):
         return y0[0] if n == 1 else y0
 
 
+# diffrax's ODE solvers with an error estimate (the step size is adaptive) and one vector
+# field: the ones a config can name (explicit, then implicit).
+SOLVERS = (
+    "Tsit5",
+    "Dopri5",
+    "Dopri8",
+    "Bosh3",
+    "Heun",
+    "Midpoint",
+    "Ralston",
+    "Kvaerno3",
+    "Kvaerno4",
+    "Kvaerno5",
+    "ImplicitEuler",
+)
+
+
 def diffrax_solver(name: str) -> diffrax.AbstractSolver:
-    """A diffrax solver instance from its class name ("Tsit5", "Dopri8", "Kvaerno5", ...)."""
-    cls = getattr(diffrax, name, None)
-    if not (isinstance(cls, type) and issubclass(cls, diffrax.AbstractSolver)):
+    """A diffrax solver instance from its class name, any case ("Tsit5", "dopri8", ...):
+    one of ``SOLVERS``."""
+    known = {s.lower(): s for s in SOLVERS}
+    if not isinstance(name, str) or name.lower() not in known:
         raise ValueError(
-            f"must name a diffrax solver (Tsit5, Dopri5, Dopri8, Kvaerno5, ...), got {name!r}"
+            f"must name a diffrax solver with adaptive steps, one of {', '.join(SOLVERS)}; "
+            f"got {name!r}"
         )
-    return cls()
+    return getattr(diffrax, known[name.lower()])()
 
 
 class SolverSection(_Section):
@@ -228,8 +247,7 @@ class SolverSection(_Section):
     @pydantic.field_validator("solver")
     @classmethod
     def known_solver(cls, name: str) -> str:
-        diffrax_solver(name)
-        return name
+        return type(diffrax_solver(name)).__name__
 
     def settings(self) -> SolverSettings:
         return SolverSettings(
@@ -243,7 +261,8 @@ class SolverSection(_Section):
 class SolveSection(SolverSection):
     t0: float = 0.0
     t1: float = 2000.0
-    n_save: Annotated[int, Field(ge=2)] = 20001
+    # at most 10^7 saves: the states alone are then ~0.5 GB for N = 2
+    n_save: Annotated[int, Field(ge=2, le=10_000_000)] = 20001
 
     def saveat(self) -> np.ndarray:
         return np.linspace(self.t0, self.t1, self.n_save)
@@ -673,6 +692,8 @@ def load(cls: type[BaseModel], path) -> Any:
         raise ValueError(f"{path}: is a directory, not a TOML file") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not UTF-8 text (TOML files are UTF-8)") from None
     except OSError as e:
         raise ValueError(f"{path}: cannot be read ({e.strerror})") from None
     return parse(cls, data, str(path))

@@ -33,16 +33,28 @@ from .plotting import plot_basin, plot_rotor_designs, plot_scan_histograms, plot
 def run_job(job, out) -> dict:
     """Run ``job`` into the folder ``out`` (created); return its summary, also written to
     ``out / job.summary_name`` with the versions and wall time; the job's configuration,
-    resolved, goes to ``out / "config.toml"``."""
+    resolved, goes to ``out / "config.toml"`` once the job has accepted the folder. A job
+    that refuses its input or its folder (a ValueError) leaves the folder as it was: a
+    folder this call created is removed again, and a config.toml there is not replaced."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     config = getattr(job, "config", None)
+    start = time.perf_counter()
+    try:
+        summary = job.run(out)
+    except ValueError:
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+    except BaseException:  # interrupted after acceptance: say what the partial output is
+        if config is not None:
+            (out / "config.toml").write_text(to_toml(config))
+        raise
     if config is not None:
         (out / "config.toml").write_text(to_toml(config))
-    start = time.perf_counter()
-    summary = job.run(out)
     summary = {**summary, "wall_seconds": time.perf_counter() - start, "versions": versions()}
     (out / job.summary_name).write_text(json.dumps(summary, indent=1))
     return summary

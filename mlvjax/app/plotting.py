@@ -445,7 +445,7 @@ def _basin_panels(ds) -> tuple[list, list[str]]:
     if trailers is not None:
         candidates.append(("U-turns of the trailers (sum)", trailers, "counts"))
     candidates += [
-        ("jackknifed", np.asarray(ds["jackknife"].values).astype(int), "binary"),
+        ("jackknifed", np.asarray(ds["jackknife"].values).astype(int), "binary"),  # -1: none
         ("v1(T)", np.where(np.isfinite(v1), v1, np.nan), "field"),
     ]
     if "lyapunov" in ds:  # the scan's tangent outputs (TangentOutputs)
@@ -474,7 +474,7 @@ def _basin_panels(ds) -> tuple[list, list[str]]:
             value = finite.reshape(-1)[0]
             named = {
                 "classes": lambda v: ds.attrs["labels"][int(v)],
-                "binary": lambda v: ["no", "yes"][int(v)],
+                "binary": lambda v: {-1: "not computed", 0: "no", 1: "yes"}[int(v)],
             }.get(kind, lambda v: f"{v:g}")
             constant.append(f"{title}: {named(value)}")
         else:
@@ -508,9 +508,9 @@ def plot_basin(ds, path) -> None:
             cmap = matplotlib.colormaps["viridis"].resampled(len(bounds) - 1)
             kw = {"cmap": cmap, "norm": BoundaryNorm(bounds, len(bounds) - 1)}
         elif kind == "binary":
-            kw = {
-                "cmap": ListedColormap(["0.85", "tab:red"]),
-                "norm": BoundaryNorm([-0.5, 0.5, 1.5], 2),
+            kw = {  # white: not computed (or a failed solve)
+                "cmap": ListedColormap(["white", "0.85", "tab:red"]),
+                "norm": BoundaryNorm([-1.5, -0.5, 0.5, 1.5], 3),
             }
         else:
             kw = {"cmap": "magma"}

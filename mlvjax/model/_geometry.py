@@ -3,6 +3,8 @@
 Configuration: (x, y) of point C (the sleigh's wheel pair), the sleigh's heading psi and the
 trailer angles phi (shape (..., N)); any leading axes broadcast (for example time). Each
 function returns an array of shape (..., N+1, 2), index 0 for the sleigh and i for trailer i.
+A configuration that is not finite (a save a failed solve never reached holds inf) gives
+inf points, never NaN.
 """
 
 import jax
@@ -11,6 +13,12 @@ import jax.numpy as jnp
 
 def _stack_xy(u, w):
     return jnp.stack([u, w], axis=-1)
+
+
+def _unreached_as_inf(points, x, y, psi, phi):
+    """points (..., N+1, 2) with inf wherever the configuration is not all finite."""
+    finite = jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(psi) & jnp.all(jnp.isfinite(phi), -1)
+    return jnp.where(finite[..., None, None], points, jnp.inf)
 
 
 def headings(psi, phi) -> jax.Array:
@@ -39,7 +47,7 @@ def hinges(x, y, psi, phi, c) -> jax.Array:
     rC = _stack_xy(jnp.asarray(x), jnp.asarray(y))[..., None, :]
     zero = jnp.zeros(steps.shape[:-2] + (1, 2), steps.dtype)
     offsets = jnp.concatenate([zero, jnp.cumsum(steps, axis=-2)], axis=-2)
-    return rC - offsets
+    return _unreached_as_inf(rC - offsets, x, y, psi, phi)
 
 
 def wheel_points(x, y, psi, phi, c) -> jax.Array:
@@ -48,7 +56,7 @@ def wheel_points(x, y, psi, phi, c) -> jax.Array:
     tau = tangents(psi, phi)[..., 1:, :]
     h = hinges(x, y, psi, phi, c)
     trailers = h[..., :-1, :] - jnp.asarray(c)[..., None] * tau
-    return jnp.concatenate([h[..., :1, :], trailers], axis=-2)
+    return _unreached_as_inf(jnp.concatenate([h[..., :1, :], trailers], axis=-2), x, y, psi, phi)
 
 
 def centres_of_mass(x, y, psi, phi, vehicle) -> jax.Array:
@@ -58,4 +66,6 @@ def centres_of_mass(x, y, psi, phi, vehicle) -> jax.Array:
     h = hinges(x, y, psi, phi, vehicle.c)
     sleigh = h[..., 0, :] + jnp.asarray(vehicle.a0)[..., None] * tau[..., 0, :]
     trailers = h[..., :-1, :] - jnp.asarray(vehicle.a)[..., None] * tau[..., 1:, :]
-    return jnp.concatenate([sleigh[..., None, :], trailers], axis=-2)
+    return _unreached_as_inf(
+        jnp.concatenate([sleigh[..., None, :], trailers], axis=-2), x, y, psi, phi
+    )

@@ -89,7 +89,15 @@ def output_spec(
         )
     spec.update(
         {
-            "jackknife": (bool, False, {"long_name": "some neighbouring platforms folded"}),
+            "jackknife": (
+                np.int8,
+                -1,
+                {
+                    "long_name": "some neighbouring platforms folded",
+                    "flag_values": [-1, 0, 1],
+                    "flag_meanings": "not_computed_or_failed not_folded folded",
+                },
+            ),
             "v1_final": (np.float64, np.nan, {"long_name": "v1(T)", "units": "length / time"}),
             "rate": (
                 np.float64,
@@ -221,7 +229,7 @@ def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarra
             f"u_turns_{name}": u_turns[:, i].astype(np.int32)
             for i, name in enumerate(platform_names(u_turns.shape[1] - 1))
         },
-        "jackknife": jackknife & ok,
+        "jackknife": np.where(ok, jackknife, -1).astype(np.int8),
         "v1_final": v1[:, -1],
         "rate": rate,
         "entry_time": entry_time,

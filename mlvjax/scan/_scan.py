@@ -19,8 +19,9 @@ Per point the store holds (``output_spec``): "point_index", "result" (diffrax co
 "num_steps", "fate" (an index into the ``labels`` attribute: "failed", then "accelerating" /
 "not accelerating" with a rotor, or for k = 0 "unsettled" and the fixed points
 Sigma_s^(angles) of the paper's Sec. 3), "u_turns_sleigh", "u_turns_trailerI" (sign changes
-of each platform's speed on the save grid), "jackknife" (some neighbouring platforms folded:
-|phi_i - phi_(i-1)| within ``jackknife_tol`` of pi at a save, phi_0 = 0), "v1_final",
+of each platform's speed on the save grid), "jackknife" (1 when some neighbouring platforms folded:
+|phi_i - phi_(i-1)| within ``jackknife_tol`` of pi at a save, phi_0 = 0; 0 when none did;
+-1 not computed or a failed solve), "v1_final",
 "rate" (growth rate of v1^3 over the classifier's window, over Delta with a rotor),
 "entry_time" (first save with b v1 / J >= ``entry_bv_over_J``, inf if none), "omega_max";
 with ``tangents=TangentOutputs(...)`` also "d_v1_d_y0" (over "component"), "d_v1_d_param"
@@ -28,6 +29,7 @@ with ``tangents=TangentOutputs(...)`` also "d_v1_d_y0" (over "component"), "d_v1
 (over "exponent") with "divergence_mean".
 """
 
+import json
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -40,6 +42,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .._io import describe
+from .._version import __version__
 from ..solve import (
     BatchSettings,
     SolverSettings,
@@ -61,9 +64,37 @@ from ._store import (
     claim,
     create_store,
     open_scan,
+    read_claim,
     wait_ready,
     write_chunk,
 )
+
+
+def _describe_engine(engine) -> dict:
+    """The engine of a scan's definition: its class and settings ("auto": the default)."""
+    if engine is None:
+        return {"class": "auto"}
+    return {
+        "class": type(engine).__name__,
+        **{
+            f: getattr(engine, f)
+            for f in type(engine).__dataclass_fields__
+            if not f.startswith("_")
+        },
+    }
+
+
+def _stored_points_per_chunk(store: Path, definition: dict) -> int | None:
+    """The chunk size of the scan in ``store`` when it is this scan (its definition equal
+    but for the chunk size), else None."""
+    try:
+        theirs = dict(read_claim(store)["definition"])
+    except ValueError:  # no store there, or not readable: claim() reports the latter
+        return None
+    n = theirs.pop("points_per_chunk", None)
+    ours = json.loads(json.dumps(definition))
+    ours.pop("points_per_chunk", None)
+    return n if theirs == ours and isinstance(n, int) and n >= 1 else None
 
 
 def auto_points_per_chunk(
@@ -199,8 +230,8 @@ def scan(
     if not isinstance(tangents, TangentOutputs):
         raise ValueError(f"tangents must be a TangentOutputs, got {type(tangents).__name__}")
     T = float(T)
-    if not T > 0:
-        raise ValueError(f"T must be > 0, got {T}")
+    if not (math.isfinite(T) and T > 0):
+        raise ValueError(f"T must be finite and > 0, got {T}")
     y0 = np.asarray(y0, dtype=float)
     if y0.shape != (vehicle.N + 2,):
         raise ValueError(
@@ -208,12 +239,9 @@ def scan(
         )
     # the corners of the box: a range outside the physical bounds fails here, clearly
     apply_points(sample.names, np.array([sample.lo, sample.hi]), vehicle, rotor, y0)
-    n_devices = len(batch.device_list())
-    if points_per_chunk is None:
-        points_per_chunk = auto_points_per_chunk(
-            sample.n_points, classifier.n_save, y0.size, n_devices
-        )
-    if not (isinstance(points_per_chunk, int) and points_per_chunk >= 1):
+    if points_per_chunk is not None and not (
+        isinstance(points_per_chunk, int) and points_per_chunk >= 1
+    ):
         raise ValueError(f"points_per_chunk must be an integer >= 1, got {points_per_chunk!r}")
     store = Path(store)
     definition = {
@@ -225,6 +253,9 @@ def scan(
         "classifier": asdict(classifier),
         "points_per_chunk": points_per_chunk,
         "settings": settings.describe(),
+        # the engine and the package decide the last bits: a store holds one of each
+        "engine": _describe_engine(batch.engine),
+        "mlvjax": __version__,
         "labels": labels_for(rotor, vehicle.N),
     }
     if tangents.parameters and not parameter_coordinates(sample.names):
@@ -234,6 +265,13 @@ def scan(
         )
     if tangents != TangentOutputs():  # (absent: the stores made before these outputs)
         definition["tangents"] = asdict(tangents)
+    if points_per_chunk is None:
+        # a resumed scan keeps the chunks it was started with, whatever the devices now;
+        # a new one sizes them for this machine
+        points_per_chunk = _stored_points_per_chunk(store, definition) or auto_points_per_chunk(
+            sample.n_points, classifier.n_save, y0.size, len(batch.device_list())
+        )
+    definition["points_per_chunk"] = points_per_chunk
     meta, created = claim(store, definition)
     if created:
         create_store(store, meta, vehicle.N)

@@ -172,6 +172,8 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
             + (f" or {n_state}" if n_base != n_state else "")
             + f" on its last axis ({form.layout}) for a vehicle with N = {N}, got {y0.shape[-1]}"
         )
+    if 0 in y0.shape[:-1]:
+        raise ValueError(f"y0 must hold at least one state, got shape {y0.shape}")
     check_finite("y0", y0)
     t0 = as_float_array("t0", t0)
     t1 = as_float_array("t1", t1)
