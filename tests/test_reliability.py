@@ -479,8 +479,15 @@ def test_a_chunk_written_but_not_flagged_done_reads_as_fill_values_and_is_recomp
 def test_damaged_claim_names_the_file(tmp_path):
     store = tmp_path / "s"
     _small_scan(store)
+    claim = (store / "mlvjax-scan.json").read_text()
     (store / "mlvjax-scan.json").write_text("{not json")
     with pytest.raises(ValueError, match="mlvjax-scan.json is damaged"):
+        open_scan(store)
+    # an edited definition (here the chunk size) no longer matches its fingerprint
+    edited = json.loads(claim)
+    edited["definition"]["points_per_chunk"] = 5
+    (store / "mlvjax-scan.json").write_text(json.dumps(edited))
+    with pytest.raises(ValueError, match="does not match its fingerprint"):
         open_scan(store)
 
 
@@ -759,3 +766,82 @@ def test_a_scan_resumes_on_other_devices_and_refuses_another_engine(tmp_path):
     np.testing.assert_array_equal(first["v1_final"].values, again["v1_final"].values)
     with pytest.raises(ValueError, match="engine"):
         scan(*base, progress=False, batch=mlvjax.BatchSettings(engine=mlvjax.DiffraxEngine()))
+
+
+def _task_for(store, claimed):
+    """The chunk task of ``_small_scan`` for the claim of store ``claimed``, pointed at
+    ``store`` (what a worker that resolved the path elsewhere would be given)."""
+    from mlvjax.scan import Classifier
+    from mlvjax.scan._scan import ChunkTask
+    from mlvjax.scan._store import Layout, read_claim, store_id
+
+    meta = read_claim(claimed)
+    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
+    return ChunkTask(
+        fig7_vehicle(),
+        fig7_rotor(),
+        fig7_initial(),
+        5.0,
+        Layout(s, 2),
+        Classifier(),
+        mlvjax.SolverSettings(),
+        mlvjax.BatchSettings(),
+        str(store),
+        meta["fingerprint"],
+        store_id=store_id(meta),
+    )
+
+
+def test_a_worker_writes_only_into_the_store_the_client_claimed(tmp_path):
+    """Two stores of one scan: a task of the first, given the second's path, refuses to
+    write there (a relative --out resolved on a worker, another folder of the same name),
+    and the two scans' Dask keys differ (Dask would merge equal keys)."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    _small_scan(a)
+    _small_scan(b)
+    before = _chunk_file(b, "v1_final", 0).read_bytes()
+    with pytest.raises(ValueError, match="not the store the client claimed"):
+        _task_for(b, a)(0)
+    with pytest.raises(ValueError, match="cannot open the scan's store"):
+        _task_for(tmp_path / "nowhere", a)(0)
+    assert _chunk_file(b, "v1_final", 0).read_bytes() == before
+    assert _task_for(a, a).key_prefix != _task_for(b, b).key_prefix
+
+
+def test_a_complete_store_that_lost_its_ready_marker_is_kept(tmp_path):
+    """The marker is written after the arrays: a store with all its arrays gets the marker
+    back at once, and none of its chunks is computed again."""
+    import time as clock
+
+    store = tmp_path / "s"
+    ref = _small_scan(store).load()
+    (store / "mlvjax-ready").unlink()
+    stamps = {c: _chunk_file(store, "v1_final", c).stat().st_mtime_ns for c in range(3)}
+    start = clock.monotonic()
+    again = _small_scan(store).load()
+    assert clock.monotonic() - start < 30 and (store / "mlvjax-ready").exists()
+    assert {c: _chunk_file(store, "v1_final", c).stat().st_mtime_ns for c in range(3)} == stamps
+    np.testing.assert_array_equal(again.v1_final.values, ref.v1_final.values)
+
+
+def test_an_edited_coordinate_or_dtype_is_named(tmp_path):
+    """The chunks' checksums cover their data; the axes and the variables' types are
+    checked against the definition, so an edited one is named, not drawn on."""
+    import zarr
+
+    store = tmp_path / "s"
+    _small_scan(store)
+    axis = zarr.open_array(str(store / "scan.zarr" / "v1"), mode="r+")
+    axis[:] = axis[:] * 2
+    with pytest.raises(ValueError, match="coordinate 'v1'"):
+        open_scan(store)
+    with pytest.raises(ValueError, match="coordinate 'v1'"):
+        _small_scan(store)  # a rerun never reports the edited store as complete
+    other = tmp_path / "t"
+    _small_scan(other)
+    meta = other / "scan.zarr" / "v1_final" / "zarr.json"
+    text = meta.read_text()
+    assert '"float64"' in text
+    meta.write_text(text.replace('"float64"', '"float32"'))
+    with pytest.raises(ValueError, match="'v1_final' of .* is float32, not float64"):
+        open_scan(other)

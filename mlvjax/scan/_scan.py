@@ -60,11 +60,13 @@ from ._classify import (
 from ._sampling import COORDINATE, Sample, apply_points
 from ._store import (
     Layout,
+    check_claimed,
     check_store,
     claim,
     create_store,
     open_scan,
     read_claim,
+    store_id,
     wait_ready,
     write_chunk,
 )
@@ -124,6 +126,13 @@ class ChunkTask:
     store: str
     fingerprint: str
     tangents: TangentOutputs = TangentOutputs()
+    store_id: str = ""
+
+    @property
+    def key_prefix(self) -> str:
+        """The Dask key prefix of this scan's chunks: the scan and the store (identical
+        scans into two stores are two sets of tasks, never merged)."""
+        return f"mlvjax-{self.fingerprint}-{self.store_id}"
 
     def _parameter_columns(self, g_vehicle, g_rotor) -> np.ndarray:
         """d v1(T) / d each scanned parameter coordinate, (points, parameters)."""
@@ -136,6 +145,7 @@ class ChunkTask:
 
     def __call__(self, c: int) -> dict:
         """Compute chunk c, write it, return its summary."""
+        check_claimed(Path(self.store), self.fingerprint, self.store_id)
         sample = self.layout.sample
         start, stop = self.layout.point_range(c)
         points = sample.points(start, stop)
@@ -243,7 +253,8 @@ def scan(
         isinstance(points_per_chunk, int) and points_per_chunk >= 1
     ):
         raise ValueError(f"points_per_chunk must be an integer >= 1, got {points_per_chunk!r}")
-    store = Path(store)
+    # absolute, resolved here: a worker in another working directory writes the same store
+    store = Path(store).absolute()
     definition = {
         "sample": sample.to_dict(),
         "vehicle": describe(vehicle),
@@ -292,6 +303,7 @@ def scan(
         str(store),
         meta["fingerprint"],
         tangents,
+        store_id(meta),
     )
     total = sum(layout.point_range(c)[1] - layout.point_range(c)[0] for c in todo)
     with tqdm(total=total, desc="scan", unit="pt", disable=not progress, smoothing=0.1) as bar:
@@ -319,7 +331,7 @@ def _run_on_cluster(client, task: ChunkTask, todo: list[int], bar) -> None:
 
     futures = [
         client.submit(
-            _run_chunk, task, c, key=f"mlvjax-{task.fingerprint}-chunk-{c}", retries=2, pure=False
+            _run_chunk, task, c, key=f"{task.key_prefix}-chunk-{c}", retries=2, pure=False
         )
         for c in todo
     ]

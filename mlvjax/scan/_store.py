@@ -26,6 +26,7 @@ import hashlib
 import json
 import math
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -116,6 +117,7 @@ def claim(path: Path, definition: dict) -> tuple[dict, bool]:
     meta = {
         "format": STORE_FORMAT,
         "fingerprint": fp,
+        "store_id": uuid.uuid4().hex,  # this store, apart from any other of the same scan
         "definition": definition,
         "versions": versions(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -158,7 +160,32 @@ def read_claim(path: Path) -> dict:
             f"{f} is damaged ({type(e).__name__}: {e}); the store cannot be "
             "read: remove the folder and rerun the scan"
         ) from None
+    if fingerprint(meta["definition"]) != meta["fingerprint"]:
+        raise ValueError(
+            f"{f} is damaged (its definition does not match its fingerprint: edited?); "
+            "remove the folder and rerun the scan"
+        )
     return meta
+
+
+def store_id(meta: dict) -> str:
+    """The identity of one store (a claim of an earlier version: its creation time)."""
+    return meta.get("store_id", meta["created"])
+
+
+def check_claimed(path: Path, fingerprint_: str, store_id_: str) -> None:
+    """A ValueError unless ``path`` holds the store of this claim: what a worker checks
+    before it writes, so that it never writes into another store that happens to sit at
+    the path it was given (another folder of the same name on its machine)."""
+    try:
+        meta = read_claim(path)
+    except ValueError as e:
+        raise ValueError(f"the worker cannot open the scan's store: {e}") from None
+    if meta["fingerprint"] != fingerprint_ or store_id(meta) != store_id_:
+        raise ValueError(
+            f"{path} on the worker is not the store the client claimed (another scan or "
+            "another copy): give every worker the same filesystem path to the store"
+        )
 
 
 def layout_of(meta: dict) -> Layout:
@@ -237,12 +264,30 @@ def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
     write_atomic(Path(path) / READY, lambda f: f.write(meta["fingerprint"].encode()))
 
 
+def _made(path: Path, meta: dict) -> bool:
+    """Whether the store's arrays were all made for this claim (the marker is written
+    after them): the main group of this fingerprint and every per-chunk array exist."""
+    import zarr
+
+    try:
+        group = zarr.open_group(str(Path(path) / ZARR), mode="r")
+        return group.attrs.get("mlvjax_fingerprint") == meta["fingerprint"] and all(
+            k in group[CHUNKS_GROUP] for k in ("done", "checksum", "seconds")
+        )
+    except Exception:  # noqa: BLE001  (absent, partial or unreadable: not made)
+        return False
+
+
 def wait_ready(path: Path, meta: dict, N: int) -> None:
-    """Wait until the store's creator has made the empty store; create it here when the
-    creator seems to have died before (no marker after two minutes)."""
+    """Wait until the store's creator has made the empty store. A store whose arrays are
+    all there gets its lost marker back (its chunks are kept); one still without them after
+    two minutes is taken to have lost its creator, and is made here."""
     deadline = time.monotonic() + _READY_WAIT_S
     while not (Path(path) / READY).exists():
-        if time.monotonic() > deadline:  # nothing is done without the marker: start over
+        if _made(path, meta):
+            write_atomic(Path(path) / READY, lambda f: f.write(meta["fingerprint"].encode()))
+            return
+        if time.monotonic() > deadline:  # nothing was written without the arrays
             create_store(path, meta, N, mode="w")
             return
         time.sleep(0.1)
@@ -292,6 +337,33 @@ class StoreStatus:
     missing: list[int]
 
 
+def _check_layout(path: Path, ds, meta: dict, layout: Layout) -> None:
+    """The coordinates and the variables' types are those the definition implies (the
+    chunks' checksums cover their data only): an edited axis or dtype is named."""
+    definition = meta["definition"]
+    sample = layout.sample
+    expected = (
+        dict(zip(sample.names, sample.axes()))
+        if sample.kind == "grid"
+        else dict(zip(sample.names, sample.points(0, sample.n_points).T))
+    )
+    for name, values in expected.items():
+        if name not in ds.coords or not np.array_equal(np.asarray(ds[name].values), values):
+            raise ValueError(
+                f"the coordinate {name!r} of {path} is not the scan's (edited?): "
+                "remove the folder and rerun the scan"
+            )
+    tangents = TangentOutputs(**definition.get("tangents", {}))
+    spec = output_spec(len(definition["y0"]) - 2, definition["labels"], tangents, sample.names)
+    for name, (dtype, *_rest) in spec.items():
+        if name not in ds.data_vars or ds[name].dtype != np.dtype(dtype):
+            found = ds[name].dtype if name in ds.data_vars else "missing"
+            raise ValueError(
+                f"the variable {name!r} of {path} is {found}, not {np.dtype(dtype)}: the "
+                "store's metadata was changed; remove the folder and rerun the scan"
+            )
+
+
 def check_store(path: Path, meta: dict) -> StoreStatus:
     """Read every done chunk back and check its points and checksum."""
     import xarray as xr
@@ -307,6 +379,7 @@ def check_store(path: Path, meta: dict) -> StoreStatus:
         ) from None
     if ds.attrs.get("mlvjax_fingerprint") != meta["fingerprint"]:
         raise ValueError(f"the zarr store in {path} belongs to another scan than its {CLAIM}")
+    _check_layout(path, ds, meta, layout)
     done = np.asarray(per["done"].values)
     sums = np.asarray(per["checksum"].values)
     names = list(ds.data_vars)
