@@ -845,3 +845,97 @@ def test_an_edited_coordinate_or_dtype_is_named(tmp_path):
     meta.write_text(text.replace('"float64"', '"float32"'))
     with pytest.raises(ValueError, match="'v1_final' of .* is float32, not float64"):
         open_scan(other)
+
+
+_TINY_SCAN = (
+    "[scan]\nnames = ['v1']\nlo = [1.0]\nhi = [2.0]\nshape = [4]\nT = 2.0\npoints_per_chunk = 2\n"
+)
+
+
+def test_a_cluster_without_workers_is_given_up_on_in_one_line(tmp_path, capsys, monkeypatch):
+    """A scheduler with no worker left: the client says so and exits 3 (it waited
+    forever), instead of waiting on chunks nobody runs."""
+    from distributed import LocalCluster
+
+    import mlvjax.scan._scan as scan_module
+
+    monkeypatch.setattr(scan_module, "NO_WORKERS_S", 1.0)
+    monkeypatch.setattr(scan_module, "_POLL_S", 0.2)
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(_TINY_SCAN)
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
+        args = ["basin", "--config", str(cfg), "--out", str(tmp_path / "s"), "--quiet"]
+        code, err = _run_cli([*args, "--scheduler", cluster.scheduler_address], capsys)
+    assert code == cli.EXIT_CLUSTER_LOST and "no Dask workers" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_no_space_left_mid_scan_names_the_folder_and_keeps_the_chunks(
+    tmp_path, capsys, monkeypatch
+):
+    import errno
+
+    import mlvjax.scan._scan as scan_module
+
+    real, calls = scan_module.write_chunk, []
+
+    def full_after_one(*args, **kwargs):
+        calls.append(1)
+        if len(calls) > 1:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(scan_module, "write_chunk", full_after_one)
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(_TINY_SCAN)
+    out = tmp_path / "s"
+    code, err = _run_cli(["basin", "--config", str(cfg), "--out", str(out), "--quiet"], capsys)
+    assert code == cli.EXIT_WRITE_FAILED and str(out) in err and "No space left" in err
+    assert open_scan(out).attrs["chunks_done"] == 1  # the chunk written before is kept
+
+
+@pytest.mark.slow  # a scheduler and a worker process, ~40 s
+def test_a_killed_scheduler_is_one_line_and_exit_3(tmp_path, capsys):
+    """The scheduler SIGKILLed mid-scan: one line, exit 3, the chunks written kept."""
+    import socket
+    import threading
+    import time as clock
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    py = sys.executable
+    scheduler = subprocess.Popen(
+        [py, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
+         "--no-dashboard"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    worker = subprocess.Popen(
+        [py, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--no-dashboard"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    out = tmp_path / "s"
+    flags = out / "scan.zarr" / "chunks" / "done" / "c"
+
+    def kill_after_a_chunk():
+        deadline = clock.monotonic() + 300
+        while clock.monotonic() < deadline and not (flags.exists() and any(flags.iterdir())):
+            clock.sleep(0.05)
+        scheduler.kill()
+
+    try:
+        cfg = tmp_path / "long.toml"
+        cfg.write_text(
+            "[scan]\nnames = ['v1']\nlo = [1.0]\nhi = [2.0]\nshape = [256]\nT = 2000.0\n"
+            "points_per_chunk = 2\n"
+        )
+        threading.Thread(target=kill_after_a_chunk, daemon=True).start()
+        args = ["basin", "--config", str(cfg), "--out", str(out), "--quiet"]
+        code, err = _run_cli([*args, "--scheduler", address], capsys)
+    finally:
+        scheduler.kill()
+        worker.kill()
+    assert code == cli.EXIT_CLUSTER_LOST and "scheduler went away" in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert 1 <= open_scan(out).attrs["chunks_done"] < 128

@@ -6,13 +6,19 @@ mlvjax animate [--config FILE.toml] ...   the vehicle moving, as a GIF (or MP4)
 mlvjax figures [--only NAME ...]          the paper's figures built so far
 mlvjax optimize [--config FILE.toml]      rotor waveform under motor limits: speed or steering
 mlvjax basin [--config FILE.toml]         basin-of-attraction scan (resumable, multi-process)
+
+Exit codes: 0 done; 1 a solve failed (what it reached is written); 2 a bad config, flag,
+file or input (nothing run); 3 the Dask cluster went away; 4 no space left mid-run; 130
+interrupted (Ctrl-C). From 3 on, the finished work is kept and a rerun continues.
 """
 
 import argparse
+import errno
 import sys
 from pathlib import Path
 
 from .._version import __version__
+from ..scan import ClusterLost
 from . import config, jobs
 from .animation import FORMATS, check_clip
 from .figures import FIG7_9_TITLES
@@ -294,6 +300,8 @@ def _enable_compilation_cache() -> None:
 
 EXIT_SOLVE_FAILED = 1  # a solve failed: what it reached is written, the failure recorded
 EXIT_USER_ERROR = 2  # a bad config, flag, file or input: one line on stderr, nothing run
+EXIT_CLUSTER_LOST = 3  # the Dask cluster went away: the chunks written are kept
+EXIT_WRITE_FAILED = 4  # no space left (or another failed write) mid-run: finished work kept
 EXIT_INTERRUPTED = 130  # Ctrl-C: finished work (checkpoints, chunks) is kept
 
 
@@ -305,8 +313,17 @@ def main(argv=None) -> int:
         return args.func(args)
     except ValueError as e:  # bad input: a clear message naming the key, file or limit
         return _error(str(e), EXIT_USER_ERROR)
+    except ClusterLost as e:
+        return _error(str(e), EXIT_CLUSTER_LOST)
     except OSError as e:  # a file or folder that cannot be read or written
-        where = f"{e.filename}: " if e.filename else ""
+        where = e.filename or getattr(args, "out", None)
+        where = f"{where}: " if where else ""
+        if e.errno in (errno.ENOSPC, errno.EDQUOT):
+            return _error(
+                f"{where}{e.strerror or e}: the work finished so far is kept; free space and "
+                "rerun to continue",
+                EXIT_WRITE_FAILED,
+            )
         return _error(f"{where}{e.strerror or e}", EXIT_USER_ERROR)
     except KeyboardInterrupt:
         return _error("interrupted; finished work is kept, rerun to continue", EXIT_INTERRUPTED)

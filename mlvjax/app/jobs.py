@@ -9,6 +9,7 @@ object with ``summary_name`` and ``run(out) -> dict``: ``SimulateJob``, ``Animat
 
 import dataclasses
 import json
+import logging
 import time
 from pathlib import Path
 
@@ -342,6 +343,9 @@ class BasinJob:
         )
 
     def _client(self):
+        # the command line reports a lost cluster or a failed chunk in one line of its own:
+        # distributed's logged tracebacks would come before it
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
         if self.scheduler is not None:
             from distributed import Client
 

@@ -34,6 +34,6 @@ def local_client(n_workers: int, cores: int | None = None):
         memory_limit=0,
         dashboard_address=None,
         env=env,
-        silence_logs=logging.ERROR,
+        silence_logs=logging.CRITICAL,  # a failed chunk is reported by the client
     )
     return Client(cluster)

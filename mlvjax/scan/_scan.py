@@ -32,6 +32,7 @@ with ``tangents=TangentOutputs(...)`` also "d_v1_d_y0" (over "component"), "d_v1
 import json
 import math
 import time
+from concurrent.futures import CancelledError
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -321,14 +322,50 @@ def _as_numpy(module):
     return jax.tree.map(lambda x: np.asarray(x) if eqx.is_array(x) else x, module)
 
 
+class ClusterLost(RuntimeError):
+    """The Dask cluster went away during a scan (its scheduler lost, or no workers for
+    ``NO_WORKERS_S`` seconds): the chunks written so far are kept, a rerun continues."""
+
+
+NO_WORKERS_S = 120.0  # a cluster without workers this long is given up on
+_POLL_S = 5.0
+
+
+def _results(client, futures, bar) -> None:
+    """Read the chunks' results as they finish; ClusterLost when the scheduler goes away
+    or no worker is left to run what remains."""
+    from distributed import TimeoutError as DaskTimeout
+    from distributed import wait
+
+    pending, idle_since = set(futures), None
+    while pending:
+        try:
+            done, pending = wait(pending, timeout=_POLL_S, return_when="FIRST_COMPLETED")
+        except DaskTimeout:
+            done = set()
+        for future in done:
+            bar.update(future.result()["points"])
+            # its result is read: forgotten now, so that a worker lost later does not run
+            # it again (a rerun rewrites the chunk, its done flag included, while the store
+            # is read: a scan returned with 7 of 8 chunks done)
+            future.cancel()
+        if done:
+            idle_since = None
+        elif not client.scheduler_info().get("workers"):
+            idle_since = idle_since if idle_since is not None else time.monotonic()
+            if time.monotonic() - idle_since > NO_WORKERS_S:
+                raise ClusterLost(
+                    f"no Dask workers for {NO_WORKERS_S:.0f} s with {len(pending)} chunks to "
+                    "go: the chunks written are kept; start workers and rerun to continue"
+                )
+
+
 def _run_on_cluster(client, task: ChunkTask, todo: list[int], bar) -> None:
     """One Dask task per chunk (dynamic assignment; retried, and rescheduled when a worker
     dies); each writes its own region and returns its summary. The task (a few kB) goes
     inside each chunk's own submission, not scattered: Dask's active memory manager keeps
     one replica of scattered data, and a worker lost with it would cancel every chunk not
     yet run ("already forgotten"); a self-contained chunk is simply run again elsewhere."""
-    from distributed import as_completed
-
     futures = [
         client.submit(
             _run_chunk, task, c, key=f"{task.key_prefix}-chunk-{c}", retries=2, pure=False
@@ -336,14 +373,17 @@ def _run_on_cluster(client, task: ChunkTask, todo: list[int], bar) -> None:
         for c in todo
     ]
     try:
-        for future in as_completed(futures):
-            bar.update(future.result()["points"])
-            # its result is read: forgotten now, so that a worker lost later does not run
-            # it again (a rerun rewrites the chunk, its done flag included, while the store
-            # is read: a scan returned with 7 of 8 chunks done)
-            future.cancel()
+        _results(client, futures, bar)
+    except (CancelledError, OSError) as e:
+        if client.status == "running":  # the cluster is there: the chunk's own error
+            raise
+        raise ClusterLost(
+            f"the Dask scheduler went away ({type(e).__name__}): the chunks written are "
+            "kept; rerun to continue"
+        ) from None
     finally:
-        client.cancel(futures)
+        if client.status == "running":
+            client.cancel(futures)
 
 
 def _run_chunk(task: ChunkTask, c: int) -> dict:

@@ -369,9 +369,11 @@ def check_store(path: Path, meta: dict) -> StoreStatus:
     import xarray as xr
 
     layout = layout_of(meta)
-    try:
-        ds = xr.open_zarr(Path(path) / ZARR, consolidated=False)
-        per = xr.open_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False).load()
+    try:  # read here, without dask: never through a distributed client that may be set
+        ds = xr.open_zarr(Path(path) / ZARR, consolidated=False, chunks=None)
+        per = xr.open_zarr(
+            Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False, chunks=None
+        ).load()
     except Exception as e:  # noqa: BLE001 - zarr raises many kinds for damaged metadata
         raise ValueError(
             f"the zarr store {path} cannot be opened ({type(e).__name__}: {e}); "
@@ -434,7 +436,7 @@ def open_scan(path, *, check: bool = True):
             )
         usable = status.sound
     else:
-        per = xr.open_zarr(path / ZARR, group=CHUNKS_GROUP, consolidated=False)
+        per = xr.open_zarr(path / ZARR, group=CHUNKS_GROUP, consolidated=False, chunks=None)
         usable = np.flatnonzero(per["done"].values)
     layout = layout_of(meta)
     ds = xr.open_zarr(path / ZARR, consolidated=False)
@@ -468,7 +470,9 @@ def chunk_seconds(path) -> np.ndarray:
     import xarray as xr
 
     return np.asarray(
-        xr.open_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False)["seconds"].values
+        xr.open_zarr(Path(path) / ZARR, group=CHUNKS_GROUP, consolidated=False, chunks=None)[
+            "seconds"
+        ].values
     )
 
 
