@@ -845,6 +845,12 @@ def test_an_edited_coordinate_or_dtype_is_named(tmp_path):
     meta.write_text(text.replace('"float64"', '"float32"'))
     with pytest.raises(ValueError, match="'v1_final' of .* is float32, not float64"):
         open_scan(other)
+    import shutil
+
+    meta.write_text(text)
+    shutil.rmtree(other / "scan.zarr" / "rate")  # a deleted array: named, and the remedy
+    with pytest.raises(ValueError, match="'rate' of .* is missing.*remove the folder"):
+        open_scan(other)
 
 
 _TINY_SCAN = (
