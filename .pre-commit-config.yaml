@@ -1,0 +1,15 @@
+# pre-commit install: ruff's format and lint on every commit, as CI runs them (the ruff of
+# the lint extra: pip install -e '.[lint]').
+repos:
+  - repo: local
+    hooks:
+      - id: ruff-format
+        name: ruff format
+        entry: ruff format
+        language: system
+        types_or: [python, pyi]
+      - id: ruff-check
+        name: ruff check
+        entry: ruff check
+        language: system
+        types_or: [python, pyi]
