@@ -48,8 +48,9 @@ def check_finite(name: str, x: Any) -> None:
     if is_concrete(x):
         arr = np.asarray(x)
         if not np.all(np.isfinite(arr)):
-            bad = np.argwhere(~np.isfinite(arr))[0]
-            raise ValueError(f"{name} must be finite, got {arr[tuple(bad)]} at index {tuple(bad)}")
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
+            at = f" at index {bad[0] if len(bad) == 1 else bad}" if bad else ""
+            raise ValueError(f"{name} must be finite, got {arr[bad]}{at}")
 
 
 def check_bound(name: str, x: Any, *, gt: float | None = None, ge: float | None = None) -> None:

@@ -541,6 +541,14 @@ def _run_cli(args, capsys):
         ("simulate", "[initial]\nv1 = []\n", "[initial] v1"),
         ("optimize", "[initial]\nv1 = []\n", "[initial] v1"),
         ("optimize", "[objective]\nkind = 'speed'\n", "kind must be one of"),
+        # a value the library refuses: named with the file and the table
+        ("simulate", "[vehicle]\nm0 = -1.0\nI0 = 1.0\na0 = 0.5\n", "[vehicle]: m0 must be > 0"),
+        ("simulate", "[solve]\nrtol = 0.0\n", "[solve]: rtol must be > 0"),
+        ("optimize", "[motor]\ntau_max = -1.0\n", "[motor]: tau_max"),
+        # an unknown key or table: the nearest known one
+        ("simulate", "[solve]\nt_1 = 1.0\n", "did you mean 't1'?"),
+        ("simulate", "[solv]\nt1 = 1.0\n", "did you mean 'solve'?"),
+        ("optimize", "[objective]\nkind = 'reach'\ntargets = [1.0, 2.0]\n", "mean 'target'?"),
     ],
 )
 def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command, text, key):
@@ -548,6 +556,7 @@ def test_broken_configs_are_one_line_for_every_command(tmp_path, capsys, command
     cfg.write_text(text)
     code, err = _run_cli([command, "--config", str(cfg), "--out", str(tmp_path / "out")], capsys)
     assert code == cli.EXIT_USER_ERROR and key in err and len(err.strip().splitlines()) == 1
+    assert str(cfg) in err and not (tmp_path / "out").exists()  # nothing written
 
 
 def test_solver_names_are_case_insensitive():
@@ -586,9 +595,10 @@ def test_bad_paths_are_one_line(tmp_path, capsys):
 def test_failed_solve_writes_what_it_reached(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     cfg = tmp_path / "short.toml"
-    cfg.write_text("[solve]\nt1 = 100.0\nn_save = 101\nmax_steps = 500\n")
-    code, err = _run_cli(["simulate", "--config", str(cfg), "--out", str(tmp_path)], capsys)
-    assert code == cli.EXIT_SOLVE_FAILED and "max_steps_reached" in err
+    cfg.write_text("[solve]\nt1 = 100.0\nn_save = 101\nmax_steps = 5000\n")
+    args = ["simulate", "--config", str(cfg), "--out", str(tmp_path), "--max-steps", "500"]
+    code, err = _run_cli(args, capsys)  # the flag overrides the config
+    assert code == cli.EXIT_SOLVE_FAILED and "max_steps_reached" in err and "--max-steps" in err
     import xarray as xr
 
     ds = xr.open_zarr(tmp_path / "short.zarr")

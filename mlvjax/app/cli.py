@@ -31,7 +31,12 @@ def _print_trajectory(s: dict, out_dir: Path) -> int:
         print(
             f"mlvjax: error: the solve failed ({s['failed']}) after {s['num_steps']} steps, "
             f"past its last save reached, at t = {s['t_reached']:.6g} (t1 = {s['t1']:.6g}); "
-            f"the saves it reached are in {out_dir / s['files'][0]}",
+            f"the saves it reached are in {out_dir / s['files'][0]}"
+            + (
+                "; allow more steps ([solve] max_steps, or --max-steps for simulate)"
+                if s["failed"] == "max_steps_reached"
+                else ""
+            ),
             file=sys.stderr,
         )
         return EXIT_SOLVE_FAILED
@@ -66,7 +71,7 @@ def cmd_simulate(args) -> int:
     )
     flags = {
         k: getattr(args, k)
-        for k in ("t1", "n_save", "rtol", "atol", "solver")
+        for k in ("t1", "n_save", "rtol", "atol", "solver", "max_steps")
         if getattr(args, k) is not None
     }
     if flags:
@@ -218,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rtol", type=float)
     s.add_argument("--atol", type=float)
     s.add_argument("--solver", help="diffrax solver class name, e.g. Tsit5, Dopri5, Dopri8")
+    s.add_argument("--max-steps", type=int, help="solver steps allowed (default 1000000)")
     s.set_defaults(func=cmd_simulate)
 
     a = sub.add_parser("animate", help="the vehicle moving: a GIF (or MP4) of one run")

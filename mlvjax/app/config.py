@@ -35,8 +35,11 @@ Missing sections fall back to the paper's Fig. 7 setup. ``mlvjax optimize`` adds
 [classify] (``ScanConfig``).
 """
 
+import difflib
+import inspect
 import math
 import tomllib
+import typing
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -659,11 +662,34 @@ def _key(err: dict) -> str:
     return f"[{loc[0]}] {'.'.join(loc[1:])}" if len(loc) > 1 else f"[{loc[0]}]"
 
 
-def _message(e: pydantic.ValidationError, source: str) -> str:
+def _models_in(annotation) -> list[type[BaseModel]]:
+    """The pydantic models an annotation admits (through unions and Annotated)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for a in typing.get_args(annotation) for m in _models_in(a)]
+
+
+def _did_you_mean(cls: type[BaseModel], err: dict) -> str:
+    """For an unknown key or table: the nearest known name, if one is near."""
+    loc = [str(x) for x in err["loc"]]
+    if err["type"] != "extra_forbidden" or not loc:
+        return ""
+    models = [cls]
+    for part in loc[:-1]:  # down to the table that holds the unknown key
+        fields = [m.model_fields[part] for m in models if part in m.model_fields]
+        models = [m for f in fields for m in _models_in(f.annotation)] or models
+    known = sorted({k for m in models for k in m.model_fields})
+    near = difflib.get_close_matches(loc[-1], known, n=1, cutoff=0.6)
+    return f"; did you mean {near[0]!r}?" if near else ""
+
+
+def _message(e: pydantic.ValidationError, source: str, cls: type[BaseModel] | None = None) -> str:
     """One line naming the key of the first error (and how many more there are)."""
     err = e.errors()[0]
     key = _key(err)
     msg = err["msg"].removeprefix("Value error, ")
+    if cls is not None:
+        msg += _did_you_mean(cls, err)
     given = (
         f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
     )
@@ -675,9 +701,27 @@ def parse(cls: type[BaseModel], data: dict, source: str = "config"):
     """Validate ``data`` (a parsed TOML document) as ``cls``; a ValueError of one line
     naming the key otherwise."""
     try:
-        return cls.model_validate(data)
+        cfg = cls.model_validate(data)
     except pydantic.ValidationError as e:
-        raise ValueError(_message(e, source)) from None
+        raise ValueError(_message(e, source, cls)) from None
+    _check_builds(cfg, source)
+    return cfg
+
+
+def _check_builds(cfg: BaseModel, source: str) -> None:
+    """Build each table that builds on its own (a vehicle, a rotor, the solver settings,
+    ...): a value the library refuses (``m0 = -1.0``, ``rtol = 0``) is named with the file
+    and the table, before any run."""
+    for table in type(cfg).model_fields:
+        section = getattr(cfg, table)
+        for name in ("build", "settings"):
+            method = getattr(type(section), name, None)
+            if method is None or len(inspect.signature(method).parameters) != 1:
+                continue
+            try:
+                method(section)
+            except ValueError as e:
+                raise ValueError(f"{source}: [{table}]: {e}") from None
 
 
 def load(cls: type[BaseModel], path) -> Any:

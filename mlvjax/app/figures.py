@@ -296,6 +296,11 @@ def trajectory_figure(
             run + ("; red: Proposition 2" if "env_omega" in series else ""),
             "wheel-pair paths (sleigh red, trailers blue, black)",
         )
+    failed = sol.failures()
+    t_reached = float(np.asarray(sol.ts)[reached[-1]]) if len(reached) else t0
+    if failed:  # never titled as if it reached t1
+        note = f"; FAILED ({next(iter(failed))}): saves up to t = {t_reached:g}"
+        titles = (titles[0] + note, titles[1])
     if len(series["t"]) >= 2:
         window = (
             np.asarray(hinges(shown.x, shown.y, shown.psi, shown.phi, vehicle.c)),
@@ -304,11 +309,10 @@ def trajectory_figure(
         save_demo_figure(out_dir / f"{stem}.png", series, paths, titles, window=window)
         files.append(f"{stem}.png")
     red = vehicle.reduced()
-    failed = sol.failures()
     summary = {
         "t1": t1,
         "failed": next(iter(failed), None),
-        "t_reached": float(np.asarray(sol.ts)[reached[-1]]) if len(reached) else t0,
+        "t_reached": t_reached,
         "v1_final": _finite_or_none(sol.v1[-1]),
         "v1_scaled_final": _finite_or_none(series["v1_scaled"][-1]) if not failed else None,
         "Delta": float(asymptotics.Delta(red, rotor)) if has_speedup_laws(red, rotor) else None,
