@@ -14,6 +14,7 @@ interrupted (Ctrl-C). From 3 on, the finished work is kept and a rerun continues
 
 import argparse
 import errno
+import math
 import sys
 from pathlib import Path
 
@@ -138,16 +139,15 @@ def cmd_optimize(args) -> int:
     if not s["steps"]:  # interrupted before its first step ended
         print(f"{s['stopped']} before the first step; wrote {out / 'waveform.json'}")
         return EXIT_INTERRUPTED
-    if "miss" in s:  # a steering objective
+    if "miss" in s:  # a steering objective (None: a failed solve)
         reached = sum(s["reached"])
-        outcome = (
-            f"miss {max(s['miss']):.3g} {s['miss_unit']} (tolerance {min(s['tolerance']):.3g}, "
-            f"path {min(s['path_length']):.4g}): "
-            + (
-                "reached"
-                if reached == len(s["reached"])
-                else f"NOT reached from {len(s['reached']) - reached} of {len(s['reached'])} states"
-            )
+        worst = max((m if m is not None else math.inf) for m in s["miss"])
+        tol = min((t for t in s["tolerance"] if t is not None), default=math.nan)
+        path = min((p for p in s["path_length"] if p is not None), default=math.nan)
+        outcome = f"miss {worst:.3g} {s['miss_unit']} (tolerance {tol:.3g}, path {path:.4g}): " + (
+            "reached"
+            if reached == len(s["reached"])
+            else f"NOT reached from {len(s['reached']) - reached} of {len(s['reached'])} states"
         )
     else:
         outcome = (

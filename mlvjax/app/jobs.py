@@ -271,14 +271,19 @@ class OptimizeJob:
         files.append("steer.zarr")
         return {
             "goal": objective.kind,
-            "miss": np.atleast_1d(report.miss).tolist(),
+            "miss": _finite_list(report.miss),
             "miss_unit": unit,
-            "tolerance": np.atleast_1d(report.tolerance).tolist(),
+            "tolerance": _finite_list(report.tolerance),
             "reached": np.atleast_1d(report.reached).tolist(),
-            "path_length": np.atleast_1d(report.path_length).tolist(),
+            "path_length": _finite_list(report.path_length),
             "solve_steps": np.atleast_1d(report.num_steps).tolist(),
             "files": files,
         }
+
+
+def _finite_list(a) -> list:
+    """Per-trajectory numbers for JSON: None where not finite (a failed solve)."""
+    return [float(x) if np.isfinite(x) else None for x in np.atleast_1d(a)]
 
 
 @dataclasses.dataclass

@@ -372,15 +372,17 @@ def _run_on_cluster(client, task: ChunkTask, todo: list[int], bar) -> None:
         )
         for c in todo
     ]
+    from distributed.comm.core import CommClosedError
+
+    lost = "the Dask scheduler went away ({}): the chunks written are kept; rerun to continue"
     try:
         _results(client, futures, bar)
-    except (CancelledError, OSError) as e:
+    except (CancelledError, CommClosedError) as e:  # the connection, never a chunk's error
+        raise ClusterLost(lost.format(type(e).__name__)) from None
+    except OSError as e:
         if client.status == "running":  # the cluster is there: the chunk's own error
             raise
-        raise ClusterLost(
-            f"the Dask scheduler went away ({type(e).__name__}): the chunks written are "
-            "kept; rerun to continue"
-        ) from None
+        raise ClusterLost(lost.format(type(e).__name__)) from None
     finally:
         if client.status == "running":
             client.cancel(futures)
