@@ -240,3 +240,15 @@ def test_the_docs_config_is_the_shipped_one():
     (block,) = re.findall(r"```toml\n(.*?)```", page, re.S)
     shown = config.parse(config.OptimizeConfig, tomllib.loads(block), "docs/steering.md")
     assert shown == config.load(config.OptimizeConfig, STEER_TOML)
+
+
+def test_restarts_keep_each_targets_best_start():
+    """More starts never miss by more: each target keeps its best start, and the first
+    start (k = 0) runs as it does alone (adam's steps are per parameter)."""
+    vehicle, y0, horizon = fig7_vehicle(), jnp.array([1.0, 0.0, 0.0, 0.0]), 5.0
+    waveform = LinearSplineWaveform(horizon, MotorLimits(tau_max=1.0), 5)
+    targets = [[4.0, 0.5], [3.0, -1.0]]
+    one = reachability(vehicle, waveform, y0, horizon, targets, steps=20)
+    three = reachability(vehicle, waveform, y0, horizon, targets, steps=20, restarts=3)
+    assert three.start.shape == (2,) and set(three.start) <= {0, 1, 2}
+    assert np.all(three.report.miss <= one.report.miss * (1 + 1e-6))

@@ -386,11 +386,13 @@ def reachability(
         patience=steps,
         progress=progress,
     )
-    final = speed_objective(
-        vehicle, build(result.params), y0, T, measure=measure, settings=settings
-    )
-    score = np.asarray(final[1].per_trajectory).reshape(restarts, n)
-    best = np.argmax(np.where(np.isfinite(score), score, -np.inf), axis=0)
+    best = np.zeros(n, dtype=int)
+    if restarts > 1:  # each target's best start, by its own score
+        final = speed_objective(
+            vehicle, build(result.params), y0, T, measure=measure, settings=settings
+        )
+        score = np.asarray(final[1].per_trajectory).reshape(restarts, n)
+        best = np.argmax(np.where(np.isfinite(score), score, -np.inf), axis=0)
     raw = jnp.asarray(result.params).reshape(restarts, n, m)[best, np.arange(n)]
     rotor = build(raw)
     report = steer_report(Reach(targets), vehicle, rotor, y0, T, settings=settings)
