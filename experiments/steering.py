@@ -75,16 +75,24 @@ def main(argv=None):
         vehicle, mlvjax.ZeroRotor(), y0, T, saveat=np.linspace(0, T, 201), kinematics=True
     )
 
-    sweeps = {"T": {}, "tau_max": {}}
-    for T_i in (40.0, 45.0, 50.0, 55.0, 60.0):
-        r = reachability(vehicle, waveform(T=T_i), y0, T_i, [TARGET], steps=args.steps, restarts=2)
-        sweeps["T"][T_i] = float(r.report.miss[0])
-    for tau in (0.05, 0.1, 0.2, 0.5, 1.0, 2.0):
-        r = reachability(
-            vehicle, waveform(tau_max=tau), y0, T, [TARGET], steps=args.steps, restarts=2
-        )
-        sweeps["tau_max"][tau] = float(r.report.miss[0])
-    chosen = reachability(vehicle, waveform(), y0, T, [TARGET], steps=args.steps, restarts=2)
+    runs = {}  # (T, tau_max) -> the optimisation to TARGET; the two sweeps share (50, 1)
+
+    def to_target(T_i, tau):
+        if (T_i, tau) not in runs:
+            runs[T_i, tau] = reachability(
+                vehicle, waveform(T_i, tau), y0, T_i, [TARGET], steps=args.steps, restarts=2
+            )
+        return runs[T_i, tau]
+
+    sweeps = {
+        "T": {
+            T_i: float(to_target(T_i, 1.0).report.miss[0]) for T_i in (40.0, 45.0, 50.0, 55.0, 60.0)
+        },
+        "tau_max": {
+            tau: float(to_target(T, tau).report.miss[0]) for tau in (0.05, 0.1, 0.2, 0.5, 1.0, 2.0)
+        },
+    }
+    chosen = to_target(T, 1.0)
     b, gait, gait_report = best_gait(vehicle, y0, T, TARGET)
 
     report = grid.report

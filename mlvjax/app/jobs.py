@@ -27,7 +27,7 @@ from ..design import (
 from ..scan import chunk_seconds, fate_counts, local_client, open_scan, scan
 from .animation import animate
 from .config import OptimizeConfig, RunConfig, ScanConfig, to_toml
-from .figures import FIGURES, describe_rotor, trajectory_figure, write_dataset
+from .figures import FIGURES, _finite_or_none, describe_rotor, trajectory_figure, write_dataset
 from .plotting import plot_basin, plot_rotor_designs, plot_scan_histograms, plot_steering
 
 
@@ -283,7 +283,7 @@ class OptimizeJob:
 
 def _finite_list(a) -> list:
     """Per-trajectory numbers for JSON: None where not finite (a failed solve)."""
-    return [float(x) if np.isfinite(x) else None for x in np.atleast_1d(a)]
+    return [_finite_or_none(x) for x in np.atleast_1d(a)]
 
 
 @dataclasses.dataclass
