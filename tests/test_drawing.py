@@ -81,6 +81,7 @@ def test_animate_writes_a_gif_frame_per_save(tmp_path, monkeypatch, capsys):
         assert gif.n_frames == 4 and gif.size[0] > 300
     summary = json.loads((out / "animate.json").read_text())
     assert summary["frames"] == 4 and summary["t1"] == 3.0 and summary["failed"] is None
+    assert sorted(summary["files"]) == ["animate.gif", "animate.json", "config.toml"]
     # the resolved configuration replays the same trajectory at the frame times
     assert "t1 = 3.0" in (out / "config.toml").read_text()
     assert "n_save = 4" in (out / "config.toml").read_text()
@@ -121,3 +122,55 @@ def test_figures_7_to_9_write_their_files_and_numbers(tmp_path, monkeypatch):
     # Proposition 2 over [1e4, 1e5]: v1^3 grows at Delta (to the finite-speed correction)
     assert abs(numbers["rate_of_v1_cubed_over_Delta"] - 1) < 0.02
     assert 0.31 < numbers["exponent"] < 1 / 3 < numbers["local_exponent_end"] + 0.01
+
+
+def test_speedup_panels_hold_their_data_and_name_every_path_colour():
+    """Fig. 7's limits hold the law's scale and every finite value past it (a run that
+    leaves the law's band is never drawn off the axes); the hitch angles are drawn in
+    (-pi, pi]; Fig. 9's title names a colour for each platform."""
+    from matplotlib.figure import Figure
+
+    from mlvjax.app.plotting import PLATFORM_COLOURS, _limits, path_colours, plot_speedup
+
+    assert _limits(np.array([-0.5, 0.5]), -1.0, 1.0) == (-1.0, 1.0)
+    lo, hi = _limits(np.array([-0.5, 3.0, np.nan, np.inf]), -1.0, 1.0)
+    assert lo == -1.0 and hi > 3.0
+    t = np.linspace(0.1, 10.0, 200)
+    phi = np.column_stack([-2 * np.pi + 0.1 * np.sin(t), 0.2 * np.cos(t)])
+    fig = Figure()
+    plot_speedup(
+        fig,
+        {"t": t, "v1": 1 + t, "v1_scaled": (1 + t) / np.cbrt(t), "omega": np.sin(t), "phi": phi},
+    )
+    for ax in fig.axes[2:]:
+        (line,) = ax.get_lines()
+        assert np.all(np.abs(line.get_ydata()) <= np.pi)
+    for N in range(6):
+        words = path_colours(N).replace(",", " ").split()
+        assert all(c.removeprefix("tab:") in words for c in PLATFORM_COLOURS[: N + 1])
+
+
+def test_the_moving_view_holds_the_whole_vehicle_in_any_heading():
+    """The animation's view, centred by ``view_centre`` with its half width of 1.6 vehicle
+    lengths, holds every body of a three-trailer vehicle, straight or folded, whatever its
+    heading (a vehicle heading across the view's short side left it before)."""
+    from mlvjax.app.animation import VIEW_HEIGHT, view_centre
+    from mlvjax.app.drawing import scale_of, vehicle_shapes
+
+    vehicle = mlvjax.Vehicle(
+        m0=1.0,
+        I0=1.5,
+        a0=0.7,
+        m=[1.2, 1.0, 0.8],
+        I=[2.0, 1.5, 1.0],
+        a=[0.1, 0.2, 0.3],
+        c=[1.05, 1.1, 0.9],
+    )
+    half_width = 1.6 * scale_of(vehicle) * (vehicle.N + 1)
+    for psi in np.linspace(-np.pi, np.pi, 25):
+        for phi in ([0.0, 0.0, 0.0], [0.6, 0.4, 0.2], [-0.5, 0.5, -0.5]):
+            s = vehicle_shapes(np.zeros(1), np.zeros(1), np.full(1, psi), np.array([phi]), vehicle)
+            centre = view_centre(s.wheels[0], s.tangents[0, 0], half_width)
+            offset = np.abs(s.bodies[0].reshape(-1, 2) - centre)
+            assert np.all(offset[:, 0] < half_width), (psi, phi)
+            assert np.all(offset[:, 1] < VIEW_HEIGHT * half_width), (psi, phi)

@@ -12,7 +12,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+from matplotlib.animation import AbstractMovieWriter, FFMpegWriter, FuncAnimation, PillowWriter
 from matplotlib.figure import Figure
 
 from ..solve import SolveFailedWarning, SolverSettings, simulate
@@ -86,7 +86,8 @@ def animate(
     length = unit * (vehicle.N + 1)
     step = np.linalg.norm(np.diff(wheels[:, 0], axis=0), axis=-1)
     arc = np.concatenate([[0.0], np.cumsum(step)])
-    half_width = 1.2 * length
+    # the view is 2 x 0.9 half widths: the whole vehicle fits across it in any heading
+    half_width = 1.6 * length
     view.set_aspect("equal")
     view.set_xticks([])  # a view that moves: a scale bar, not tick labels redrawn every frame
     view.set_yticks([])
@@ -108,10 +109,9 @@ def animate(
         first = int(np.searchsorted(arc, arc[j] - trail * length))
         for i, line in enumerate(trails):
             line.set_data(wheels[first : j + 1, i, 0], wheels[first : j + 1, i, 1])
-        # the view follows the vehicle, which sits ahead of its centre: the paths trail behind
-        centre = wheels[j].mean(axis=0) - 0.35 * half_width * shapes.tangents[j, 0]
+        centre = view_centre(wheels[j], shapes.tangents[j, 0], half_width)
         view.set_xlim(centre[0] - half_width, centre[0] + half_width)
-        view.set_ylim(centre[1] - 0.45 * half_width, centre[1] + 0.45 * half_width)
+        view.set_ylim(centre[1] - VIEW_HEIGHT * half_width, centre[1] + VIEW_HEIGHT * half_width)
         corner = centre + np.array([0.75, -0.4]) * half_width
         bar.set_data([corner[0], corner[0] + unit], [corner[1], corner[1]])
         bar_text.set_position((corner[0] + unit / 2, corner[1] + 0.02 * half_width))
@@ -130,12 +130,22 @@ def animate(
         import matplotlib
 
         matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
-        writer = FFMpegWriter(fps=fps)
+        writer: AbstractMovieWriter = FFMpegWriter(fps=fps)
     else:
         writer = PillowWriter(fps=fps)
     anim.save(path, writer=writer, dpi=dpi)
     failed = next(iter(sol.failures()), None)
-    return {"frames": n, "t1": float(t[-1]), "failed": failed, "file": path.name}
+    return {"frames": n, "t1": float(t[-1]), "failed": failed, "files": [path.name]}
+
+
+VIEW_HEIGHT = 0.45  # the moving view's half height, in half widths
+
+
+def view_centre(wheels, heading, half_width: float) -> np.ndarray:
+    """Where the moving view is centred: the vehicle sits ahead of the centre along the
+    view's long side (its paths trail behind) and at the centre across the short one, so
+    that with a half width of 1.6 vehicle lengths it is whole in the view in any heading."""
+    return wheels.mean(axis=0) - 0.35 * half_width * heading * np.array([1.0, 0.0])
 
 
 def _figure():

@@ -106,7 +106,7 @@ class VehicleArtist:
         ]
         self.wheels = ax.add_collection(
             LineCollection(
-                shapes.segments,
+                list(shapes.segments),
                 colors="k",
                 zorder=zorder + 1,
                 linewidths=[0.8, 3.5, 3.5] * len(shapes.bodies),

@@ -8,6 +8,7 @@ import json
 import time
 import warnings
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
@@ -24,6 +25,7 @@ from ..theory import asymptotics
 from .plotting import (
     PLATFORM_COLOURS,
     has_speedup_laws,
+    path_colours,
     plot_scaled_speed,
     plot_wheel_paths,
     save_demo_figure,
@@ -37,6 +39,10 @@ KIND_STYLE = {  # marker, colour
     "stable node": ("o", "green"),
     "unstable node": ("o", "red"),
 }
+# the kinds of a fixed point of the flow on M_+^2 (Fig. 3), by its unstable directions there
+PORTRAIT_KINDS = {0: "sink (stable node)", 1: "saddle", 2: "source (unstable node)"}
+PORTRAIT_STYLE = {0: ("o", "green"), 1: ("s", "orange"), 2: ("D", "red")}
+PI_TICKS = ([0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi], ["0", "π/2", "π", "3π/2", "2π"])
 
 # Fig. 4: b = 0.5, m = 3, J = 1, c = (1, 1.5), from (vartheta, phi1, phi2) near Sigma_-^(pi,pi).
 # Each panel has its own mu and initial condition: (a) the case eq_mu (mu = 0), as the paper's
@@ -91,9 +97,8 @@ def fig3(out: Path) -> list[Path]:
     F = np.asarray(field(jnp.asarray(np.stack([P1.ravel(), P2.ravel()], -1)))).reshape(
         P1.shape + (2,)
     )
-    fp = theory.fixed_points(vehicle)
-    kinds = dict(zip(fp.labels, fp.kinds))
     seps = theory.separatrices(vehicle)
+    jacobian = jax.jacfwd(lambda p: manifold_vector_field(0.0, p, red))
 
     fig, ax = subplots(figsize=(6.5, 6), layout="constrained")
     ax.streamplot(g, g, F[..., 0], F[..., 1], color="0.7", density=1.4, linewidth=0.6)
@@ -101,10 +106,16 @@ def fig3(out: Path) -> list[Path]:
         _plot_wrapped(ax, s.phi[:, 0], s.phi[:, 1], color="k", lw=1.3)
     shown = set()
     pts, labels = theory.manifold_fixed_points(vehicle)
-    for p, lab in zip(pts, labels):
-        for dx in (0, 2 * np.pi):
-            for dy in (0, 2 * np.pi):
-                marker, colour = _style(kinds[lab])
+    portrait_kinds = []
+    for p in pts:
+        # its kind in this portrait: the unstable directions of the flow on M_+^2 there
+        unstable = int(np.sum(np.linalg.eigvals(np.asarray(jacobian(jnp.asarray(p)))).real > 0))
+        kind = PORTRAIT_KINDS[unstable]
+        portrait_kinds.append(kind)
+        # a point on the edge phi = 0 shows on the opposite edge 2 pi too
+        for dx in (0, 2 * np.pi) if p[0] < 1e-9 else (0,):
+            for dy in (0, 2 * np.pi) if p[1] < 1e-9 else (0,):
+                marker, colour = PORTRAIT_STYLE[unstable]
                 ax.plot(
                     p[0] + dx,
                     p[1] + dy,
@@ -112,9 +123,11 @@ def fig3(out: Path) -> list[Path]:
                     color=colour,
                     ms=10,
                     mec="k",
-                    label=kinds[lab] if kinds[lab] not in shown else None,
+                    clip_on=False,
+                    zorder=3,
+                    label=kind if kind not in shown else None,
                 )
-                shown.add(kinds[lab])
+                shown.add(kind)
     ax.set(
         xlim=(0, 2 * np.pi),
         ylim=(0, 2 * np.pi),
@@ -122,6 +135,8 @@ def fig3(out: Path) -> list[Path]:
         ylabel=r"$\varphi_2$",
         title=r"Fig. 3: phase portrait on $\mathcal{M}_+^2$, $c_1 = 1$, $c_2 = 1.5$",
     )
+    ax.set_xticks(*PI_TICKS)
+    ax.set_yticks(*PI_TICKS)
     ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
     out.mkdir(parents=True, exist_ok=True)
     png, npz = out / "fig3_phase_portrait.png", out / "fig3_phase_portrait.npz"
@@ -132,7 +147,7 @@ def fig3(out: Path) -> list[Path]:
         field=F,
         fixed_points=pts,
         labels=np.array(labels),
-        kinds=np.array([kinds[lab] for lab in labels]),
+        kinds=np.array(portrait_kinds),  # in the portrait's own flow on M_+^2
         separatrices=np.stack([s.phi for s in seps]),
         separatrix_from=np.array([s.saddle for s in seps]),
         separatrix_to=np.array([str(s.target) for s in seps]),
@@ -145,6 +160,40 @@ def _turns_wheel_paths(turns, vehicle) -> np.ndarray:
     N = vehicle.N
     y = turns.ys
     return np.asarray(wheel_points(y[:, -3], y[:, -2], y[:, -1], y[:, 2 : 2 + N], vehicle.c))
+
+
+def _wheel_paths_with_turns(ax, wheels, positions) -> None:
+    """The wheel-pair paths, each platform's U-turns (x) and the start (o)."""
+    plot_wheel_paths(ax, wheels)
+    ax.get_legend().remove()
+    for i, pos in enumerate(positions):
+        if len(pos):
+            ax.plot(pos[:, 0], pos[:, 1], "x", color=PLATFORM_COLOURS[i % 6], ms=7, mew=1.2)
+    ax.plot(*wheels[0, 0], "o", mfc="white", mec="k", ms=7, zorder=4, label="start")
+
+
+def _turn_clusters(positions, wheels, at_most: int = 2) -> list[tuple[np.ndarray, float]]:
+    """(centre, half width) of square views around the largest groups of U-turns, from
+    the top down: points within a tenth of the path's extent of each other form one group."""
+    points = [np.asarray(p) for p in positions if len(p)]
+    if not points:
+        return []
+    pts = np.concatenate(points)
+    extent = float(np.max(np.ptp(wheels.reshape(-1, 2), axis=0)))
+    groups: list[list[np.ndarray]] = []
+    for p in pts:
+        for g in groups:
+            if np.min(np.linalg.norm(np.asarray(g) - p, axis=1)) < 0.1 * extent:
+                g.append(p)
+                break
+        else:
+            groups.append([p])
+    groups.sort(key=len, reverse=True)
+    views = []
+    for group in groups[:at_most]:
+        lo, hi = np.min(group, axis=0), np.max(group, axis=0)
+        views.append(((lo + hi) / 2, max(0.6 * float(np.max(hi - lo)), 0.04 * extent)))
+    return sorted(views, key=lambda v: -v[0][1])  # top to bottom, as the panels stack
 
 
 def fig4_runs():
@@ -184,7 +233,7 @@ def fig4_to_6(out: Path) -> list[Path]:
         close = np.max(np.abs(ys - near), axis=-1) < 0.05
         for p in sorted({tuple(p) for p in near[close]}):
             ax.scatter(*p, s=40, color="k")
-            ax.text(*p, _tex_label(p), fontsize=8)
+            ax.text(*p, "  " + _tex_label(p), fontsize=12)
         ax.set(
             xlabel=r"$\vartheta$",
             ylabel=r"$\varphi_1$",
@@ -194,17 +243,32 @@ def fig4_to_6(out: Path) -> list[Path]:
     fig.suptitle(
         r"Fig. 4: separatrix of $\Sigma_-^{(\pi,\pi)}$, $b = 0.5$, $m = 3$, $J = 1$, "
         r"$c = (1, 1.5)$"
+        "\n"
+        r"angles unwrapped: a fixed point's label holds its angles mod $2\pi$"
     )
     paths = [out / "fig4_separatrix.png"]
     fig.savefig(paths[0], dpi=130)
 
     for fig_no, case in ((5, "a"), (6, "b")):
-        fig, ax = subplots(1, 1, figsize=(7, 5.5), layout="constrained")
         vehicle, _, turns = runs[case]
-        plot_wheel_paths(ax, _turns_wheel_paths(turns, vehicle))
-        for i, pos in enumerate(turns.positions):
-            if len(pos):
-                ax.plot(pos[:, 0], pos[:, 1], "x", color=PLATFORM_COLOURS[i], ms=9, mew=2)
+        wheels = _turns_wheel_paths(turns, vehicle)
+        clusters = _turn_clusters(turns.positions, wheels)
+        fig = Figure(figsize=(10, 5.5), layout="constrained")
+        grid = fig.add_gridspec(max(len(clusters), 1), 2, width_ratios=[1, 1])
+        ax = fig.add_subplot(grid[:, 0])
+        zooms = [fig.add_subplot(grid[j, 1]) for j in range(len(clusters))]
+        for panel in [ax, *zooms]:
+            _wheel_paths_with_turns(panel, wheels, turns.positions)
+        ax.legend(loc="best", fontsize="small")
+        for panel, (centre, half) in zip(zooms, clusters):  # the cusps, close up
+            panel.set(
+                xlim=(centre[0] - half, centre[0] + half),
+                ylim=(centre[1] - half, centre[1] + half),
+                xlabel="x",
+                ylabel="y",
+            )
+            panel.set_title("close up: the cusps at the U-turns", fontsize=9)
+            ax.indicate_inset_zoom(panel, edgecolor="0.4")
         n_turns = ", ".join(str(len(t)) for t in turns.times)
         ax.set_title(f"{FIG4_PANELS[case][0]}: U-turns (x) per platform: {n_turns}", fontsize=9)
         fig.suptitle(f"Fig. {fig_no}: wheel-pair paths for the trajectory of Fig. 4{case}")
@@ -221,7 +285,7 @@ def fig4_to_6(out: Path) -> list[Path]:
             data[f"{case}_uturn_times_{i}"] = t
             data[f"{case}_uturn_positions_{i}"] = turns.positions[i]
     paths.append(out / "fig4_6.npz")
-    np.savez(paths[-1], **data)
+    np.savez(paths[-1], allow_pickle=False, **data)
     return paths
 
 
@@ -233,20 +297,30 @@ def write_dataset(sol, vehicle, path: Path, rotor=None) -> None:
     ds = sol.to_xarray()
     lead = ds["x"].dims  # (*batch, time)
     paths = np.asarray(wheel_paths(sol, vehicle))  # (*batch, time, platform, 2)
-    ds = ds.assign_coords(platform=("platform", np.array(platform_names(vehicle.N), dtype=object)))
+    ds = ds.assign_coords(
+        platform=(
+            "platform",
+            np.array(platform_names(vehicle.N), dtype=object),
+            {"long_name": "platform (sleigh, trailer1, ...)", "units": "1"},
+        )
+    )
     for axis, name in enumerate(("wheel_x", "wheel_y")):
         ds[name] = (
             (*lead, "platform"),
             paths[..., axis],
-            {"long_name": f"{name[-1]} of the platform's wheel pair"},
+            {"long_name": f"{name[-1]} of the platform's wheel pair", "units": "length"},
         )
     if rotor is not None:
         t = np.asarray(ds["time"].values, dtype=float)
-        ds["k"] = ("time", np.asarray(jax.vmap(rotor.k)(t)), {"long_name": "rotor momentum k"})
+        ds["k"] = (
+            "time",
+            np.asarray(jax.vmap(rotor.k)(t)),
+            {"long_name": "rotor angular momentum k", "units": "mass length^2 / time"},
+        )
         ds["kdot"] = (
             "time",
             np.asarray(jax.vmap(rotor.kdot)(t)),
-            {"long_name": "rotor torque dk/dt"},
+            {"long_name": "rotor torque dk/dt", "units": "mass length^2 / time^2"},
         )
     ds.attrs["units"] = "the paper's: any consistent set of length, mass and time"
     ds.attrs["versions"] = json.dumps(versions())
@@ -294,7 +368,7 @@ def trajectory_figure(
         run = f"N = {vehicle.N}, {describe_rotor(rotor)}, v1(0) = {y[0]:g}, t in [{t0:g}, {t1:g}]"
         titles = (
             run + ("; red: Proposition 2" if "env_omega" in series else ""),
-            "wheel-pair paths (sleigh red, trailers blue, black)",
+            f"wheel-pair paths ({path_colours(vehicle.N)})",
         )
     failed = sol.failures()
     t_reached = float(np.asarray(sol.ts)[reached[-1]]) if len(reached) else t0
@@ -309,7 +383,7 @@ def trajectory_figure(
         save_demo_figure(out_dir / f"{stem}.png", series, paths, titles, window=window)
         files.append(f"{stem}.png")
     red = vehicle.reduced()
-    summary = {
+    summary: dict[str, Any] = {
         "t1": t1,
         "failed": next(iter(failed), None),
         "t_reached": t_reached,
@@ -317,7 +391,7 @@ def trajectory_figure(
         "v1_scaled_final": _finite_or_none(series["v1_scaled"][-1]) if not failed else None,
         "Delta": float(asymptotics.Delta(red, rotor)) if has_speedup_laws(red, rotor) else None,
         "num_steps": int(sol.num_steps),
-        "wall_time_s": elapsed,
+        "solve_seconds": elapsed,
         "files": files,
     }
     if summary["Delta"]:
@@ -413,12 +487,10 @@ def fig7_9(out: Path) -> list[Path]:
     ax.plot(late, s8["phi"][:, 0], "k", lw=1, label=r"$\varphi_1(t)$")
     ax.plot(late, law[:, 0], "r--", lw=1, label="eq. (33) with $\\dot k(t)$, effective time")
     ax.plot(late, s8["env_phi"][:, 0], "r", late, -s8["env_phi"][:, 0], "r", lw=1)
-    ax.set(
-        xlabel="t",
-        ylabel=r"$\varphi_1$",
-        title=f"Fig. 8: $\\varphi_1$ at large times (t near {FIG8_T1:.0f})",
-    )
-    ax.legend(loc="upper right", fontsize="small")
+    ax.set(xlabel="t", ylabel=r"$\varphi_1$")
+    fig.suptitle(f"Fig. 8: $\\varphi_1$ at large times (t near {FIG8_T1:.0f})")
+    ax.ticklabel_format(useOffset=False, style="plain")  # t itself on the axis, no "+1e5"
+    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize="small", ncols=2, frameon=False)
     png8, npz8 = out / "fig8_phi1_late.png", out / "fig8_phi1_late.npz"
     fig.savefig(png8, dpi=130)
     np.savez(npz8, t=late, phi=s8["phi"], law=law, envelope=s8["env_phi"])
@@ -435,13 +507,14 @@ def _long_run_figure(sol, vehicle, rotor, numbers: dict, png: Path) -> Path:
     s = speedup_series(sol, vehicle, rotor, v1_0=fig7_initial()[0])
     fig, ax = subplots(figsize=(8, 4.6), layout="constrained")
     plot_scaled_speed(ax, s, log_t=True)
-    ax.set(
-        ylim=(0, 3 * numbers["Delta_cbrt"]),
-        title=rf"Fig. 7 continued to t = {FIG8_T1:.0f}: $t^{{-1/3}} v_1$ = {s['v1_scaled'][-1]:.3f} at "
+    late = s["v1_scaled"][len(s["t"]) // 2 :]  # the approach, past the start's t^(-1/3)
+    ax.set_ylim(0, max(3 * numbers["Delta_cbrt"], 1.1 * float(np.max(late))))
+    fig.suptitle(
+        rf"Fig. 7 continued to t = {FIG8_T1:.0f}: $t^{{-1/3}} v_1$ = {s['v1_scaled'][-1]:.3f} at "
         rf"the end, $\Delta^{{1/3}}$ = {numbers['Delta_cbrt']:.3f}"
         "\n"
         rf"fit $v_1 \sim A t^\gamma$ on [1e4, 1e5]: $\gamma$ = {numbers['exponent']:.4f}, "
-        rf"A = {numbers['prefactor']:.3f}",
+        rf"A = {numbers['prefactor']:.3f}"
     )
     fig.savefig(png, dpi=130)
     return png

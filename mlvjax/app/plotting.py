@@ -2,13 +2,15 @@
 pyplot), so nothing here selects a backend or needs a display, and importing it changes no
 global state."""
 
+from typing import Any
+
 import jax
 import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
 from ..model import ZeroRotor, wheel_points
-from ..theory import asymptotics
+from ..theory import asymptotics, wrap_angle
 
 
 def subplots(nrows: int = 1, ncols: int = 1, *, squeeze: bool = True, **figure_kwargs):
@@ -20,6 +22,14 @@ def subplots(nrows: int = 1, ncols: int = 1, *, squeeze: bool = True, **figure_k
 
 # Sleigh red, first trailer blue, second black (the paper's Figs. 5, 6, 9); then a cycle.
 PLATFORM_COLOURS = ["red", "blue", "black", "tab:green", "tab:purple", "tab:orange"]
+
+
+def path_colours(N: int) -> str:
+    """The colours of the N + 1 platforms' paths, in words: "sleigh red, trailers blue,
+    black" for N = 2."""
+    names = [c.removeprefix("tab:") for c in PLATFORM_COLOURS]
+    trailers = ", ".join(names[i % 6] for i in range(1, N + 1))
+    return "sleigh red" + (f", trailer{'s' if N > 1 else ''} {trailers}" if N else "")
 
 
 def speedup_series(sol, vehicle, rotor, v1_0=None) -> dict[str, np.ndarray]:
@@ -71,9 +81,10 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
     axes = fig.subplots(n_rows, 2, squeeze=False)
     t = series["t"]
     ax = axes[0, 0]
+    late = slice(len(t) // 10, None)  # past the initial transient
     if laws:
         plot_scaled_speed(ax, series)
-        ax.set_ylim(0, 2 * series["env_v1_limit"][0])
+        ax.set_ylim(*_limits(series["v1_scaled"][late], 0.0, 2 * series["env_v1_limit"][0]))
     else:
         ax.plot(t, series["v1"], "k", lw=0.8)
         ax.set(xlabel="t", ylabel=r"$v_1$")
@@ -84,24 +95,35 @@ def plot_speedup(fig, series: dict[str, np.ndarray]) -> None:
         ax.plot(t, -series["env_omega"], "r", lw=1)
         ax.plot(t, series["paper_omega"], "r--", t, -series["paper_omega"], "r--", lw=0.8)
         ax.plot([], [], "r--", lw=0.8, label="amplitude of eq. (24) as printed (in t)")
-        ax.set_ylim(
-            -1.5 * series["env_omega"][len(t) // 10], 1.5 * series["env_omega"][len(t) // 10]
-        )
-        ax.legend(fontsize="small", loc="upper right")
+        scale = 1.5 * series["env_omega"][len(t) // 10]
+        ax.set_ylim(*_limits(series["omega"][late], -scale, scale))
+        _legend_above(ax)
     ax.set(xlabel="t", ylabel=r"$\omega$")
+    phi = np.asarray(wrap_angle(series["phi"]))  # a turn of 2 pi is the same hitch angle
     for i in range(N):
         ax = axes[1 + i // 2, i % 2]
-        ax.plot(t, series["phi"][:, i], "k", lw=0.4)
-        ax.set(xlabel="t", ylabel=rf"$\varphi_{i + 1}$")
+        ax.plot(t, phi[:, i], "k", lw=0.4)
+        ax.set(xlabel="t", ylabel=rf"$\varphi_{i + 1}$ (in $(-\pi, \pi]$)")
         if laws:
             ax.plot(t, series["env_phi"][:, i], "r", t, -series["env_phi"][:, i], "r", lw=1)
             ax.plot(
                 t, series["paper_phi"][:, i], "r--", t, -series["paper_phi"][:, i], "r--", lw=0.8
             )
-            scale = 1.5 * series["env_phi"][len(t) // 10, i]  # past the initial transient
-            ax.set_ylim(-scale, scale)
+            scale = 1.5 * series["env_phi"][len(t) // 10, i]
+            ax.set_ylim(*_limits(phi[late, i], -scale, scale))
     if N % 2:
         axes[-1, -1].set_visible(False)
+
+
+def _limits(values, lo: float, hi: float) -> tuple[float, float]:
+    """Axis limits that hold [lo, hi] (the laws' scale) and the finite values, with a margin
+    of a tenth of the span where the values reach past the law's."""
+    finite = np.asarray(values)[np.isfinite(values)]
+    if finite.size == 0:
+        return lo, hi
+    v_lo, v_hi = float(np.min(finite)), float(np.max(finite))
+    pad = 0.1 * (max(hi, v_hi) - min(lo, v_lo))
+    return (lo if v_lo >= lo else v_lo - pad), (hi if v_hi <= hi else v_hi + pad)
 
 
 def plot_scaled_speed(ax, series: dict[str, np.ndarray], log_t: bool = False) -> None:
@@ -120,8 +142,13 @@ def plot_scaled_speed(ax, series: dict[str, np.ndarray], log_t: bool = False) ->
     plot(
         t, series["env_v1_limit"], "r--", lw=1, label=r"$\Delta^{1/3}$ (the paper's law, eq. (24))"
     )
-    ax.legend(fontsize="small")
+    _legend_above(ax)
     ax.set(xlabel="t", ylabel=r"$t^{-1/3} v_1$")
+
+
+def _legend_above(ax) -> None:
+    """The legend above the axes, where it covers no curve (the layout makes room)."""
+    ax.legend(fontsize="small", loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False)
 
 
 def wheel_paths(sol, vehicle) -> np.ndarray:
@@ -130,12 +157,15 @@ def wheel_paths(sol, vehicle) -> np.ndarray:
     return np.asarray(wheel_points(sol.x, sol.y, sol.psi, sol.phi, vehicle.c))
 
 
-def plot_wheel_paths(ax, paths: np.ndarray) -> None:
-    """Figs. 5, 6, 9: the paths of the wheel-pair attachment points (sleigh red, trailers
-    blue and black)."""
-    for i in range(paths.shape[1]):
+def plot_wheel_paths(ax, paths: np.ndarray, stagger: bool = False) -> None:
+    """Figs. 5, 6, 9: the paths of the wheel-pair attachment points (``path_colours``:
+    sleigh red, trailers blue and black, ...); with ``stagger`` each drawn narrower than
+    the one before, so that paths which overlap at the panel's scale all show."""
+    n = paths.shape[1]
+    for i in range(n):
         label = "sleigh" if i == 0 else f"trailer {i}"
-        ax.plot(paths[:, i, 0], paths[:, i, 1], color=PLATFORM_COLOURS[i % 6], lw=0.8, label=label)
+        lw = 0.8 + 2.8 * (n - 1 - i) / max(n - 1, 1) if stagger else 0.8
+        ax.plot(paths[:, i, 0], paths[:, i, 1], color=PLATFORM_COLOURS[i % 6], lw=lw, label=label)
     ax.set(xlabel="x", ylabel="y", aspect="equal")
     ax.legend(loc="best", fontsize="small")
 
@@ -234,14 +264,14 @@ def save_demo_figure(
             "wheel-pair paths",
         )
     fig = Figure(figsize=(14, 6.5), layout="constrained")
-    left, right = fig.subfigures(1, 2, width_ratios=[1.6, 1])
+    left, right = fig.subfigures(1, 2, width_ratios=[1.6, 1])  # type: ignore[misc]
     plot_speedup(left, series)
     left.suptitle(titles[0])
     if window is None:
         plot_wheel_paths(right.subplots(), paths)
     else:
         whole, close, offsets = right.subplots(3, 1, height_ratios=[1, 1.5, 1])
-        plot_wheel_paths(whole, paths)
+        plot_wheel_paths(whole, paths, stagger=True)
         whole.set_title("the whole path", fontsize=9)
         plot_vehicle_window(close, paths, *window, offsets_ax=offsets)
         close.set_title(
@@ -422,8 +452,8 @@ def _fate_style(labels) -> dict:
 
     palette = (
         ["0.15", "0.8"]
-        + list(matplotlib.colormaps["tab10"].colors)
-        + list(matplotlib.colormaps["Set3"].colors)
+        + [matplotlib.colormaps["tab10"](i) for i in range(10)]  # its colours, as RGBA
+        + [matplotlib.colormaps["Set3"](i) for i in range(12)]
     )
     return {
         "cmap": ListedColormap(palette[: len(labels)]),
@@ -438,7 +468,7 @@ def _basin_panels(ds) -> tuple[list, list[str]]:
     u_turns = [k for k in ds.data_vars if k.startswith("u_turns_")]
     trailers = sum(np.asarray(ds[k].values) for k in u_turns[1:]) if len(u_turns) > 1 else None
     v1 = np.asarray(ds["v1_final"].values)
-    candidates = [
+    candidates: list[tuple[str, Any, str]] = [
         ("fate", np.asarray(ds["fate"].values), "classes"),
         ("U-turns of the sleigh", np.asarray(ds[u_turns[0]].values), "counts"),
     ]
@@ -527,7 +557,7 @@ def plot_basin(ds, path) -> None:
         else:  # a sample, or a grid of another dimension: its points over two coordinates
             coords = [np.asarray(ds[n].values) for n in names]
             if grid:
-                coords = np.meshgrid(*coords, indexing="ij")
+                coords = list(np.meshgrid(*coords, indexing="ij"))
             x = coords[0].reshape(-1)
             y = coords[1].reshape(-1) if len(coords) > 1 else np.zeros_like(x)
             im = ax.scatter(x, y, c=values.reshape(-1), s=4, **kw)
@@ -604,7 +634,7 @@ def plot_scan_histograms(ds, path) -> None:
 
 
 def plot_scan_comparison(
-    scans: list[tuple[str, object]], path, variable: str = "v1_final", label: str = "v1(T)"
+    scans: list[tuple[str, Any]], path, variable: str = "v1_final", label: str = "v1(T)"
 ) -> None:
     """Scans of one grid side by side (e.g. the same basin under several rotors): on top
     ``variable`` of each on one shared colour scale; beneath, the first scan's fate classes
