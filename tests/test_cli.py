@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+import mlvjax
 from mlvjax import asymptotics
 from mlvjax.app import cli
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
@@ -37,7 +38,14 @@ def test_simulate_with_config(tmp_path, monkeypatch, capsys):
         "[solve]\nt1 = 10.0\nn_save = 101\n"
     )
     assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path)]) == 0
-    ds = xr.open_zarr(tmp_path / "sleigh.zarr")
+    ds = xr.open_zarr(tmp_path / "simulate.zarr")  # named after the command, not the file
+    summary = json.loads((tmp_path / "simulate.json").read_text())
+    assert sorted(summary["files"]) == sorted(
+        ["simulate.zarr", "simulate.png", "config.toml", "simulate.json"]
+    )
+    assert all((tmp_path / f).exists() for f in summary["files"])
+    for name in [*ds.data_vars, *ds.coords]:  # every variable describes itself
+        assert {"long_name", "units"} <= set(ds[name].attrs), name
     E = 0.5 * 3.0 * ds.v1.values**2 + 0.5 * 1.0 * ds.omega.values**2
     assert np.max(np.abs(E / E[0] - 1)) < 1e-6
 
@@ -54,15 +62,20 @@ def test_figures_command_writes_fig1(tmp_path, monkeypatch):
     assert cli.main(["figures", "--only", "fig3", "--out", str(tmp_path)]) == 0
     data = np.load(tmp_path / "fig3_phase_portrait.npz")
     assert (tmp_path / "fig3_phase_portrait.png").stat().st_size > 10_000
-    assert sorted(set(data["kinds"])) == [
-        "saddle (1 unstable)",
-        "saddle (2 unstable)",
-        "stable node",
-    ]
+    # each point's kind in the portrait (the flow on M_+^2) has as many unstable directions
+    # as the full linearisation's (``fixed_points``) counts: two computations agree
+    from mlvjax.app.figures import PORTRAIT_KINDS, fig4_vehicle
+
+    fp = mlvjax.theory.fixed_points(fig4_vehicle())
+    full = dict(zip(fp.labels, fp.kinds))
+    unstable = {"stable node": 0, "saddle (1 unstable)": 1, "saddle (2 unstable)": 2}
+    for label, kind in zip(data["labels"], data["kinds"]):
+        assert kind == PORTRAIT_KINDS[unstable[full[str(label)]]], label
+    assert sorted(set(data["kinds"])) == sorted(PORTRAIT_KINDS.values())
     assert cli.main(["figures", "--only", "fig99", "--out", str(tmp_path)]) == 2
 
 
-@pytest.mark.slow  # 14 s; the optimiser's resume is also tested by test_optimize (default run)
+@pytest.mark.slow  # the optimiser's resume itself: test_design
 def test_optimize_writes_waveform_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     cfg = tmp_path / "rotor.toml"
@@ -81,8 +94,30 @@ def test_optimize_writes_waveform_and_resumes(tmp_path, monkeypatch, capsys):
     assert max(summary["limit_usage"].values()) <= 1 + 1e-12
     assert cli.main(args) == 0  # the finished run is resumed, not redone
     assert json.loads((tmp_path / "waveform.json").read_text())["resumed_from"] == 3
-    assert cli.main(args[:-1] + ["--steps", "4"]) == 2  # another problem: a clear error
+    assert cli.main(args + ["--steps", "5"]) == 0  # a larger budget continues the run
+    extended = json.loads((tmp_path / "waveform.json").read_text())
+    assert extended["resumed_from"] == 3 and extended["steps"] == 5
+    assert extended["stopped"] == "budget_spent"
+    extended_history = np.loadtxt(tmp_path / "history.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(extended_history[:3], history)
+    cfg.write_text(cfg.read_text().replace("steps = 3", "steps = 3\nlearning_rate = 0.02"))
+    assert cli.main(args) == 2  # another problem: a clear error
     assert "fingerprint" in capsys.readouterr().err
+
+
+def test_an_optimisation_is_identified_without_its_step_budget():
+    """steps, patience and tol stop a run; they do not change its problem, so a rerun with a
+    larger budget continues from the checkpoint. The rest of the configuration does."""
+    from mlvjax.app import config, jobs
+
+    def identity(**optimizer):
+        cfg = config.parse(config.OptimizeConfig, {"optimizer": optimizer})
+        return jobs.OptimizeJob(cfg).identity(cfg.initial.build(2, batch=True))
+
+    base = identity()
+    assert identity(steps=1000, patience=5, tol=1e-3) == base
+    assert identity(learning_rate=0.02) != base
+    assert identity(schedule="constant") != base
 
 
 def test_written_config_reads_back_to_the_same_run(tmp_path, monkeypatch):
@@ -98,7 +133,7 @@ def test_written_config_reads_back_to_the_same_run(tmp_path, monkeypatch):
     written = tmp_path / "a" / "config.toml"
     assert config.load(config.RunConfig, written) == config.load(config.RunConfig, src)
     assert cli.main(["simulate", "--config", str(written), "--out", str(tmp_path / "b")]) == 0
-    a, b = xr.open_zarr(tmp_path / "a" / "run.zarr"), xr.open_zarr(tmp_path / "b" / "config.zarr")
+    a, b = (xr.open_zarr(tmp_path / d / "simulate.zarr") for d in "ab")
     for k in ("v1", "omega", "phi", "x", "y", "psi", "wheel_x"):
         np.testing.assert_array_equal(a[k].values, b[k].values)
 
@@ -194,3 +229,18 @@ def test_custom_runs_are_titled_from_what_was_run():
         describe_rotor(mlvjax.PiecewiseLinearRotor(2.0, [0.0, 1.0]))
         == "k: PiecewiseLinearRotor, P = 2"
     )
+
+
+def test_every_flag_has_help_and_figures_lists_every_figure():
+    import argparse
+
+    from mlvjax.app.figures import FIGURES
+
+    (commands,) = [
+        a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction)
+    ]
+    for name, parser in commands.choices.items():
+        for action in parser._actions:
+            assert action.help, (name, action.option_strings)
+    only = next(a for a in commands.choices["figures"]._actions if "--only" in a.option_strings)
+    assert all(f in only.help.split() for f in FIGURES) and cli.FIGURE_NAMES == tuple(FIGURES)

@@ -57,3 +57,83 @@ def test_numbering_table_matches_the_latex_source():
     eq_rows = re.findall(r"^\| \((\d+)\) \| (?:`([^`]+)`|\(none\)) \|", table, flags=re.M)
     assert [(int(n), lab) for n, lab in fig_rows] == list(enumerate(figures, start=1))
     assert [(int(n), lab or None) for n, lab in eq_rows] == list(enumerate(equations, start=1))
+
+
+CONFIGS = ROOT / "experiments" / "configs"
+# the configuration each shipped example is read as, by the command it is written for
+SHIPPED = {
+    "simulate": "RunConfig",
+    "animate": "RunConfig",
+    "basin": "ScanConfig",
+    "optimize": "OptimizeConfig",
+    "steer": "OptimizeConfig",
+}
+
+
+def _config_class(data: dict) -> str:
+    """The command a TOML document is for, by its tables."""
+    if {"scan", "classify", "tangents"} & set(data):
+        return "ScanConfig"
+    if {"motor", "waveform", "objective", "optimizer"} & set(data):
+        return "OptimizeConfig"
+    return "RunConfig"
+
+
+def _toml_blocks():
+    for page in sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]:
+        for block in re.findall(r"```toml\n(.*?)```", page.read_text(), re.S):
+            yield pytest.param(page, block, id=page.name)
+
+
+def test_every_shipped_config_is_read_as_its_command():
+    assert sorted(p.stem for p in CONFIGS.glob("*.toml")) == sorted(SHIPPED)
+
+
+@pytest.mark.parametrize("page, block", list(_toml_blocks()))
+def test_every_toml_block_in_the_docs_is_a_shipped_config(page, block):
+    """A TOML block in the docs parses verbatim (an empty table is the defaults) and is one
+    of the shipped configs, which the slow test below runs."""
+    import tomllib
+
+    from mlvjax.app import config
+
+    data = tomllib.loads(block)
+    kind = _config_class(data)
+    shown = config.parse(getattr(config, kind), data, page.name)
+    shipped = [
+        config.load(getattr(config, SHIPPED[p.stem]), p)
+        for p in sorted(CONFIGS.glob("*.toml"))
+        if SHIPPED[p.stem] == kind
+    ]
+    assert shown in shipped
+
+
+def test_shipped_configs_parse():
+    from mlvjax.app import config
+
+    for path in sorted(CONFIGS.glob("*.toml")):
+        config.load(getattr(config, SHIPPED[path.stem]), path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(set(SHIPPED) - {"steer"}))  # steer: test_steering
+def test_shipped_config_runs(name, tmp_path, monkeypatch):
+    """Each shipped config runs as its command, on a short horizon or budget."""
+    from mlvjax.app import cli, config
+
+    monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
+    path, out = CONFIGS / f"{name}.toml", str(tmp_path / "out")
+    if name == "simulate":
+        args = ["simulate", "--config", str(path), "--t1", "5", "--n-save", "11"]
+    elif name == "animate":
+        args = ["animate", "--config", str(path), "--t1", "5", "--duration", "1", "--fps", "4"]
+    elif name == "basin":
+        cfg = config.load(config.ScanConfig, path)
+        small = cfg.model_copy(update={"scan": cfg.scan.model_copy(update={"shape": [3, 3]})})
+        path = tmp_path / "basin.toml"
+        path.write_text(config.to_toml(small))
+        args = ["basin", "--config", str(path), "--quiet"]
+    else:
+        args = ["optimize", "--config", str(path), "--steps", "2", "--quiet"]
+    assert cli.main(args + ["--out", out]) == 0
+    config.load(getattr(config, SHIPPED[name]), tmp_path / "out" / "config.toml")

@@ -19,10 +19,10 @@ import sys
 from pathlib import Path
 
 from .._version import __version__
-from ..scan import ClusterLost
-from . import config, jobs
-from .animation import FORMATS, check_clip
-from .figures import FIG7_9_TITLES
+
+# The parser imports nothing heavy: JAX, matplotlib and the jobs are imported when a command
+# runs, so --help answers at once. FIGURE_NAMES are mlvjax.app.figures.FIGURES' (tested).
+FIGURE_NAMES = ("fig1", "fig3", "fig4-6", "fig7-9")
 
 
 def _print_trajectory(s: dict, out_dir: Path) -> int:
@@ -49,15 +49,15 @@ def _print_trajectory(s: dict, out_dir: Path) -> int:
             else ""
         )
     )
-    print(f"{s['num_steps']} solver steps in {s['wall_time_s']:.1f} s (compile included)")
-    print(
-        f"wrote {', '.join(str(out_dir / f) for f in s['files'])} and "
-        f"{s['files'][0].rsplit('.', 1)[0]}.json"
-    )
+    print(f"{s['num_steps']} solver steps; {s['wall_seconds']:.1f} s in all (compile included)")
+    print(f"wrote {', '.join(str(out_dir / f) for f in s['files'])}")
     return 0
 
 
 def cmd_demo(args) -> int:
+    from . import config, jobs
+    from .figures import FIG7_9_TITLES
+
     cfg = config.parse(config.RunConfig, {"solve": {"t1": args.t1, "n_save": args.n_save}}, "demo")
     out = Path(args.out)
     job = jobs.SimulateJob(cfg, stem="fig7", titles=FIG7_9_TITLES)  # the paper's setup
@@ -65,6 +65,8 @@ def cmd_demo(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    from . import config, jobs
+
     data = (
         config.load(config.RunConfig, args.config).model_dump(exclude_unset=True)
         if args.config
@@ -79,14 +81,16 @@ def cmd_simulate(args) -> int:
         data["solve"] = {**data.get("solve", {}), **flags}
     cfg = config.parse(config.RunConfig, data, args.config or "simulate")
     out = Path(args.out)
-    stem = Path(args.config).stem if args.config else "simulate"
-    return _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg, stem=stem), out), out)
+    return _print_trajectory(jobs.run_job(jobs.SimulateJob(cfg), out), out)
 
 
 ANIMATE_T1 = 60.0  # the default time span of a clip: about ten periods of k = sin t
 
 
 def cmd_animate(args) -> int:
+    from . import config, jobs
+    from .animation import check_clip
+
     check_clip(args.duration, args.fps, args.format)  # a bad flag: one line, nothing solved
     data = (
         config.load(config.RunConfig, args.config).model_dump(exclude_unset=True)
@@ -98,8 +102,7 @@ def cmd_animate(args) -> int:
     data["solve"] = {**solve, "t1": t1, "n_save": max(2, round(args.duration * args.fps))}
     cfg = config.parse(config.RunConfig, data, args.config or "animate")
     out = Path(args.out)
-    stem = Path(args.config).stem if args.config else "animate"
-    s = jobs.run_job(jobs.AnimateJob(cfg, fps=args.fps, fmt=args.format, stem=stem), out)
+    s = jobs.run_job(jobs.AnimateJob(cfg, fps=args.fps, fmt=args.format), out)
     if s["failed"]:
         print(
             f"mlvjax: error: the solve failed ({s['failed']}) at t = {s['t1']:.6g}; the clip "
@@ -108,17 +111,21 @@ def cmd_animate(args) -> int:
         )
     print(
         f"{s['frames']} frames, t in [0, {s['t1']:.6g}], in {s['wall_seconds']:.1f} s: wrote "
-        f"{out / s['file']}, {out / 'config.toml'}"
+        f"{', '.join(str(out / f) for f in s['files'])}"
     )
     return EXIT_SOLVE_FAILED if s["failed"] else 0
 
 
 def cmd_figures(args) -> int:
+    from . import jobs
+
     jobs.run_job(jobs.FiguresJob(args.only), Path(args.out))
     return 0
 
 
 def cmd_optimize(args) -> int:
+    from . import config, jobs
+
     data = (
         config.load(config.OptimizeConfig, args.config).model_dump(exclude_unset=True)
         if args.config
@@ -168,6 +175,8 @@ def cmd_optimize(args) -> int:
 
 
 def cmd_basin(args) -> int:
+    from . import config, jobs
+
     cfg = (
         config.load(config.ScanConfig, args.config)
         if args.config
@@ -212,16 +221,20 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the paper's Fig. 7 setup to t = 2000: figure + numbers")
     d.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     d.add_argument("--t1", type=float, default=2000.0, help="final time (default 2000)")
-    d.add_argument("--n-save", type=int, default=20001, help="saved time points")
+    d.add_argument(
+        "--n-save", type=int, default=20001, help="saved times, evenly spaced (default 20001)"
+    )
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("simulate", help="simulate one trajectory from a TOML config or flags")
     s.add_argument("--config", help="TOML file (see mlvjax.app.config); default: Fig. 7 setup")
     s.add_argument("--out", default="out/simulate", help="output folder (default: out/simulate)")
-    s.add_argument("--t1", type=float)
-    s.add_argument("--n-save", type=int)
-    s.add_argument("--rtol", type=float)
-    s.add_argument("--atol", type=float)
+    s.add_argument("--t1", type=float, help="final time (overrides [solve] t1; default 2000)")
+    s.add_argument(
+        "--n-save", type=int, help="saved times, evenly spaced in [t0, t1] (default 20001)"
+    )
+    s.add_argument("--rtol", type=float, help="relative tolerance (default 1e-8)")
+    s.add_argument("--atol", type=float, help="absolute tolerance (default 1e-10)")
     s.add_argument("--solver", help="diffrax solver class name, e.g. Tsit5, Dopri5, Dopri8")
     s.add_argument("--max-steps", type=int, help="solver steps allowed (default 1000000)")
     s.set_defaults(func=cmd_simulate)
@@ -241,14 +254,18 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument(
         "--format",
         default="gif",
-        choices=FORMATS,
         help="gif (Pillow) or mp4 (needs imageio-ffmpeg)",
     )
     a.set_defaults(func=cmd_animate)
 
     f = sub.add_parser("figures", help="make the paper's figures built so far")
     f.add_argument("--out", default="out/figures", help="output folder (default: out/figures)")
-    f.add_argument("--only", nargs="+", metavar="NAME", help="some of: fig3 fig4-6 fig7-9")
+    f.add_argument(
+        "--only",
+        nargs="+",
+        metavar="NAME",
+        help=f"some of: {' '.join(FIGURE_NAMES)} (default: all)",
+    )
     f.set_defaults(func=cmd_figures)
 
     o = sub.add_parser("optimize", help="optimise the rotor waveform under motor limits")
@@ -314,6 +331,8 @@ EXIT_INTERRUPTED = 130  # Ctrl-C: finished work (checkpoints, chunks) is kept
 def main(argv=None) -> int:
     """Run a command; returns its exit code (0 success, or one of the EXIT_ codes)."""
     args = build_parser().parse_args(argv)
+    from ..scan import ClusterLost
+
     _enable_compilation_cache()
     try:
         return args.func(args)

@@ -48,6 +48,7 @@ import numpy as np
 import optax
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field
+from pydantic_core import ErrorDetails
 
 from ..design import (
     CubeRate,
@@ -73,6 +74,19 @@ class _Section(BaseModel):
     """A TOML table: no unknown keys, no silent coercion (``t1 = "5"`` is an error)."""
 
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def _empty_tables_are_defaults(cls, data):
+        # a table given empty ("[vehicle]" with at most a comment under it) means its
+        # defaults, as a table left out does
+        if isinstance(data, dict):
+            data = {
+                k: v
+                for k, v in data.items()
+                if not (v == {} and k in cls.model_fields and not cls.model_fields[k].is_required())
+            }
+        return data
 
     def _inapplicable(self) -> tuple[set[str], str]:
         """The keys that do not apply to this table's choice, and the reason why (``{given}``
@@ -176,7 +190,8 @@ RotorSection = Annotated[
 def _with_default(data: Any, table: str, key: str, default: str) -> Any:
     """``data`` with ``[table] key = default`` filled in where the table omits it (the
     discriminator of a table with several kinds)."""
-    if isinstance(data, dict) and isinstance(data.get(table), dict) and key not in data[table]:
+    given = data.get(table) if isinstance(data, dict) else None
+    if isinstance(given, dict) and given and key not in given:  # empty: the table's default
         data = {**data, table: {key: default, **data[table]}}
     return data
 
@@ -406,7 +421,9 @@ class ObjectiveSection(_ObjectiveBase):
 
     def build(self) -> dict:
         """The keyword arguments of ``speed_objective``."""
-        measure = CubeRate(tuple(self.window)) if self.kind == "cube_rate" else FinalSpeed()
+        measure = (
+            CubeRate((self.window[0], self.window[1])) if self.kind == "cube_rate" else FinalSpeed()
+        )
         return {"measure": measure, "aggregate": self._aggregate(), "settings": self.settings()}
 
 
@@ -594,11 +611,11 @@ class SampleSection(SolverSection):
         return Sample(
             names=tuple(self.names),
             kind=self.kind,
-            lo=self.lo,
-            hi=self.hi,
-            shape=tuple(self.shape) if grid else (),
-            n=0 if grid else self.n,
-            seed=0 if grid else self.seed,
+            lo=tuple(self.lo),
+            hi=tuple(self.hi),
+            shape=tuple(self.shape or ()) if grid else (),
+            n=0 if grid or self.n is None else self.n,
+            seed=0 if grid or self.seed is None else self.seed,
         )
 
 
@@ -648,7 +665,7 @@ _TAGGED_TABLES = ("rotor", "waveform", "objective")  # discriminated: the tag is
 _UNION_MEMBERS = ("float", "int", "str", "bool", "list", "dict", "none", "tuple")
 
 
-def _key(err: dict) -> str:
+def _key(err: ErrorDetails) -> str:
     """ "[table] key" of a pydantic error, without the parts that pydantic adds to the path
     (the tag of a discriminated table, the member of a union such as float | list[float])."""
     loc = [str(x) for x in err["loc"]]
@@ -669,7 +686,7 @@ def _models_in(annotation) -> list[type[BaseModel]]:
     return [m for a in typing.get_args(annotation) for m in _models_in(a)]
 
 
-def _did_you_mean(cls: type[BaseModel], err: dict) -> str:
+def _did_you_mean(cls: type[BaseModel], err: ErrorDetails) -> str:
     """For an unknown key or table: the nearest known name, if one is near."""
     loc = [str(x) for x in err["loc"]]
     if err["type"] != "extra_forbidden" or not loc:

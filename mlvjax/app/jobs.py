@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .._io import describe, fingerprint, versions
+from .._version import __version__
 from ..design import (
     bang_bang_rotor,
     family_optimum,
@@ -24,9 +25,9 @@ from ..design import (
     optimum_mean_kdot_sq,
     steer_report,
 )
-from ..scan import chunk_seconds, fate_counts, local_client, open_scan, scan
+from ..scan import ZARR, chunk_seconds, fate_counts, local_client, open_scan, scan
 from .animation import animate
-from .config import OptimizeConfig, RunConfig, ScanConfig, to_toml
+from .config import OptimizeConfig, RunConfig, ScanConfig, SteerObjectiveSection, to_toml
 from .figures import FIGURES, _finite_or_none, describe_rotor, trajectory_figure, write_dataset
 from .plotting import plot_basin, plot_rotor_designs, plot_scan_histograms, plot_steering
 
@@ -56,7 +57,14 @@ def run_job(job, out) -> dict:
         raise
     if config is not None:
         (out / "config.toml").write_text(to_toml(config))
-    summary = {**summary, "wall_seconds": time.perf_counter() - start, "versions": versions()}
+    # every file the job wrote: its own, the resolved config, this summary
+    written = [*summary.get("files", []), *(["config.toml"] if config is not None else [])]
+    summary = {
+        **summary,
+        "files": list(dict.fromkeys([*written, job.summary_name])),
+        "wall_seconds": time.perf_counter() - start,
+        "versions": versions(),
+    }
     (out / job.summary_name).write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -138,6 +146,7 @@ class FiguresJob:
 
     def run(self, out: Path) -> dict:
         files, seconds = {}, {}
+        assert self.names is not None  # filled in by __post_init__
         for name in self.names:
             start = time.perf_counter()
             files[name] = [str(Path(p).relative_to(out)) for p in FIGURES[name](out)]
@@ -169,6 +178,18 @@ class OptimizeJob:
     fresh: bool = False
     summary_name: str = "waveform.json"
 
+    def identity(self, y0) -> str:
+        """The problem its checkpoint belongs to: the configuration without the stopping
+        rules (steps, patience, tol), the initial states and the package version. A rerun
+        with a larger ``--steps`` continues the run; a cosine schedule then follows the new
+        budget from the step reached (the rate rises again), so an extended run is not the
+        run a fresh start with that budget makes (``--fresh``)."""
+        problem = self.config.model_dump()
+        problem["optimizer"] = {
+            k: v for k, v in problem["optimizer"].items() if k not in ("steps", "patience", "tol")
+        }
+        return fingerprint(problem, y0, __version__)
+
     def run(self, out: Path) -> dict:
         cfg = self.config
         vehicle, waveform = cfg.vehicle.build(), cfg.build_waveform()
@@ -189,7 +210,7 @@ class OptimizeJob:
             patience=opt.patience,
             tol=opt.tol,
             checkpoint=checkpoint,
-            fingerprint=fingerprint(cfg.model_dump(), y0),
+            fingerprint=self.identity(y0),
             progress=self.progress,
         )
         np.savetxt(
@@ -243,6 +264,7 @@ class OptimizeJob:
     def _steering(self, vehicle, waveform, y0, result, out: Path, files: list) -> dict:
         """The best waveform re-solved on dense saves: the miss, the figure, the dataset."""
         objective = self.config.objective
+        assert isinstance(objective, SteerObjectiveSection)  # cfg.steering
         measure = objective.measure()
         report = steer_report(
             measure,
@@ -318,7 +340,7 @@ class BasinJob:
             "chunks_to_go": ds.attrs["chunks_total"] - ds.attrs["chunks_done"],
         }
         if not ds.attrs["complete"]:
-            return {**summary, "files": []}
+            return {**summary, "files": [ZARR]}
         plot_basin(ds, out / "basin.png")
         plot_scan_histograms(ds, out / "histograms.png")
         return {
@@ -326,7 +348,7 @@ class BasinJob:
             "fates": fate_counts(ds),
             "failed": int((np.asarray(ds["result"].values) != 0).sum()),
             "solve_seconds": float(np.nansum(chunk_seconds(out))),
-            "files": ["basin.png", "histograms.png", "summary.json"],
+            "files": [ZARR, "basin.png", "histograms.png"],
         }
 
     def _scan(self, out: Path, client):

@@ -28,7 +28,7 @@ class OptimizeResult:
     history: objective at each step's parameters (before the update); grad_norm: the
     gradient's norm there. steps: steps taken in all (resumed runs included).
     stopped: "converged" (no relative improvement > tol for ``patience`` steps),
-    "max_steps", "solve_failed" (with ``message``) or "interrupted".
+    "budget_spent" (``steps`` taken), "solve_failed" (with ``message``) or "interrupted".
     resumed_from: the step a checkpoint resumed from (0 for a fresh run).
     """
 
@@ -93,7 +93,7 @@ class _Checkpoint:
         for prefix, tree in (("params", s.params), ("state", s.opt_state), ("best", s.best)):
             for i, leaf in enumerate(jax.tree_util.tree_leaves(tree)):
                 arrays[f"{prefix}/{i}"] = np.asarray(leaf)
-        write_atomic(self.path, lambda f: np.savez(f, **arrays))
+        write_atomic(self.path, lambda f: np.savez(f, allow_pickle=False, **arrays))
 
     def load(self, fresh: _LoopState) -> _LoopState:
         """The saved state, or ``fresh`` when there is no checkpoint. A checkpoint of another
@@ -156,11 +156,11 @@ def _restore(z, prefix: str, like):
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
-def problem_fingerprint(objective, optimizer, params0, opt_state0, tag: str = "") -> str:
+def problem_fingerprint(objective, optimizer, params0, opt_state0) -> str:
     """What identifies an optimisation problem, for its checkpoint: the jaxprs of the
     objective and of the optimiser's update (their constants included: the initial states,
-    tolerances, horizons the objective closes over), the parameters' shapes and dtypes, and
-    a user's ``tag``. It costs one trace of the objective, no solve."""
+    tolerances, horizons the objective closes over), and the parameters' shapes and dtypes.
+    It costs one trace of the objective, no solve."""
 
     def traced(fn, *args):
         closed = jax.make_jaxpr(fn)(*args)
@@ -180,7 +180,7 @@ def problem_fingerprint(objective, optimizer, params0, opt_state0, tag: str = ""
     else:
         update = lambda p, s: optimizer.update(zeros, s, p)  # noqa: E731
     shapes = [(np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree_util.tree_leaves(params0)]
-    return fingerprint(traced(loss, params0), traced(update, params0, opt_state0), shapes, tag)
+    return fingerprint(traced(loss, params0), traced(update, params0, opt_state0), shapes)
 
 
 def _uses_line_search(opt_state) -> bool:
@@ -214,13 +214,13 @@ def _step_function(objective, optimizer, opt_state, gradient) -> Callable:
         updates, state = optimizer.update(g, state, params)
         return optax.apply_updates(params, updates), state, value, optax.tree.norm(g)
 
-    def step(params, state):
+    def step_and_update(params, state):
         (value, _), g = (
             _value_and_grad_jit(objective, params) if gradient is None else gradient(params)
         )
         return update(params, state, value, g)
 
-    return step
+    return step_and_update
 
 
 @eqx.filter_jit
@@ -251,7 +251,7 @@ def maximize(
     patience: int = 30,
     tol: float = 1e-6,
     checkpoint=None,
-    fingerprint: str = "",
+    fingerprint: str | None = None,
     progress: bool = True,
     callback: Callable | None = None,
     gradient: Callable | None = None,
@@ -262,12 +262,15 @@ def maximize(
     ``optax.lbfgs()`` works too (its line search needs a smooth objective). steps: at most
     this many updates; patience, tol: stop when the best value has not improved by a
     relative tol for patience steps. checkpoint: a .npz path written after every step
-    (atomically); when it exists and holds the same problem (``problem_fingerprint``: the
-    objective's and the optimiser's jaxprs with their constants, the parameters' shapes, and
-    the optional ``fingerprint`` tag), the run continues from it, so an interrupted run loses
-    at most one step and ends where an uninterrupted one would; a checkpoint of another
-    problem or a damaged one is a ValueError naming the file, and a non-finite value or
-    gradient is never checkpointed. A failed solve (non-finite value) stops the loop with the diffrax result codes in
+    (atomically); when it exists and holds the same problem, the run continues from it, so
+    an interrupted run loses at most one step and ends where an uninterrupted one would; a
+    checkpoint of another problem or a damaged one is a ValueError naming the file, and a
+    non-finite value or gradient is never checkpointed. The problem is
+    ``problem_fingerprint`` (the objective's and the optimiser's jaxprs with their
+    constants, the parameters' shapes) unless ``fingerprint`` gives the caller's own
+    identity in its place: ``mlvjax optimize`` names its configuration without the step
+    budget, so that a rerun with a larger budget continues the run (a cosine schedule then
+    follows the new budget from the step reached). A failed solve (non-finite value) stops the loop with the diffrax result codes in
     ``message``, the best so far kept. callback(step, value, params): called after each step
     (and its checkpoint); a KeyboardInterrupt there or anywhere in the loop ends it as
     "interrupted". gradient: params -> ((value, aux), grad of value), used instead of
@@ -282,12 +285,14 @@ def maximize(
     step_fn = _step_function(objective, optimizer, opt_state0, gradient)
     store = _Checkpoint(
         checkpoint,
-        None
+        ""
         if checkpoint is None
-        else problem_fingerprint(objective, optimizer, params0, opt_state0, fingerprint),
+        else fingerprint
+        if fingerprint is not None
+        else problem_fingerprint(objective, optimizer, params0, opt_state0),
     )
     s = store.load(_LoopState(0, params0, opt_state0, params0, -np.inf, [], []))
-    start, stopped, message = s.step, "max_steps", ""
+    start, stopped, message = s.step, "budget_spent", ""
     bar = tqdm(total=steps, initial=start, desc="optimize", disable=not progress)
     try:
         while s.step < steps:

@@ -32,7 +32,10 @@ def local_client(n_workers: int, cores: int | None = None):
         threads_per_worker=1,
         processes=True,
         memory_limit=0,
+        # no dashboard, and the scheduler's own HTTP routes on a free port: a taken 8787
+        # (another cluster's dashboard) is then no warning, nor an error under -W error
         dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": ":0"},
         env=env,
         silence_logs=logging.CRITICAL,  # a failed chunk is reported by the client
     )
