@@ -1,5 +1,5 @@
-# pre-commit install: ruff's format and lint on every commit, as CI runs them (the ruff of
-# the lint extra: pip install -e '.[lint]').
+# pre-commit install: ruff's format and lint and mypy on every commit, as CI runs them (the
+# tools of the lint extra: pip install -e '.[lint]').
 repos:
   - repo: local
     hooks:
@@ -12,4 +12,10 @@ repos:
         name: ruff check
         entry: ruff check
         language: system
+        types_or: [python, pyi]
+      - id: mypy
+        name: mypy
+        entry: mypy
+        language: system
+        pass_filenames: false
         types_or: [python, pyi]

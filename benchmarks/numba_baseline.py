@@ -6,7 +6,7 @@ skilled user writes: the error norm RMS of err / (atol + rtol max(|y0|, |y1|)) (
 accept when it is <= 1, h *= clip(0.9 err^(-1/5), 0.2, 5) after every step, h0 = 0.01. It
 takes fewer steps than diffrax's PID rules at the same tolerances (about 4480 against
 4730 for the standard batch) at the same accuracy, which makes it the faster, fairer
-baseline (issue #13). One trajectory per numba thread (``prange``).
+baseline. One trajectory per numba thread (``prange``).
 
 Needs the ``bench`` extra (numba). Not used by the package or its tests.
 """

@@ -14,7 +14,7 @@ the default classifier's 201 saves, classification and the zarr writes included,
 fresh store after a first scan of the same chunks has compiled it), without tangent
 outputs, with the sensitivity d v1(T) / d y(0) (one reverse pass over the scan's own solve)
 and with the Lyapunov spectrum (the plain scan, then the spectrum's solve without saves
-along the way) (``TangentOutputs``). Targets (issue 17): a sensitivity scan <= 3x, a
+along the way) (``TangentOutputs``). Targets: a sensitivity scan <= 3x, a
 spectrum scan <= 6x the plain scan; the solves' ratios above for comparison.
 
     python benchmarks/tangent_cost.py [--n 2048] [--no-scans]

@@ -23,6 +23,7 @@ nb_merge_streams = True
 
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
+autodoc_preserve_defaults = True  # defaults as written (rtol=1e-8), not as reprs
 autodoc_default_options = {"members": True, "undoc-members": False, "show-inheritance": False}
 
 html_theme = "furo"

@@ -8,132 +8,93 @@ Layers (each imports only those before it): ``model`` (parameters, rotors, equat
 geometry), ``solve`` (settings, forms, ``simulate``), ``theory`` (fixed points, manifolds,
 U-turns, asymptotics), ``design`` (motor limits, waveforms, objectives, the optimiser),
 ``scan`` (samples, classification, the store); ``mlvjax.app`` (CLI, configs, jobs, figures)
-sits on top and is not imported here.
+sits on top and is not imported here. The top level holds what a run needs (vehicles,
+rotors, ``simulate`` and its settings, forms and engines, the geometry of a pose, the
+theory's entry points); the equations' parts (``B_matrix``, ``Phi_functions``,
+``theta_vector_field``, ...) are in ``mlvjax.model``.
 """
 
-from . import (
-    _jax_setup,  # noqa: F401  (must come first: float64, CPU devices)
-    design,
-    model,
-    scan,
-    solve,
-    theory,
-)
-from ._jax_setup import set_cpu_devices
-from ._version import __version__
-from .model import (
-    AbstractRotor,
-    B_inverse,
-    B_matrix,
-    FourierRotor,
-    FunctionRotor,
-    GeneralVehicle,
-    LinearSplineRotor,
-    Phi_functions,
-    PiecewiseLinearRotor,
-    ReducedVehicle,
-    Vehicle,
-    ZeroRotor,
-    centres_of_mass,
-    energy,
-    energy_level,
-    hinges,
-    kinematics_rates,
-    lagrange,
-    normals,
-    phi_from_theta,
-    presets,
-    reduced_vector_field,
-    tangents,
-    theta_from_phi,
-    theta_vector_field,
-    wheel_points,
-)
-from .solve import (
-    PRECISE,
-    REFERENCE,
-    RESULT_NAMES,
-    AbstractForm,
-    BatchSettings,
-    DiffraxEngine,
-    EnergyForm,
-    EnsembleEngine,
-    FullForm,
-    GeneralForm,
-    PhiForm,
-    Solution,
-    SolveFailedWarning,
-    SolverSettings,
-    ThetaForm,
-    WithPose,
-    simulate,
-)
-from .theory import (
-    asymptotics,
-    fixed_points,
-    lyapunov_spectrum,
-    parameter_sensitivities,
-    sensitivities,
-    separatrices,
-    u_turns,
-)
+import importlib
 
-__all__ = [
-    "AbstractForm",
-    "AbstractRotor",
-    "B_inverse",
-    "B_matrix",
-    "BatchSettings",
-    "DiffraxEngine",
-    "EnergyForm",
-    "EnsembleEngine",
-    "FourierRotor",
-    "FullForm",
-    "FunctionRotor",
-    "GeneralForm",
-    "GeneralVehicle",
-    "PRECISE",
-    "PhiForm",
-    "LinearSplineRotor",
-    "PiecewiseLinearRotor",
-    "Phi_functions",
-    "REFERENCE",
-    "RESULT_NAMES",
-    "ReducedVehicle",
-    "Solution",
-    "SolveFailedWarning",
-    "SolverSettings",
-    "ThetaForm",
-    "Vehicle",
-    "WithPose",
-    "ZeroRotor",
-    "asymptotics",
-    "centres_of_mass",
-    "design",
-    "energy",
-    "energy_level",
-    "fixed_points",
-    "hinges",
-    "kinematics_rates",
-    "lagrange",
-    "lyapunov_spectrum",
-    "model",
-    "normals",
-    "parameter_sensitivities",
-    "phi_from_theta",
-    "presets",
-    "reduced_vector_field",
-    "scan",
-    "sensitivities",
-    "separatrices",
-    "__version__",
-    "set_cpu_devices",
-    "simulate",
-    "solve",
-    "tangents",
-    "theory",
-    "theta_from_phi",
-    "theta_vector_field",
-    "u_turns",
-    "wheel_points",
-]
+from . import _jax_setup  # noqa: F401  (first: float64, CPU devices; it imports no JAX)
+from ._jax_setup import set_cpu_devices as set_cpu_devices
+from ._version import __version__ as __version__
+
+_SUBPACKAGES = ("design", "model", "scan", "solve", "theory")
+# each top-level name and the sub-package it comes from, imported on first use: importing
+# mlvjax imports no JAX until a name is used (the command line's --help stays fast)
+_EXPORTS = {
+    **dict.fromkeys(
+        [
+            "AbstractRotor",
+            "FourierRotor",
+            "FunctionRotor",
+            "GeneralVehicle",
+            "LinearSplineRotor",
+            "PiecewiseLinearRotor",
+            "ReducedVehicle",
+            "Vehicle",
+            "ZeroRotor",
+            "centres_of_mass",
+            "energy",
+            "energy_level",
+            "hinges",
+            "lagrange",
+            "presets",
+            "reduced_vector_field",
+            "theta_from_phi",
+            "wheel_points",
+        ],
+        "model",
+    ),
+    **dict.fromkeys(
+        [
+            "PRECISE",
+            "REFERENCE",
+            "AbstractForm",
+            "BatchSettings",
+            "DiffraxEngine",
+            "EnergyForm",
+            "EnsembleEngine",
+            "FullForm",
+            "GeneralForm",
+            "PhiForm",
+            "Solution",
+            "SolveFailedWarning",
+            "SolverSettings",
+            "ThetaForm",
+            "WithPose",
+            "simulate",
+        ],
+        "solve",
+    ),
+    **dict.fromkeys(
+        [
+            "asymptotics",
+            "fixed_points",
+            "lyapunov_spectrum",
+            "parameter_sensitivities",
+            "sensitivities",
+            "separatrices",
+            "u_turns",
+        ],
+        "theory",
+    ),
+}
+
+
+def __getattr__(name: str):
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f".{name}", __name__)
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value  # looked up once
+        return value
+    raise AttributeError(f"module 'mlvjax' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
+
+__all__ = sorted([*_EXPORTS, *_SUBPACKAGES, "__version__", "set_cpu_devices"])

@@ -2,15 +2,27 @@
 options (the CPU's widest vectors, the memory-optimized scheduler).
 
 Imported first by ``mlvjax/__init__.py``, before anything that could start a JAX backend.
+It does not import JAX itself: where JAX is not imported yet (``mlvjax --help``, or mlvjax
+imported first) the settings go into the environment variables JAX reads when it is
+imported (``JAX_ENABLE_X64``, ``JAX_NUM_CPU_DEVICES``, ``XLA_FLAGS``); where it is, into
+``jax.config``.
 """
 
 import os
+import sys
 import warnings
 
-import jax
+
+def _set(option: str, value) -> None:
+    """A JAX config option: in jax.config when JAX is imported, else in the environment."""
+    if "jax" in sys.modules:
+        sys.modules["jax"].config.update(option, value)
+    else:
+        os.environ[option.upper()] = str(value)
+
 
 # Every computation in mlvjax is float64: the paper's claims are checked to 1e-9 and better.
-jax.config.update("jax_enable_x64", True)
+_set("jax_enable_x64", True)
 
 CPU_DEVICES_ENV = "MLVJAX_CPU_DEVICES"
 
@@ -25,7 +37,7 @@ def set_cpu_devices(n: int) -> bool:
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"set_cpu_devices: n must be an integer >= 1, got {n!r}")
     try:
-        jax.config.update("jax_num_cpu_devices", n)
+        _set("jax_num_cpu_devices", n)
     except RuntimeError:
         return False
     return True
@@ -36,11 +48,14 @@ def _default_cpu_devices() -> None:
 
     ``MLVJAX_CPU_DEVICES=K`` picks K (``1`` turns this off; a value that is not an integer
     >= 1 is ignored with a warning); an XLA_FLAGS value with
-    ``--xla_force_host_platform_device_count`` is left alone. When JAX had already started
+    ``--xla_force_host_platform_device_count`` is left alone, and wins over a
+    ``JAX_NUM_CPU_DEVICES`` inherited from a parent process. When JAX had already started
     (some JAX code ran before mlvjax was imported) the request cannot take effect: one
     warning says so, with the device count in force.
     """
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        if "jax" not in sys.modules:  # JAX would read this first; XLA_FLAGS' count wins
+            os.environ.pop("JAX_NUM_CPU_DEVICES", None)
         return
     n = max(
         1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
@@ -59,7 +74,7 @@ def _default_cpu_devices() -> None:
             )
     if set_cpu_devices(n):
         return
-    have = len(jax.devices("cpu"))
+    have = len(sys.modules["jax"].devices("cpu"))  # JAX had started: set_cpu_devices used it
     if have != n:
         warnings.warn(
             f"mlvjax asked JAX for {n} CPU devices but JAX had already started with {have}: "
@@ -69,18 +84,14 @@ def _default_cpu_devices() -> None:
         )
 
 
-# XLA CPU options mlvjax sets unless XLA_FLAGS sets them (each measured on JAX 0.10.2, a
-# 2-core Xeon with AVX-512; docs/performance.md):
+# XLA CPU options mlvjax sets unless XLA_FLAGS sets them (docs/sharp-bits.md):
 # - 512-bit vectors: XLA's code generator (LLVM) prefers 256-bit ones even where the CPU has
-#   AVX-512. The ensemble engine's kernels are long elementwise loops over a chunk's lanes:
-#   the standard batch ran 33 % faster, suite (c)'s forward solve 18-27 % and its gradient
-#   8-10 %, the results the same bits (eleventh session). On CPUs without AVX-512 LLVM uses
-#   the widest vectors they have (XLA's ISA capped at AVX2: the same bits again).
+#   AVX-512, and the ensemble engine's kernels, long elementwise loops over a chunk's lanes,
+#   run faster with the widest (the results the same bits); on CPUs without AVX-512 LLVM
+#   uses the widest vectors they have.
 # - the memory-optimized HLO scheduler: XLA's default schedule lets its thunk executor run
-#   the ensemble's backward loop body as concurrent tasks, which on these tiny kernels costs
-#   more than it gains (one device: 361 ms wall on both cores against 245 ms sequential;
-#   suite (c)'s gradient on 2 devices 0.50-0.52 s against 0.54-0.57 s; the standard batch
-#   unchanged; a gradient's compile about 6 % longer; twelfth session).
+#   the ensemble's backward loop body as concurrent tasks, which on kernels this small costs
+#   more than it gains.
 CPU_FLAGS = (
     ("xla_cpu_prefer_vector_width", "--xla_cpu_prefer_vector_width=512"),
     ("xla_cpu_scheduler_type", "--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED"),

@@ -69,7 +69,7 @@ def test_general_and_full_forms_agree():
     _assert_agree(*_both(g, rotor, full0, 5.0, form=mlvjax.FullForm(alpha=1.0)), atol=1e-6)
 
 
-@pytest.mark.slow  # the energy form is solved by the default engine in test_analysis too
+@pytest.mark.slow  # the energy form is solved by the default engine in test_theory too
 def test_energy_form_agrees():
     v = fig7_vehicle()
     el0 = np.stack(

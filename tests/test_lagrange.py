@@ -80,7 +80,7 @@ def test_multipliers_are_the_lateral_wheel_forces():
     vel = lambda q, qd: jax.jvp(coms, (q,), (qd,))[1]  # noqa: E731
     acc = jax.jvp(lambda q, qd: vel(q, qd), (q, qdot), (qdot, qddot))[1]
     masses = jnp.concatenate([g.m0[None], g.m])
-    n = mlvjax.normals(q[2], q[3:])
+    n = mlvjax.model.normals(q[2], q[3:])
     np.testing.assert_allclose(
         jnp.sum(lam[:, None] * n, 0), jnp.sum(masses[:, None] * acc, 0), atol=1e-12
     )

@@ -97,9 +97,34 @@ def test_top_level_names():
         "__version__",
     ):
         assert hasattr(mlvjax, name), name
+    # the equations' parts live in mlvjax.model, not at the top level
+    for name in ("B_matrix", "Phi_functions", "theta_vector_field", "normals", "tangents"):
+        assert name not in mlvjax.__all__ and hasattr(mlvjax.model, name), name
+    assert sorted(mlvjax.__all__) == sorted(set(mlvjax.__all__))
+    assert all(hasattr(mlvjax, name) for name in mlvjax.__all__)
     # sub-packages are not shadowed by functions of the same name
     import types
 
     for name in ("model", "solve", "theory", "design", "scan"):
         assert isinstance(getattr(mlvjax, name), types.ModuleType), name
     assert callable(mlvjax.scan.scan) and callable(mlvjax.solve.simulate)
+
+
+def test_the_command_line_parses_without_jax_and_float64_holds_for_jax_imported_after():
+    """``mlvjax --help`` builds its parser without importing JAX or matplotlib (both are
+    imported when a command runs), and JAX imported after mlvjax is float64 with one CPU
+    device per core, from the environment mlvjax set."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from mlvjax.app import cli; cli.build_parser().format_help(); "
+        "print('jax' in sys.modules, 'matplotlib' in sys.modules); "
+        "import jax, jax.numpy as jnp; print(jnp.zeros(1).dtype, len(jax.devices()))"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "MLVJAX_CPU"))}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+    )
+    assert out.stdout.split() == ["False", "False", "float64", str(len(os.sched_getaffinity(0)))]

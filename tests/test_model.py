@@ -60,15 +60,15 @@ def test_from_reduced_round_trip(N):
 
 def test_B_is_an_involution_and_maps_agree():
     for N in range(0, 9):
-        B = mlvjax.B_matrix(N)
+        B = mlvjax.model.B_matrix(N)
         np.testing.assert_array_equal(B @ B, np.eye(N, dtype=int))
         if N:
-            np.testing.assert_allclose(np.linalg.inv(B), mlvjax.B_inverse(N), atol=1e-12)
+            np.testing.assert_allclose(np.linalg.inv(B), mlvjax.model.B_inverse(N), atol=1e-12)
             assert round(abs(np.linalg.det(B))) == 1  # unimodular
         phi = np.random.default_rng(N).uniform(-3, 3, N)
         np.testing.assert_allclose(mlvjax.theta_from_phi(jnp.asarray(phi)), B @ phi, atol=1e-14)
         np.testing.assert_allclose(
-            mlvjax.phi_from_theta(mlvjax.theta_from_phi(phi)), phi, atol=1e-13
+            mlvjax.model.phi_from_theta(mlvjax.theta_from_phi(phi)), phi, atol=1e-13
         )
 
 
@@ -89,12 +89,12 @@ def test_theta_form_is_the_phi_form_in_other_coordinates(N):
     """theta = B phi is linear, so theta' must equal B phi' at every state (eq_dvdwk)."""
     v = random_vehicle(N, seed=N)
     rotor = mlvjax.FourierRotor(period=2.0, sin=[0.7])
-    B = mlvjax.B_matrix(N)
+    B = mlvjax.model.B_matrix(N)
     for s in range(3):
         y = random_state(N, seed=s)
         f_phi = np.asarray(mlvjax.reduced_vector_field(0.3, jnp.asarray(y), v, rotor))
         y_theta = np.concatenate([y[:2], B @ y[2:]])
-        f_theta = np.asarray(mlvjax.theta_vector_field(0.3, jnp.asarray(y_theta), v, rotor))
+        f_theta = np.asarray(mlvjax.model.theta_vector_field(0.3, jnp.asarray(y_theta), v, rotor))
         np.testing.assert_allclose(f_theta[:2], f_phi[:2], rtol=1e-13, atol=1e-13)
         np.testing.assert_allclose(f_theta[2:], B @ f_phi[2:], rtol=1e-12, atol=1e-12)
 

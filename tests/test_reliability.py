@@ -4,6 +4,7 @@ problems and damaged files, and every CLI user error is one line with its exit c
 
 import json
 import os
+import re
 import subprocess
 import sys
 import warnings
@@ -128,6 +129,86 @@ def test_unknown_config_keys_name_the_key(section, key):
         return
     with pytest.raises(ValueError, match=rf"\[{section}\] {key}"):
         config.parse(config.RunConfig, {section: {key: 1.0}}, "run.toml")
+
+
+@FAST
+@given(
+    ts=st.lists(st.floats(0.0, 1.0), min_size=1, max_size=6).map(sorted),
+    fault=st.sampled_from(["decreasing", "before t0", "after t1", "nan", "inf", "empty"]),
+    where=st.integers(0, 5),
+    wrapped=st.booleans(),
+)
+def test_generated_bad_saveat_is_refused_before_any_solve(fig7, ts, fault, where, wrapped):
+    """Save times that are not finite, not non-decreasing or outside [t0, t1], given as an
+    array or inside a diffrax.SaveAt, are a ValueError naming saveat before anything is
+    traced (the ensemble engine would otherwise return wrong values marked successful)."""
+    vehicle, rotor, y0 = fig7
+    t = list(ts)
+    i = where % len(t)
+    if fault == "decreasing":
+        t = t + [t[-1] - 0.5]
+    elif fault == "before t0":
+        t[i] = -1e-3 - t[i]
+        t = sorted(t)
+    elif fault == "after t1":
+        t[i] = 1.0 + 1e-3 + t[i]
+        t = sorted(t)
+    elif fault == "empty":
+        t, wrapped = [], False  # diffrax.SaveAt(ts=[]) is diffrax's own error
+    else:
+        t[i] = np.nan if fault == "nan" else np.inf
+    saveat = diffrax.SaveAt(ts=np.asarray(t)) if wrapped else np.asarray(t)
+    with pytest.raises(ValueError, match="saveat"):
+        mlvjax.simulate(vehicle, rotor, y0, 1.0, saveat=saveat)
+
+
+@FAST
+@given(name=st.text(max_size=10) | st.sampled_from(config.SOLVERS).map(str.swapcase))
+def test_generated_solver_names_are_a_known_solver_or_one_line(name):
+    known = {s.lower(): s for s in config.SOLVERS}
+    if name.lower() in known:
+        cfg = config.parse(config.RunConfig, {"solve": {"solver": name}}, "run.toml")
+        assert type(cfg.solve.settings().solver).__name__ == known[name.lower()]
+        return
+    with pytest.raises(ValueError) as e:
+        config.parse(config.RunConfig, {"solve": {"solver": name}}, "run.toml")
+    message = str(e.value)
+    assert "\n" not in message and "[solve] solver" in message and "Tsit5" in message
+
+
+STEER_BAD = {
+    "T": [0.0, -1.0, np.inf, np.nan, "5"],
+    "target": [[1.0], [1.0, 2.0, 3.0], "x", [np.nan, 1.0]],
+    "points": [[], [[1.0]], [[1.0, 2.0, 3.0]]],
+    "radius": [-1.0, "x"],
+    "n_save": [1, 0, 10**9, 2.5],
+    "tolerance": [0.0, -1.0],
+    "smoothing": [0.0, -1.0],
+}
+
+
+@FAST
+@given(
+    kind=st.sampled_from(["reach", "pass", "waypoints"]),
+    key=st.sampled_from(sorted(STEER_BAD)),
+    data=st.data(),
+)
+def test_generated_bad_steering_values_name_the_key(kind, key, data):
+    goal = {"target": [1.0, 2.0]} if kind != "waypoints" else {"points": [[1.0, 2.0]]}
+    if key in ("target", "points") and key not in goal:
+        return  # the other kind's key: refused as not applying, tested elsewhere
+    if key in ("radius", "n_save", "smoothing") and kind == "reach":
+        return
+    bad = data.draw(st.sampled_from(STEER_BAD[key]))
+    objective = {"kind": kind, **goal, key: bad}
+    with pytest.raises(ValueError) as e:
+        config.parse(
+            config.OptimizeConfig,
+            {"waveform": {"family": "linear_spline"}, "objective": objective},
+            "steer.toml",
+        )
+    message = str(e.value)
+    assert "\n" not in message and re.search(rf"\[objective\]:? {key}\b", message), message
 
 
 def test_inputs_accepted_or_refused_rightly():
@@ -601,8 +682,8 @@ def test_failed_solve_writes_what_it_reached(tmp_path, capsys, monkeypatch):
     assert code == cli.EXIT_SOLVE_FAILED and "max_steps_reached" in err and "--max-steps" in err
     import xarray as xr
 
-    ds = xr.open_zarr(tmp_path / "short.zarr")
-    summary = json.loads((tmp_path / "short.json").read_text())  # valid JSON: no Infinity
+    ds = xr.open_zarr(tmp_path / "simulate.zarr")
+    summary = json.loads((tmp_path / "simulate.json").read_text())  # valid JSON: no Infinity
     assert summary["failed"] == "max_steps_reached" and summary["v1_final"] is None
     states = np.column_stack(
         [ds[k].values for k in ("v1", "omega", "x", "y", "psi")] + [ds.phi.values]

@@ -60,6 +60,8 @@ def test_scan_equals_one_by_one_and_classifies(tmp_path):
         classifier=Classifier(n_save=401),
     )
     assert ds.attrs["complete"] and dict(ds.sizes) == {"v1": 4, "omega": 3}
+    for name in [*ds.data_vars, *ds.coords]:  # every output describes itself
+        assert {"long_name", "units"} <= set(ds[name].attrs), name
     assert np.all(ds.result.values == 0)
     np.testing.assert_array_equal(ds.point_index.values.reshape(-1), np.arange(12))
     ts = np.linspace(0, 40, 401)
@@ -392,6 +394,8 @@ def test_tangent_outputs_equal_the_theory_functions(tmp_path):
     plain = scan(
         vehicle, rotor, base, T, s, tmp_path / "p", points_per_chunk=6, progress=False
     ).load()
+    for name in [*ds.data_vars, *ds.coords]:  # the tangents' own dimensions too
+        assert {"long_name", "units"} <= set(ds[name].attrs), name
     y0 = np.array([[v, w, 0.2, 0.2] for v in ds.v1.values for w in ds.omega.values])
     reverse = mlvjax.parameter_sensitivities(vehicle, rotor, y0, T)
     np.testing.assert_allclose(ds.d_v1_d_y0.values.reshape(-1, 4), reverse.d_v1_d_y0, rtol=1e-9)
@@ -465,3 +469,22 @@ def test_parameter_derivative_outputs_are_central_differences_of_the_scanned_coo
             progress=False,
             tangents=TangentOutputs(parameters=True),
         )
+
+
+def test_a_local_cluster_starts_beside_a_taken_dashboard_port():
+    """``local_client`` (``mlvjax basin --workers K``) starts no dashboard and puts the
+    scheduler's HTTP routes on a free port: with 8787 taken (another cluster's dashboard)
+    it neither fails nor warns, so it runs under ``python -W error`` too."""
+    import socket
+    import warnings
+
+    with socket.socket() as taken:
+        try:
+            taken.bind(("", 8787))
+            taken.listen()
+        except OSError:
+            pass  # taken already, by someone else: the same case
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with local_client(1) as client:
+                assert client.submit(abs, -3).result() == 3

@@ -49,7 +49,7 @@ def test_phi_and_theta_forms_agree_along_trajectories(N):
     y0 = random_state(N, seed=7)
     ts = np.linspace(0, 50, 51)
     a = mlvjax.simulate(v, rotor, y0, 50.0, saveat=ts, settings=TIGHT)
-    B = mlvjax.B_matrix(N)
+    B = mlvjax.model.B_matrix(N)
     b = mlvjax.simulate(
         v,
         rotor,
@@ -93,7 +93,7 @@ def test_wheel_points_satisfy_the_skate_constraints(fig7):
     q = jnp.concatenate([sol.ys[:, 2 + N :], sol.ys[:, 2 : 2 + N]], axis=1)
     qdot = jnp.concatenate([f[:, 2 + N :], f[:, 2 : 2 + N]], axis=1)
     vel = jax.vmap(lambda q, qd: jax.jvp(points, (q,), (qd,))[1])(q, qdot)
-    n = mlvjax.normals(sol.psi, sol.phi)
+    n = mlvjax.model.normals(sol.psi, sol.phi)
     speed = np.abs(np.asarray(sol.v1))[:, None]
     normal_speed = np.abs(np.sum(np.asarray(vel) * np.asarray(n), axis=-1))
     assert np.max(normal_speed / speed) < 1e-12

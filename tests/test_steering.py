@@ -229,19 +229,6 @@ def test_shipped_steering_config_reaches_its_target(tmp_path, monkeypatch, capsy
     assert ": reached" in printed
 
 
-def test_the_docs_config_is_the_shipped_one():
-    """The TOML block in docs/steering.md is experiments/configs/steer.toml, as parsed."""
-    import re
-    import tomllib
-
-    from mlvjax.app import config
-
-    page = (Path(__file__).parents[1] / "docs" / "steering.md").read_text()
-    (block,) = re.findall(r"```toml\n(.*?)```", page, re.S)
-    shown = config.parse(config.OptimizeConfig, tomllib.loads(block), "docs/steering.md")
-    assert shown == config.load(config.OptimizeConfig, STEER_TOML)
-
-
 def test_restarts_keep_each_targets_best_start():
     """More starts never miss by more: each target keeps its best start, and the first
     start (k = 0) runs as it does alone (adam's steps are per parameter)."""

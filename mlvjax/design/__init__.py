@@ -2,6 +2,7 @@
 merit of the speedup and goals on the pose (steering), their gradients through diffrax,
 the optax loop that maximises them, and vehicle design within bounds."""
 
+from .._public import expose
 from ._gradients import value_and_grad
 from ._maximize import (
     DesignResult,
@@ -85,3 +86,5 @@ __all__ = [
     "steer_report",
     "value_and_grad",
 ]
+
+expose(globals())

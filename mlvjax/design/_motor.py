@@ -385,7 +385,6 @@ def family_optimum(
     rng = np.random.default_rng(seed)
     starts = [np.asarray(waveform.sinusoid(n)) for n in range(1, 5) if waveform.has_harmonic(n)]
     starts += [rng.normal(size=waveform.n_params) for _ in range(restarts)]
-    starts = jnp.asarray(np.stack([s / np.linalg.norm(s) for s in starts]))
-    values, raws = jax.vmap(run)(starts)
+    values, raws = jax.vmap(run)(jnp.asarray(np.stack([s / np.linalg.norm(s) for s in starts])))
     i = int(jnp.argmax(values))
     return float(values[i]), raws[i]

@@ -7,6 +7,7 @@ nothing here solves an ODE.
 best with the module's name); everything else is re-exported here.
 """
 
+from .._public import expose
 from . import energy_level, lagrange, presets
 from ._dynamics import (
     B_inverse,
@@ -89,3 +90,5 @@ __all__ = [
     "wheel_points",
     "with_kinematics",
 ]
+
+expose(globals())

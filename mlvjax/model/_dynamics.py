@@ -118,9 +118,11 @@ def Phi_functions(theta: jax.Array, vehicle) -> tuple[jax.Array, jax.Array, jax.
     """
     Phi0, Phi1, Phi2, _ = _Phi_rows([sincos(th) for th in _rows(theta)], vehicle)
     shape = theta.shape[:-1]
-    return tuple(
-        jnp.broadcast_to(P, jnp.broadcast_shapes(jnp.shape(P), shape)) for P in (Phi0, Phi1, Phi2)
-    )
+
+    def full(P):
+        return jnp.broadcast_to(P, jnp.broadcast_shapes(jnp.shape(P), shape))
+
+    return full(Phi0), full(Phi1), full(Phi2)
 
 
 def _velocity_rates(v1, omega, Phi0, Phi1, Phi2, vehicle, kdot):

@@ -111,9 +111,8 @@ def _harmonic_bases(x, M: int):
     H = [cos, sin](p h x), h < q, each stacked on a new last axis ((..., 2p), (..., 2q)),
     so that e^{inx} = L_l H_h. 2 (p + q) rows by the rotation recurrence instead of a table
     of M sincos an element. Each row is held (``hold``): XLA's CPU runtime materialises it
-    once instead of recomputing the recurrence in every contraction that uses it. The
-    coefficients' cotangent at 7 x 128 points, M = 16, one core: 65 us by a table of M
-    sincos (the rule before), 110 us by the recurrence unheld, 28 us so."""
+    once instead of recomputing the recurrence in every contraction that uses it (held,
+    the coefficients' cotangent costs about half of what a table of sincos does)."""
     p, q = _split(M)
 
     def rotate(u, v):

@@ -61,8 +61,7 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     r = ((x - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3
     s, c = _kernels(r)
     # quadrant: x = n pi/2 + r; n - 4 floor(n / 4) is exact for integer n (jnp.mod is
-    # XLA's fmod, which its CPU runtime calls element by element: suite (c)'s gradient
-    # 0.49-0.57 -> 0.45-0.46 s)
+    # XLA's fmod, which its CPU runtime calls element by element, unfused)
     q = n - 4.0 * jnp.floor(n * 0.25)
     sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
     cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))

@@ -16,6 +16,8 @@ class _VehicleParameters(eqx.Module):
     """What every vehicle-parameter Module shares: N from the trailer arrays (the field c)
     and the batch shape from the leading axes of its fields (``_event_ndim``)."""
 
+    c: eqx.AbstractVar[jax.Array]
+
     @property
     def N(self) -> int:
         """Number of trailer platforms."""

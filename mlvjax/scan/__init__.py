@@ -4,6 +4,7 @@ written chunk by chunk and read as an xarray Dataset (``open_scan``), ``scan`` i
 (resumable; in-process or on a Dask cluster: ``local_client``), with optional sensitivity
 and Lyapunov outputs (``TangentOutputs``)."""
 
+from .._public import expose
 from ._classify import (
     Classifier,
     TangentOutputs,
@@ -15,7 +16,7 @@ from ._classify import (
 from ._executor import local_client
 from ._sampling import KINDS, Sample, apply_points
 from ._scan import ClusterLost, auto_points_per_chunk, scan
-from ._store import Layout, chunk_seconds, fate_counts, open_scan
+from ._store import ZARR, Layout, chunk_seconds, fate_counts, open_scan
 
 __all__ = [
     "ClusterLost",
@@ -23,6 +24,7 @@ __all__ = [
     "KINDS",
     "Layout",
     "Sample",
+    "ZARR",
     "apply_points",
     "auto_points_per_chunk",
     "chunk_seconds",
@@ -36,3 +38,5 @@ __all__ = [
     "scan",
     "TangentOutputs",
 ]
+
+expose(globals())

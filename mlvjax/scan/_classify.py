@@ -1,7 +1,8 @@
 """Per-trajectory classes of a scan: fates, U-turns, jackknifes, speeds and rates."""
 
-from dataclasses import dataclass
+from typing import Any
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,16 +17,14 @@ def platform_names(N: int) -> list[str]:
     return ["sleigh"] + [f"trailer{i}" for i in range(1, N + 1)]
 
 
-@dataclass(frozen=True)
-class TangentOutputs:
+class TangentOutputs(eqx.Module):
     """Optional per-point outputs from tangent vectors (``mlvjax.theory``), part of a scan's
     definition.
 
     sensitivity: d v1(T) / d y(0), the variable "d_v1_d_y0" over a "component" dimension
         (v1, omega, phi1..phiN), by one reverse pass over the plain scan's own solve
-        (``solve_with_final_speed_gradients``: the classification is the plain scan's; a
-        variational solve in its place, forward mode, cost 4.6x the plain scan where this
-        costs 2.5-2.8x).
+        (``solve_with_final_speed_gradients``: the classification is the plain scan's, and
+        one reverse pass costs less than the variational solve's n forward tangents).
     lyapunov: the finite-time Lyapunov spectrum over [0, T], "lyapunov" over an "exponent"
         dimension (descending), and "divergence_mean" (their sum, by the phase-volume law),
         re-orthonormalised every ``interval`` (``lyapunov_spectrum``).
@@ -40,7 +39,7 @@ class TangentOutputs:
     interval: float = 1.0
     parameters: bool = False
 
-    def __post_init__(self):
+    def __check_init__(self):
         for name in ("sensitivity", "lyapunov", "parameters"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
@@ -67,7 +66,7 @@ def output_spec(
     (names: the sample's coordinates, whose parameters "d_v1_d_param" runs over).
     One variable per platform for the U-turns (no extra dimension, so a scan's Dataset turns
     into a flat table by ``to_dataframe()``)."""
-    spec = {
+    spec: dict[str, tuple[Any, ...]] = {
         "point_index": (np.int64, -1, {"long_name": "index of the point in the sample"}),
         "result": (np.int32, -1, {"long_name": "diffrax result code (0: reached T)"}),
         "num_steps": (np.int64, -1, {"long_name": "integrator steps, rejected ones included"}),
@@ -148,11 +147,20 @@ def output_spec(
             {"long_name": "d v1(T) / d (scanned parameter)"},
             ("parameter", parameter_coordinates(names)),
         )
+    for name, (_, _, attrs, *_) in spec.items():  # counts, codes and flags: dimensionless
+        attrs.setdefault("units", OUTPUT_UNITS.get(name, "1"))
     return spec
 
 
-@dataclass(frozen=True)
-class Classifier:
+# the units of the outputs that are not counts, codes or flags, where the spec leaves them
+OUTPUT_UNITS = {
+    "rate": "length^3 / time^4",
+    "d_v1_d_y0": "(length / time) / (the unit of the component)",
+    "d_v1_d_param": "(length / time) / (the unit of the parameter)",
+}
+
+
+class Classifier(eqx.Module):
     """Thresholds of the per-trajectory classes (all explicit, stored with the scan).
 
     n_save: saves per trajectory, evenly spaced over [0, T] (U-turns and jackknifes are
@@ -174,7 +182,7 @@ class Classifier:
     jackknife_tol: float = 0.1
     settle_tol: float = 1e-3
 
-    def __post_init__(self):
+    def __check_init__(self):
         if not (isinstance(self.n_save, int) and self.n_save >= 3):
             raise ValueError(f"Classifier: n_save must be an integer >= 3, got {self.n_save!r}")
         for name, lo, hi in (("accel_from", 0.0, 1.0), ("jackknife_tol", 0.0, np.pi)):

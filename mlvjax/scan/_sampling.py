@@ -11,7 +11,6 @@ Names of coordinates (``apply_points``): "v1", "omega", "phi1".."phiN" (the init
 
 import math
 import re
-from dataclasses import dataclass
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -22,9 +21,43 @@ _BLOCK = 4096  # random points are drawn in fixed blocks, so chunking cannot cha
 # a coordinate name: v1 | omega | phiI | (vehicle|rotor).FIELD[i]: groups (state, I, owner, FIELD, i)
 COORDINATE = re.compile(r"^(?:(v1|omega)|phi(\d+)|(vehicle|rotor)\.([A-Za-z_]\w*)(?:\[(\d+)\])?)$")
 
+# the units of the parameter fields a scan can name (the paper's: any consistent set)
+FIELD_UNITS = {
+    "m0": "mass",
+    "m": "mass",
+    "mass": "mass",
+    "mu": "mass",
+    "I0": "mass length^2",
+    "I": "mass length^2",
+    "J": "mass length^2",
+    "a0": "length",
+    "a": "length",
+    "b": "length",
+    "c": "length",
+    "d0": "length",
+    "period": "time",
+    "cos": "mass length^2 / time",
+    "sin": "mass length^2 / time",
+    "values": "mass length^2 / time",
+}
 
-@dataclass(frozen=True)
-class Sample:
+
+def coordinate_attrs(name: str) -> dict:
+    """long_name and units of a sample coordinate (v1, omega, phiI, vehicle.FIELD[i],
+    rotor.FIELD[i])."""
+    match = COORDINATE.match(name)
+    if match is None:
+        raise ValueError(f"unknown coordinate {name!r}")
+    state, trailer, owner, field, _ = match.groups()
+    if state is not None:
+        unit = "length / time" if state == "v1" else "rad / time"
+        return {"long_name": f"initial {state}", "units": unit}
+    if trailer is not None:
+        return {"long_name": f"initial angle phi_{trailer} of trailer {trailer}", "units": "rad"}
+    return {"long_name": f"{owner} parameter {name}", "units": FIELD_UNITS.get(field, "1")}
+
+
+class Sample(eqx.Module):
     """A point set over named coordinates.
 
     names: the coordinates (see the module doc). kind: "grid" (the Cartesian product of
@@ -42,13 +75,15 @@ class Sample:
     n: int = 0
     seed: int = 0
 
-    def __post_init__(self):
-        object.__setattr__(self, "names", tuple(self.names))
-        object.__setattr__(self, "lo", tuple(float(x) for x in np.atleast_1d(self.lo)))
-        object.__setattr__(self, "hi", tuple(float(x) for x in np.atleast_1d(self.hi)))
-        object.__setattr__(
-            self, "shape", tuple(int(x) for x in np.atleast_1d(self.shape)) if self.shape else ()
-        )
+    def __init__(self, names, kind: str, lo, hi, shape=(), n: int = 0, seed: int = 0):
+        self.names = tuple(names)
+        self.kind = kind
+        self.lo = tuple(float(x) for x in np.atleast_1d(lo))
+        self.hi = tuple(float(x) for x in np.atleast_1d(hi))
+        self.shape = tuple(int(x) for x in np.atleast_1d(shape)) if np.size(shape) else ()
+        self.n, self.seed = n, seed
+
+    def __check_init__(self):
         d = len(self.names)
         if d == 0:
             raise ValueError("Sample: names must list at least one coordinate")

@@ -139,7 +139,9 @@ class ChunkTask:
         """d v1(T) / d each scanned parameter coordinate, (points, parameters)."""
         columns = []
         for name in parameter_coordinates(self.layout.sample.names):
-            _, _, owner, field, index = COORDINATE.match(name).groups()
+            match = COORDINATE.match(name)
+            assert match is not None  # the sample checked its names
+            _, _, owner, field, index = match.groups()
             g = getattr(g_vehicle if owner == "vehicle" else g_rotor, field)
             columns.append(g if index is None else g[:, int(index)])
         return np.stack(columns, axis=-1)
@@ -174,7 +176,7 @@ class ChunkTask:
             sol = simulate(
                 veh, rot, y, self.T, saveat=saves, settings=self.settings, batch=self.batch
             )
-        out = classify(sol, veh, rot, self.classifier)
+        out: dict[str, Any] = classify(sol, veh, rot, self.classifier)
         if tangents.sensitivity:
             out["d_v1_d_y0"] = grads[2] if tangents.parameters else grads
         if tangents.parameters:

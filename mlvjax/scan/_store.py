@@ -29,18 +29,19 @@ import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
 from .._io import create_exclusive, fingerprint, versions, write_atomic
 from ._classify import TRAILING_DIMS, TangentOutputs, output_spec
-from ._sampling import Sample
+from ._sampling import Sample, coordinate_attrs
 
 CLAIM = "mlvjax-scan.json"
 READY = "mlvjax-ready"
-ZARR = "scan.zarr"
+ZARR = "scan.zarr"  # the store's zarr group, inside the scan's folder
 CHUNKS_GROUP = "chunks"
-STORE_FORMAT = 2  # 1: the .npz chunks of mlvjax 0.2; 2: zarr through xarray
+STORE_FORMAT = 2  # 1: .npz chunks; 2: zarr through xarray
 _READY_WAIT_S = 120.0
 
 
@@ -114,7 +115,7 @@ def claim(path: Path, definition: dict) -> tuple[dict, bool]:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     fp = fingerprint(definition)
-    meta = {
+    meta: dict[str, Any] = {
         "format": STORE_FORMAT,
         "fingerprint": fp,
         "store_id": uuid.uuid4().hex,  # this store, apart from any other of the same scan
@@ -147,7 +148,7 @@ def read_claim(path: Path) -> dict:
         raise ValueError(
             f"{path} is not a scan store (no {CLAIM})"
             + (
-                "; it is a store of mlvjax 0.2 (.npz chunks): rerun the scan into a new folder"
+                "; it is a store of an earlier format (.npz chunks): rerun the scan into a new folder"
                 if old
                 else ""
             )
@@ -194,7 +195,7 @@ def layout_of(meta: dict) -> Layout:
     return Layout(Sample(**{**s, "names": tuple(s["names"])}), d["points_per_chunk"])
 
 
-def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
+def create_store(path: Path, meta: dict, N: int, mode: Literal["w", "w-"] = "w-") -> None:
     """The empty store (metadata, coordinates, fill values; no data chunks), then the ready
     marker. Called by the process that created the claim; the others wait for the marker
     (``wait_ready``)."""
@@ -215,16 +216,24 @@ def create_store(path: Path, meta: dict, N: int, mode: str = "w-") -> None:
             d, sh, ch = dims + (dim,), shape + (len(values),), chunks + (len(values),)
             # stored as indices, the names in an attribute (zarr format 3 has no string
             # type in its specification yet); open_scan puts the names back
-            extra_coords[dim] = (dim, np.arange(len(values)), {"names": " ".join(map(str, values))})
+            extra_coords[dim] = (
+                dim,
+                np.arange(len(values)),
+                {"names": " ".join(map(str, values)), "long_name": f"{dim} index", "units": "1"},
+            )
         data[name] = (d, da.full(sh, fill, dtype=dtype, chunks=ch), attrs)
         encoding[name] = {"chunks": ch, "fill_value": fill}
     sample = layout.sample
     if sample.kind == "grid":
-        coords = {n: (n, ax) for n, ax in zip(sample.names, sample.axes())}
+        coords = {n: (n, ax, coordinate_attrs(n)) for n, ax in zip(sample.names, sample.axes())}
     else:
         pts = sample.points(0, sample.n_points)
-        coords = {n: ("point", pts[:, j]) for j, n in enumerate(sample.names)}
-        coords["point"] = ("point", np.arange(sample.n_points))
+        coords = {n: ("point", pts[:, j], coordinate_attrs(n)) for j, n in enumerate(sample.names)}
+        coords["point"] = (
+            "point",
+            np.arange(sample.n_points),
+            {"long_name": "index of the point in the sample", "units": "1"},
+        )
     coords.update(extra_coords)
     attrs = {
         "mlvjax_fingerprint": meta["fingerprint"],
@@ -271,8 +280,11 @@ def _made(path: Path, meta: dict) -> bool:
 
     try:
         group = zarr.open_group(str(Path(path) / ZARR), mode="r")
-        return group.attrs.get("mlvjax_fingerprint") == meta["fingerprint"] and all(
-            k in group[CHUNKS_GROUP] for k in ("done", "checksum", "seconds")
+        chunks = group[CHUNKS_GROUP]
+        return (
+            group.attrs.get("mlvjax_fingerprint") == meta["fingerprint"]
+            and isinstance(chunks, zarr.Group)
+            and all(k in chunks for k in ("done", "checksum", "seconds"))
         )
     except Exception:  # noqa: BLE001  (absent, partial or unreadable: not made)
         return False
@@ -434,7 +446,7 @@ def open_scan(path, *, check: bool = True):
                 + (f" (and {more} more)" if more else "")
                 + "; rerun the scan to recompute them"
             )
-        usable = status.sound
+        usable: Any = status.sound
     else:
         per = xr.open_zarr(path / ZARR, group=CHUNKS_GROUP, consolidated=False, chunks=None)
         usable = np.flatnonzero(per["done"].values)
@@ -444,8 +456,9 @@ def open_scan(path, *, check: bool = True):
     if len(usable) < layout.n_chunks:
         ds = _fill_unfinished(ds, layout, usable)
     for dim in set(TRAILING_DIMS.values()) & set(ds.dims):  # the names of their entries
-        names = ds[dim].attrs["names"].split()
-        ds = ds.assign_coords({dim: [int(x) if x.isdigit() else x for x in names]})
+        attrs = dict(ds[dim].attrs)
+        names = attrs.pop("names").split()
+        ds = ds.assign_coords({dim: (dim, [int(x) if x.isdigit() else x for x in names], attrs)})
     n_chunks, n_done = layout.n_chunks, len(usable)
     ds.attrs.update(complete=n_done == n_chunks, chunks_done=n_done, chunks_total=n_chunks)
     return ds
@@ -458,10 +471,10 @@ def _fill_unfinished(ds, layout: Layout, usable):
     import dask.array as da
     import xarray as xr
 
-    keep = np.zeros(layout.shape, bool)
+    done = np.zeros(layout.shape, bool)
     for c in usable:
-        keep[tuple(layout.region(c).values())] = True
-    keep = xr.DataArray(da.from_array(keep, chunks=layout.chunk_shape), dims=layout.dims)
+        done[tuple(layout.region(c).values())] = True
+    keep = xr.DataArray(da.from_array(done, chunks=layout.chunk_shape), dims=layout.dims)
     return ds.assign({k: v.where(keep, v.encoding["fill_value"]) for k, v in ds.data_vars.items()})
 
 

@@ -8,6 +8,7 @@ adds the variational equations to any of them, ``WithPose`` the pose), ``simulat
 ``Solution``.
 """
 
+from .._public import expose
 from ._engines import (
     AbstractEngine,
     BatchSettings,
@@ -69,3 +70,5 @@ __all__ = [
     "split_tangent_state",
     "tangent_state",
 ]
+
+expose(globals())

@@ -177,6 +177,7 @@ def solve_one(form, settings: SolverSettings, params, rotor, y0, t0, t1, saveat)
     # A save at a requested time (t0, ts) was reached where its time is that time, a step's
     # save where its time is finite, a t1 save where the solve succeeded (its time stays
     # where the solve stopped); the times of unreached requested saves are inf
+    assert sol.ts is not None and sol.ys is not None  # saveat saves
     subs, requested = saveat.subs, []
     if subs.t0:
         requested.append(jnp.reshape(t0, (1,)))

@@ -21,6 +21,7 @@ its final and saved states differentiable in reverse mode by a discrete adjoint.
 """
 
 import math
+import typing
 
 import diffrax
 import equinox as eqx
@@ -126,7 +127,7 @@ class _Lockstep:
         error_scale=None,
         held_stages=False,
     ):
-        solver = settings.solver
+        solver = typing.cast(diffrax.AbstractERK, settings.solver)  # supports() checked it
         self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
         self.error_order = solver.error_order(diffrax.ODETerm(lambda t, y, args: y))

@@ -75,7 +75,11 @@ class AbstractForm(eqx.Module):
     inertial: ClassVar[bool] = False  # holds for k = 0 only
     rescaled_time: ClassVar[bool] = False  # the independent variable is not t
     holds_pose: ClassVar[bool] = False  # the state holds (x, y, psi)
-    held_stages: ClassVar[bool] = False  # the ensemble engine holds each stage (see above)
+
+    @property
+    def held_stages(self) -> bool:
+        """Whether the ensemble engine holds each stage (see above): not by default."""
+        return False
 
     @abc.abstractmethod
     def vector_field(self, t, y, params, rotor) -> jax.Array: ...
@@ -402,7 +406,7 @@ class TangentForm(AbstractForm):
             if self.frame:  # continuous QR (see vector_field): column j of Q S, and M_jj
                 # J Q and M's lower triangle (all that S and the logs use) held: each feeds
                 # many rows, which XLA's CPU runtime would otherwise recompute them in (the
-                # standard batch's frame solve 7.6 s -> 5.7-6.2 s, 2048 trajectories)
+                # frame's solve about a quarter faster)
                 JV = [list(hold(*col)) for col in JV]
                 low = [(i, j) for i in range(k) for j in range(i + 1)]
                 M = dict(zip(low, hold(*[sum(q * g for q, g in zip(V[i], JV[j])) for i, j in low])))

@@ -110,6 +110,26 @@ class SolverSettings(eqx.Module):
         """A copy with some fields changed (checked like the constructor's)."""
         return replace_fields(self, changes)
 
+    def __repr__(self) -> str:
+        """The settings with their tolerances as numbers (``rtol=1e-08``, not an array's
+        shape), as signatures and ``help()`` show the defaults."""
+
+        def value(x):
+            try:
+                return repr(float(x))
+            except Exception:  # noqa: BLE001  (traced or batched: the array's own repr)
+                return repr(x)
+
+        fields = [
+            f"solver={self.solver!r}",
+            f"rtol={value(self.rtol)}",
+            f"atol={value(self.atol)}",
+            f"dt0={None if self.dt0 is None else value(self.dt0)}",
+            f"max_steps={self.max_steps}",
+            f"adjoint={self.adjoint!r}",
+        ]
+        return f"SolverSettings({', '.join(fields)})"
+
     def controller(self, error_scale=None) -> diffrax.PIDController:
         """diffrax's PID controller with these tolerances. error_scale(y0, y1, rtol, atol):
         the scale each entry's error is measured against (the state on axis 0; None:

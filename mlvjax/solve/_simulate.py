@@ -339,8 +339,7 @@ def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None):
     per_call = n_dev * n_chunks
     call, w = np.divmod(j, per_call)
     # in rounds of n_dev chunks, forth then back (0, 1, 1, 0 for two devices of two
-    # chunks: 8770 loop iterations on the slower device where in turn gave 9078, 2048
-    # trajectories of the standard batch; unsorted 9925)
+    # chunks), which evens the devices' loop iterations better than in turn
     rnd, w = np.divmod(w, n_dev)
     device, slot = np.where(rnd % 2 == 0, w, n_dev - 1 - w), rnd
     position = ((call * n_dev + device) * n_chunks + slot) * chunk + lane

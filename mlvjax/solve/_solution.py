@@ -208,38 +208,46 @@ class Solution(eqx.Module):
             time = np.nanmax(finite, axis=0) if np.isfinite(finite).any(axis=0).all() else finite[0]
         per_save, per_trailer = bdims + ("time",), bdims + ("time", "trailer")
         data = {
-            "t": (per_save, np.asarray(self.t), {"long_name": "physical time t"}),
+            "t": (per_save, np.asarray(self.t), _attrs("physical time t", "time")),
             "v1": (
                 per_save,
                 np.asarray(self.v1),
-                {"long_name": "speed of the sleigh's wheel pair along its axis"},
+                _attrs("speed of the sleigh's wheel pair along its axis", "length / time"),
             ),
             "omega": (
                 per_save,
                 np.asarray(self.omega),
-                {"long_name": "angular velocity of the sleigh"},
+                _attrs("angular velocity of the sleigh", "rad / time"),
             ),
             "phi": (
                 per_trailer,
                 np.asarray(self.phi),
-                {"long_name": "angle of trailer i relative to the sleigh"},
+                _attrs("angle of trailer i relative to the sleigh", "rad"),
             ),
-            "theta": (per_trailer, np.asarray(self.theta), {"long_name": "theta_i of eq_theta_i"}),
+            "theta": (per_trailer, np.asarray(self.theta), _attrs("theta_i of eq_theta_i", "rad")),
             "result": (
                 bdims,
                 np.asarray(self.result),
-                {"long_name": "diffrax result code (0: reached t1)"},
+                _attrs("diffrax result code (0: reached t1)", "1"),
             ),
-            "num_steps": (bdims, np.asarray(self.num_steps), {"long_name": "integrator steps"}),
+            "num_steps": (bdims, np.asarray(self.num_steps), _attrs("integrator steps", "1")),
         }
         if self.form.holds_pose:
-            for name, text in (
-                ("x", "x of the sleigh's wheel pair"),
-                ("y", "y of the sleigh's wheel pair"),
-                ("psi", "heading of the sleigh"),
+            for name, text, unit in (
+                ("x", "x of the sleigh's wheel pair", "length"),
+                ("y", "y of the sleigh's wheel pair", "length"),
+                ("psi", "heading of the sleigh", "rad"),
             ):
-                data[name] = (per_save, np.asarray(getattr(self, name)), {"long_name": text})
-        coords = {"time": ("time", time), "trailer": ("trailer", np.arange(1, self.N + 1))}
+                data[name] = (per_save, np.asarray(getattr(self, name)), _attrs(text, unit))
+        time_attrs = (
+            _attrs("rescaled time tau (dt = sqrt(Phi0 / 2h) dtau)", "length")
+            if self.form.rescaled_time
+            else _attrs("time", "time")
+        )
+        coords = {
+            "time": ("time", time, time_attrs),
+            "trailer": ("trailer", np.arange(1, self.N + 1), _attrs("trailer index i", "1")),
+        }
         return xr.Dataset(
             data,
             coords=coords,
@@ -256,3 +264,9 @@ class Solution(eqx.Module):
         if failed:
             raise RuntimeError(f"{sum(failed.values())} trajectories failed: {failed}")
         return self
+
+
+def _attrs(long_name: str, units: str) -> dict:
+    """A variable's CF attributes; units in the paper's (any consistent length, mass and
+    time), "1" for counts and codes."""
+    return {"long_name": long_name, "units": units}

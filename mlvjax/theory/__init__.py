@@ -4,6 +4,7 @@ for other attractors, U-turns of the wheel-pair paths (Sec. 3), and the asymptot
 speedup (Proposition 2) in the public module ``asymptotics``; sensitivities to the initial
 state and Lyapunov spectra by the variational equations."""
 
+from .._public import expose
 from . import asymptotics
 from ._fixed_points import (
     FixedPoints,
@@ -51,3 +52,5 @@ __all__ = [
     "u_turns",
     "wrap_angle",
 ]
+
+expose(globals())

@@ -164,13 +164,11 @@ def solve_with_final_speed_gradients(
     vehicle and rotor with one copy per trajectory (see ``parameter_sensitivities``); NaN
     where a trajectory failed. On the ensemble engine the saves come from the forward pass
     that the discrete adjoint walks back (a scan's sensitivity d v1(T) / d y(0): the scan's
-    own solve with saves, then one backward pass: 2048 points of the standard batch, T =
-    200, 2.5-2.8x the plain scan, where the variational solve (n forward tangents in place
-    of the plain solve, ``sensitivities``) cost 4.6x). The inputs are checked first, then
-    the solve and the gradient run as one compiled program (its collectives between the
-    devices in one order: dispatched op by op, the sharded backward pass and the small
-    programs around it could wait on each other until XLA's CPU runtime aborted the
-    process, measured on the third call at 2048 trajectories)."""
+    own solve with saves, then one backward pass: cheaper than the n forward tangents of
+    ``sensitivities``). The inputs are checked first, then the solve and the gradient run
+    as one compiled program, so that its collectives between the devices run in one order
+    (dispatched op by op, the sharded backward pass and the small programs around it can
+    wait on each other until XLA's CPU runtime aborts the process)."""
     check_settings(settings, batch)
     _, y0, _, t1 = _check_inputs(form, vehicle, rotor, y0, 0.0, t1, False)
     shape = y0.shape[:-1]
@@ -274,14 +272,13 @@ def lyapunov_spectrum(
         ends[-1] = t1
     V = np.broadcast_to(V, y0.shape[:-1] + (n, k))
     # one ensemble solve where the engine applies: the whole spectrum by the continuous QR
-    # method (2048 trajectories, T = 200, interval 1: 3292 steps a trajectory against
-    # 8894 for Benettin, whose fastest-shrinking column needs steps of its own), fewer
-    # exponents by Benettin inside the solve (the largest alone, interval 4: 1.9 s against
-    # 3.4 s by segments)
+    # method (its steps are the base's; Benettin's fastest-shrinking column needs steps of
+    # its own, docs/lyapunov.md), fewer exponents by Benettin inside the solve (cheaper
+    # than solving segment by segment)
     engine = EnsembleEngine() if batch.engine is None else batch.engine
     in_one_solve = (
         isinstance(engine, EnsembleEngine)
-        and engine.supports(settings, diffrax.SaveAt(ts=ends), form) is None
+        and engine.supports(settings, diffrax.SaveAt(ts=jnp.asarray(ends)), form) is None
     )
     tform = TangentForm(form, None if k == n else k, control=control, frame=in_one_solve and k == n)
     run = _spectrum_in_one_solve if in_one_solve else _spectrum_by_segments

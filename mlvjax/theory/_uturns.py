@@ -50,6 +50,7 @@ def _solve_to_event(settings: SolverSettings, params, rotor, y0, t0, t1, armed, 
     sol = settings.diffeqsolve(
         ode_term(WithPose(PhiForm())), t0, t1, y0, args=(params, rotor), saveat=saveat, event=event
     )
+    assert sol.ts is not None and sol.ys is not None
     (t_end, path_t), (y_end, path_y) = sol.ts, sol.ys
     return t_end[-1], y_end[-1], result_code(sol.result), path_t, path_y
 
@@ -98,8 +99,8 @@ def u_turns(
     if y.shape != (N + 5,):
         raise ValueError(f"y0 must have N+2 = {N + 2} or N+5 entries, got shape {y.shape}")
     armed, disarmed = jnp.ones(N + 1, bool), jnp.zeros(N + 1, bool)
-    times = [[] for _ in range(N + 1)]
-    positions = [[] for _ in range(N + 1)]
+    times: list[list[float]] = [[] for _ in range(N + 1)]
+    positions: list[list[np.ndarray]] = [[] for _ in range(N + 1)]
     t, t_end_all = float(t0), float(t1)
     dead = 1e-9 * max(1.0, abs(t_end_all))
     signs = np.sign(np.asarray(platform_speeds(y, params)))

@@ -33,7 +33,8 @@ def test_energy_level_field_is_the_reduced_field_in_other_coordinates(N):
             == pytest.approx(
                 float(
                     jnp.sqrt(  # dt = sqrt(Phi0 / 2h) dtau
-                        mlvjax.Phi_functions(mlvjax.theta_from_phi(y[2:]), v)[0] / (2 * el[-1])
+                        mlvjax.model.Phi_functions(mlvjax.theta_from_phi(y[2:]), v)[0]
+                        / (2 * el[-1])
                     )
                 )
             )
@@ -91,7 +92,7 @@ def test_proposition_1(N):
     assert sum(k.startswith("saddle") for k in fp.kinds) == 2 ** (N + 1) - 2
     # on Sigma_+ the number of unstable directions is the number of phi_i = pi ... (sigma_i = -1)
     for state, n in zip(fp.states, fp.n_unstable):
-        sigma_i = np.cos(state[1:] @ mlvjax.B_matrix(N).T)
+        sigma_i = np.cos(state[1:] @ mlvjax.model.B_matrix(N).T)
         expected = np.sum(sigma_i < 0) if state[0] == 0 else 1 + np.sum(sigma_i > 0)
         assert n == expected
 

@@ -179,7 +179,7 @@ def _small_problem():
 def test_interrupted_run_resumes_to_the_same_result(tmp_path):
     fn, raw0 = _small_problem()
     full = maximize(fn, raw0, steps=6, checkpoint=tmp_path / "full.npz", progress=False)
-    assert full.stopped == "max_steps" and full.steps == 6
+    assert full.stopped == "budget_spent" and full.steps == 6
 
     def interrupt(step, value, params):
         if step == 3:
