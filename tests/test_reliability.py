@@ -211,6 +211,30 @@ def test_generated_bad_steering_values_name_the_key(kind, key, data):
     assert "\n" not in message and re.search(rf"\[objective\]:? {key}\b", message), message
 
 
+def test_a_rotor_with_batched_fields_it_does_not_declare_is_named():
+    """A user's rotor whose field holds a batch but declares no _event_ndim is refused by
+    name before compiling (its torque would otherwise be a vector inside the solve)."""
+
+    class Amp(mlvjax.model.AbstractRotor):
+        amp: jax.Array
+        period = 2 * np.pi
+
+        def k(self, t):
+            return self.amp * jnp.sin(t)
+
+    y0 = fig7_initial()
+    with pytest.raises(ValueError, match=r"rotor: Amp.kdot\(t\) has shape \(3,\).*_event_ndim"):
+        mlvjax.simulate(fig7_vehicle(), Amp(jnp.ones(3)), y0, 1.0)
+
+    class DeclaredAmp(Amp):
+        _event_ndim = {"amp": 0}
+
+    sol = mlvjax.simulate(fig7_vehicle(), DeclaredAmp(jnp.array([1.0, 2.0])), y0, 1.0)
+    one = mlvjax.simulate(fig7_vehicle(), DeclaredAmp(jnp.array(2.0)), y0, 1.0)
+    assert sol.v1.shape[0] == 2 and bool(jnp.all(sol.success))
+    np.testing.assert_allclose(sol.v1[1], one.v1, rtol=1e-12)
+
+
 def test_inputs_accepted_or_refused_rightly():
     assert mlvjax.SolverSettings(max_steps=np.int64(7)).max_steps == 7
     assert (
@@ -1036,3 +1060,24 @@ def test_a_killed_scheduler_is_one_line_and_exit_3(tmp_path, capsys):
     assert code == cli.EXIT_CLUSTER_LOST and "scheduler went away" in err, err
     assert len(err.strip().splitlines()) == 1
     assert 1 <= open_scan(out).attrs["chunks_done"] < 128
+
+
+@pytest.mark.slow  # a local cluster's worker process compiles the scan, ~30 s
+def test_an_error_on_a_worker_is_one_line_without_distributed_logs(tmp_path, capfd):
+    """A chunk that fails on a --workers process (its data file's path taken by a folder,
+    which no permission bit of root's can stand in for): the client reports the worker's
+    error in one line, naming the store, with none of distributed's logged tracebacks
+    (capfd: the worker process writes to the file descriptor, not to sys.stderr)."""
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(_TINY_SCAN)
+    out = tmp_path / "s"
+    args = ["basin", "--config", str(cfg), "--out", str(out), "--quiet"]
+    assert _run_cli(args, capfd)[0] == 0
+    (out / "scan.zarr" / "chunks" / "done" / "c" / "1").unlink()  # chunk 1 to recompute
+    _chunk_file(out, "v1_final", 1).unlink()
+    _chunk_file(out, "v1_final", 1).mkdir()  # its rewrite then fails on the worker
+    code, err = _run_cli([*args, "--workers", "1"], capfd)
+    assert code == cli.EXIT_WRITE_FAILED, err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("mlvjax: error:")
+    assert str(out) in err
+    assert open_scan(out).attrs["chunks_done"] == 1  # the other chunk is kept

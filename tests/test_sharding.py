@@ -95,3 +95,88 @@ def test_sharded_and_chunked_equal_unsharded(gradients):
     # a psum of the shared cotangents is a rendezvous of all devices, which XLA's CPU runtime
     # aborts after 40 s when one device's backward pass runs that much longer
     assert not out["collective"]
+
+
+FAULT_SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    import numpy as np
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import mlvjax
+    from mlvjax.model import AbstractRotor
+    from mlvjax.model.presets import fig7_vehicle
+    assert len(jax.devices()) == 2, jax.devices()
+
+    class Faulty(AbstractRotor):
+        # k = amp sin t; the torque of a lane with amp > 1.5 fails from t = 5 on: NaN, or
+        # a runtime check (eqx.error_if) that raises inside the compiled solve
+        amp: jax.Array
+        mode: str = eqx.field(static=True)
+        _event_ndim = {"amp": 0}
+        period = 2 * np.pi
+
+        def k(self, t):
+            return self.amp * jnp.sin(t)
+
+        def kdot(self, t):
+            kdot, bad = self.amp * jnp.cos(t), (self.amp > 1.5) & (t > 5.0)
+            if self.mode == "nan":
+                return jnp.where(bad, jnp.nan, kdot)
+            return eqx.error_if(kdot, bad, "injected fault")
+
+    amps = jnp.array([1.0, 1.1, 1.2, 1.3, 1.4, 1.45, 1.49, 2.0])
+    y0 = jnp.array([1.0, 0.1, 0.3, -0.2])
+    engine = {"ensemble": mlvjax.EnsembleEngine(2), "diffrax": mlvjax.DiffraxEngine(2)}[sys.argv[1]]
+
+    def solve(mode, amps, devices=None):
+        batch = mlvjax.BatchSettings(engine=engine, devices=devices)
+        return mlvjax.simulate(fig7_vehicle(), Faulty(amps, mode), y0, 20.0, batch=batch)
+
+    out = {}
+    sol = solve("nan", amps)  # over both devices, one lane failing
+    alone = solve("nan", amps[:-1], devices=jax.devices()[:1])
+    out["result"] = np.asarray(sol.result).tolist()
+    out["v1"] = np.asarray(sol.v1[..., -1]).tolist()
+    out["v1_alone"] = np.asarray(alone.v1[..., -1]).tolist()
+    try:
+        solve("error", amps)
+        out["raised"] = None
+    except Exception as e:
+        out["raised"] = [type(e).__name__, "injected fault" in str(e)]
+    if sys.argv[2] == "gradient":  # the same runtime check met in the backward pass
+        loss = lambda a: jnp.sum(solve("error", a).v1[..., -1])
+        try:
+            jax.grad(loss)(amps)
+            out["raised_in_gradient"] = None
+        except Exception as e:
+            out["raised_in_gradient"] = [type(e).__name__, "injected fault" in str(e)]
+    json.dump(out, sys.stdout)
+    """
+)
+
+
+@pytest.mark.parametrize(
+    "engine, gradient",
+    [
+        ("ensemble", False),
+        pytest.param("ensemble", True, marks=pytest.mark.slow),
+        pytest.param("diffrax", False, marks=pytest.mark.slow),
+    ],
+)
+def test_a_failing_lane_on_one_of_two_devices_is_its_own_result(engine, gradient):
+    # A sharded solve has no collective, so a device whose lane fails leaves no other
+    # device waiting: XLA's CPU runtime would abort the process after 40 s (exit 134) if
+    # one did. A NaN torque is that lane's result code; a runtime check is one exception.
+    env = dict(os.environ, MLVJAX_CPU_DEVICES="2")
+    args = [sys.executable, "-c", FAULT_SCRIPT, engine, "gradient" if gradient else "forward"]
+    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)
+    assert out["result"][:-1] == [0] * 7 and out["result"][-1] != 0
+    assert out["v1"][-1] == np.inf
+    np.testing.assert_allclose(out["v1"][:-1], out["v1_alone"], rtol=1e-12)
+    assert out["raised"] == ["EquinoxRuntimeError", True]
+    if gradient:
+        assert out["raised_in_gradient"] == ["EquinoxRuntimeError", True]

@@ -331,7 +331,7 @@ EXIT_INTERRUPTED = 130  # Ctrl-C: finished work (checkpoints, chunks) is kept
 def main(argv=None) -> int:
     """Run a command; returns its exit code (0 success, or one of the EXIT_ codes)."""
     args = build_parser().parse_args(argv)
-    from ..scan import ClusterLost
+    from ..scan import ChunkWriteFailed, ClusterLost
 
     _enable_compilation_cache()
     try:
@@ -343,9 +343,10 @@ def main(argv=None) -> int:
     except OSError as e:  # a file or folder that cannot be read or written
         where = e.filename or getattr(args, "out", None)
         where = f"{where}: " if where else ""
-        if e.errno in (errno.ENOSPC, errno.EDQUOT):
+        if isinstance(e, ChunkWriteFailed) or e.errno in (errno.ENOSPC, errno.EDQUOT):
+            remedy = "free space and " if e.errno in (errno.ENOSPC, errno.EDQUOT) else ""
             return _error(
-                f"{where}{e.strerror or e}: the work finished so far is kept; free space and "
+                f"{where}{e.strerror or e}: the work finished so far is kept; {remedy}"
                 "rerun to continue",
                 EXIT_WRITE_FAILED,
             )

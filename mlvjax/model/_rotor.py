@@ -25,7 +25,10 @@ class AbstractRotor(eqx.Module):
     """Base class of rotors. Subclasses define ``k``; ``kdot`` defaults to autodiff of ``k``.
 
     ``k`` and ``kdot`` take one rotor (no batch axes) and a scalar or array t; vmap over a
-    batch of rotors. ``mean_kdot_sq`` works on batches too.
+    batch of rotors. ``mean_kdot_sq`` works on batches too. A subclass whose array fields
+    may carry leading batch axes says how many axes each field has for one rotor in the
+    class variable ``_event_ndim`` (``{"amp": 0}`` for a scalar field ``amp``); without it
+    the rotor is never batched.
     """
 
     @abc.abstractmethod

@@ -15,10 +15,11 @@ from ._classify import (
 )
 from ._executor import local_client
 from ._sampling import KINDS, Sample, apply_points
-from ._scan import ClusterLost, auto_points_per_chunk, scan
+from ._scan import ChunkWriteFailed, ClusterLost, auto_points_per_chunk, scan
 from ._store import ZARR, Layout, chunk_seconds, fate_counts, open_scan
 
 __all__ = [
+    "ChunkWriteFailed",
     "ClusterLost",
     "Classifier",
     "KINDS",

@@ -207,6 +207,13 @@ def labels_for(rotor, N: int) -> list[str]:
 def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarray]:
     """The outputs of a batched solve saved on the classifier's grid (leading axis: the
     trajectories), as numpy arrays (see the module doc)."""
+    # a failed trajectory's unreached saves are inf: arithmetic on them is invalid, and
+    # every output of such a trajectory is replaced by its "not computed" value below
+    with np.errstate(invalid="ignore"):
+        return _classify(sol, rotor, classifier)
+
+
+def _classify(sol, rotor, classifier: Classifier) -> dict[str, np.ndarray]:
     ts = np.asarray(sol.ts)
     ys = np.asarray(sol.canonical)
     ok = np.asarray(sol.success)

@@ -310,11 +310,14 @@ def scan(
     )
     total = sum(layout.point_range(c)[1] - layout.point_range(c)[0] for c in todo)
     with tqdm(total=total, desc="scan", unit="pt", disable=not progress, smoothing=0.1) as bar:
-        if client is None:
-            for c in todo:
-                bar.update(task(c)["points"])
-        else:
-            _run_on_cluster(client, task, todo, bar)
+        try:
+            if client is None:
+                for c in todo:
+                    bar.update(task(c)["points"])
+            else:
+                _run_on_cluster(client, task, todo, bar)
+        except OSError as e:  # in this process or on a worker: the chunks done are kept
+            raise ChunkWriteFailed(e.errno, e.strerror or str(e), e.filename or str(store)) from e
     # every chunk was checked above or written now: no second read of the whole store
     return open_scan(store, check=False)
 
@@ -327,6 +330,11 @@ def _as_numpy(module):
 class ClusterLost(RuntimeError):
     """The Dask cluster went away during a scan (its scheduler lost, or no workers for
     ``NO_WORKERS_S`` seconds): the chunks written so far are kept, a rerun continues."""
+
+
+class ChunkWriteFailed(OSError):
+    """A chunk could not be written mid-scan (no space left, its path taken, a lost mount),
+    in this process or on a worker: the chunks written so far are kept, a rerun continues."""
 
 
 NO_WORKERS_S = 120.0  # a cluster without workers this long is given up on

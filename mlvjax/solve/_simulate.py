@@ -154,8 +154,16 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
         raise ValueError(
             f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}"
         )
-    if is_concrete(rotor, t0) and batch_shape(rotor) == ():
-        rotor.check_at(t0)
+    if batch_shape(rotor) == ():
+        shape = eqx.filter_eval_shape(lambda r: r.kdot(jnp.float64(0.0)), rotor).shape
+        if shape != ():
+            raise ValueError(
+                f"rotor: {type(rotor).__name__}.kdot(t) has shape {shape} for one t, not (): "
+                "a rotor whose fields carry batch axes names each field's own number of axes "
+                "in the class variable _event_ndim (e.g. _event_ndim = {'amp': 0})"
+            )
+        if is_concrete(rotor, t0):
+            rotor.check_at(t0)
     if form.inertial and not isinstance(rotor, ZeroRotor):
         raise ValueError(f"form {form.name} holds for k = 0 only: rotor must be a ZeroRotor")
     if kinematics:
