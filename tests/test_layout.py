@@ -128,3 +128,24 @@ def test_the_command_line_parses_without_jax_and_float64_holds_for_jax_imported_
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
     )
     assert out.stdout.split() == ["False", "False", "float64", str(len(os.sched_getaffinity(0)))]
+
+
+def test_the_lowest_versions_ci_installs_are_the_stated_lower_bounds():
+    """.ci/lowest.txt pins every direct dependency of the core and test installs at the
+    lower bound pyproject.toml states, so that CI's lowest leg tests what the ranges claim."""
+    import tomllib
+
+    from packaging.requirements import Requirement
+
+    root = PACKAGE.parent
+    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    bounds = {}
+    for line in project["dependencies"] + project["optional-dependencies"]["test"]:
+        req = Requirement(line)
+        (low,) = [s.version for s in req.specifier if s.operator == ">="]
+        bounds[req.name] = low
+    lines = (root / ".ci" / "lowest.txt").read_text().splitlines()
+    pins = dict(
+        line.split("==") for line in (x.strip() for x in lines) if line and not line[0] == "#"
+    )
+    assert pins == bounds

@@ -163,7 +163,8 @@ def test_reachable_target_is_reached_and_confirmed_by_another_solver(reach_two):
     assert np.all(np.abs(slopes) <= 1.0) and np.all(np.abs(np.asarray(found.rotor.values)) <= 3.0)
     tight = mlvjax.SolverSettings(solver=diffrax.Dopri8(), rtol=1e-12, atol=1e-12)
     again = steer_report(Reach(targets), vehicle, found.rotor, y0, horizon, settings=tight)
-    assert abs(again.miss[0] - report.miss[0]) < 1e-6
+    # the default solve (rtol 1e-8) places the end to a few 1e-7 of the distance travelled
+    assert abs(again.miss[0] - report.miss[0]) < 1e-6 * report.path_length[0]
     assert again.reached[0] and again.path_length[0] == pytest.approx(
         report.path_length[0], rel=1e-6
     )
@@ -216,7 +217,9 @@ def test_shipped_steering_config_runs_and_reports_its_miss(tmp_path, monkeypatch
     assert (out / "steer.png").stat().st_size > 10_000
     ds = xr.open_zarr(out / "steer.zarr")
     end = np.array([float(ds["x"][-1]), float(ds["y"][-1])])
-    assert np.hypot(*(end - np.array([350.0, 350.0]))) == pytest.approx(s["miss"][0], rel=1e-12)
+    # the path is a second solve, on other saves: equal to the solver's tolerance, not to
+    # the bit (a rounding difference can move one step-size decision)
+    assert np.hypot(*(end - np.array([350.0, 350.0]))) == pytest.approx(s["miss"][0], rel=1e-6)
     assert {"k", "kdot", "wheel_x"} <= set(ds.data_vars)
     assert float(np.max(np.abs(ds["kdot"].values))) <= 1.0
 
@@ -229,6 +232,7 @@ def test_shipped_steering_config_reaches_its_target(tmp_path, monkeypatch, capsy
     assert ": reached" in printed
 
 
+@pytest.mark.slow  # two batches of optimisations compiled (~35 s); reach_two runs one
 def test_restarts_keep_each_targets_best_start():
     """More starts never miss by more: each target keeps its best start, and the first
     start (k = 0) runs as it does alone (adam's steps are per parameter)."""

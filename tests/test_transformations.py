@@ -70,7 +70,8 @@ def _problem(name):
     "name",
     [
         "phi",
-        "pose",
+        # the pose: a long compile; test_steering checks pose gradients in the default run
+        pytest.param("pose", marks=pytest.mark.slow),
         pytest.param("theta", marks=pytest.mark.slow),
         pytest.param("tangent", marks=pytest.mark.slow),
         pytest.param("general", marks=pytest.mark.slow),
