@@ -140,6 +140,8 @@ FAULT_SCRIPT = textwrap.dedent(
     out["result"] = np.asarray(sol.result).tolist()
     out["v1"] = np.asarray(sol.v1[..., -1]).tolist()
     out["v1_alone"] = np.asarray(alone.v1[..., -1]).tolist()
+    jitted = jax.jit(lambda a: solve("nan", a).result)(amps)  # the sharded program, traced
+    out["result_jit"] = np.asarray(jitted).tolist()
     try:
         solve("error", amps)
         out["raised"] = None
@@ -160,7 +162,7 @@ FAULT_SCRIPT = textwrap.dedent(
 @pytest.mark.parametrize(
     "engine, gradient",
     [
-        ("ensemble", False),
+        pytest.param("ensemble", False, marks=pytest.mark.slow),  # a subprocess, ~15 s
         pytest.param("ensemble", True, marks=pytest.mark.slow),
         pytest.param("diffrax", False, marks=pytest.mark.slow),
     ],
@@ -175,7 +177,7 @@ def test_a_failing_lane_on_one_of_two_devices_is_its_own_result(engine, gradient
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout)
     assert out["result"][:-1] == [0] * 7 and out["result"][-1] != 0
-    assert out["v1"][-1] == np.inf
+    assert out["v1"][-1] == np.inf and out["result_jit"] == out["result"]
     np.testing.assert_allclose(out["v1"][:-1], out["v1_alone"], rtol=1e-12)
     assert out["raised"] == ["EquinoxRuntimeError", True]
     if gradient:

@@ -13,6 +13,7 @@ step counts are returned: a failed trajectory is flagged (and warned about), nev
 for the whole batch.
 """
 
+import contextlib
 import math
 import warnings
 
@@ -232,7 +233,10 @@ def simulate(
     check_settings(settings, batch)
     form, y0, t0, t1 = _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics)
     saveat = _as_saveat(saveat, t0, t1)
-    params = vehicle.reduced()
+    # a concrete vehicle's parameters are computed now, even under an outer jit, so that the
+    # batch shares them as constants (_solve_batch) rather than copying traced ones per lane
+    with jax.ensure_compile_time_eval() if is_concrete(vehicle) else contextlib.nullcontext():
+        params = vehicle.reduced()
     shape = broadcast_batch_shapes(
         {"y0": y0.shape[:-1], "vehicle": params.batch_shape, "rotor": batch_shape(rotor)}
     )
@@ -299,6 +303,12 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
     params_batched = params.batch_shape != () or not is_concrete(params)
     if params_batched:
         params = reshape_batch(broadcast_batch(params, shape), len(shape), (n_total,))
+    elif not is_concrete(rotor, y0, shared):
+        # traced around concrete parameters (simulate computes them at trace time): values
+        # the program reads, not constants for XLA to fold, so that the arithmetic rounds
+        # as a plain call's does, bit for bit
+        arrays, static = eqx.partition(params, eqx.is_array)
+        params = eqx.combine(jax.lax.optimization_barrier(arrays), static)
     y0 = jnp.broadcast_to(y0, tuple(shape) + y0.shape[-1:]).reshape(n_total, -1)
     in_axes = (
         eqx.if_array(0) if params_batched else None,
