@@ -224,7 +224,8 @@ def fig4_to_6(out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     fig = Figure(figsize=(12, 5.5), layout="constrained")
     for k, (case, (mu_name, _, _)) in enumerate(FIG4_PANELS.items()):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        # a 3-D Axes, whose scatter and text take z: some matplotlib stubs type it as 2-D
+        ax: Any = fig.add_subplot(1, 2, k + 1, projection="3d")
         _, el, _ = runs[case]
         ys = np.asarray(el.ys)[:, :3]
         ax.plot(ys[:, 0], ys[:, 1], ys[:, 2], color="tab:blue", lw=1.4)

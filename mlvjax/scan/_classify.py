@@ -236,7 +236,7 @@ def _classify(sol, rotor, classifier: Classifier) -> dict[str, np.ndarray]:
         rate = rate / (np.asarray(asymptotics.Delta(red, rotor)) * np.ones(len(ok)))
         fate = _driven_fates(ts[0], v1, rate, red, rotor, classifier)
     fate = np.where(ok, fate, 0)
-    out = {
+    out: dict[str, np.ndarray] = {
         "result": np.asarray(sol.result).astype(np.int32),
         "num_steps": np.asarray(sol.num_steps).astype(np.int64),
         "fate": fate.astype(np.int32),

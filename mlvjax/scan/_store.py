@@ -35,7 +35,7 @@ import numpy as np
 
 from .._io import create_exclusive, fingerprint, versions, write_atomic
 from ._classify import TRAILING_DIMS, TangentOutputs, output_spec
-from ._sampling import Sample, coordinate_attrs
+from ._sampling import AbstractSample, Grid, coordinate_attrs
 
 CLAIM = "mlvjax-scan.json"
 READY = "mlvjax-ready"
@@ -55,12 +55,12 @@ class Layout:
     every chunk is a contiguous range of point indices and one zarr chunk.
     """
 
-    sample: Sample
+    sample: AbstractSample
     points_per_chunk: int
 
     @property
     def dims(self) -> tuple[str, ...]:
-        return self.sample.names if self.sample.kind == "grid" else ("point",)
+        return self.sample.names if isinstance(self.sample, Grid) else ("point",)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -192,7 +192,7 @@ def check_claimed(path: Path, fingerprint_: str, store_id_: str) -> None:
 def layout_of(meta: dict) -> Layout:
     d = meta["definition"]
     s = d["sample"]
-    return Layout(Sample(**{**s, "names": tuple(s["names"])}), d["points_per_chunk"])
+    return Layout(AbstractSample.from_dict(s), d["points_per_chunk"])
 
 
 def create_store(path: Path, meta: dict, N: int, mode: Literal["w", "w-"] = "w-") -> None:
@@ -224,7 +224,7 @@ def create_store(path: Path, meta: dict, N: int, mode: Literal["w", "w-"] = "w-"
         data[name] = (d, da.full(sh, fill, dtype=dtype, chunks=ch), attrs)
         encoding[name] = {"chunks": ch, "fill_value": fill}
     sample = layout.sample
-    if sample.kind == "grid":
+    if isinstance(sample, Grid):
         coords = {n: (n, ax, coordinate_attrs(n)) for n, ax in zip(sample.names, sample.axes())}
     else:
         pts = sample.points(0, sample.n_points)
@@ -356,7 +356,7 @@ def _check_layout(path: Path, ds, meta: dict, layout: Layout) -> None:
     sample = layout.sample
     expected = (
         dict(zip(sample.names, sample.axes()))
-        if sample.kind == "grid"
+        if isinstance(sample, Grid)
         else dict(zip(sample.names, sample.points(0, sample.n_points).T))
     )
     for name, values in expected.items():
@@ -404,7 +404,7 @@ def check_store(path: Path, meta: dict) -> StoreStatus:
             continue
         start, stop = layout.point_range(c)
         try:
-            block = {k: np.asarray(ds[k].isel(layout.region(c)).values) for k in names}
+            block = {str(k): np.asarray(ds[k].isel(layout.region(c)).values) for k in names}
         except Exception as e:  # noqa: BLE001 - a truncated chunk file fails to decode
             damaged[c] = f"unreadable ({type(e).__name__}: {e})"
             continue

@@ -205,7 +205,7 @@ def check_proposition2(
         )
     else:
         factor = finite_speed_factor(jnp.asarray(v1[..., in_last]), red, rotor)
-    factor = np.mean(np.asarray(factor), axis=-1)
+    mean_factor = np.mean(np.asarray(factor), axis=-1)
     fit = fit_power_law(ts, v1, last)
     dense = ts >= float(t1) - 2 * period
     td = ts[dense]
@@ -238,7 +238,7 @@ def check_proposition2(
         "Delta": D,
         "rate_last": np.asarray(rate_last) / D,
         "rate_err": np.asarray(rate_err) / D,
-        "rate_finite_speed": np.asarray(rate_last) / (D * factor),
+        "rate_finite_speed": np.asarray(rate_last) / (D * mean_factor),
         "rate_prev": np.asarray(rate_prev) / D,
         "exponent": np.asarray(fit["exponent"]),
         "exponent_end": np.asarray(local_exponent(ts[-n_dense:], v1[..., -n_dense:]).mean(-1)),
