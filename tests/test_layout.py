@@ -144,8 +144,6 @@ def test_the_lowest_versions_ci_installs_are_the_stated_lower_bounds():
         req = Requirement(line)
         (low,) = [s.version for s in req.specifier if s.operator == ">="]
         bounds[req.name] = low
-    lines = (root / ".ci" / "lowest.txt").read_text().splitlines()
-    pins = dict(
-        line.split("==") for line in (x.strip() for x in lines) if line and not line[0] == "#"
-    )
+    lines = [x.strip() for x in (root / ".ci" / "lowest.txt").read_text().splitlines()]
+    pins = dict(line.split("==") for line in lines if line and not line.startswith("#"))
     assert pins == bounds

@@ -155,7 +155,7 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
         raise ValueError(
             f"rotor must be a mlvjax rotor (AbstractRotor), got {type(rotor).__name__}"
         )
-    if batch_shape(rotor) == ():
+    if getattr(type(rotor), "_event_ndim", None) is None:  # a class that declares no batching
         shape = eqx.filter_eval_shape(lambda r: r.kdot(jnp.float64(0.0)), rotor).shape
         if shape != ():
             raise ValueError(
@@ -163,8 +163,8 @@ def _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics):
                 "a rotor whose fields carry batch axes names each field's own number of axes "
                 "in the class variable _event_ndim (e.g. _event_ndim = {'amp': 0})"
             )
-        if is_concrete(rotor, t0):
-            rotor.check_at(t0)
+    if is_concrete(rotor, t0) and batch_shape(rotor) == ():
+        rotor.check_at(t0)
     if form.inertial and not isinstance(rotor, ZeroRotor):
         raise ValueError(f"form {form.name} holds for k = 0 only: rotor must be a ZeroRotor")
     if kinematics:
@@ -234,7 +234,7 @@ def simulate(
     form, y0, t0, t1 = _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics)
     saveat = _as_saveat(saveat, t0, t1)
     # a concrete vehicle's parameters are computed now, even under an outer jit, so that the
-    # batch shares them as constants (_solve_batch) rather than copying traced ones per lane
+    # lanes share them (_solve_batch) rather than each copying traced ones
     with jax.ensure_compile_time_eval() if is_concrete(vehicle) else contextlib.nullcontext():
         params = vehicle.reduced()
     shape = broadcast_batch_shapes(
