@@ -29,9 +29,9 @@ import numpy as np
 CHILD = r"""
 import json, resource, sys, time
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
-from mlvjax.scan import Sample, scan
+from mlvjax.scan import Random, scan
 n, store = int(sys.argv[1]), sys.argv[2]
-s = Sample(names=("v1", "omega", "phi1", "phi2"), kind="random", lo=(0.5, -1, -1, -1),
+s = Random(names=("v1", "omega", "phi1", "phi2"), lo=(0.5, -1, -1, -1),
            hi=(10, 1, 1, 1), n=n, seed=0)
 t = time.perf_counter()
 scan(fig7_vehicle(), fig7_rotor(), [1.0, 0.0, 0.0, 0.0], 200.0, s, store, progress=False)
@@ -41,11 +41,10 @@ print(json.dumps({"n": n, "wall_s": time.perf_counter() - t,
 
 
 def _sample(n):
-    from mlvjax.scan import Sample
+    from mlvjax.scan import Random
 
-    return Sample(
+    return Random(
         names=("v1", "omega", "phi1", "phi2"),
-        kind="random",
         lo=(0.5, -1, -1, -1),
         hi=(10, 1, 1, 1),
         n=n,

@@ -109,11 +109,10 @@ def _scans(vehicle, rotor, T, n):
     scan into a store of its own, then timed (best of 2, fresh stores)."""
     import tempfile
 
-    from mlvjax.scan import Sample, TangentOutputs, scan
+    from mlvjax.scan import Random, TangentOutputs, scan
 
-    sample = Sample(
+    sample = Random(
         names=("v1", "omega", "phi1", "phi2"),
-        kind="random",
         lo=(0.5, -1, -1, -1),
         hi=(10, 1, 1, 1),
         n=n,

@@ -41,7 +41,15 @@ from mlvjax.design import (
     speed_objective,
 )
 from mlvjax.model.presets import fig7_vehicle
-from mlvjax.scan import Sample, apply_points, fate_counts, scan
+from mlvjax.scan import (
+    AbstractSample,
+    Grid,
+    LowDiscrepancy,
+    Random,
+    apply_points,
+    fate_counts,
+    scan,
+)
 
 P = 2 * math.pi
 T = 30.0
@@ -49,7 +57,7 @@ BASE = np.array([1.0, 0.0, 0.5, 0.5])  # v1, omega, phi1, phi2: the single desig
 BASIN = dict(names=("v1", "omega"), lo=(-4.0, -2.0), hi=(4.0, 2.0))
 
 
-def states(sample: Sample, vehicle) -> np.ndarray:
+def states(sample: AbstractSample, vehicle) -> np.ndarray:
     """The initial states of a sample of (v1, omega) over BASE."""
     _, _, y0 = apply_points(
         sample.names, sample.points(0, sample.n_points), vehicle, mlvjax.ZeroRotor(), BASE
@@ -73,8 +81,8 @@ def main(argv=None):
     measure = CubeRate((T / 2, T))
     sinusoid = waveform.rotor(waveform.sinusoid())
     delta_sin = float(3 * sinusoid.mean_kdot_sq() / (vehicle.reduced().b * vehicle.reduced().mass))
-    design = states(Sample(kind="lowdiscrepancy", n=args.design_points, **BASIN), vehicle)
-    judge = states(Sample(kind="random", n=args.eval_points, seed=1, **BASIN), vehicle)
+    design = states(LowDiscrepancy(n=args.design_points, **BASIN), vehicle)
+    judge = states(Random(n=args.eval_points, seed=1, **BASIN), vehicle)
 
     objectives = {
         "single": (BASE, {"measure": measure}),
@@ -114,7 +122,7 @@ def main(argv=None):
             rotor,
             BASE,
             T,
-            Sample(kind="grid", shape=(args.grid, args.grid), **BASIN),
+            Grid(shape=(args.grid, args.grid), **BASIN),
             out / f"scan_{name}",
             progress=False,
         ).load()

@@ -24,7 +24,7 @@ from pathlib import Path
 import mlvjax
 from mlvjax.app.plotting import plot_basin, plot_scan_histograms
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
-from mlvjax.scan import Sample, chunk_seconds, fate_counts, scan
+from mlvjax.scan import Grid, chunk_seconds, fate_counts, scan
 
 
 def main(argv=None):
@@ -42,9 +42,8 @@ def main(argv=None):
             rotor,
             [1.0, 0.0, 0.5, 0.5],
             100.0,
-            Sample(
+            Grid(
                 names=("v1", "omega"),
-                kind="grid",
                 lo=(-5.0, -3.0),
                 hi=(5.0, 3.0),
                 shape=(args.n, args.n),
@@ -54,9 +53,8 @@ def main(argv=None):
             rotor,
             [-2.0, 0.5, 0.5, 0.5],
             100.0,
-            Sample(
+            Grid(
                 names=("vehicle.c[0]", "vehicle.c[1]"),
-                kind="grid",
                 lo=(0.5, 0.5),
                 hi=(1.5, 1.5),
                 shape=(args.n_params, args.n_params),
@@ -66,9 +64,8 @@ def main(argv=None):
             mlvjax.ZeroRotor(),
             [1.0, 0.0, 0.0, 0.0],
             300.0,
-            Sample(
+            Grid(
                 names=("phi1", "phi2"),
-                kind="grid",
                 lo=(-math.pi, -math.pi),
                 hi=(math.pi, math.pi),
                 shape=(args.n_params, args.n_params),

@@ -24,7 +24,7 @@ import numpy as np
 import mlvjax
 from mlvjax.app.plotting import plot_basin
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
-from mlvjax.scan import Sample, TangentOutputs, fate_counts, scan
+from mlvjax.scan import Grid, TangentOutputs, fate_counts, scan
 
 
 def main(argv=None):
@@ -41,9 +41,8 @@ def main(argv=None):
             fig7_rotor(),
             [2.0, 0.0, 0.3, -0.3],
             both,
-            Sample(
+            Grid(
                 names=("rotor.sin[0]", "rotor.period"),
-                kind="grid",
                 lo=(0.25, 2.0),
                 hi=(2.0, 12.0),
                 shape=(n, n),
@@ -55,9 +54,8 @@ def main(argv=None):
             both,
             # cell centres of the torus: off the invariant lines phi_i = +-pi,
             # where a motion stays on the folded-back fixed points' manifold
-            Sample(
+            Grid(
                 names=("phi1", "phi2"),
-                kind="grid",
                 lo=(-edge, -edge),
                 hi=(edge, edge),
                 shape=(n, n),

@@ -21,7 +21,7 @@ import mlvjax
 from mlvjax.app import cli, config
 from mlvjax.design import CubeRate, FourierWaveform, MotorLimits, maximize, speed_objective
 from mlvjax.model.presets import fig7_initial, fig7_rotor, fig7_vehicle
-from mlvjax.scan import Sample, open_scan, scan
+from mlvjax.scan import Grid, open_scan, scan
 
 FAST = settings(
     max_examples=25,
@@ -503,7 +503,7 @@ def test_non_finite_gradient_is_never_checkpointed(tmp_path):
 
 
 def _small_scan(store):
-    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
+    s = Grid(names=("v1",), lo=(1.0,), hi=(3.0,), shape=(6,))
     return scan(
         fig7_vehicle(),
         fig7_rotor(),
@@ -525,7 +525,7 @@ def test_damaged_copied_or_foreign_chunks_are_named_and_recomputed(tmp_path):
     store = tmp_path / "s"
     ref = _small_scan(store).load()
     other = tmp_path / "other"  # another scan: the same shape, another range
-    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(4.0,), shape=(6,))
+    s = Grid(names=("v1",), lo=(1.0,), hi=(4.0,), shape=(6,))
     scan(
         fig7_vehicle(),
         fig7_rotor(),
@@ -779,7 +779,7 @@ def test_two_definitions_started_at_the_same_instant_one_is_refused(tmp_path):
 def test_a_derived_vehicle_coordinate_is_refused_or_scanned_through_the_reduced_parameters(
     tmp_path,
 ):
-    s = Sample(names=("vehicle.mu[0]",), kind="grid", lo=(0.0,), hi=(2.0,), shape=(2,))
+    s = Grid(names=("vehicle.mu[0]",), lo=(0.0,), hi=(2.0,), shape=(2,))
     with pytest.raises(ValueError, match="'mu' of Vehicle is derived"):
         scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, tmp_path / "a", progress=False)
     res = scan(
@@ -806,7 +806,7 @@ def test_a_derived_vehicle_coordinate_is_refused_or_scanned_through_the_reduced_
 
 
 def test_a_function_rotor_is_fingerprinted_by_what_it_computes(tmp_path):
-    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(2.0,), shape=(2,))
+    s = Grid(names=("v1",), lo=(1.0,), hi=(2.0,), shape=(2,))
     store = tmp_path / "f"
     scan(
         fig7_vehicle(),
@@ -862,7 +862,7 @@ def test_a_refused_job_leaves_the_folder_as_it_was(tmp_path):
 
 @pytest.mark.parametrize("T", [np.inf, np.nan, -1.0])
 def test_a_scan_with_a_bad_horizon_claims_nothing(tmp_path, T):
-    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
+    s = Grid(names=("v1",), lo=(1.0,), hi=(3.0,), shape=(6,))
     with pytest.raises(ValueError, match="T must be finite and > 0"):
         scan(fig7_vehicle(), fig7_rotor(), fig7_initial(), T, s, tmp_path / "s", progress=False)
     assert not (tmp_path / "s").exists()
@@ -873,7 +873,7 @@ def test_a_scan_resumes_on_other_devices_and_refuses_another_engine(tmp_path):
     on fewer devices keeps it (not "another scan"), and a resume with another engine is
     refused by name (the engine decides the last bits of every chunk)."""
     store = tmp_path / "s"
-    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
+    s = Grid(names=("v1",), lo=(1.0,), hi=(3.0,), shape=(6,))
     base = (fig7_vehicle(), fig7_rotor(), fig7_initial(), 5.0, s, store)
     first = scan(*base, progress=False)
     one = mlvjax.BatchSettings(devices=jax.devices()[:1])
@@ -891,7 +891,7 @@ def _task_for(store, claimed):
     from mlvjax.scan._store import Layout, read_claim, store_id
 
     meta = read_claim(claimed)
-    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(3.0,), shape=(6,))
+    s = Grid(names=("v1",), lo=(1.0,), hi=(3.0,), shape=(6,))
     return ChunkTask(
         fig7_vehicle(),
         fig7_rotor(),

@@ -14,7 +14,18 @@ import pytest
 import mlvjax
 from mlvjax.app import cli
 from mlvjax.model.presets import fig7_rotor, fig7_vehicle
-from mlvjax.scan import Classifier, Layout, Sample, fate_counts, local_client, open_scan, scan
+from mlvjax.scan import (
+    SAMPLE_KINDS,
+    Classifier,
+    Grid,
+    Layout,
+    LowDiscrepancy,
+    Random,
+    fate_counts,
+    local_client,
+    open_scan,
+    scan,
+)
 from mlvjax.theory import fixed_point_label
 
 Y0 = [1.0, 0.0, 0.5, 0.5]
@@ -22,10 +33,14 @@ Y0 = [1.0, 0.0, 0.5, 0.5]
 
 @pytest.mark.parametrize(
     "kind, extra",
-    [("grid", {"shape": (7, 5)}), ("random", {"n": 9000}), ("lowdiscrepancy", {"n": 300})],
+    [
+        ("grid", {"shape": (7, 5)}),
+        ("random", {"n": 9000, "seed": 4}),
+        ("lowdiscrepancy", {"n": 300, "seed": 4}),
+    ],
 )
 def test_sample_points_do_not_depend_on_chunking(kind, extra):
-    s = Sample(names=("v1", "phi2"), kind=kind, lo=(-1.0, 0.0), hi=(2.0, 3.0), seed=4, **extra)
+    s = SAMPLE_KINDS[kind](names=("v1", "phi2"), lo=(-1.0, 0.0), hi=(2.0, 3.0), **extra)
     whole = s.points(0, s.n_points)
     pieces = np.concatenate(
         [s.points(a, min(a + 13, s.n_points)) for a in range(0, s.n_points, 13)]
@@ -47,7 +62,7 @@ def test_sample_points_do_not_depend_on_chunking(kind, extra):
 
 def test_scan_equals_one_by_one_and_classifies(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(4, 3))
+    s = Grid(names=("v1", "omega"), lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(4, 3))
     ds = scan(
         vehicle,
         rotor,
@@ -84,7 +99,7 @@ def test_scan_equals_one_by_one_and_classifies(tmp_path):
 
 def test_inertial_scan_labels_the_fixed_points(tmp_path):
     vehicle = fig7_vehicle()
-    s = Sample(names=("phi1", "phi2"), kind="lowdiscrepancy", lo=(-3.0, -3.0), hi=(3.0, 3.0), n=64)
+    s = LowDiscrepancy(names=("phi1", "phi2"), lo=(-3.0, -3.0), hi=(3.0, 3.0), n=64)
     ds = scan(vehicle, mlvjax.ZeroRotor(), Y0, 300.0, s, tmp_path / "k0", progress=False)
     labels = ds.attrs["labels"]
     assert labels[:2] == ["failed", "unsettled"] and len(labels) == 2 + 2**3
@@ -112,9 +127,7 @@ def _same(a, b, exact=True):
 
 def test_grid_chunks_are_blocks_of_whole_rows():
     layout = Layout(
-        Sample(
-            names=("v1", "omega", "phi1"), kind="grid", lo=(0, 0, 0), hi=(1, 1, 1), shape=(3, 5, 4)
-        ),
+        Grid(names=("v1", "omega", "phi1"), lo=(0, 0, 0), hi=(1, 1, 1), shape=(3, 5, 4)),
         points_per_chunk=10,
     )
     assert layout.chunk_shape == (1, 2, 4) and layout.n_chunks == 3 * 3
@@ -131,7 +144,7 @@ def test_grid_chunks_are_blocks_of_whole_rows():
 @pytest.mark.slow
 def test_results_do_not_depend_on_chunk_size(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    s = Sample(names=("v1", "phi1"), kind="random", lo=(0.5, -2.0), hi=(4.0, 2.0), n=90, seed=1)
+    s = Random(names=("v1", "phi1"), lo=(0.5, -2.0), hi=(4.0, 2.0), n=90, seed=1)
     a = scan(vehicle, rotor, Y0, 30.0, s, tmp_path / "a", points_per_chunk=90, progress=False)
     b = scan(
         vehicle,
@@ -152,9 +165,9 @@ SCRIPT = textwrap.dedent(
     import sys
     import mlvjax
     from mlvjax.model.presets import fig7_rotor, fig7_vehicle
-    from mlvjax.scan import Sample, local_client, scan
+    from mlvjax.scan import Grid, local_client, scan
     store, workers, T = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-    s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
+    s = Grid(names=("v1", "omega"), lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
     if __name__ == "__main__":
         client = local_client(workers) if workers else None
         scan(fig7_vehicle(), fig7_rotor(), [1.0, 0.0, 0.5, 0.5], T, s, store, points_per_chunk=24,
@@ -223,7 +236,7 @@ def test_killed_then_resumed_run_equals_an_uninterrupted_one(tmp_path, workers):
     _run(tmp_path, cut, workers=workers, T=60.0)
     for c, mtime in kept.items():  # finished chunks were kept, not computed again
         assert _chunk_mtime(cut, c) == mtime
-    s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
+    s = Grid(names=("v1", "omega"), lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
     whole = scan(
         fig7_vehicle(),
         fig7_rotor(),
@@ -256,7 +269,7 @@ def _chunk_mtime(store, c):
 @pytest.mark.slow
 def test_killing_a_worker_mid_scan_still_completes_every_point_once(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    s = Sample(names=("v1", "omega"), kind="grid", lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
+    s = Grid(names=("v1", "omega"), lo=(-3.0, -1.0), hi=(3.0, 1.0), shape=(16, 12))
     serial = scan(
         vehicle, rotor, Y0, 60.0, s, tmp_path / "serial", points_per_chunk=24, progress=False
     )
@@ -295,12 +308,14 @@ def test_killing_a_worker_mid_scan_still_completes_every_point_once(tmp_path):
 def test_bad_scan_input_is_a_clear_error(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     with pytest.raises(ValueError, match="cannot read coordinate"):
-        Sample(names=("speed",), kind="grid", lo=(0,), hi=(1,), shape=(3,))
+        Grid(names=("speed",), lo=(0,), hi=(1,), shape=(3,))
     with pytest.raises(ValueError, match="lo <= hi"):
-        Sample(names=("v1",), kind="random", lo=(1,), hi=(0,), n=3)
+        Random(names=("v1",), lo=(1,), hi=(0,), n=3)
     with pytest.raises(ValueError, match="n >= 1"):
-        Sample(names=("v1",), kind="random", lo=(0,), hi=(1,))
-    bad_c = Sample(names=("vehicle.c[1]",), kind="grid", lo=(-0.5,), hi=(1.0,), shape=(4,))
+        Random(names=("v1",), lo=(0,), hi=(1,), n=0)
+    with pytest.raises(ValueError, match="shape needs 1 entries >= 1"):
+        Grid(names=("v1",), lo=(0,), hi=(1,), shape=(0,))
+    bad_c = Grid(names=("vehicle.c[1]",), lo=(-0.5,), hi=(1.0,), shape=(4,))
     with pytest.raises(ValueError, match="c must be > 0"):
         scan(vehicle, rotor, Y0, 10.0, bad_c, tmp_path / "c", progress=False)
     with pytest.raises(ValueError, match="phi1..phi2"):
@@ -309,13 +324,13 @@ def test_bad_scan_input_is_a_clear_error(tmp_path):
             rotor,
             Y0,
             10.0,
-            Sample(names=("phi3",), kind="grid", lo=(0,), hi=(1,), shape=(2,)),
+            Grid(names=("phi3",), lo=(0,), hi=(1,), shape=(2,)),
             tmp_path / "p",
             progress=False,
         )
     with pytest.raises(ValueError, match="accel_threshold"):
         Classifier(accel_threshold=0.0)
-    s = Sample(names=("v1",), kind="grid", lo=(1.0,), hi=(2.0,), shape=(2,))
+    s = Grid(names=("v1",), lo=(1.0,), hi=(2.0,), shape=(2,))
     scan(vehicle, rotor, Y0, 5.0, s, tmp_path / "x", progress=False)
     with pytest.raises(ValueError, match=r"holds another scan \(differs in \['T'\]\)"):
         scan(vehicle, rotor, Y0, 6.0, s, tmp_path / "x", progress=False)
@@ -323,9 +338,8 @@ def test_bad_scan_input_is_a_clear_error(tmp_path):
 
 def test_scan_of_rotor_and_vehicle_parameters(tmp_path):
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    s = Sample(
+    s = Grid(
         names=("vehicle.c[0]", "rotor.sin[0]"),
-        kind="grid",
         lo=(0.6, 0.5),
         hi=(1.4, 2.0),
         shape=(3, 2),
@@ -377,7 +391,7 @@ def test_tangent_outputs_equal_the_theory_functions(tmp_path):
     from mlvjax.scan import TangentOutputs
 
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    s = Sample(names=("v1", "omega"), kind="grid", lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(4, 3))
+    s = Grid(names=("v1", "omega"), lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(4, 3))
     base, T = [1.0, 0.0, 0.2, 0.2], 10.0
     tangents = TangentOutputs(sensitivity=True, lyapunov=True, interval=2.0)
     ds = scan(
@@ -425,9 +439,8 @@ def test_parameter_derivative_outputs_are_central_differences_of_the_scanned_coo
     from mlvjax.scan import TangentOutputs
 
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
-    s = Sample(
+    s = Grid(
         names=("vehicle.c[0]", "rotor.sin[0]"),
-        kind="grid",
         lo=(0.8, 0.5),
         hi=(1.2, 1.5),
         shape=(2, 3),
@@ -455,9 +468,7 @@ def test_parameter_derivative_outputs_are_central_differences_of_the_scanned_coo
 
             fd = [(v1(h, 0) - v1(-h, 0)) / (2 * h), (v1(0, h) - v1(0, -h)) / (2 * h)]
             np.testing.assert_allclose(ds.d_v1_d_param.values[i, j], fd, rtol=1e-6, atol=1e-8)
-    only_states = Sample(
-        names=("v1", "omega"), kind="grid", lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(2, 2)
-    )
+    only_states = Grid(names=("v1", "omega"), lo=(0.5, -1.0), hi=(4.0, 1.0), shape=(2, 2))
     with pytest.raises(ValueError, match="parameters = True"):
         scan(
             vehicle,

@@ -66,7 +66,7 @@ from ..design import (
     adam_cosine,
 )
 from ..model import FourierRotor, PiecewiseLinearRotor, Vehicle, ZeroRotor, presets
-from ..scan import Classifier, Sample, TangentOutputs
+from ..scan import AbstractSample, Classifier, TangentOutputs
 from ..solve import SolverSettings
 
 
@@ -568,7 +568,8 @@ class OptimizeConfig(_Section):
 
 
 class SampleSection(SolverSection):
-    """[scan]: the sample (``mlvjax.scan.Sample``), the horizon T and the solver. A grid
+    """[scan]: the sample (``mlvjax.scan.Grid``, ``Random``, ``LowDiscrepancy``, by its
+    kind), the horizon T and the solver. A grid
     takes ``shape`` (default 64 points along each of one or two names), a random or
     lowdiscrepancy sample ``n`` and ``seed`` (default 0); the keys of the other kind are
     refused, and left out of the resolved config."""
@@ -595,7 +596,7 @@ class SampleSection(SolverSection):
             object.__setattr__(self, "shape", [64] * len(self.names))
         if self.kind != "grid" and self.seed is None:
             object.__setattr__(self, "seed", 0)
-        self.sample()  # Sample's own checks (n >= 1, one grid size a name), at parse time
+        self.sample()  # the sample's own checks (n >= 1, one grid size a name), at parse time
         return self
 
     def _inapplicable(self):
@@ -606,16 +607,10 @@ class SampleSection(SolverSection):
             }, "n and seed apply to a random or lowdiscrepancy sample, not a grid"
         return {"shape"}, f"shape applies to a grid, not a {self.kind} sample (give n)"
 
-    def sample(self) -> Sample:
-        grid = self.kind == "grid"
-        return Sample(
-            names=tuple(self.names),
-            kind=self.kind,
-            lo=tuple(self.lo),
-            hi=tuple(self.hi),
-            shape=tuple(self.shape or ()) if grid else (),
-            n=0 if grid or self.n is None else self.n,
-            seed=0 if grid or self.seed is None else self.seed,
+    def sample(self) -> AbstractSample:
+        fields = {"shape": self.shape or [], "n": self.n or 0, "seed": self.seed or 0}
+        return AbstractSample.from_dict(
+            {"kind": self.kind, "names": self.names, "lo": self.lo, "hi": self.hi, **fields}
         )
 
 

@@ -1,5 +1,5 @@
 """The scan layer: basin-of-attraction and parameter scans. Indexable samples over named
-coordinates (``Sample``), per-trajectory classes (``Classifier``, ``classify``), a zarr store
+coordinates (``Grid``, ``Random``, ``LowDiscrepancy``), per-trajectory classes (``Classifier``, ``classify``), a zarr store
 written chunk by chunk and read as an xarray Dataset (``open_scan``), ``scan`` itself
 (resumable; in-process or on a Dask cluster: ``local_client``), with optional sensitivity
 and Lyapunov outputs (``TangentOutputs``)."""
@@ -14,17 +14,27 @@ from ._classify import (
     platform_names,
 )
 from ._executor import local_client
-from ._sampling import KINDS, Sample, apply_points
+from ._sampling import (
+    SAMPLE_KINDS,
+    AbstractSample,
+    Grid,
+    LowDiscrepancy,
+    Random,
+    apply_points,
+)
 from ._scan import ChunkWriteFailed, ClusterLost, auto_points_per_chunk, scan
 from ._store import ZARR, Layout, chunk_seconds, fate_counts, open_scan
 
 __all__ = [
+    "AbstractSample",
     "ChunkWriteFailed",
     "ClusterLost",
     "Classifier",
-    "KINDS",
+    "Grid",
     "Layout",
-    "Sample",
+    "LowDiscrepancy",
+    "Random",
+    "SAMPLE_KINDS",
     "ZARR",
     "apply_points",
     "auto_points_per_chunk",

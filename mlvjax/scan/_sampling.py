@@ -9,14 +9,15 @@ Names of coordinates (``apply_points``): "v1", "omega", "phi1".."phiN" (the init
 "vehicle.a0"), "rotor.FIELD[i]" (a rotor coefficient, e.g. "rotor.sin[0]").
 """
 
+import abc
 import math
 import re
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-KINDS = ("grid", "random", "lowdiscrepancy")
 _BLOCK = 4096  # random points are drawn in fixed blocks, so chunking cannot change them
 # a coordinate name: v1 | omega | phiI | (vehicle|rotor).FIELD[i]: groups (state, I, owner, FIELD, i)
 COORDINATE = re.compile(r"^(?:(v1|omega)|phi(\d+)|(vehicle|rotor)\.([A-Za-z_]\w*)(?:\[(\d+)\])?)$")
@@ -57,114 +58,208 @@ def coordinate_attrs(name: str) -> dict:
     return {"long_name": f"{owner} parameter {name}", "units": FIELD_UNITS.get(field, "1")}
 
 
-class Sample(eqx.Module):
-    """A point set over named coordinates.
+class AbstractSample(eqx.Module):
+    """A point set over named coordinates (see the module doc): ``Grid``, ``Random`` or
+    ``LowDiscrepancy``, each over the box [lo[j], hi[j]] of its ``names``."""
 
-    names: the coordinates (see the module doc). kind: "grid" (the Cartesian product of
-    ``shape[j]`` evenly spaced values in [lo[j], hi[j]], last name fastest), "random"
-    (uniform in the box, ``n`` points from ``seed``) or "lowdiscrepancy" (the R_d additive
-    recurrence of Roberts (2018), x_i = frac(1/2 + i alpha), alpha_j = g^-(j+1) with
-    g^(d+1) = g + 1; ``n`` points, ``seed`` shifts the start index).
-    """
-
-    names: tuple[str, ...]
-    kind: str
-    lo: tuple[float, ...]
-    hi: tuple[float, ...]
-    shape: tuple[int, ...] = ()
-    n: int = 0
-    seed: int = 0
-
-    def __init__(self, names, kind: str, lo, hi, shape=(), n: int = 0, seed: int = 0):
-        self.names = tuple(names)
-        self.kind = kind
-        self.lo = tuple(float(x) for x in np.atleast_1d(lo))
-        self.hi = tuple(float(x) for x in np.atleast_1d(hi))
-        self.shape = tuple(int(x) for x in np.atleast_1d(shape)) if np.size(shape) else ()
-        self.n, self.seed = n, seed
+    names: eqx.AbstractVar[tuple[str, ...]]
+    lo: eqx.AbstractVar[tuple[float, ...]]
+    hi: eqx.AbstractVar[tuple[float, ...]]
+    kind: ClassVar[str]  # its name in configs and in a store's definition
 
     def __check_init__(self):
         d = len(self.names)
+        where = type(self).__name__
         if d == 0:
-            raise ValueError("Sample: names must list at least one coordinate")
+            raise ValueError(f"{where}: names must list at least one coordinate")
         if len(set(self.names)) != d:
-            raise ValueError(f"Sample: names must be distinct, got {list(self.names)}")
+            raise ValueError(f"{where}: names must be distinct, got {list(self.names)}")
         for name in self.names:
             if not COORDINATE.match(name):
                 raise ValueError(
-                    f"Sample: cannot read coordinate {name!r}; use v1, omega, phiI, "
+                    f"{where}: cannot read coordinate {name!r}; use v1, omega, phiI, "
                     "vehicle.FIELD[i] or rotor.FIELD[i]"
                 )
-        if self.kind not in KINDS:
-            raise ValueError(f"Sample: kind must be one of {KINDS}, got {self.kind!r}")
         if len(self.lo) != d or len(self.hi) != d:
             raise ValueError(
-                f"Sample: lo and hi need {d} entries (one per name), got {len(self.lo)}, {len(self.hi)}"
+                f"{where}: lo and hi need {d} entries (one per name), got {len(self.lo)}, "
+                f"{len(self.hi)}"
             )
         for name, a, b in zip(self.names, self.lo, self.hi):
             if not (np.isfinite(a) and np.isfinite(b) and a <= b):
                 raise ValueError(
-                    f"Sample: the range of {name!r} must be finite with lo <= hi, got [{a}, {b}]"
+                    f"{where}: the range of {name!r} must be finite with lo <= hi, got [{a}, {b}]"
                 )
-        if self.kind == "grid":
-            if len(self.shape) != d or min(self.shape) < 1:
-                raise ValueError(
-                    f"Sample: a grid needs shape with {d} entries >= 1, got {self.shape}"
-                )
-        elif not (isinstance(self.n, int) and self.n >= 1):
-            raise ValueError(f"Sample: a {self.kind} sample needs n >= 1 points, got {self.n!r}")
 
     @property
+    @abc.abstractmethod
     def n_points(self) -> int:
-        return math.prod(self.shape) if self.kind == "grid" else self.n
+        """How many points the sample has."""
 
     @property
     def grid_shape(self) -> tuple[int, ...]:
         """The grid's shape, or (n,) for samples."""
-        return self.shape if self.kind == "grid" else (self.n,)
+        return (self.n_points,)
 
-    def axes(self) -> list[np.ndarray]:
-        """The grid's 1-D axes (a grid only)."""
-        if self.kind != "grid":
-            raise ValueError("Sample.axes: only a grid has axes")
-        return [np.linspace(a, b, s) for a, b, s in zip(self.lo, self.hi, self.shape)]
+    @abc.abstractmethod
+    def at(self, index: np.ndarray) -> np.ndarray:
+        """The points of the indices ``index`` (consecutive), shape (len(index), len(names))."""
 
     def points(self, start: int, stop: int) -> np.ndarray:
         """Points start..stop-1, shape (stop - start, len(names))."""
         if not 0 <= start <= stop <= self.n_points:
             raise ValueError(
-                f"Sample.points: need 0 <= start <= stop <= {self.n_points}, got {start}, {stop}"
+                f"{type(self).__name__}.points: need 0 <= start <= stop <= {self.n_points}, "
+                f"got {start}, {stop}"
             )
-        index = np.arange(start, stop)
-        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
-        if self.kind == "grid":
-            return np.stack(
-                [ax[i] for ax, i in zip(self.axes(), np.unravel_index(index, self.shape))], axis=-1
+        return self.at(np.arange(start, stop))
+
+    @classmethod
+    @abc.abstractmethod
+    def _from_fields(cls, d: dict) -> "AbstractSample":
+        """The sample of this class that ``to_dict`` describes."""
+
+    @staticmethod
+    def from_dict(d: dict) -> "AbstractSample":
+        """The sample ``to_dict`` describes, of the class its ``kind`` names."""
+        if d.get("kind") not in SAMPLE_KINDS:
+            raise ValueError(
+                f"sample kind must be one of {list(SAMPLE_KINDS)}, got {d.get('kind')!r}"
             )
-        d = len(self.names)
-        if self.kind == "random":
-            blocks = range(start // _BLOCK, (stop - 1) // _BLOCK + 1) if stop > start else []
-            u = np.concatenate(
-                [np.random.default_rng([self.seed, b]).uniform(size=(_BLOCK, d)) for b in blocks]
-                or [np.zeros((0, d))]
-            )
-            u = u[start - (start // _BLOCK) * _BLOCK :][: stop - start]
-        else:
-            g = _plastic(d)
-            alpha = g ** -np.arange(1.0, d + 1)
-            u = np.mod(0.5 + np.outer(index + 1 + self.seed, alpha), 1.0)
-        return lo + (hi - lo) * u
+        return SAMPLE_KINDS[d["kind"]]._from_fields(d)
 
     def to_dict(self) -> dict:
+        """The sample as a store's definition records it (every kind lists every key)."""
         return {
             "names": list(self.names),
             "kind": self.kind,
             "lo": list(self.lo),
             "hi": list(self.hi),
-            "shape": list(self.shape),
-            "n": self.n,
-            "seed": self.seed,
+            "shape": list(getattr(self, "shape", ())),
+            "n": getattr(self, "n", 0),
+            "seed": getattr(self, "seed", 0),
         }
+
+
+def _box(names, lo, hi) -> tuple[tuple[str, ...], tuple[float, ...], tuple[float, ...]]:
+    return (
+        tuple(names),
+        tuple(float(x) for x in np.atleast_1d(lo)),
+        tuple(float(x) for x in np.atleast_1d(hi)),
+    )
+
+
+class Grid(AbstractSample):
+    """The Cartesian product of ``shape[j]`` evenly spaced values in [lo[j], hi[j]], the last
+    name fastest."""
+
+    names: tuple[str, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    shape: tuple[int, ...]
+    kind: ClassVar[str] = "grid"
+
+    def __init__(self, names, lo, hi, shape):
+        self.names, self.lo, self.hi = _box(names, lo, hi)
+        self.shape = tuple(int(x) for x in np.atleast_1d(shape))
+
+    def __check_init__(self):
+        if len(self.shape) != len(self.names) or min(self.shape, default=0) < 1:
+            raise ValueError(
+                f"Grid: shape needs {len(self.names)} entries >= 1 (one per name), got {self.shape}"
+            )
+
+    @classmethod
+    def _from_fields(cls, d):
+        return cls(d["names"], d["lo"], d["hi"], shape=d["shape"])
+
+    @property
+    def n_points(self) -> int:
+        return math.prod(self.shape)
+
+    @property
+    def grid_shape(self) -> tuple[int, ...]:
+        return self.shape
+
+    def axes(self) -> list[np.ndarray]:
+        """The grid's 1-D axes."""
+        return [np.linspace(a, b, s) for a, b, s in zip(self.lo, self.hi, self.shape)]
+
+    def at(self, index):
+        ij = np.unravel_index(index, self.shape)
+        return np.stack([ax[i] for ax, i in zip(self.axes(), ij)], axis=-1)
+
+
+class _Counted(AbstractSample):
+    """A sample of ``n`` points from ``seed``."""
+
+    names: tuple[str, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    n: int
+    seed: int
+
+    def __init__(self, names, lo, hi, n: int, seed: int = 0):
+        self.names, self.lo, self.hi = _box(names, lo, hi)
+        self.n, self.seed = n, seed
+
+    def __check_init__(self):
+        where = type(self).__name__
+        if not (isinstance(self.n, int) and self.n >= 1):
+            raise ValueError(f"{where}: a {self.kind} sample needs n >= 1 points, got {self.n!r}")
+        if not isinstance(self.seed, int):
+            raise ValueError(f"{where}: seed must be an integer, got {self.seed!r}")
+
+    @classmethod
+    def _from_fields(cls, d):
+        return cls(d["names"], d["lo"], d["hi"], n=d["n"], seed=d["seed"])
+
+    @property
+    def n_points(self) -> int:
+        return self.n
+
+    @abc.abstractmethod
+    def unit(self, index: np.ndarray) -> np.ndarray:
+        """The points of ``index`` in the unit box."""
+
+    def at(self, index):
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        return lo + (hi - lo) * self.unit(index)
+
+
+class Random(_Counted):
+    """``n`` points uniform in the box, drawn from ``seed`` in fixed blocks (so that how a
+    scan is chunked cannot change them)."""
+
+    kind: ClassVar[str] = "random"
+
+    def unit(self, index):
+        d = len(self.names)
+        if index.size == 0:
+            return np.zeros((0, d))
+        start, stop = int(index[0]), int(index[-1]) + 1
+        blocks = range(start // _BLOCK, (stop - 1) // _BLOCK + 1)
+        u = np.concatenate(
+            [np.random.default_rng([self.seed, b]).uniform(size=(_BLOCK, d)) for b in blocks]
+        )
+        return u[start - (start // _BLOCK) * _BLOCK :][: stop - start]
+
+
+class LowDiscrepancy(_Counted):
+    """``n`` points of the R_d additive recurrence of Roberts (2018), x_i = frac(1/2 +
+    i alpha), alpha_j = g^-(j+1) with g^(d+1) = g + 1; ``seed`` shifts the start index."""
+
+    kind: ClassVar[str] = "lowdiscrepancy"
+
+    def unit(self, index):
+        d = len(self.names)
+        alpha = _plastic(d) ** -np.arange(1.0, d + 1)
+        return np.mod(0.5 + np.outer(index + 1 + self.seed, alpha), 1.0)
+
+
+SAMPLE_KINDS: dict[str, type[AbstractSample]] = {
+    c.kind: c for c in (Grid, Random, LowDiscrepancy)
+}  # the config's and the store's names of the kinds
 
 
 def _plastic(d: int) -> float:

@@ -1,7 +1,7 @@
 """Basin-of-attraction scans: many trajectories, classified, stored chunk by chunk, resumable.
 
-``scan`` solves one trajectory per point of a ``mlvjax.scan.Sample`` (initial states
-and/or vehicle and rotor parameters), a work chunk of points at a time (each a batched,
+``scan`` solves one trajectory per point of a sample (``Grid``, ``Random``,
+``LowDiscrepancy``: initial states and/or vehicle and rotor parameters), a work chunk of points at a time (each a batched,
 sharded ``simulate``), classifies every trajectory (``Classifier``) and writes each finished
 chunk into the scan's zarr store (``_store``: one region per chunk, its done flag last).
 A scan run again (after a crash, a SIGKILL, on another machine) computes only the chunks
@@ -58,7 +58,7 @@ from ._classify import (
     labels_for,
     parameter_coordinates,
 )
-from ._sampling import COORDINATE, Sample, apply_points
+from ._sampling import COORDINATE, AbstractSample, apply_points
 from ._store import (
     Layout,
     check_claimed,
@@ -210,7 +210,7 @@ def scan(
     rotor,
     y0,
     T: float,
-    sample: Sample,
+    sample: AbstractSample,
     store,
     *,
     classifier: Classifier = Classifier(),
@@ -235,8 +235,11 @@ def scan(
     Raises ValueError (before any compilation) for a bad sample, a coordinate range that
     leaves the physical bounds, or a store that holds another scan.
     """
-    if not isinstance(sample, Sample):
-        raise ValueError(f"sample must be a mlvjax.scan.Sample, got {type(sample).__name__}")
+    if not isinstance(sample, AbstractSample):
+        raise ValueError(
+            "sample must be a mlvjax.scan sample (Grid, Random, LowDiscrepancy), got "
+            f"{type(sample).__name__}"
+        )
     check_settings(settings, batch)
     if not isinstance(classifier, Classifier):
         raise ValueError(f"classifier must be a Classifier, got {type(classifier).__name__}")
