@@ -568,11 +568,11 @@ class OptimizeConfig(_Section):
 
 
 class SampleSection(SolverSection):
-    """[scan]: the sample (``mlvjax.scan.Grid``, ``Random``, ``LowDiscrepancy``, by its
-    kind), the horizon T and the solver. A grid
-    takes ``shape`` (default 64 points along each of one or two names), a random or
-    lowdiscrepancy sample ``n`` and ``seed`` (default 0); the keys of the other kind are
-    refused, and left out of the resolved config."""
+    """[scan]: the sample (``mlvjax.scan.Grid``, ``Random`` or ``LowDiscrepancy``, by its
+    kind), the horizon T and the solver. A grid takes ``shape`` (default 64 points along
+    each of one or two names), a random or lowdiscrepancy sample ``n`` and ``seed``
+    (default 0); the keys of the other kind are refused, and left out of the resolved
+    config."""
 
     kind: Literal["grid", "random", "lowdiscrepancy"] = "grid"
     names: list[str] = ["v1", "omega"]

@@ -1,8 +1,8 @@
 """The scan layer: basin-of-attraction and parameter scans. Indexable samples over named
-coordinates (``Grid``, ``Random``, ``LowDiscrepancy``), per-trajectory classes (``Classifier``, ``classify``), a zarr store
-written chunk by chunk and read as an xarray Dataset (``open_scan``), ``scan`` itself
-(resumable; in-process or on a Dask cluster: ``local_client``), with optional sensitivity
-and Lyapunov outputs (``TangentOutputs``)."""
+coordinates (``Grid``, ``Random``, ``LowDiscrepancy``), per-trajectory classes
+(``Classifier``, ``classify``), a zarr store written chunk by chunk and read as an xarray
+Dataset (``open_scan``), ``scan`` itself (resumable; in-process or on a Dask cluster:
+``local_client``), with optional sensitivity and Lyapunov outputs (``TangentOutputs``)."""
 
 from .._public import expose
 from ._classify import (
