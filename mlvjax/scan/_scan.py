@@ -1,9 +1,10 @@
 """Basin-of-attraction scans: many trajectories, classified, stored chunk by chunk, resumable.
 
 ``scan`` solves one trajectory per point of a sample (``Grid``, ``Random``,
-``LowDiscrepancy``: initial states and/or vehicle and rotor parameters), a work chunk of points at a time (each a batched,
-sharded ``simulate``), classifies every trajectory (``Classifier``) and writes each finished
-chunk into the scan's zarr store (``_store``: one region per chunk, its done flag last).
+``LowDiscrepancy``: initial states and/or vehicle and rotor parameters), a work chunk of
+points at a time (each a batched, sharded ``simulate``), classifies every trajectory
+(``Classifier``) and writes each finished chunk into the scan's zarr store (``_store``: one
+region per chunk, its done flag last).
 A scan run again (after a crash, a SIGKILL, on another machine) computes only the chunks
 that are not done or fail their checks, and ends with the same arrays as an uninterrupted
 run.
