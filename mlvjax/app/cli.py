@@ -54,14 +54,20 @@ def _print_trajectory(s: dict, out_dir: Path) -> int:
     return 0
 
 
-def cmd_demo(args) -> int:
+def demo_job(args):
+    """The job ``mlvjax demo`` runs: the paper's Fig. 7 setup over the flags' time span."""
     from . import config, jobs
     from .figures import FIG7_9_TITLES
 
     cfg = config.parse(config.RunConfig, {"solve": {"t1": args.t1, "n_save": args.n_save}}, "demo")
+    return jobs.SimulateJob(cfg, stem="fig7", titles=FIG7_9_TITLES)
+
+
+def cmd_demo(args) -> int:
+    from . import jobs
+
     out = Path(args.out)
-    job = jobs.SimulateJob(cfg, stem="fig7", titles=FIG7_9_TITLES)  # the paper's setup
-    return _print_trajectory(jobs.run_job(job, out), out)
+    return _print_trajectory(jobs.run_job(demo_job(args), out), out)
 
 
 def cmd_simulate(args) -> int:

@@ -340,6 +340,7 @@ def trajectory_figure(
     *,
     settings: SolverSettings = SolverSettings(),
     titles: tuple[str, str] | None = None,
+    metadata: dict[str, str] | None = None,
 ) -> dict:
     """Solve one trajectory with kinematics over the save times ``saveat`` (from saveat[0]
     to saveat[-1]) and write <stem>.png (the Fig. 7 panels with Proposition 2's amplitudes
@@ -347,7 +348,8 @@ def trajectory_figure(
     and paths, ``write_dataset``); returns the headline numbers. titles: the two panels' titles (default: the run
     described: N, the rotor, v1(0), the time span). A failed solve (``summary["failed"]``, its
     diffrax result name) writes what it reached: the saves up to the failure (the rest are
-    inf in the dataset, and the figure shows the reached part)."""
+    inf in the dataset, and the figure shows the reached part). metadata: text entries of
+    the PNG (``save_demo_figure``)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     saveat = np.asarray(saveat, dtype=float)
     t0, t1 = float(saveat[0]), float(saveat[-1])
@@ -381,7 +383,9 @@ def trajectory_figure(
             np.asarray(hinges(shown.x, shown.y, shown.psi, shown.phi, vehicle.c)),
             np.asarray(tangents(shown.psi, shown.phi))[:, 0],
         )
-        save_demo_figure(out_dir / f"{stem}.png", series, paths, titles, window=window)
+        save_demo_figure(
+            out_dir / f"{stem}.png", series, paths, titles, window=window, metadata=metadata
+        )
         files.append(f"{stem}.png")
     red = vehicle.reduced()
     summary: dict[str, Any] = {

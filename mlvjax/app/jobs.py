@@ -72,7 +72,8 @@ def run_job(job, out) -> dict:
 @dataclasses.dataclass
 class SimulateJob:
     """One trajectory with kinematics (``mlvjax simulate``, ``mlvjax demo``): the Fig. 7
-    panels and the wheel-pair paths as <stem>.png, the labelled states as <stem>.zarr."""
+    panels and the wheel-pair paths as <stem>.png (its "Description" text entry holds the
+    resolved configuration, as config.toml does), the labelled states as <stem>.zarr."""
 
     config: RunConfig
     stem: str = "simulate"
@@ -94,6 +95,7 @@ class SimulateJob:
             self.stem,
             settings=cfg.solve.settings(),
             titles=self.titles,
+            metadata={"Description": to_toml(cfg)},
         )
 
 

@@ -252,11 +252,13 @@ def save_demo_figure(
     paths,
     titles: tuple[str, str] | None = None,
     window: tuple[np.ndarray, np.ndarray] | None = None,
+    metadata: dict[str, str] | None = None,
 ) -> None:
     """The speedup panels (Fig. 7's layout) and the wheel-pair paths (Fig. 9's) side by
     side; with ``window`` = (hinge points, sleigh heading) the paths get a second panel, the
     close view of ``plot_vehicle_window``. titles: (left, right); default: what the panels
-    show, without figure numbers (those belong to the paper's setups only)."""
+    show, without figure numbers (those belong to the paper's setups only). metadata: PNG
+    text entries (the run's configuration, so that a figure says what drew it)."""
     laws = "env_omega" in series
     if titles is None:
         titles = (
@@ -281,7 +283,7 @@ def save_demo_figure(
         )
         offsets.set_title("each wheel pair off the sleigh's path, same stretch", fontsize=9)
     right.suptitle(titles[1])
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, metadata=metadata)
 
 
 def _aligned(reference, t, k):
