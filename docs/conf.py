@@ -2,6 +2,11 @@
 an API reference from the docstrings). Build: ``python -m sphinx -W -b html docs
 docs/_build/html`` (warnings are errors, as in CI)."""
 
+import re
+
+from sphinx.ext.napoleon import Config
+from sphinx.ext.napoleon.docstring import NumpyDocstring
+
 import mlvjax
 
 project = "mlvjax"
@@ -9,7 +14,12 @@ author = "The mlvjax developers"
 release = version = mlvjax.__version__
 copyright = "2026, the mlvjax developers"
 
-extensions = ["myst_nb", "sphinx.ext.autodoc", "sphinx.ext.mathjax", "sphinx.ext.viewcode"]
+extensions = [
+    "myst_nb",
+    "sphinx.ext.autodoc",
+    "sphinx.ext.mathjax",
+    "sphinx.ext.viewcode",
+]
 source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb"}
 exclude_patterns = ["_build", "**.ipynb_checkpoints", "jupyter_execute"]
 myst_enable_extensions = ["dollarmath", "colon_fence"]
@@ -23,6 +33,7 @@ nb_merge_streams = True
 
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
+autodoc_typehints_description_target = "documented_params"  # types on the listed entries
 autodoc_preserve_defaults = True  # defaults as written (rtol=1e-8), not as reprs
 autodoc_default_options = {"members": True, "undoc-members": False, "show-inheritance": False}
 
@@ -31,11 +42,31 @@ html_title = f"mlvjax {release}"
 html_static_path = []
 
 
+_SECTION = re.compile(r"^(Parameters|Attributes|Returns)$")
+_LITERAL = re.compile(r"(``.*?``)")
+# reStructuredText's markup in plain-text formulas: |v1|, *batch, v1^3 * t, Sigma_+
+_MARKUP = re.compile(r"([|*\\])|(?<=\w)_(?=[^\w{]|$)")
+_NUMPY = Config(napoleon_use_ivar=True)  # Attributes as fields, not duplicate entries
+
+
+def _escaped(line: str) -> str:
+    parts = _LITERAL.split(line)
+    return "".join(p if p.startswith("``") else _MARKUP.sub(r"\\\g<0>", p) for p in parts)
+
+
 def _docstring_as_text(app, what, name, obj, options, lines):
-    """mlvjax's docstrings are plain text laid out by hand (``name: what it is`` lists,
-    formulas such as |v1| or v1^3 * t), not reStructuredText: show each as it is written,
-    in a literal block, rather than reflow it into markup it was not written in."""
+    """mlvjax writes its formulas as plain text (|v1|, v1^3 * t, sum_{j<i}), as help()
+    shows them. A docstring with numpy-style sections is rendered by napoleon, the
+    characters reStructuredText reads as markup escaped outside ``literals``; any other
+    docstring is shown as it is written, in a literal block."""
     if not any(line.strip() for line in lines):
+        return
+    numpy_style = any(
+        _SECTION.match(a.strip()) and set(b.strip()) == {"-"} for a, b in zip(lines, lines[1:])
+    )
+    if numpy_style:
+        doc = NumpyDocstring([_escaped(x) for x in lines], _NUMPY, app, what, name, obj, options)
+        lines[:] = doc.lines()
         return
     text = [line.replace("``", "") for line in lines]
     lines[:] = [".. code-block:: text", ""] + ["    " + line for line in text] + [""]

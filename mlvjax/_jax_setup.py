@@ -32,7 +32,17 @@ def set_cpu_devices(n: int) -> bool:
 
     One CPU device does not spread a vmapped adaptive solve over cores; ``simulate`` maps
     chunks of a batch over all devices instead. This only works before JAX has started its
-    backends (before the first JAX computation). Returns whether the setting took effect.
+    backends (before the first JAX computation).
+
+    Parameters
+    ----------
+    n
+        the number of CPU devices (an integer >= 1).
+
+    Returns
+    -------
+    bool
+        whether the setting took effect.
     """
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"set_cpu_devices: n must be an integer >= 1, got {n!r}")

@@ -2,6 +2,7 @@
 docs/paper.md is checked against the LaTeX source (figure environments in order; every
 numbered display line in order, ``\\notag`` lines not counted)."""
 
+import inspect
 import re
 from pathlib import Path
 
@@ -137,3 +138,47 @@ def test_shipped_config_runs(name, tmp_path, monkeypatch):
         args = ["optimize", "--config", str(path), "--steps", "2", "--quiet"]
     assert cli.main(args + ["--out", out]) == 0
     config.load(getattr(config, SHIPPED[name]), tmp_path / "out" / "config.toml")
+
+
+def _numpy_sections(doc: str) -> dict[str, list[str]]:
+    """The names each numpy-style section (Parameters, Attributes, Returns) of a docstring
+    lists: its unindented lines, ``a, b : type`` read as a and b."""
+    lines, sections = inspect.cleandoc(doc).splitlines(), {}
+    for i, (head, rule) in enumerate(zip(lines, lines[1:])):
+        if head in ("Parameters", "Attributes", "Returns") and set(rule) == {"-"}:
+            body = []
+            for line in lines[i + 2 :]:
+                if line and not line[0].isspace():
+                    if line.startswith(("Parameters", "Attributes", "Returns")):
+                        break
+                    body += [name.strip() for name in line.split(" : ")[0].split(",")]
+            sections[head] = body
+    return sections
+
+
+def _documented_api():
+    import mlvjax
+
+    for name in mlvjax.__all__:
+        obj = getattr(mlvjax, name)
+        if callable(obj) and not (isinstance(obj, type) and issubclass(obj, Exception)):
+            yield pytest.param(obj, id=name)
+
+
+@pytest.mark.parametrize("obj", list(_documented_api()))
+def test_every_top_level_callable_documents_its_parameters_and_returns(obj):
+    """numpy-style sections (rendered by napoleon on the site, docs/conf.py): every
+    argument a call takes is listed under Parameters (for a class, Parameters or
+    Attributes), and a function that returns a value has a Returns section."""
+    sections = _numpy_sections(inspect.getdoc(obj) or "")
+    signature = inspect.signature(obj)
+    takes = [
+        p.name
+        for p in signature.parameters.values()
+        if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and p.name != "self"
+    ]
+    listed = sections.get("Parameters", []) + sections.get("Attributes", [])
+    assert [p for p in takes if p not in listed] == []
+    assert set(listed) <= set(takes) | set(getattr(obj, "__dataclass_fields__", ()))
+    if not isinstance(obj, type) and signature.return_annotation not in (None, "None"):
+        assert sections.get("Returns"), "no Returns section"

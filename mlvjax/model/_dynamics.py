@@ -66,7 +66,18 @@ def theta_rows(phi: list) -> list:
 
 
 def theta_from_phi(phi: jax.Array) -> jax.Array:
-    """theta = B phi (eq_theta_i) for phi (..., N)."""
+    """theta = B phi (eq_theta_i).
+
+    Parameters
+    ----------
+    phi
+        shape (..., N), the hitch angles.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N), the angles theta.
+    """
     if phi.shape[-1] == 0:
         return phi
     return jnp.stack(theta_rows(_rows(phi)), axis=-1)
@@ -188,7 +199,25 @@ def theta_divergence(y: list, vehicle) -> jax.Array:
 
 
 def reduced_vector_field(t, y, vehicle, rotor) -> jax.Array:
-    """dy/dt for y = [v1, omega, phi_1..phi_N] (eq_dvdw, eq_dphi)."""
+    """dy/dt of the reduced equations (eq_dvdw, eq_dphi), in diffrax's ``f(t, y, args)``
+    order with the arguments spread.
+
+    Parameters
+    ----------
+    t
+        the time (a scalar).
+    y
+        shape (N+2,), the state [v1, omega, phi_1..phi_N].
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, unbatched.
+    rotor
+        any rotor, unbatched (its ``kdot(t)`` enters).
+
+    Returns
+    -------
+    jax.Array
+        shape (N+2,), dy/dt.
+    """
     return jnp.stack(reduced_rates(list(y), vehicle, rotor.kdot(t)))
 
 
@@ -222,8 +251,21 @@ def with_kinematics(vector_field):
 
 
 def energy(y, vehicle) -> jax.Array:
-    """E = Phi0(phi) v1^2 / 2 + J omega^2 / 2 (eqE), for y = [v1, omega, phi...] with any
-    leading axes; conserved when k = 0. Extra trailing (x, y, psi) entries are ignored."""
+    """The energy E = Phi0(phi) v1^2 / 2 + J omega^2 / 2 (eqE), conserved when k = 0.
+
+    Parameters
+    ----------
+    y
+        shape (..., N+2), states [v1, omega, phi_1..phi_N]; trailing (x, y, psi) entries
+        are ignored.
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``.
+
+    Returns
+    -------
+    jax.Array
+        shape (...), the energy of each state.
+    """
     y = jnp.asarray(y)
     N = vehicle.c.shape[-1]
     v1, omega, phi = y[..., 0], y[..., 1], y[..., 2 : 2 + N]

@@ -24,11 +24,16 @@ from ._vehicle import Vehicle, _VehicleParameters
 class GeneralVehicle(_VehicleParameters):
     """Table 1's parameters plus the hitch offset d0 and the trailer lengths L.
 
-    m0, I0, a0: the sleigh's mass, central moment of inertia and the distance from its centre
-        of mass ahead of its wheel pair (point C).
-    m, I, a, c, L: shape (N,), trailer i's mass, central moment of inertia, distance from its
-        front hinge to its centre of mass, to its wheel pair, and to its rear hinge.
-    d0: the first trailer's front hinge lies d0 behind point C on the sleigh's axis.
+    Parameters
+    ----------
+    m0, I0, a0
+        the sleigh's mass, central moment of inertia and the distance from its centre of
+        mass ahead of its wheel pair (point C).
+    m, I, a, c, L
+        shape (N,), trailer i's mass, central moment of inertia, distance from its front
+        hinge to its centre of mass, to its wheel pair, and to its rear hinge.
+    d0
+        the first trailer's front hinge lies d0 behind point C on the sleigh's axis.
     """
 
     m0: jax.Array

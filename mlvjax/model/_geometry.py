@@ -41,7 +41,22 @@ def normals(psi, phi) -> jax.Array:
 
 def hinges(x, y, psi, phi, c) -> jax.Array:
     """Hinge points: index i-1 is trailer i's front hinge r_C - 2 sum_{j<i} c_j tau_j
-    (hinge 1 is point C, assumption B1); index N is the rear end of trailer N."""
+    (hinge 1 is point C, assumption B1); index N is the rear end of trailer N.
+
+    Parameters
+    ----------
+    x, y, psi
+        the pose of point C and the sleigh's heading, shape (...).
+    phi
+        shape (..., N), the hitch angles.
+    c
+        shape (..., N), the trailers' hinge-to-wheel distances (``vehicle.c``).
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N+1, 2), the points (inf where the pose is not finite).
+    """
     tau = tangents(psi, phi)[..., 1:, :]
     steps = 2 * jnp.asarray(c)[..., None] * tau
     rC = _stack_xy(jnp.asarray(x), jnp.asarray(y))[..., None, :]
@@ -52,7 +67,23 @@ def hinges(x, y, psi, phi, c) -> jax.Array:
 
 def wheel_points(x, y, psi, phi, c) -> jax.Array:
     """Attachment points of the wheel pairs: r_C and r_Ci = r_C - 2 sum_{j<i} c_j tau_j
-    - c_i tau_i (eq_f)."""
+    - c_i tau_i (eq_f).
+
+    Parameters
+    ----------
+    x, y, psi
+        the pose of point C and the sleigh's heading, shape (...).
+    phi
+        shape (..., N), the hitch angles.
+    c
+        shape (..., N), the trailers' hinge-to-wheel distances (``vehicle.c``).
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N+1, 2), the sleigh's point C, then each trailer's (inf where the pose
+        is not finite).
+    """
     tau = tangents(psi, phi)[..., 1:, :]
     h = hinges(x, y, psi, phi, c)
     trailers = h[..., :-1, :] - jnp.asarray(c)[..., None] * tau
@@ -61,7 +92,23 @@ def wheel_points(x, y, psi, phi, c) -> jax.Array:
 
 def centres_of_mass(x, y, psi, phi, vehicle) -> jax.Array:
     """Centres of mass: the sleigh's r_C + a0 tau_0 and trailer i's front hinge - a_i tau_i
-    (the positions whose velocities enter T_0 and T_i of eq.T_0)."""
+    (the positions whose velocities enter T_0 and T_i of eq.T_0).
+
+    Parameters
+    ----------
+    x, y, psi
+        the pose of point C and the sleigh's heading, shape (...).
+    phi
+        shape (..., N), the hitch angles.
+    vehicle
+        a ``Vehicle`` (its a0, a and c enter).
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N+1, 2), the sleigh's centre of mass, then each trailer's (inf where
+        the pose is not finite).
+    """
     tau = tangents(psi, phi)
     h = hinges(x, y, psi, phi, vehicle.c)
     sleigh = h[..., 0, :] + jnp.asarray(vehicle.a0)[..., None] * tau[..., 0, :]

@@ -170,8 +170,14 @@ def _fourier_series_jvp(primals, tangents):
 class FourierRotor(AbstractRotor):
     """k(t) = sum_{n=1}^M cos[n-1] cos(2 pi n t / P) + sin[n-1] sin(2 pi n t / P).
 
-    period: P > 0. cos, sin: shape (M,) coefficients (either may be omitted: zeros).
     ``FourierRotor(period=2*pi, sin=[1.0])`` is the paper's k = sin t (Fig. 7).
+
+    Parameters
+    ----------
+    period
+        the period P > 0.
+    cos, sin
+        shape (M,), the coefficients (either may be omitted: zeros).
     """
 
     period: jax.Array
@@ -238,6 +244,13 @@ class PiecewiseLinearRotor(AbstractRotor):
 
     kdot is piecewise constant, so <kdot^2> = mean of the M squared slopes. A triangle wave
     (bang-bang torque) is ``values = [-A, A]``.
+
+    Parameters
+    ----------
+    period
+        the period P > 0.
+    values
+        shape (M,), the node values, M >= 2.
     """
 
     period: jax.Array
@@ -282,8 +295,14 @@ class LinearSplineRotor(AbstractRotor):
     held at its end values outside (kdot = 0 there): a torque schedule over a horizon, not a
     periodic waveform (steering; ``PiecewiseLinearRotor`` is the periodic one).
 
-    duration: D > 0. values: shape (M,) node values, M >= 2. ``mean_kdot_sq`` is the mean of
-    kdot^2 over [0, D], the M - 1 squared slopes' mean.
+    ``mean_kdot_sq`` is the mean of kdot^2 over [0, D], the M - 1 squared slopes' mean.
+
+    Parameters
+    ----------
+    duration
+        the horizon D > 0.
+    values
+        shape (M,), the node values, M >= 2.
     """
 
     duration: jax.Array
@@ -328,9 +347,13 @@ class LinearSplineRotor(AbstractRotor):
 class FunctionRotor(AbstractRotor):
     """k(t) from any JAX-traceable function; kdot by forward-mode autodiff.
 
-    fn: t -> k(t). To make its parameters differentiable, pass an ``equinox.Module`` with a
-    ``__call__(t)``: its array fields are then leaves of this rotor.
-    period: the period P, needed only for ``mean_kdot_sq`` (trapezoidal rule on 4096 points).
+    Parameters
+    ----------
+    fn
+        t -> k(t). To make its parameters differentiable, pass an ``equinox.Module`` with a
+        ``__call__(t)``: its array fields are then leaves of this rotor.
+    period
+        the period P, needed only for ``mean_kdot_sq`` (trapezoidal rule on 4096 points).
     """
 
     fn: Callable

@@ -32,12 +32,20 @@ class _VehicleParameters(eqx.Module):
 class ReducedVehicle(_VehicleParameters):
     """The parameters that enter the reduced equations (eq_J_m, eq_TC).
 
-    b: m0 * a0, the sleigh's mass times the distance from its centre of mass to its wheel pair.
-    mass: total mass m = m0 + sum(m_i) (the paper's ``m``).
-    J: I0 + m0 a0^2, the sleigh's moment of inertia about its wheel pair.
-    mu: shape (N,), mu_i = (I_i + m_i a_i (a_i - 2 c_i)) / c_i^2.
-    c: shape (N,), the distance from trailer i's front hinge to its wheel pair (the trailer is
-       2 c_i long, assumption C1).
+    Parameters
+    ----------
+    b
+        m0 * a0, the sleigh's mass times the distance from its centre of mass to its wheel
+        pair.
+    mass
+        total mass m = m0 + sum(m_i) (the paper's ``m``).
+    J
+        I0 + m0 a0^2, the sleigh's moment of inertia about its wheel pair.
+    mu
+        shape (N,), mu_i = (I_i + m_i a_i (a_i - 2 c_i)) / c_i^2.
+    c
+        shape (N,), the distance from trailer i's front hinge to its wheel pair (the trailer
+        is 2 c_i long, assumption C1).
     """
 
     b: jax.Array
@@ -82,17 +90,25 @@ class ReducedVehicle(_VehicleParameters):
 class Vehicle(_VehicleParameters):
     """A Chaplygin sleigh with a rotor towing N trailer platforms (paper, Table 1).
 
-    m0: mass of the sleigh (the leading platform with the rotor).
-    I0: central moment of inertia of the sleigh, the rotor's included (Remark after eq.T_0).
-    a0: distance from the sleigh's centre of mass to the centre of its wheel pair (point C).
-    m, I: shape (N,), mass and central moment of inertia of trailer i = 1..N.
-    a: shape (N,), distance from trailer i's front hinge to its centre of mass.
-    c: shape (N,), distance from trailer i's front hinge to its wheel pair; the next hinge is
-       at 2 c_i (assumption C1).
-
     Any leaf may carry leading batch axes: a Vehicle with ``m0.shape == (B,)`` and
     ``c.shape == (B, N)`` is a batch of B vehicles. N = 0 (empty arrays) is the bare sleigh.
     Derived: ``J``, ``mass`` (the paper's total mass m), ``b``, ``mu`` (eq_J_m).
+
+    Parameters
+    ----------
+    m0
+        mass of the sleigh (the leading platform with the rotor).
+    I0
+        central moment of inertia of the sleigh, the rotor's included (Remark after eq.T_0).
+    a0
+        distance from the sleigh's centre of mass to the centre of its wheel pair (point C).
+    m, I
+        shape (N,), mass and central moment of inertia of trailer i = 1..N.
+    a
+        shape (N,), distance from trailer i's front hinge to its centre of mass.
+    c
+        shape (N,), distance from trailer i's front hinge to its wheel pair; the next hinge
+        is at 2 c_i (assumption C1).
     """
 
     m0: jax.Array

@@ -89,15 +89,18 @@ class EnsembleEngine(AbstractEngine):
     the same gradient, of final and saved states), forward mode with
     ``diffrax.ForwardMode()``.
 
-    chunk_size: lanes per chunk (default: 512 on a CPU, down to 256 so that every device
-        gets two chunks; 16384 on an accelerator, where lanes are nearly free).
-    tape_mib: memory (MiB, an integer >= 0) that one call's reverse mode may fill with the
-        forward pass's steps, shared by its chunks, so that the backward pass reads them
-        instead of solving each segment again from its checkpoint (about a forward solve
-        saved). A chunk takes at most what 6000 loop iterations need (about 150 MiB for 512
-        lanes of N = 2); beyond the budget the last segments are kept and the earlier ones
-        solved again; 0 solves them all again. The share is allocated whatever the steps
-        need.
+    Parameters
+    ----------
+    chunk_size
+        lanes per chunk (default: 512 on a CPU, down to 256 so that every device gets two
+        chunks; 16384 on an accelerator, where lanes are nearly free).
+    tape_mib
+        memory (MiB, an integer >= 0) that one call's reverse mode may fill with the forward
+        pass's steps, shared by its chunks, so that the backward pass reads them instead of
+        solving each segment again from its checkpoint (about a forward solve saved). A
+        chunk takes at most what 6000 loop iterations need (about 150 MiB for 512 lanes of
+        N = 2); beyond the budget the last segments are kept and the earlier ones solved
+        again; 0 solves them all again. The share is allocated whatever the steps need.
     """
 
     tape_mib: int = eqx.field(static=True, default=1024)
@@ -205,7 +208,10 @@ class DiffraxEngine(AbstractEngine):
     """``diffrax.diffeqsolve`` under ``vmap``: any solver, adjoint and ``SaveAt``; the
     engine for implicit solvers, dense or per-step saves and diffrax's other adjoints.
 
-    chunk_size: lanes per chunk (default 256, at most the batch per device).
+    Parameters
+    ----------
+    chunk_size
+        lanes per chunk (default 256, at most the batch per device).
     """
 
     def __init__(self, chunk_size: int | None = None):
@@ -238,14 +244,21 @@ class BatchSettings(eqx.Module):
     """How a batch of trajectories is solved and spread over the hardware (frozen;
     ``replace`` makes a modified copy).
 
-    engine: an engine (``EnsembleEngine(chunk_size=, tape_mib=)``, ``DiffraxEngine(chunk_size=)``),
-        or None (default): the ensemble engine wherever it applies (explicit first-same-as-last
-        Runge-Kutta solvers, saves at given times, reverse mode by its discrete adjoint or
-        forward mode), under ``jit``, ``grad`` and ``vmap`` too, and diffrax elsewhere.
-    max_batch_per_call: larger batches are solved in several compiled calls of this size,
-        so memory stays bounded.
-    devices: the JAX devices to spread a batch over (default: all of the default backend).
-    progress: a progress bar over the calls of a large batch.
+    Parameters
+    ----------
+    engine
+        an engine (``EnsembleEngine(chunk_size=, tape_mib=)``,
+        ``DiffraxEngine(chunk_size=)``), or None (default): the ensemble engine wherever it
+        applies (explicit first-same-as-last Runge-Kutta solvers, saves at given times,
+        reverse mode by its discrete adjoint or forward mode), under ``jit``, ``grad`` and
+        ``vmap`` too, and diffrax elsewhere.
+    max_batch_per_call
+        larger batches are solved in several compiled calls of this size, so memory stays
+        bounded.
+    devices
+        the JAX devices to spread a batch over (default: all of the default backend).
+    progress
+        a progress bar over the calls of a large batch.
     """
 
     engine: Any

@@ -159,8 +159,11 @@ class GeneralForm(AbstractForm):
 class FullForm(AbstractForm):
     """[q, qdot], q = (x, y, psi, phi_1..phi_N): the full-coordinate DAE.
 
-    alpha: Baumgarte stabilisation of the skate constraints (>= 0; 0 is the plain
-    index-reduced DAE).
+    Parameters
+    ----------
+    alpha
+        Baumgarte stabilisation of the skate constraints (>= 0; 0 is the plain index-reduced
+        DAE).
     """
 
     alpha: float = eqx.field(static=True, default=0.0)
@@ -470,8 +473,11 @@ class WithPose(AbstractForm):
     ``WithPose(form)``). The pose takes the usual error scale; everything else is the
     base's.
 
-    base: a form in the physical time that does not hold the pose itself (default
-    ``PhiForm()``).
+    Parameters
+    ----------
+    base
+        a form in the physical time that does not hold the pose itself (default
+        ``PhiForm()``).
     """
 
     base: AbstractForm = PhiForm()

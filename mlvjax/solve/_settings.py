@@ -70,13 +70,20 @@ def replace_fields(settings, changes: dict):
 class SolverSettings(eqx.Module):
     """The integrator of a solve (frozen; ``replace`` makes a modified copy).
 
-    solver: a diffrax solver instance (default ``diffrax.Tsit5()``).
-    rtol, atol: the tolerances of diffrax's PID step-size controller (> 0; stored as
-        arrays, so changing them does not recompile).
-    dt0: the first step (> 0), or None for diffrax's heuristic.
-    max_steps: steps per trajectory, rejected ones included (an integer >= 1).
-    adjoint: how ``jax.grad`` differentiates the solve (a ``diffrax.AbstractAdjoint``,
-        default ``RecursiveCheckpointAdjoint``; ``diffrax.ForwardMode()`` for forward mode).
+    Parameters
+    ----------
+    solver
+        a diffrax solver instance (default ``diffrax.Tsit5()``).
+    rtol, atol
+        the tolerances of diffrax's PID step-size controller (> 0; stored as arrays, so
+        changing them does not recompile).
+    dt0
+        the first step (> 0), or None for diffrax's heuristic.
+    max_steps
+        steps per trajectory, rejected ones included (an integer >= 1).
+    adjoint
+        how ``jax.grad`` differentiates the solve (a ``diffrax.AbstractAdjoint``, default
+        ``RecursiveCheckpointAdjoint``; ``diffrax.ForwardMode()`` for forward mode).
     """
 
     solver: diffrax.AbstractSolver

@@ -210,25 +210,45 @@ def simulate(
 ) -> Solution:
     """Integrate the equations of motion from t0 to t1.
 
-    vehicle: a ``Vehicle`` (or ``ReducedVehicle``; a ``GeneralVehicle`` for ``GeneralForm``
-        and ``FullForm``), leaves optionally batched.
-    rotor: any rotor, leaves optionally batched.
-    y0: shape (*batch, N+2): [v1, omega, phi_1..phi_N] (or theta_i with ``ThetaForm()``;
-        [q, qdot] with ``FullForm()``, see ``lagrange.full_from_reduced``); with
-        ``kinematics=True`` (x, y, psi) may follow (default 0, 0, 0).
-    saveat: None (final state only), an array of times in [t0, t1], or a ``diffrax.SaveAt``.
-    form: the formulation (``PhiForm()``, ``ThetaForm()``, ``GeneralForm()``,
-        ``FullForm(alpha)``, ``EnergyForm()``, ``TangentForm(base)``, ``WithPose(base)``).
-    kinematics: solve the pose (x, y, psi) too (eq_kin): the form ``WithPose(form)``.
-    settings: the integrator (``SolverSettings``: solver, tolerances, dt0, max_steps,
-        adjoint: reverse mode by default, ``diffrax.ForwardMode()`` for ``jax.jvp``).
-    batch: how a batch is solved (``BatchSettings``: the engine, calls, devices, progress).
-
     The batch shape is the broadcast of y0's leading axes and the vehicle's and rotor's batch
     shapes. A batch gives its trajectories' one-by-one results to rounding (about 1e-14:
     a chunk's lanes share their kernels, whose summation order varies with the chunk).
     ``jax.jit``, ``jax.grad`` (through final and saved states) and ``jax.vmap`` pass through,
     on the same engine as a plain call, to the rotor's and vehicle's leaves and to y0.
+
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle`` (or ``ReducedVehicle``; a ``GeneralVehicle`` for ``GeneralForm`` and
+        ``FullForm``), leaves optionally batched.
+    rotor
+        any rotor, leaves optionally batched.
+    y0
+        shape (*batch, N+2): [v1, omega, phi_1..phi_N] (or theta_i with ``ThetaForm()``; [q,
+        qdot] with ``FullForm()``, see ``lagrange.full_from_reduced``); with
+        ``kinematics=True`` (x, y, psi) may follow (default 0, 0, 0).
+    t1
+        the final time (with ``EnergyForm()`` the rescaled time tau).
+    t0
+        the initial time (< t1).
+    saveat
+        None (final state only), an array of times in [t0, t1], or a ``diffrax.SaveAt``.
+    form
+        the formulation (``PhiForm()``, ``ThetaForm()``, ``GeneralForm()``,
+        ``FullForm(alpha)``, ``EnergyForm()``, ``TangentForm(base)``, ``WithPose(base)``).
+    kinematics
+        solve the pose (x, y, psi) too (eq_kin): the form ``WithPose(form)``.
+    settings
+        the integrator (``SolverSettings``: solver, tolerances, dt0, max_steps, adjoint:
+        reverse mode by default, ``diffrax.ForwardMode()`` for ``jax.jvp``).
+    batch
+        how a batch is solved (``BatchSettings``: the engine, calls, devices, progress).
+
+    Returns
+    -------
+    Solution
+        the save times and states of every trajectory, each one's diffrax result code
+        and step counts.
     """
     check_settings(settings, batch)
     form, y0, t0, t1 = _check_inputs(form, vehicle, rotor, y0, t0, t1, kinematics)

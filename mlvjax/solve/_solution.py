@@ -82,17 +82,31 @@ class SolveFailedWarning(UserWarning):
 
 
 class Solution(eqx.Module):
-    """What ``simulate`` returns.
+    """What ``simulate`` returns. With ``EnergyForm()`` ts is the rescaled time tau; the
+    physical time is then ``sol.t``.
 
-    ts: shape (*batch, n_save), the save times.
-    ys: shape (*batch, n_save, n_state), the states in the solve's form (``WithPose(base)``
+    Attributes
+    ----------
+    ts
+        shape (*batch, n_save), the save times.
+    ys
+        shape (*batch, n_save, n_state), the states in the solve's form (``WithPose(base)``
         with ``kinematics=True``: the base's state, then x, y, psi).
-    result: shape (*batch,), the diffrax result code of each trajectory (0 = success; see
+    params
+        the parameters solved with (``vehicle.reduced()``, broadcast to the batch shape).
+    result
+        shape (*batch,), the diffrax result code of each trajectory (0 = success; see
         ``RESULT_NAMES`` and ``failures()``).
-    num_steps, num_accepted_steps, num_rejected_steps: shape (*batch,), step counts.
-    params: the parameters solved with (``vehicle.reduced()``, broadcast to the batch shape).
-    N: number of trailers; form: the ``AbstractForm`` solved. With ``EnergyForm()`` ts is the rescaled time
-    tau; the physical time is then ``sol.t``.
+    num_steps
+        shape (*batch,), the steps each trajectory took, rejected ones included.
+    num_accepted_steps
+        shape (*batch,), the accepted steps.
+    num_rejected_steps
+        shape (*batch,), the rejected steps.
+    N
+        the number of trailers.
+    form
+        the ``AbstractForm`` solved.
     """
 
     ts: jax.Array

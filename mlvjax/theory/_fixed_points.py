@@ -103,7 +103,20 @@ def _reduced_jacobian(vehicle):
 
 def fixed_points(vehicle, tol: float = 1e-12) -> FixedPoints:
     """All fixed points vartheta in {0, pi}, phi_i in {0, pi} (Sigma_+ and Sigma_-), with the
-    Jacobian by autodiff, the paper's A, the eigenvalues and the kind (Proposition 1)."""
+    Jacobian by autodiff, the paper's A, the eigenvalues and the kind (Proposition 1).
+
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, unbatched.
+    tol
+        eigenvalues within tol of 0 count as 0 in the kind.
+
+    Returns
+    -------
+    FixedPoints
+        the 2^(N+1) points, their labels, kinds, Jacobians, A matrices and eigenvalues.
+    """
     N = vehicle.N
     states = np.array(
         [[vt, *phi] for vt in (0.0, np.pi) for phi in itertools.product((0.0, np.pi), repeat=N)]
@@ -163,7 +176,28 @@ def separatrices(
     Sigma_+ but the stable node, including those that repel in every direction within M_+),
     started at eps along each unstable eigenvector (both signs) and followed to tau_max, all
     in one batched solve. A branch whose first close approach (within tol, after
-    leaving its saddle) is another saddle is a heteroclinic connection."""
+    leaving its saddle) is another saddle is a heteroclinic connection.
+
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, unbatched.
+    eps
+        the distance of each branch's start from its saddle.
+    tau_max
+        how far each branch is followed, in the energy-level time tau.
+    n_save
+        saved points per branch.
+    tol
+        the distance from another saddle that counts as a connection.
+    settings
+        the integrator (default ``REFERENCE``).
+
+    Returns
+    -------
+    list[Separatrix]
+        one branch per unstable direction and sign, with the saddle it reaches, if any.
+    """
     red = vehicle.reduced()
     pts, labels = manifold_fixed_points(vehicle)
     jac = jax.jit(jax.vmap(jax.jacfwd(lambda p: manifold_vector_field(0.0, p, red))))

@@ -78,9 +78,35 @@ def sensitivities(
     settings: SolverSettings = SolverSettings(),
     batch: BatchSettings = BatchSettings(),
 ) -> Sensitivities:
-    """d y(t1) / d y(0) for a batch of initial states y0 (..., n) (any leading axes, as for
-    ``simulate``; vehicle and rotor may be batched too), by the variational equations.
-    control: what the step-size control measures of the tangents (``TangentControl``)."""
+    """d y(t1) / d y(0) for a batch of initial states, by the variational equations
+    (``TangentForm``).
+
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle`` (or ``ReducedVehicle``), leaves optionally batched.
+    rotor
+        any rotor, leaves optionally batched.
+    y0
+        shape (..., n), the initial states in ``form``'s variables (any leading axes, as
+        for ``simulate``).
+    t1
+        the final time (the solve starts at 0).
+    form
+        the base form whose variational equations are solved (default ``PhiForm()``).
+    control
+        what the step-size control measures of the tangents (``TangentControl``).
+    settings
+        the integrator (``SolverSettings``).
+    batch
+        how the batch is solved (``BatchSettings``).
+
+    Returns
+    -------
+    Sensitivities
+        the final states, the Jacobians d y(t1) / d y(0) and their v1 rows, per
+        trajectory with its result code and step count.
+    """
     y0 = np.asarray(y0, dtype=float)
     n = y0.shape[-1]
     sol = simulate(
@@ -128,11 +154,34 @@ def parameter_sensitivities(
     batch: BatchSettings = BatchSettings(),
 ) -> ParameterSensitivities:
     """d v1(t1) / d (the vehicle's and the rotor's array fields, and y(0)) for each
-    trajectory of a batch y0 (..., n) (vehicle and rotor may be batched alike), by
-    ``jax.grad`` of the sum of the final speeds: the vehicle and the rotor are broadcast to
-    one copy per trajectory first, so that the gradient with respect to copy i is
-    trajectory i's own, by the solve's engine (by default the ensemble engine's discrete
-    adjoint, sharded, wherever it applies)."""
+    trajectory of a batch, by ``jax.grad`` of the sum of the final speeds: the vehicle and
+    the rotor are broadcast to one copy per trajectory first, so that the gradient with
+    respect to copy i is trajectory i's own, by the solve's engine (by default the ensemble
+    engine's discrete adjoint, sharded, wherever it applies).
+
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle`` (or ``ReducedVehicle``), leaves optionally batched.
+    rotor
+        any rotor, leaves optionally batched.
+    y0
+        shape (..., n), the initial states in ``form``'s variables (any leading axes, as
+        for ``simulate``).
+    t1
+        the final time (the solve starts at 0).
+    form
+        the formulation (default ``PhiForm()``).
+    settings
+        the integrator (``SolverSettings``).
+    batch
+        how the batch is solved (``BatchSettings``).
+
+    Returns
+    -------
+    ParameterSensitivities
+        v1(t1) and its derivatives, per trajectory, with result codes and step counts.
+    """
     sol, (g_vehicle, g_rotor, g_y0) = solve_with_final_speed_gradients(
         vehicle, rotor, y0, t1, parameters=True, form=form, settings=settings, batch=batch
     )
@@ -232,21 +281,51 @@ def lyapunov_spectrum(
     settings: SolverSettings = SolverSettings(),
     batch: BatchSettings = BatchSettings(),
 ) -> LyapunovSpectrum:
-    """The Lyapunov spectrum of each trajectory from y0 (..., n) over [0, t1], by the
-    continuous QR or the Benettin method (see the module doc), re-orthonormalised every
-    ``interval`` (the last segment may be shorter). n_exponents: k, the largest k exponents
-    (None: all n; 1: the finite-time largest exponent, the cheapest). basis: V(0), (n, >= k)
-    or (..., n, >= k), orthonormalised first, its first k columns used (default: the first k
-    unit vectors). history: False keeps only the exponents at t1 (``history`` and ``times``
-    then have one entry): the solve in one saves nothing along the way (a scan's choice).
+    """The Lyapunov spectrum of each trajectory from y0 over [0, t1], by the continuous QR
+    or the Benettin method (see the module doc), re-orthonormalised every ``interval`` (the
+    last segment may be shorter).
 
-    interval: the history's spacing and how often Q is re-orthonormalised. For the whole
-    spectrum on the ensemble engine (the continuous QR method) it does not limit the
-    accuracy; for the Benettin method (k < n, or the diffrax engine) choose it so that the
-    columns stay apart in float64: between two re-orthonormalisations column k shrinks
-    against column 1 by exp(-(lambda_1 - lambda_k) interval), and below about 1e-8 its
-    direction is lost to rounding ((lambda_1 - lambda_k) interval up to about 15).
-    control: what the step-size control measures of the tangents (``TangentControl``).
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle`` (or ``ReducedVehicle``), leaves optionally batched.
+    rotor
+        any rotor, leaves optionally batched.
+    y0
+        shape (..., n), the initial states in ``form``'s variables (any leading axes, as
+        for ``simulate``).
+    t1
+        the final time (the solve starts at 0).
+    interval
+        the history's spacing and how often Q is re-orthonormalised. For the whole spectrum
+        on the ensemble engine (the continuous QR method) it does not limit the accuracy;
+        for the Benettin method (k < n, or the diffrax engine) choose it so that the columns
+        stay apart in float64: between two re-orthonormalisations column k shrinks against
+        column 1 by exp(-(lambda_1 - lambda_k) interval), and below about 1e-8 its direction
+        is lost to rounding ((lambda_1 - lambda_k) interval up to about 15).
+    n_exponents
+        k, the largest k exponents (None: all n; 1: the finite-time largest exponent, the
+        cheapest).
+    basis
+        V(0), shape (n, >= k) or (..., n, >= k), orthonormalised first, its first k columns
+        used (default: the first k unit vectors).
+    history
+        False keeps only the exponents at t1 (``history`` and ``times`` then have one
+        entry): the solve then saves nothing along the way (a scan's choice).
+    form
+        the base form whose variational equations are solved (default ``PhiForm()``).
+    control
+        what the step-size control measures of the tangents (``TangentControl``).
+    settings
+        the integrator (``SolverSettings``).
+    batch
+        how the batch is solved (``BatchSettings``).
+
+    Returns
+    -------
+    LyapunovSpectrum
+        the exponents at t1 (and their history), the mean divergence, per trajectory with
+        its result code and step count.
     """
     y0 = np.asarray(y0, dtype=float)
     n = y0.shape[-1]

@@ -86,9 +86,34 @@ def u_turns(
     diffrax events: the solve stops at the first sign change of any platform speed
     (``platform_speeds``), steps past the root with every event disarmed for 1e-9 of the
     time scale, records a U-turn for each platform whose speed changed sign (all of them
-    at once when v1 itself vanishes), and goes on. y0: [v1, omega, phi] or with (x, y, psi).
-    Each segment also saves n_save states evenly spaced up to t1 (those past its event are
-    dropped), returned as the trajectory. settings: the integrator (default ``PRECISE``).
+    at once when v1 itself vanishes), and goes on.
+
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle``, unbatched.
+    rotor
+        any rotor, unbatched.
+    y0
+        one initial state [v1, omega, phi_1..phi_N], optionally followed by (x, y, psi)
+        (default 0, 0, 0).
+    t1
+        the final time.
+    t0
+        the initial time (< t1).
+    settings
+        the integrator (default ``PRECISE``).
+    max_events
+        the most U-turn events followed (the solve stops after them).
+    n_save
+        states each segment saves, evenly spaced up to t1 (those past its event are
+        dropped), returned as the trajectory.
+
+    Returns
+    -------
+    UTurns
+        the times and positions of the U-turns, whether t1 was reached, and the
+        trajectory.
     """
     check_settings(settings)
     params = vehicle.reduced()
