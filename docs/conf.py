@@ -49,6 +49,32 @@ _MARKUP = re.compile(r"([|*\\])|(?<=\w)_(?=[^\w{]|$)")
 _NUMPY = Config(napoleon_use_ivar=True)  # Attributes as fields, not duplicate entries
 
 
+def _one_name_per_attribute(lines: list[str]) -> list[str]:
+    """``a, b`` under Attributes as two entries with the same text (napoleon reads several
+    names only under Parameters)."""
+    out, section, i = [], None, 0
+    while i < len(lines):
+        line = lines[i]
+        if (
+            i + 1 < len(lines)
+            and _SECTION.match(line.strip())
+            and set(lines[i + 1].strip()) == {"-"}
+        ):
+            section = line.strip()
+        names = line.split(",")
+        if section == "Attributes" and line[:1].strip() and len(names) > 1:
+            j = i + 1
+            while j < len(lines) and (not lines[j].strip() or lines[j][:1].isspace()):
+                j += 1
+            for name in names:
+                out += [name.strip(), *lines[i + 1 : j]]
+            i = j
+            continue
+        out.append(line)
+        i += 1
+    return out
+
+
 def _escaped(line: str) -> str:
     parts = _LITERAL.split(line)
     return "".join(p if p.startswith("``") else _MARKUP.sub(r"\\\g<0>", p) for p in parts)
@@ -65,7 +91,8 @@ def _docstring_as_text(app, what, name, obj, options, lines):
         _SECTION.match(a.strip()) and set(b.strip()) == {"-"} for a, b in zip(lines, lines[1:])
     )
     if numpy_style:
-        doc = NumpyDocstring([_escaped(x) for x in lines], _NUMPY, app, what, name, obj, options)
+        lines[:] = _one_name_per_attribute([_escaped(x) for x in lines])
+        doc = NumpyDocstring(lines, _NUMPY, app, what, name, obj, options)
         lines[:] = doc.lines()
         return
     text = [line.replace("``", "") for line in lines]

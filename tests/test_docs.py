@@ -151,22 +151,38 @@ def _numpy_sections(doc: str) -> dict[str, list[str]]:
                 if line and not line[0].isspace():
                     if line.startswith(("Parameters", "Attributes", "Returns")):
                         break
-                    body += [name.strip() for name in line.split(" : ")[0].split(",")]
+                    body += [name.strip(" *") for name in line.split(" : ")[0].split(",")]
             sections[head] = body
     return sections
 
 
-def _documented_api():
-    import mlvjax
+# the namespaces the API reference documents (docs/api/*.md): __all__, or automodule's
+# choice (the public names the module defines), or the members a page names
+API = {m: None for m in ["mlvjax", "mlvjax.model", "mlvjax.solve", "mlvjax.theory"]}
+API |= {m: None for m in ["mlvjax.theory.asymptotics", "mlvjax.design", "mlvjax.scan"]}
+API |= {"mlvjax.app.animation": ["animate"], "mlvjax.app.schematic": ["draw_schematic"]}
 
-    for name in mlvjax.__all__:
-        obj = getattr(mlvjax, name)
-        if callable(obj) and not (isinstance(obj, type) and issubclass(obj, Exception)):
-            yield pytest.param(obj, id=name)
+
+def _documented_api():
+    import enum
+    import importlib
+
+    seen = set()
+    for module, names in API.items():
+        namespace = importlib.import_module(module)
+        public = [n for n, o in vars(namespace).items() if getattr(o, "__module__", 0) == module]
+        names = names or getattr(namespace, "__all__", [n for n in public if n[0] != "_"])
+        for name in names:
+            obj = getattr(namespace, name)
+            if id(obj) in seen or not callable(obj):
+                continue
+            seen.add(id(obj))
+            if not (isinstance(obj, type) and issubclass(obj, (Exception, enum.Enum))):
+                yield pytest.param(obj, id=f"{module}.{name}")
 
 
 @pytest.mark.parametrize("obj", list(_documented_api()))
-def test_every_top_level_callable_documents_its_parameters_and_returns(obj):
+def test_every_public_callable_documents_its_parameters_and_returns(obj):
     """numpy-style sections (rendered by napoleon on the site, docs/conf.py): every
     argument a call takes is listed under Parameters (for a class, Parameters or
     Attributes), and a function that returns a value has a Returns section."""
@@ -179,6 +195,7 @@ def test_every_top_level_callable_documents_its_parameters_and_returns(obj):
     ]
     listed = sections.get("Parameters", []) + sections.get("Attributes", [])
     assert [p for p in takes if p not in listed] == []
-    assert set(listed) <= set(takes) | set(getattr(obj, "__dataclass_fields__", ()))
+    known = set(signature.parameters) | set(getattr(obj, "__dataclass_fields__", ()))
+    assert set(listed) <= known
     if not isinstance(obj, type) and signature.return_annotation not in (None, "None"):
         assert sections.get("Returns"), "no Returns section"

@@ -55,12 +55,38 @@ def animate(
     settings: SolverSettings = SolverSettings(),
     title: str | None = None,
 ) -> dict:
-    """Solve from y0 = [v1, omega, phi] over [0, t1] and write the clip to ``path``.
+    """Solve from y0 over [0, t1] and write the clip to ``path``. A failed solve
+    animates the part reached.
 
-    duration: seconds of the clip; fps: frames a second (the solve saves duration * fps
-    states, evenly over [0, t1]); fmt: "gif" or "mp4"; trail: how many vehicle lengths of
-    the wheel-pair paths stay drawn behind. Returns what was written ("frames", "t1",
-    "failed": the diffrax result name, or None). A failed solve animates the part reached.
+    Parameters
+    ----------
+    vehicle, rotor
+        one vehicle and one rotor.
+    y0
+        the initial state [v1, omega, phi_1..phi_N].
+    t1
+        the final time.
+    path
+        the file to write.
+    duration
+        seconds of the clip.
+    fps
+        frames a second (the solve saves duration * fps states, evenly over [0, t1]).
+    fmt
+        "gif" or "mp4".
+    dpi
+        the frames' resolution.
+    trail
+        how many vehicle lengths of the wheel-pair paths stay drawn behind.
+    settings
+        the integrator.
+    title
+        the clip's title (default: the run described).
+
+    Returns
+    -------
+    dict
+        what was written: "frames", "t1", "failed" (the diffrax result name, or None).
     """
     check_clip(duration, fps, fmt)
     n = int(round(duration * fps))

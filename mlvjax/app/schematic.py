@@ -23,8 +23,24 @@ ILLUSTRATION = Vehicle(
 
 
 def draw_schematic(path, vehicle=None, psi: float = 0.25, phi=None) -> Path:
-    """Write the labelled drawing to ``path`` (PNG); vehicle default: ``ILLUSTRATION``;
-    phi default: alternating angles of 0.45 rad."""
+    """Write the labelled drawing of a vehicle to ``path`` (PNG).
+
+    Parameters
+    ----------
+    path
+        the file to write.
+    vehicle
+        the vehicle drawn (default ``ILLUSTRATION``).
+    psi
+        the sleigh's heading.
+    phi
+        the hitch angles (default: alternating angles of 0.45 rad).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
     vehicle = ILLUSTRATION if vehicle is None else vehicle
     N = vehicle.N
     phi = np.array([0.45 * (-1) ** i for i in range(N)]) if phi is None else np.asarray(phi, float)

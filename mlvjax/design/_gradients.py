@@ -15,12 +15,25 @@ def value_and_grad(
     params,
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
 ):
-    """(value, aux), gradient of ``objective(params, adjoint) -> (value, aux)``.
+    """(value, aux) and the gradient of ``objective(params, adjoint) -> (value, aux)``.
 
-    adjoint: a diffrax adjoint, which ``objective`` passes on to its solves
-    (``SolverSettings(adjoint=...)``). ``RecursiveCheckpointAdjoint`` (the default): reverse
-    mode, cost a few forward solves, memory O(log steps); ``diffrax.ForwardMode()``:
-    ``jax.jacfwd``, one tangent per parameter (for few parameters).
+    Parameters
+    ----------
+    objective
+        ``(params, adjoint) -> (value, aux)``, value a scalar.
+    params
+        a pytree of arrays, the point of the gradient.
+    adjoint
+        a diffrax adjoint, which ``objective`` passes on to its solves
+        (``SolverSettings(adjoint=...)``). ``RecursiveCheckpointAdjoint`` (the default):
+        reverse mode, cost a few forward solves, memory O(log steps);
+        ``diffrax.ForwardMode()``: ``jax.jacfwd``, one tangent per parameter (for few
+        parameters).
+
+    Returns
+    -------
+    tuple
+        ((value, aux), gradient), the gradient shaped as ``params``.
     """
     if isinstance(adjoint, diffrax.ForwardMode):
         flat, unravel = ravel_pytree(params)

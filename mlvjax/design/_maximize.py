@@ -24,12 +24,25 @@ from ._objectives import speed_objective
 class OptimizeResult:
     """What ``maximize`` returns.
 
-    params: the best parameters found; value: their objective.
-    history: objective at each step's parameters (before the update); grad_norm: the
-    gradient's norm there. steps: steps taken in all (resumed runs included).
-    stopped: "converged" (no relative improvement > tol for ``patience`` steps),
-    "budget_spent" (``steps`` taken), "solve_failed" (with ``message``) or "interrupted".
-    resumed_from: the step a checkpoint resumed from (0 for a fresh run).
+    Attributes
+    ----------
+    params
+        the best parameters found.
+    value
+        their objective.
+    history
+        the objective at each step's parameters (before the update).
+    grad_norm
+        the gradient's norm there.
+    steps
+        the steps taken in all (resumed runs included).
+    stopped
+        "converged" (no relative improvement > tol for ``patience`` steps), "budget_spent"
+        (``steps`` taken), "solve_failed" (with ``message``) or "interrupted".
+    resumed_from
+        the step a checkpoint resumed from (0 for a fresh run).
+    message
+        what stopped a failed run (the diffrax result codes), else empty.
     """
 
     params: Any
@@ -45,16 +58,36 @@ class OptimizeResult:
 @dataclasses.dataclass
 class DesignResult(OptimizeResult):
     """What ``optimize_design`` returns: an ``OptimizeResult`` and the best design it
-    builds (``vehicle``, ``rotor``)."""
+    builds.
+
+    Attributes
+    ----------
+    params, value, history, grad_norm, steps, stopped, resumed_from, message
+        as ``OptimizeResult``'s.
+    vehicle, rotor
+        the design the best parameters build.
+    """
 
     vehicle: Any = None
     rotor: Any = None
 
 
 def adam_cosine(learning_rate: float = 0.01, steps: int = 200) -> optax.GradientTransformation:
-    """The default optimiser: adam with its rate decayed to 0 over ``steps`` by a cosine
-    schedule (a decaying rate is what settles adam on the corners that motor limits make,
-    |kdot| = tau_max)."""
+    """The default optimiser: adam with its rate decayed to 0 over ``steps`` by a
+    cosine schedule (a decaying rate is what settles adam on the corners that motor limits
+    make, |kdot| = tau_max).
+
+    Parameters
+    ----------
+    learning_rate
+        the initial rate (> 0).
+    steps
+        the steps over which it decays.
+
+    Returns
+    -------
+    optax.GradientTransformation
+    """
     check_bound("learning_rate", as_float_array("learning_rate", learning_rate), gt=0)
     return optax.adam(optax.cosine_decay_schedule(learning_rate, steps))
 
@@ -258,23 +291,46 @@ def maximize(
 ) -> OptimizeResult:
     """Maximise ``objective(params) -> (value, aux)`` with an optax transformation.
 
-    optimizer: any optax ``GradientTransformation`` (default ``adam_cosine(0.01, steps)``);
-    ``optax.lbfgs()`` works too (its line search needs a smooth objective). steps: at most
-    this many updates; patience, tol: stop when the best value has not improved by a
-    relative tol for patience steps. checkpoint: a .npz path written after every step
-    (atomically); when it exists and holds the same problem, the run continues from it, so
-    an interrupted run loses at most one step and ends where an uninterrupted one would; a
-    checkpoint of another problem or a damaged one is a ValueError naming the file, and a
-    non-finite value or gradient is never checkpointed. The problem is
-    ``problem_fingerprint`` (the objective's and the optimiser's jaxprs with their
-    constants, the parameters' shapes) unless ``fingerprint`` gives the caller's own
-    identity in its place: ``mlvjax optimize`` names its configuration without the step
-    budget, so that a rerun with a larger budget continues the run (a cosine schedule then
-    follows the new budget from the step reached). A failed solve (non-finite value) stops the loop with the diffrax result codes in
-    ``message``, the best so far kept. callback(step, value, params): called after each step
-    (and its checkpoint); a KeyboardInterrupt there or anywhere in the loop ends it as
-    "interrupted". gradient: params -> ((value, aux), grad of value), used instead of
-    ``jax.value_and_grad`` of the objective.
+    Parameters
+    ----------
+    objective
+        ``params -> (value, aux)``, value a scalar.
+    params0
+        the start, a pytree of arrays.
+    optimizer
+        any optax ``GradientTransformation`` (default ``adam_cosine(0.01, steps)``);
+        ``optax.lbfgs()`` works too (its line search needs a smooth objective).
+    steps
+        at most this many updates.
+    patience, tol
+        stop when the best value has not improved by a relative tol for patience steps.
+    checkpoint
+        a .npz path written after every step (atomically); when it exists and holds the
+        same problem, the run continues from it, so an interrupted run loses at most one
+        step and ends where an uninterrupted one would; a checkpoint of another problem or
+        a damaged one is a ValueError naming the file, and a non-finite value or gradient
+        is never checkpointed.
+    fingerprint
+        the caller's own identity of the problem, in place of ``problem_fingerprint`` (the
+        objective's and the optimiser's jaxprs with their constants, the parameters'
+        shapes): ``mlvjax optimize`` names its configuration without the step budget, so
+        that a rerun with a larger budget continues the run (a cosine schedule then follows
+        the new budget from the step reached).
+    progress
+        a progress bar over the steps.
+    callback
+        ``callback(step, value, params)``, called after each step (and its checkpoint); a
+        KeyboardInterrupt there or anywhere in the loop ends it as "interrupted".
+    gradient
+        ``params -> ((value, aux), grad of value)``, used instead of
+        ``jax.value_and_grad`` of the objective.
+
+    Returns
+    -------
+    OptimizeResult
+        the best parameters and value, the history and why it stopped. A failed solve
+        (non-finite value) stops the loop with the diffrax result codes in ``message``, the
+        best so far kept.
     """
     steps, patience = as_count("steps", steps), as_count("patience", patience)
     check_bound("tol", as_float_array("tol", tol), ge=0)
@@ -345,9 +401,22 @@ def maximize(
 
 
 def minimize(objective: Callable, params0, **kwargs) -> OptimizeResult:
-    """Minimise ``objective(params) -> (value, aux)``: ``maximize`` of its negative, with
-    ``value`` and ``history`` given back in the objective's own sign. Keyword arguments as
-    for ``maximize``."""
+    """Minimise ``objective(params) -> (value, aux)``: ``maximize`` of its negative.
+
+    Parameters
+    ----------
+    objective
+        ``params -> (value, aux)``, value a scalar.
+    params0
+        the start.
+    **kwargs
+        as for ``maximize``.
+
+    Returns
+    -------
+    OptimizeResult
+        with ``value`` and ``history`` in the objective's own sign.
+    """
 
     def negated(params):
         value, aux = objective(params)
@@ -362,13 +431,26 @@ def optimize_design(
 ) -> DesignResult:
     """Maximise ``speed_objective`` over raw design parameters.
 
-    build: raw -> (vehicle, rotor), e.g. ``lambda raw: (vehicle, waveform.rotor(raw))`` for
-    a rotor waveform (``mlvjax.design.FourierWaveform``, ...) or
-    ``lambda raw: (design.vehicle(raw), rotor)`` for a vehicle (``VehicleDesign``).
-    raw0: the start (a waveform's ``sinusoid()``, a design's ``initial()``). objective:
-    keyword arguments of ``speed_objective`` (measure, aggregate, settings, batch; a batch of
-    initial states y0 has each gradient spread over the devices by default). The rest goes
-    to ``maximize``.
+    Parameters
+    ----------
+    build
+        raw -> (vehicle, rotor), e.g. ``lambda raw: (vehicle, waveform.rotor(raw))`` for a
+        rotor waveform (``mlvjax.design.FourierWaveform``, ...) or
+        ``lambda raw: (design.vehicle(raw), rotor)`` for a vehicle (``VehicleDesign``).
+    raw0
+        the start (a waveform's ``sinusoid()``, a design's ``initial()``).
+    y0, T
+        the initial state(s) and the horizon, as for ``speed_objective``.
+    objective
+        keyword arguments of ``speed_objective`` (measure, aggregate, settings, batch; a
+        batch of initial states y0 has each gradient spread over the devices by default).
+    **maximize_kwargs
+        the rest goes to ``maximize``.
+
+    Returns
+    -------
+    DesignResult
+        ``maximize``'s result and the best design.
     """
     objective = dict(objective or {})
 

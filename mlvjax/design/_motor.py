@@ -37,8 +37,12 @@ from ..model import (
 class MotorLimits(eqx.Module):
     """What the rotor's motor can do.
 
-    tau_max: peak torque, |kdot(t)| <= tau_max (> 0).
-    k_max: peak angular momentum of the rotor, |k(t)| <= k_max (> 0), or None (no limit).
+    Parameters
+    ----------
+    tau_max
+        peak torque, |kdot(t)| <= tau_max (> 0).
+    k_max
+        peak angular momentum of the rotor, |k(t)| <= k_max (> 0), or None (no limit).
     """
 
     tau_max: jax.Array
@@ -133,8 +137,17 @@ class FourierWaveform(AbstractPeriodicWaveform):
     limits' scale s; raw = [cos_1..cos_M, sin_1..sin_M]. The 1/n makes raw the torque's
     harmonic amplitudes (up to 2 pi / P), so every harmonic moves kdot alike.
 
-    harmonics: M >= 1. n_grid: points per period for the peak bound (default 128 M: the
-    bound then costs at most 0.03 % of the amplitude).
+    Parameters
+    ----------
+    period
+        the period P > 0.
+    limits
+        the motor's ``MotorLimits``.
+    harmonics
+        M >= 1.
+    n_grid
+        points per period for the peak bound (default 128 M: the bound then costs at most
+        0.03 % of the amplitude).
     """
 
     period: jax.Array
@@ -190,7 +203,14 @@ class PiecewiseLinearWaveform(AbstractPeriodicWaveform):
     """k linear between M nodes on a periodic grid (``PiecewiseLinearRotor``), centred on its
     midrange and scaled to the limits; raw = the M node values.
 
-    nodes: M >= 2 (an even M admits the bang-bang optimum, see ``optimum_mean_kdot_sq``).
+    Parameters
+    ----------
+    period
+        the period P > 0.
+    limits
+        the motor's ``MotorLimits``.
+    nodes
+        M >= 2 (an even M admits the bang-bang optimum, see ``optimum_mean_kdot_sq``).
     """
 
     period: jax.Array
@@ -238,7 +258,14 @@ class LinearSplineWaveform(AbstractWaveform):
     periodic families' scaling, nothing forces a limit to be met with equality, since the
     best steering waveform need not use the motor's whole torque.
 
-    duration: D > 0 (the objective's horizon T). nodes: M >= 2.
+    Parameters
+    ----------
+    duration
+        D > 0 (the objective's horizon T).
+    limits
+        the motor's ``MotorLimits``.
+    nodes
+        M >= 2.
     """
 
     duration: jax.Array
@@ -284,9 +311,24 @@ class LinearSplineWaveform(AbstractWaveform):
 
 
 def limit_usage(rotor: AbstractRotor, limits: MotorLimits, n: int = 65536) -> dict[str, float]:
-    """max |kdot| / tau_max and max |k| / k_max over one period (a ``LinearSplineRotor``'s
-    horizon) sampled on n points (a fine grid, independent of the families' bounds): both
-    <= 1 for an admissible rotor."""
+    """max |kdot| / tau_max and max |k| / k_max over one period (a
+    ``LinearSplineRotor``'s horizon) sampled on n points (a fine grid, independent of the
+    families' bounds).
+
+    Parameters
+    ----------
+    rotor
+        a periodic rotor or a ``LinearSplineRotor``.
+    limits
+        the motor's ``MotorLimits``.
+    n
+        the sample points.
+
+    Returns
+    -------
+    dict[str, float]
+        the two ratios, both <= 1 for an admissible rotor.
+    """
     t = period_grid(rotor.span(), n)
     out = {"torque": float(jnp.max(jnp.abs(jax.vmap(rotor.kdot)(t))) / float(limits.tau_max))}
     if limits.k_max is not None:
@@ -295,8 +337,8 @@ def limit_usage(rotor: AbstractRotor, limits: MotorLimits, n: int = 65536) -> di
 
 
 def optimum_mean_kdot_sq(waveform: AbstractWaveform) -> float | None:
-    """The largest <kdot^2> the family admits under its limits, where it is known in closed
-    form (docs/optimisation.md), else None.
+    """The largest <kdot^2> the family admits under its limits, where it is known in
+    closed form (docs/optimisation.md).
 
     Any admissible rotor has <kdot^2> <= tau_max^2, with equality iff |kdot| = tau_max
     almost everywhere (bang-bang torque). A piecewise-linear family with M nodes (step
@@ -306,6 +348,16 @@ def optimum_mean_kdot_sq(waveform: AbstractWaveform) -> float | None:
     tau_eff = min(tau_max, 2 k_max / h) and an odd M loses one segment:
     <kdot^2> = tau_eff^2 (M - M mod 2) / M. A Fourier family cannot reach bang-bang with
     finitely many harmonics; its optimum is found numerically (``family_optimum``).
+
+    Parameters
+    ----------
+    waveform
+        a waveform family with its limits.
+
+    Returns
+    -------
+    float or None
+        the optimum, or None where no closed form is known.
     """
     if not isinstance(waveform, PiecewiseLinearWaveform):
         return None
@@ -317,10 +369,22 @@ def optimum_mean_kdot_sq(waveform: AbstractWaveform) -> float | None:
 
 
 def bang_bang_rotor(period, limits: MotorLimits) -> PiecewiseLinearRotor:
-    """The asymptotic optimum under the limits: |kdot| = tau_max throughout, a triangle
-    wave k of period P / n with n = ceil(tau_max P / (4 k_max)) (n = 1 without k_max), the
-    fewest turns that keep its amplitude tau_max P / (4 n) within k_max. <kdot^2> =
-    tau_max^2, twice the tau_max^2 / 2 of a sinusoid with the same peak torque."""
+    """The asymptotic optimum under the limits: |kdot| = tau_max throughout, a
+    triangle wave k of period P / n with n = ceil(tau_max P / (4 k_max)) (n = 1 without
+    k_max), the fewest turns that keep its amplitude tau_max P / (4 n) within k_max.
+    <kdot^2> = tau_max^2, twice the tau_max^2 / 2 of a sinusoid with the same peak torque.
+
+    Parameters
+    ----------
+    period
+        the period P > 0.
+    limits
+        the motor's ``MotorLimits``.
+
+    Returns
+    -------
+    PiecewiseLinearRotor
+    """
     period = _check_period(period)
     tau = float(limits.tau_max)
     n = (
@@ -335,9 +399,21 @@ def bang_bang_rotor(period, limits: MotorLimits) -> PiecewiseLinearRotor:
 def sinusoid_rotor(period, limits: MotorLimits, n: int | None = None) -> FourierRotor:
     """k = A sin(2 pi n t / P) with the largest A the limits allow (the usual baseline).
 
-    n: the harmonic; default, the best sinusoid under the limits: the smallest n whose
-    torque-limited amplitude tau_max P / (2 pi n) fits within k_max, so <kdot^2> =
-    tau_max^2 / 2 (n = 1 without k_max)."""
+    Parameters
+    ----------
+    period
+        the period P > 0.
+    limits
+        the motor's ``MotorLimits``.
+    n
+        the harmonic; default, the best sinusoid under the limits: the smallest n whose
+        torque-limited amplitude tau_max P / (2 pi n) fits within k_max, so <kdot^2> =
+        tau_max^2 / 2 (n = 1 without k_max).
+
+    Returns
+    -------
+    FourierRotor
+    """
     period = _check_period(period)
     tau = float(limits.tau_max)
     if n is None:
@@ -359,13 +435,29 @@ def sinusoid_rotor(period, limits: MotorLimits, n: int | None = None) -> Fourier
 def family_optimum(
     waveform, *, restarts: int = 4, steps: int = 4000, learning_rate=0.003, seed: int = 0
 ) -> tuple[float, jax.Array]:
-    """The largest <kdot^2> that a waveform family reaches under its limits, found by adam
-    (cosine-decayed rate) over raw parameters from the sinusoids of periods P, P/2, P/3,
-    P/4 (where the family has them) and ``restarts`` random starts (no ODE: this is
-    the asymptotic figure of merit alone, Delta = 3 <kdot^2> / (b m)). Returns (best
-    <kdot^2>, its raw parameters). For families with a closed form
-    (``motor.optimum_mean_kdot_sq``) it reproduces it; for Fourier families it is the
-    reference the speedup optimiser is measured against."""
+    """The largest <kdot^2> that a waveform family reaches under its limits, found by
+    adam (cosine-decayed rate) over raw parameters from the sinusoids of periods P, P/2,
+    P/3, P/4 (where the family has them) and random starts (no ODE: this is the
+    asymptotic figure of merit alone, Delta = 3 <kdot^2> / (b m)). For families with a
+    closed form (``optimum_mean_kdot_sq``) it reproduces it; for Fourier families it is the
+    reference the speedup optimiser is measured against.
+
+    Parameters
+    ----------
+    waveform
+        a periodic waveform family with its limits.
+    restarts
+        the random starts.
+    steps, learning_rate
+        adam's steps and initial rate from each start.
+    seed
+        the random starts' seed.
+
+    Returns
+    -------
+    tuple
+        (the best <kdot^2>, its raw parameters).
+    """
     opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps))
 
     def loss(raw):

@@ -25,8 +25,14 @@ from ..solve import BatchSettings, SolverSettings, check_settings, simulate
 class ObjectiveAux(eqx.Module):
     """What an objective reports beside its value, per trajectory.
 
-    per_trajectory: the measure of each trajectory (NaN where its solve failed);
-    result: diffrax result codes; num_steps: solver steps.
+    Attributes
+    ----------
+    per_trajectory
+        the measure of each trajectory (NaN where its solve failed).
+    result
+        the diffrax result codes.
+    num_steps
+        the solver steps.
     """
 
     per_trajectory: jax.Array
@@ -56,8 +62,14 @@ class FinalSpeed(AbstractMeasure):
 
 
 class CubeRate(AbstractMeasure):
-    """The growth rate of v1^3 over ``window`` = (t_a, t_b) (default (0, T)): its limit is
-    Delta = 3 <kdot^2> / (b m) (eq.appr)."""
+    """The growth rate of v1^3 over a window: its limit is Delta = 3 <kdot^2> / (b m)
+    (eq.appr).
+
+    Parameters
+    ----------
+    window
+        (t_a, t_b), 0 <= t_a < t_b <= T (default (0, T)).
+    """
 
     window: tuple[float, float] | None = None
 
@@ -106,7 +118,10 @@ class Mean(AbstractAggregate):
 class SoftMin(AbstractAggregate):
     """The soft minimum -T log mean exp(-x / T) (the minimum as T -> 0).
 
-    temperature: T > 0, in the units of the measure.
+    Parameters
+    ----------
+    temperature
+        T > 0, in the units of the measure.
     """
 
     temperature: jax.Array
@@ -131,15 +146,34 @@ def speed_objective(
     settings: SolverSettings = SolverSettings(),
     batch: BatchSettings = BatchSettings(),
 ) -> tuple[jax.Array, ObjectiveAux]:
-    """The figure of merit of a rotor and vehicle, to maximise; returns (value, aux).
+    """The figure of merit of a rotor and vehicle, to maximise. A failed solve makes
+    the value non-finite (never a silent number).
 
-    y0: shape (*batch, N+2) initial states (and/or a batch of vehicles or rotors).
-    T: final time. measure: ``FinalSpeed()``, ``CubeRate(window)`` or a goal on the pose
-    (``Reach``, ``PassNear``, ``Heading``, ``Waypoints``: steering). aggregate: ``Mean()``
-    or ``SoftMin(temperature)``. settings: the integrator (its adjoint sets how gradients
-    are taken). batch: how the batch is solved (by default gradients by the ensemble engine's
-    discrete adjoint, sharded over the devices). aux: an ``ObjectiveAux``. A failed solve
-    makes the value non-finite (never a silent number).
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle``, leaves optionally batched.
+    rotor
+        any rotor, leaves optionally batched.
+    y0
+        shape (*batch, N+2) initial states (and/or a batch of vehicles or rotors).
+    T
+        the final time.
+    measure
+        ``FinalSpeed()``, ``CubeRate(window)`` or a goal on the pose (``Reach``,
+        ``PassNear``, ``Heading``, ``Waypoints``: steering).
+    aggregate
+        ``Mean()`` or ``SoftMin(temperature)``.
+    settings
+        the integrator (its adjoint sets how gradients are taken).
+    batch
+        how the batch is solved (by default gradients by the ensemble engine's discrete
+        adjoint, sharded over the devices).
+
+    Returns
+    -------
+    tuple
+        (value, ``ObjectiveAux``).
     """
     if not isinstance(measure, AbstractMeasure):
         raise ValueError(f"measure must be a mlvjax measure such as FinalSpeed(), got {measure!r}")

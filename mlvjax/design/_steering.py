@@ -115,8 +115,11 @@ def _distances(sol: Solution, points: jax.Array) -> jax.Array:
 class Reach(AbstractPoseMeasure):
     """C at the target at time T: score -|C(T) - target|^2, miss |C(T) - target|.
 
-    target: (x*, y*), in the vehicle's length units (a batch of targets: leading axes,
-    broadcast against the batch of trajectories).
+    Parameters
+    ----------
+    target
+        (x*, y*), in the vehicle's length units (a batch of targets: leading axes, broadcast
+        against the batch of trajectories).
     """
 
     target: jax.Array
@@ -137,9 +140,17 @@ class PassNear(_Saved):
     minimum over the saves of max(0, |C(t) - target| - radius)^2; miss the minimum over the
     saves of max(0, |C(t) - target| - radius).
 
-    target: (x*, y*). radius: >= 0 (default 0). temperature: of the smooth minimum, in
-    length^2 (default 1e-2). n_save: saved times in [0, T] (default 401: the path between
-    two saves is short against the vehicle's size for the paper's speeds and T ~ 50).
+    Parameters
+    ----------
+    target
+        (x*, y*).
+    radius
+        >= 0 (default 0).
+    temperature
+        of the smooth minimum, in length^2 (default 1e-2).
+    n_save
+        saved times in [0, T] (default 401: the path between two saves is short against
+        the vehicle's size for the paper's speeds and T ~ 50).
     """
 
     target: jax.Array
@@ -168,7 +179,12 @@ class Heading(AbstractPoseMeasure):
     -2 (1 - cos(psi(T) - psi*)) + speed_weight v1(T); miss |psi(T) - psi*| wrapped to
     [0, pi].
 
-    psi: the target heading psi* (radians). speed_weight: >= 0 (default 0), per unit of v1.
+    Parameters
+    ----------
+    psi
+        the target heading psi* (radians).
+    speed_weight
+        >= 0 (default 0), per unit of v1.
     """
 
     psi: jax.Array
@@ -200,8 +216,14 @@ class Waypoints(_Saved):
     dynamic program over the saves); the miss is the least, over the same assignments, of
     max_j g_j(t_j) (every point is passed within radius + miss, in order).
 
-    points: shape (K, 2). radius, temperature: as for ``PassNear``. n_save: >= K (default
-    401).
+    Parameters
+    ----------
+    points
+        shape (K, 2).
+    radius, temperature
+        as for ``PassNear``.
+    n_save
+        saved times in [0, T], >= K (default 401).
     """
 
     points: jax.Array
@@ -251,11 +273,24 @@ class Waypoints(_Saved):
 @dataclasses.dataclass
 class SteerReport:
     """How close a rotor steers to a goal, per trajectory (NumPy arrays of the batch's
-    shape): ``miss`` (inf for a failed solve), the distance travelled ``path_length``
-    (the integral of |v1|: the wheel pair C moves along the sleigh's axis, eq_kin), the
-    ``tolerance`` and ``reached`` (a successful solve with miss <= tolerance), the diffrax
-    ``result`` codes and ``num_steps``; ``path``: the solution with the pose on the dense
-    save times, for figures and datasets."""
+    shape).
+
+    Attributes
+    ----------
+    miss
+        the measure's miss (inf for a failed solve).
+    path_length
+        the distance travelled, the integral of |v1| (the wheel pair C moves along the
+        sleigh's axis, eq_kin).
+    tolerance
+        the miss counted as reached.
+    reached
+        a successful solve with miss <= tolerance.
+    result, num_steps
+        the diffrax result codes and step counts.
+    path
+        the solution with the pose on the dense save times, for figures and datasets.
+    """
 
     miss: np.ndarray
     path_length: np.ndarray
@@ -280,8 +315,23 @@ def steer_report(
 ) -> SteerReport:
     """Re-solve ``rotor`` and measure the miss of the goal ``measure`` at horizon T.
 
-    tolerance: the miss counted as reached (default: the measure's, 1e-3 of the distance
-    travelled or 1e-3 rad for a heading). n_path: save times of the dense path (>= 2).
+    Parameters
+    ----------
+    measure
+        the goal (``Reach``, ``PassNear``, ``Heading``, ``Waypoints``).
+    vehicle, rotor, y0, T
+        as for ``speed_objective``.
+    tolerance
+        the miss counted as reached (default: the measure's, 1e-3 of the distance travelled
+        or 1e-3 rad for a heading).
+    settings, batch
+        as for ``simulate``.
+    n_path
+        save times of the dense path (>= 2).
+
+    Returns
+    -------
+    SteerReport
     """
     if not isinstance(measure, AbstractPoseMeasure):
         raise ValueError(f"measure must be a pose measure such as Reach(target), got {measure!r}")
@@ -316,10 +366,23 @@ def steer_report(
 
 @dataclasses.dataclass
 class Reachability:
-    """What ``reachability`` returns: the ``targets`` (n, 2), the raw parameters of each
-    target's best waveform ``raw`` (n, n_params), their rotors (a batch) ``rotor``, the
-    ``report`` (a ``SteerReport`` over the targets), the start that gave each best
-    ``start`` (n,) and the optimisation of every (start, target) pair ``optimize``."""
+    """What ``reachability`` returns.
+
+    Attributes
+    ----------
+    targets
+        shape (n, 2).
+    raw
+        shape (n, n_params), the raw parameters of each target's best waveform.
+    rotor
+        their rotors (a batch).
+    report
+        a ``SteerReport`` over the targets.
+    start
+        shape (n,), the start that gave each best.
+    optimize
+        the optimisation of every (start, target) pair.
+    """
 
     targets: np.ndarray
     raw: jax.Array
@@ -351,11 +414,38 @@ def reachability(
     best start kept for each target. Reaching is not convex: a target the first start
     misses may be reached from another.
 
-    y0: one initial state (N+2,). targets: shape (n, 2). optimizer: default
-    ``adam_cosine(0.2, steps)``. raw0: the first start, shape (n, n_params) or
-    (n_params,) (default zeros: k = 0); restarts - 1 more start from raw parameters drawn
-    from N(0, 2^2) (``seed``). The report says which targets are reached (miss <= 1e-3 of
-    the distance travelled).
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle``, unbatched.
+    waveform
+        the schedule's family (a ``LinearSplineWaveform`` with its limits).
+    y0
+        one initial state, shape (N+2,).
+    T
+        the horizon.
+    targets
+        shape (n, 2).
+    optimizer
+        default ``adam_cosine(0.2, steps)``.
+    steps
+        adam's steps for each start.
+    raw0
+        the first start, shape (n, n_params) or (n_params,) (default zeros: k = 0).
+    restarts
+        the starts in all: restarts - 1 more from raw parameters drawn from N(0, 2^2).
+    seed
+        the random starts' seed.
+    settings
+        the integrator.
+    progress
+        a progress bar over the steps.
+
+    Returns
+    -------
+    Reachability
+        the best waveform of each target; its report says which targets are reached
+        (miss <= 1e-3 of the distance travelled).
     """
     if not isinstance(waveform, AbstractWaveform):
         raise ValueError(f"waveform must be a mlvjax waveform, got {waveform!r}")

@@ -23,12 +23,17 @@ _ARRAYS = ("m", "I", "c", "a_fraction")
 class VehicleDesign(eqx.Module):
     """Which parameters of ``base`` an optimiser may change, and within which bounds.
 
-    base: the starting ``Vehicle`` (one vehicle, no batch axes).
-    bounds: {name: (lo, hi)} for any of "m0", "I0", "a0" (scalars) and "m", "I", "c",
-        "a_fraction" (per trailer; lo, hi scalars or shape (N,)). "a_fraction" is
-        a_i / (2 c_i), in (0, 1).
-    mass_shares: redistribute m0 and m_i at the base's total mass (then "m0" and "m" may
-        not have bounds).
+    Parameters
+    ----------
+    base
+        the starting ``Vehicle`` (one vehicle, no batch axes).
+    bounds
+        {name: (lo, hi)} for any of "m0", "I0", "a0" (scalars) and "m", "I", "c",
+        "a_fraction" (per trailer; lo, hi scalars or shape (N,)). "a_fraction" is a_i / (2
+        c_i), in (0, 1).
+    mass_shares
+        redistribute m0 and m_i at the base's total mass (then "m0" and "m" may not have
+        bounds).
     """
 
     base: Vehicle

@@ -28,7 +28,18 @@ from ._trig import sincos
 
 
 def alternating_sign(N: int) -> np.ndarray:
-    """(-1)^(i+1) for i = 1..N: [1, -1, 1, ...]."""
+    """(-1)^(i+1) for i = 1..N: [1, -1, 1, ...].
+
+    Parameters
+    ----------
+    N
+        the number of trailers.
+
+    Returns
+    -------
+    numpy.ndarray
+        shape (N,), the signs.
+    """
     return np.where(np.arange(N) % 2 == 0, 1.0, -1.0)
 
 
@@ -39,7 +50,18 @@ _UNROLL_MAX_N = 32
 
 
 def exclusive_cumsum(x: jax.Array) -> jax.Array:
-    """sum_{j<i} x_j along the last axis, in O(N) work."""
+    """sum_{j<i} x_j along the last axis, in O(N) work.
+
+    Parameters
+    ----------
+    x
+        shape (..., N).
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N), entry i the sum of the entries before it (0 first).
+    """
     N = x.shape[-1]
     if N == 0 or N > _UNROLL_MAX_N:
         return jnp.cumsum(x, axis=-1) - x
@@ -55,8 +77,18 @@ def _rows(x: jax.Array) -> list[jax.Array]:
 
 
 def theta_rows(phi: list) -> list:
-    """theta_i = (-1)^(i+1) phi_i + 2 sum_{j<i} (-1)^(j+1) phi_j (eq_theta_i) on rows: phi is a
-    list of N arrays of one shape (or scalars), one per trailer."""
+    """theta_i = (-1)^(i+1) phi_i + 2 sum_{j<i} (-1)^(j+1) phi_j (eq_theta_i) on rows.
+
+    Parameters
+    ----------
+    phi
+        a list of N arrays of one shape (or scalars), one per trailer.
+
+    Returns
+    -------
+    list
+        the N rows theta_i.
+    """
     theta, running = [], None
     for i, p in enumerate(phi):
         s = p if i % 2 == 0 else -p
@@ -89,19 +121,51 @@ def phi_from_theta(theta: jax.Array) -> jax.Array:
     B is an involution (B @ B = I): with s_i = (-1)^(i+1) phi_i and S_i = sum_{j<=i} s_j,
     theta_i = S_i + S_(i-1), so S_i = sum_{j<=i} (-1)^(i-j) theta_j and
     phi_i = (-1)^(i+1) theta_i + 2 sum_{j<i} (-1)^(j+1) theta_j, the same map.
+
+    Parameters
+    ----------
+    theta
+        shape (..., N).
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N), the hitch angles phi.
     """
     return theta_from_phi(theta)
 
 
 def B_matrix(N: int) -> np.ndarray:
-    """The unimodular integer matrix B of theta = B phi (eq_theta_i, Sec. 4)."""
+    """The unimodular integer matrix B of theta = B phi (eq_theta_i, Sec. 4).
+
+    Parameters
+    ----------
+    N
+        the number of trailers.
+
+    Returns
+    -------
+    numpy.ndarray
+        shape (N, N), integer entries.
+    """
     sign = alternating_sign(N)
     B = np.tril(2 * np.broadcast_to(sign, (N, N)), k=-1) + np.diag(sign)
     return B.astype(np.int64)
 
 
 def B_inverse(N: int) -> np.ndarray:
-    """The exact inverse of B, which is B itself (see ``phi_from_theta``)."""
+    """The exact inverse of B, which is B itself (see ``phi_from_theta``).
+
+    Parameters
+    ----------
+    N
+        the number of trailers.
+
+    Returns
+    -------
+    numpy.ndarray
+        shape (N, N), integer entries.
+    """
     return B_matrix(N)
 
 
@@ -121,11 +185,23 @@ def _Phi_rows(sin_cos: list, vehicle):
 
 
 def Phi_functions(theta: jax.Array, vehicle) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(Phi0, Phi1, Phi2) of eq_TC and eq_dvdw as functions of theta (..., N).
+    """(Phi0, Phi1, Phi2) of eq_TC and eq_dvdw as functions of theta.
 
     Phi0 = m + sum mu_i sin^2 theta_i,
     Phi1 = sum mu_i sin 2theta_i [sin theta_i / (2 c_i) + sum_{j<i} sin theta_j / c_j],
     Phi2 = (1/2) sum mu_i sin 2theta_i.
+
+    Parameters
+    ----------
+    theta
+        shape (..., N).
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``.
+
+    Returns
+    -------
+    tuple of jax.Array
+        (Phi0, Phi1, Phi2), each of shape (...).
     """
     Phi0, Phi1, Phi2, _ = _Phi_rows([sincos(th) for th in _rows(theta)], vehicle)
     shape = theta.shape[:-1]
@@ -146,10 +222,25 @@ def _velocity_rates(v1, omega, Phi0, Phi1, Phi2, vehicle, kdot):
 
 
 def reduced_rates(y: list, vehicle, kdot) -> list:
-    """d/dt of [v1, omega, phi_1..phi_N] (eq_dvdw, eq_dphi) on rows: y is a list of N + 2
-    arrays of one shape (one entry of the state each, lanes along their axes), kdot = k'(t)
-    of that shape or a scalar, the vehicle's fields unbatched or with the same leading lane
-    axes. The form that the ensemble engine evaluates (one fused kernel over all lanes)."""
+    """d/dt of [v1, omega, phi_1..phi_N] (eq_dvdw, eq_dphi) on rows: the form that
+    the ensemble engine evaluates (one fused kernel over all lanes).
+
+    Parameters
+    ----------
+    y
+        a list of N + 2 arrays of one shape (one entry of the state each, lanes along
+        their axes).
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle`` (its fields unbatched or with the lanes'
+        leading axes).
+    kdot
+        k'(t), of the rows' shape or a scalar.
+
+    Returns
+    -------
+    list
+        the N + 2 rates, one per entry of the state.
+    """
     v1, omega = y[0], y[1]
     theta = theta_rows(y[2:])
     Phi0, Phi1, Phi2, r = _Phi_rows([sincos(th) for th in theta], vehicle)
@@ -160,7 +251,23 @@ def reduced_rates(y: list, vehicle, kdot) -> list:
 
 
 def theta_rates(y: list, vehicle, kdot) -> list:
-    """d/dt of [v1, omega, theta_1..theta_N] (eq_dvdwk) on rows (see ``reduced_rates``)."""
+    """d/dt of [v1, omega, theta_1..theta_N] (eq_dvdwk) on rows (see ``reduced_rates``).
+
+    Parameters
+    ----------
+    y
+        a list of N + 2 arrays of one shape [v1, omega, theta_1..theta_N].
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle`` (its fields unbatched or with the lanes'
+        leading axes).
+    kdot
+        k'(t), of the rows' shape or a scalar.
+
+    Returns
+    -------
+    list
+        the N + 2 rates.
+    """
     v1, omega = y[0], y[1]
     Phi0, Phi1, Phi2, r = _Phi_rows([sincos(th) for th in y[2:]], vehicle)
     v1_dot, omega_dot = _velocity_rates(v1, omega, Phi0, Phi1, Phi2, vehicle, kdot)
@@ -182,19 +289,49 @@ def _divergence(v1, omega, sin_cos: list, vehicle):
 
 
 def reduced_divergence(y: list, vehicle) -> jax.Array:
-    """The divergence div f = trace(df/dy) of the vector field of [v1, omega, phi] (eq_dvdw,
-    eq_dphi) on rows (as ``reduced_rates``; k'(t) does not enter it). Derived here, not in
-    the paper: the Phi's depend on phi only, so d v1'/d v1 = (2 Phi1 v1 + Phi2 omega) /
-    Phi0 and d omega'/d omega = -b v1 / J (eq_dvdw); phi_i' = (-1)^i v1 sin(theta_i) / c_i
-    - omega with d theta_i / d phi_i = (-1)^(i+1) (eq_theta_i) gives d phi_i'/d phi_i =
-    -v1 cos(theta_i) / c_i (eq_dphi). The theta form has the same divergence
-    (``theta_divergence``): its Jacobian is B J B^-1 (theta = B phi), of the same trace."""
+    """The divergence div f = trace(df/dy) of the vector field of [v1, omega, phi]
+    (eq_dvdw, eq_dphi) on rows (as ``reduced_rates``; k'(t) does not enter it).
+
+    Derived here, not in the paper: the Phi's depend on phi only, so d v1'/d v1 =
+    (2 Phi1 v1 + Phi2 omega) / Phi0 and d omega'/d omega = -b v1 / J (eq_dvdw);
+    phi_i' = (-1)^i v1 sin(theta_i) / c_i - omega with d theta_i / d phi_i = (-1)^(i+1)
+    (eq_theta_i) gives d phi_i'/d phi_i = -v1 cos(theta_i) / c_i (eq_dphi). The theta form
+    has the same divergence (``theta_divergence``): its Jacobian is B J B^-1
+    (theta = B phi), of the same trace.
+
+    Parameters
+    ----------
+    y
+        a list of N + 2 arrays of one shape [v1, omega, phi_1..phi_N].
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle`` (its fields unbatched or with the lanes'
+        leading axes).
+
+    Returns
+    -------
+    jax.Array
+        div f, of the rows' shape.
+    """
     return _divergence(y[0], y[1], [sincos(th) for th in theta_rows(y[2:])], vehicle)
 
 
 def theta_divergence(y: list, vehicle) -> jax.Array:
-    """div f of [v1, omega, theta] (eq_dvdwk) on rows: d theta_i'/d theta_i = -v1
-    cos(theta_i) / c_i, the rest as ``reduced_divergence``."""
+    """div f of [v1, omega, theta] (eq_dvdwk) on rows: d theta_i'/d theta_i =
+    -v1 cos(theta_i) / c_i, the rest as ``reduced_divergence``.
+
+    Parameters
+    ----------
+    y
+        a list of N + 2 arrays of one shape [v1, omega, theta_1..theta_N].
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle`` (its fields unbatched or with the lanes'
+        leading axes).
+
+    Returns
+    -------
+    jax.Array
+        div f, of the rows' shape.
+    """
     return _divergence(y[0], y[1], [sincos(th) for th in y[2:]], vehicle)
 
 
@@ -222,25 +359,77 @@ def reduced_vector_field(t, y, vehicle, rotor) -> jax.Array:
 
 
 def theta_vector_field(t, y, vehicle, rotor) -> jax.Array:
-    """dy/dt for y = [v1, omega, theta_1..theta_N] (eq_dvdwk)."""
+    """dy/dt of the theta form (eq_dvdwk), in diffrax's ``f(t, y, args)`` order
+    with the arguments spread.
+
+    Parameters
+    ----------
+    t
+        the time (a scalar).
+    y
+        shape (N+2,), the state [v1, omega, theta_1..theta_N].
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, unbatched.
+    rotor
+        any rotor, unbatched (its ``kdot(t)`` enters).
+
+    Returns
+    -------
+    jax.Array
+        shape (N+2,), dy/dt.
+    """
     return jnp.stack(theta_rates(list(y), vehicle, rotor.kdot(t)))
 
 
 def kinematics_row_rates(v1, omega, psi) -> list:
-    """[x', y', psi'] of point C in the fixed frame (eq_kin), on rows."""
+    """[x', y', psi'] of point C in the fixed frame (eq_kin), on rows.
+
+    Parameters
+    ----------
+    v1, omega, psi
+        arrays of one shape (or scalars): the speed of point C, the sleigh's angular
+        velocity and its heading.
+
+    Returns
+    -------
+    list
+        [x', y', psi'] = [v1 cos psi, v1 sin psi, omega].
+    """
     s, c = sincos(psi)
     return [v1 * c, v1 * s, omega]
 
 
 def kinematics_rates(v1, omega, psi) -> jax.Array:
-    """(x', y', psi') of point C in the fixed frame (eq_kin)."""
+    """(x', y', psi') of point C in the fixed frame (eq_kin).
+
+    Parameters
+    ----------
+    v1, omega, psi
+        arrays of one shape (...): the speed of point C, the sleigh's angular velocity
+        and its heading.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., 3), [v1 cos psi, v1 sin psi, omega].
+    """
     return jnp.stack(kinematics_row_rates(v1, omega, psi))
 
 
 def with_kinematics(vector_field):
-    """The vector field of the state extended by (x, y, psi): [core..., x, y, psi] (eq_kin).
+    """The vector field of the state extended by (x, y, psi): [core..., x, y, psi]
+    (eq_kin). Works for both forms, whose first two entries are v1 and omega.
 
-    Works for both forms, whose first two entries are v1 and omega.
+    Parameters
+    ----------
+    vector_field
+        ``f(t, y, vehicle, rotor)`` of the core state (``reduced_vector_field``,
+        ``theta_vector_field``).
+
+    Returns
+    -------
+    callable
+        ``f(t, y, vehicle, rotor)`` of the extended state.
     """
 
     def extended(t, y, vehicle, rotor):

@@ -22,19 +22,59 @@ def _unreached_as_inf(points, x, y, psi, phi):
 
 
 def headings(psi, phi) -> jax.Array:
-    """Absolute headings (psi, psi + phi_1, ..., psi + phi_N), shape (..., N+1)."""
+    """Absolute headings (psi, psi + phi_1, ..., psi + phi_N).
+
+    Parameters
+    ----------
+    psi
+        shape (...), the sleigh's heading.
+    phi
+        shape (..., N), the hitch angles.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N+1), the sleigh's heading, then each trailer's.
+    """
     psi = jnp.asarray(psi)
     return jnp.concatenate([psi[..., None], psi[..., None] + phi], axis=-1)
 
 
 def tangents(psi, phi) -> jax.Array:
-    """Unit vectors tau_0, tau_i along each platform's skate (eq_f notation)."""
+    """Unit vectors tau_0, tau_i along each platform's skate (eq_f notation).
+
+    Parameters
+    ----------
+    psi
+        shape (...), the sleigh's heading.
+    phi
+        shape (..., N), the hitch angles.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N+1, 2), the sleigh's, then each trailer's.
+    """
     ang = headings(psi, phi)
     return _stack_xy(jnp.cos(ang), jnp.sin(ang))
 
 
 def normals(psi, phi) -> jax.Array:
-    """Unit normals n_0, n_i to each platform's skate: the skate constraint is r' . n = 0."""
+    """Unit normals n_0, n_i to each platform's skate: the skate constraint is
+    r' . n = 0.
+
+    Parameters
+    ----------
+    psi
+        shape (...), the sleigh's heading.
+    phi
+        shape (..., N), the hitch angles.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N+1, 2), the sleigh's, then each trailer's.
+    """
     ang = headings(psi, phi)
     return _stack_xy(-jnp.sin(ang), jnp.cos(ang))
 

@@ -67,8 +67,21 @@ class AbstractRotor(eqx.Module):
 
 
 def period_grid(period, n: int) -> jax.Array:
-    """n evenly spaced times j P / n, j = 0..n-1, over one period P (shape (..., n) for a
-    batch of periods): the nodes of the periodic trapezoidal rule."""
+    """n evenly spaced times j P / n, j = 0..n-1, over one period P: the nodes of
+    the periodic trapezoidal rule.
+
+    Parameters
+    ----------
+    period
+        P, a scalar or shape (...) for a batch of periods.
+    n
+        the number of nodes.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., n), the times.
+    """
     return jnp.asarray(period)[..., None] * (jnp.arange(n) / n)
 
 
@@ -393,8 +406,21 @@ class FunctionRotor(AbstractRotor):
 
 
 def kdot_max(rotor: AbstractRotor, n: int = 4096) -> jax.Array:
-    """max |kdot| over one period (or a ``LinearSplineRotor``'s horizon), sampled on n points
-    (exact at the nodes for the piecewise-linear rotors, whose kdot is constant on each
-    segment)."""
+    """max |kdot| over one period (or a ``LinearSplineRotor``'s horizon), sampled on n
+    points (exact at the nodes for the piecewise-linear rotors, whose kdot is constant on
+    each segment).
+
+    Parameters
+    ----------
+    rotor
+        a periodic rotor or a ``LinearSplineRotor``, leaves optionally batched.
+    n
+        the number of sample points.
+
+    Returns
+    -------
+    jax.Array
+        the peak torque, of the rotor's batch shape.
+    """
     t = period_grid(rotor.span(), n)
     return jnp.max(jnp.abs(jax.vmap(rotor.kdot, in_axes=-1, out_axes=-1)(t)), axis=-1)

@@ -13,7 +13,18 @@ from ..theory import asymptotics, fixed_point_label, platform_speeds, wrap_angle
 
 
 def platform_names(N: int) -> list[str]:
-    """ "sleigh", "trailer1", .., "trailerN": the platforms, in the order of u_turns."""
+    """The platforms' names, in the order of ``u_turns``.
+
+    Parameters
+    ----------
+    N
+        the number of trailers.
+
+    Returns
+    -------
+    list[str]
+        "sleigh", "trailer1", .., "trailerN".
+    """
     return ["sleigh"] + [f"trailer{i}" for i in range(1, N + 1)]
 
 
@@ -21,14 +32,21 @@ class TangentOutputs(eqx.Module):
     """Optional per-point outputs from tangent vectors (``mlvjax.theory``), part of a scan's
     definition.
 
-    sensitivity: d v1(T) / d y(0), the variable "d_v1_d_y0" over a "component" dimension
-        (v1, omega, phi1..phiN), by one reverse pass over the plain scan's own solve
+    Parameters
+    ----------
+    sensitivity
+        d v1(T) / d y(0), the variable "d_v1_d_y0" over a "component" dimension (v1, omega,
+        phi1..phiN), by one reverse pass over the plain scan's own solve
         (``solve_with_final_speed_gradients``: the classification is the plain scan's, and
         one reverse pass costs less than the variational solve's n forward tangents).
-    lyapunov: the finite-time Lyapunov spectrum over [0, T], "lyapunov" over an "exponent"
+    lyapunov
+        the finite-time Lyapunov spectrum over [0, T], "lyapunov" over an "exponent"
         dimension (descending), and "divergence_mean" (their sum, by the phase-volume law),
         re-orthonormalised every ``interval`` (``lyapunov_spectrum``).
-    parameters: d v1(T) / d (each scanned vehicle or rotor coordinate), "d_v1_d_param" over a
+    interval
+        the re-orthonormalisation interval of ``lyapunov`` (> 0).
+    parameters
+        d v1(T) / d (each scanned vehicle or rotor coordinate), "d_v1_d_param" over a
         "parameter" dimension (the coordinates' names), by the same reverse pass (with
         ``sensitivity`` too, one pass gives both); the sample must scan at least one such
         coordinate.
@@ -61,11 +79,27 @@ def parameter_coordinates(names) -> list[str]:
 def output_spec(
     N: int, labels: list[str], tangents: TangentOutputs = TangentOutputs(), names=()
 ) -> dict[str, tuple]:
-    """Every per-point output of a scan: {name: (dtype, fill value, attributes, trailing)},
-    trailing None or (dimension, its coordinate values) for the outputs of ``TangentOutputs``
-    (names: the sample's coordinates, whose parameters "d_v1_d_param" runs over).
-    One variable per platform for the U-turns (no extra dimension, so a scan's Dataset turns
-    into a flat table by ``to_dataframe()``)."""
+    """Every per-point output of a scan. One variable per platform for the U-turns
+    (no extra dimension, so a scan's Dataset turns into a flat table by
+    ``to_dataframe()``).
+
+    Parameters
+    ----------
+    N
+        the number of trailers.
+    labels
+        the fate labels (``labels_for``).
+    tangents
+        the ``TangentOutputs`` asked for.
+    names
+        the sample's coordinates, which "d_v1_d_param" runs over.
+
+    Returns
+    -------
+    dict[str, tuple]
+        {name: (dtype, fill value, attributes, trailing)}, trailing None or (dimension,
+        its coordinate values) for the outputs of ``TangentOutputs``.
+    """
     spec: dict[str, tuple[Any, ...]] = {
         "point_index": (np.int64, -1, {"long_name": "index of the point in the sample"}),
         "result": (np.int32, -1, {"long_name": "diffrax result code (0: reached T)"}),
@@ -163,16 +197,24 @@ OUTPUT_UNITS = {
 class Classifier(eqx.Module):
     """Thresholds of the per-trajectory classes (all explicit, stored with the scan).
 
-    n_save: saves per trajectory, evenly spaced over [0, T] (U-turns and jackknifes are
-        detected on this grid; exact U-turn times: ``analysis.u_turns``).
-    accel_from: the growth rate of v1^3 is fitted over [accel_from T, T].
-    accel_threshold: "accelerating" when that rate >= accel_threshold Delta F, with F the
-        finite-speed factor at the window's mean |v1| (``asymptotics.finite_speed_factor``:
-        Proposition 2's rate Delta, corrected for the speed reached).
-    entry_bv_over_J: the asymptotic regime starts at b v1 / J >= this (omega follows kdot).
-    jackknife_tol: folded when |wrap(phi_i - phi_(i-1))| > pi - jackknife_tol.
-    settle_tol: with k = 0, at a fixed point when |omega| <= settle_tol |v1| and every
-        |sin phi_i| <= settle_tol at T.
+    Parameters
+    ----------
+    n_save
+        saves per trajectory, evenly spaced over [0, T] (U-turns and jackknifes are detected
+        on this grid; exact U-turn times: ``analysis.u_turns``).
+    accel_from
+        the growth rate of v1^3 is fitted over [accel_from T, T].
+    accel_threshold
+        "accelerating" when that rate >= accel_threshold Delta F, with F the finite-speed
+        factor at the window's mean |v1| (``asymptotics.finite_speed_factor``: Proposition
+        2's rate Delta, corrected for the speed reached).
+    entry_bv_over_J
+        the asymptotic regime starts at b v1 / J >= this (omega follows kdot).
+    jackknife_tol
+        folded when |wrap(phi_i - phi_(i-1))| > pi - jackknife_tol.
+    settle_tol
+        with k = 0, at a fixed point when |omega| <= settle_tol |v1| and every |sin phi_i|
+        <= settle_tol at T.
     """
 
     n_save: int = 201
@@ -195,7 +237,21 @@ class Classifier(eqx.Module):
 
 
 def labels_for(rotor, N: int) -> list[str]:
-    """The fate labels: index 0 "failed", then the classes of this kind of scan."""
+    """The fate labels of a kind of scan.
+
+    Parameters
+    ----------
+    rotor
+        the scan's rotor (a ``ZeroRotor`` scans the inertial motion's fixed points, any
+        other the rotor-driven fates).
+    N
+        the number of trailers.
+
+    Returns
+    -------
+    list[str]
+        index 0 "failed", then the classes of this kind of scan.
+    """
     if isinstance(rotor, ZeroRotor):  # code bit 0: v1 < 0 (vartheta = pi); bit i: phi_i = pi
         return ["failed", "unsettled"] + [
             fixed_point_label(np.pi * (code & 1), [np.pi * (code >> (i + 1) & 1) for i in range(N)])
@@ -205,8 +261,24 @@ def labels_for(rotor, N: int) -> list[str]:
 
 
 def classify(sol, vehicle, rotor, classifier: Classifier) -> dict[str, np.ndarray]:
-    """The outputs of a batched solve saved on the classifier's grid (leading axis: the
-    trajectories), as numpy arrays (see the module doc)."""
+    """The outputs of a batched solve saved on the classifier's grid (see the module
+    doc).
+
+    Parameters
+    ----------
+    sol
+        a ``Solution`` (leading axis: the trajectories) saved on
+        ``classifier``'s grid.
+    vehicle, rotor
+        those solved.
+    classifier
+        the ``Classifier``.
+
+    Returns
+    -------
+    dict[str, numpy.ndarray]
+        each output of ``output_spec``, per trajectory.
+    """
     # a failed trajectory's unreached saves are inf: arithmetic on them is invalid, and
     # every output of such a trajectory is replaced by its "not computed" value below
     with np.errstate(invalid="ignore"):

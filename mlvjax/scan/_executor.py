@@ -14,8 +14,20 @@ from .._jax_setup import CPU_DEVICES_ENV
 
 
 def local_client(n_workers: int, cores: int | None = None):
-    """A ``distributed.Client`` of a new ``LocalCluster`` of ``n_workers`` processes sharing
-    ``cores`` (default: this machine's); close it (``with`` or ``.close()``) to stop it."""
+    """A ``distributed.Client`` of a new ``LocalCluster``; close it (``with`` or
+    ``.close()``) to stop it.
+
+    Parameters
+    ----------
+    n_workers
+        the worker processes.
+    cores
+        the cores they share (default: this machine's).
+
+    Returns
+    -------
+    distributed.Client
+    """
     from distributed import Client, LocalCluster
 
     if not (isinstance(n_workers, int) and n_workers >= 1):

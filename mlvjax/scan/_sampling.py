@@ -150,8 +150,19 @@ def _box(names, lo, hi) -> tuple[tuple[str, ...], tuple[float, ...], tuple[float
 
 
 class Grid(AbstractSample):
-    """The Cartesian product of ``shape[j]`` evenly spaced values in [lo[j], hi[j]], the last
-    name fastest."""
+    """The Cartesian product of ``shape[j]`` evenly spaced values in [lo[j], hi[j]],
+    the last name fastest.
+
+    Parameters
+    ----------
+    names
+        the coordinates scanned (``[initial]`` entries v1, omega, phi1.., vehicle fields,
+        rotor fields, as ``apply_points`` reads them).
+    lo, hi
+        the box's corners, one bound per name.
+    shape
+        the values per name (each >= 1).
+    """
 
     names: tuple[str, ...]
     lo: tuple[float, ...]
@@ -228,8 +239,21 @@ class _Counted(AbstractSample):
 
 
 class Random(_Counted):
-    """``n`` points uniform in the box, drawn from ``seed`` in fixed blocks (so that how a
-    scan is chunked cannot change them)."""
+    """``n`` points uniform in the box, drawn from ``seed`` in fixed blocks (so that
+    how a scan is chunked cannot change them).
+
+    Parameters
+    ----------
+    names
+        the coordinates scanned (``[initial]`` entries v1, omega, phi1.., vehicle fields,
+        rotor fields, as ``apply_points`` reads them).
+    lo, hi
+        the box's corners, one bound per name.
+    n
+        the number of points (>= 1).
+    seed
+        an integer >= 0.
+    """
 
     kind: ClassVar[str] = "random"
 
@@ -247,7 +271,20 @@ class Random(_Counted):
 
 class LowDiscrepancy(_Counted):
     """``n`` points of the R_d additive recurrence of Roberts (2018), x_i = frac(1/2 +
-    i alpha), alpha_j = g^-(j+1) with g^(d+1) = g + 1; ``seed`` shifts the start index."""
+    i alpha), alpha_j = g^-(j+1) with g^(d+1) = g + 1; ``seed`` shifts the start index.
+
+    Parameters
+    ----------
+    names
+        the coordinates scanned (``[initial]`` entries v1, omega, phi1.., vehicle fields,
+        rotor fields, as ``apply_points`` reads them).
+    lo, hi
+        the box's corners, one bound per name.
+    n
+        the number of points (>= 1).
+    seed
+        an integer >= 0.
+    """
 
     kind: ClassVar[str] = "lowdiscrepancy"
 
@@ -271,10 +308,25 @@ def _plastic(d: int) -> float:
 
 
 def apply_points(names, values, vehicle, rotor, y0):
-    """The batch (vehicle, rotor, y0) for points ``values`` (shape (n, len(names))): each
-    coordinate replaces its entry of the base vehicle, rotor or initial state y0. Vehicle
-    parameters are rebuilt through the vehicle's constructor when it validates, so a range
-    that leaves the physical bounds raises a ValueError naming the parameter."""
+    """The batch (vehicle, rotor, y0) for a set of points: each coordinate replaces its
+    entry of the base vehicle, rotor or initial state y0. Vehicle parameters are rebuilt
+    through the vehicle's constructor when it validates, so a range that leaves the
+    physical bounds raises a ValueError naming the parameter.
+
+    Parameters
+    ----------
+    names
+        the coordinates.
+    values
+        shape (n, len(names)), the points.
+    vehicle, rotor, y0
+        the base.
+
+    Returns
+    -------
+    tuple
+        (vehicle, rotor, y0), batched over the n points where a coordinate replaced them.
+    """
     values = np.asarray(values, dtype=float)
     n = values.shape[0]
     N = vehicle.N

@@ -104,8 +104,24 @@ def _stored_points_per_chunk(store: Path, definition: dict) -> int | None:
 def auto_points_per_chunk(
     n_points: int, n_save: int, n_state: int, n_devices: int, memory_bytes: float = 256e6
 ) -> int:
-    """Points per chunk so that the saved states of a chunk (with the classifier's copies,
-    about 4x) stay within memory_bytes, a multiple of 512 per device, at most 65536."""
+    """Points per chunk so that the saved states of a chunk (with the classifier's
+    copies, about 4x) stay within memory_bytes, a multiple of 512 per device, at most 65536.
+
+    Parameters
+    ----------
+    n_points
+        the sample's points.
+    n_save, n_state
+        the saves per trajectory and the state's size.
+    n_devices
+        the devices a chunk is spread over.
+    memory_bytes
+        the budget of one chunk's saved states.
+
+    Returns
+    -------
+    int
+    """
     per_point = 4 * 8 * n_save * (n_state + 3)
     unit = 512 * max(1, n_devices)
     k = max(unit, int(memory_bytes // per_point) // unit * unit)
@@ -222,19 +238,41 @@ def scan(
     batch: BatchSettings = BatchSettings(),
     tangents: TangentOutputs = TangentOutputs(),
 ):
-    """Run (or continue) a scan; returns its store as an ``xarray.Dataset`` (``open_scan``).
+    """Run (or continue) a scan. Raises ValueError (before any compilation) for a bad
+    sample, a coordinate range that leaves the physical bounds, or a store that holds
+    another scan.
 
-    vehicle, rotor, y0: the base (one vehicle, one rotor, one state [v1, omega, phi]);
-    each point of ``sample`` replaces the coordinates it names. T: final time of every
-    trajectory. store: a folder (created). classifier: the thresholds. points_per_chunk:
-    points per work chunk (default ``auto_points_per_chunk``: memory-bounded; a grid's
-    chunks are blocks of whole rows, see ``Layout``). client: a ``distributed.Client`` to
-    run the chunks on (None: in this process). settings, batch: passed to ``simulate``
-    (the settings are part of the scan's definition; on a cluster the batch's devices are
-    each worker's own). tangents: optional outputs from tangent vectors
-    (``TangentOutputs``: sensitivities, Lyapunov spectra), part of the definition.
-    Raises ValueError (before any compilation) for a bad sample, a coordinate range that
-    leaves the physical bounds, or a store that holds another scan.
+    Parameters
+    ----------
+    vehicle, rotor, y0
+        the base (one vehicle, one rotor, one state [v1, omega, phi]); each point of
+        ``sample`` replaces the coordinates it names.
+    T
+        the final time of every trajectory.
+    sample
+        the points (``Grid``, ``Random``, ``LowDiscrepancy``).
+    store
+        a folder (created).
+    classifier
+        the thresholds.
+    points_per_chunk
+        points per work chunk (default ``auto_points_per_chunk``: memory-bounded; a grid's
+        chunks are blocks of whole rows, see ``Layout``).
+    client
+        a ``distributed.Client`` to run the chunks on (None: in this process).
+    progress
+        a progress bar over the chunks.
+    settings, batch
+        passed to ``simulate`` (the settings are part of the scan's definition; on a
+        cluster the batch's devices are each worker's own).
+    tangents
+        optional outputs from tangent vectors (``TangentOutputs``: sensitivities, Lyapunov
+        spectra), part of the definition.
+
+    Returns
+    -------
+    xarray.Dataset
+        the store, as ``open_scan`` reads it.
     """
     if not isinstance(sample, AbstractSample):
         raise ValueError(

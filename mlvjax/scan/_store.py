@@ -53,6 +53,13 @@ class Layout:
     A grid: its dimensions; a chunk is a block of whole trailing sub-grids (the leading
     dimensions one index at a time, the next one ``rows`` at a time, the others whole), so
     every chunk is a contiguous range of point indices and one zarr chunk.
+
+    Parameters
+    ----------
+    sample
+        the scan's sample.
+    points_per_chunk
+        the points of a work chunk (a grid rounds it to whole rows).
     """
 
     sample: AbstractSample
@@ -425,10 +432,20 @@ def open_scan(path, *, check: bool = True):
     coordinate a variable over it). Variables: ``output_spec`` (see ``mlvjax.scan``); chunks not
     finished (no done flag: not yet computed, or a run killed before it flagged them) read as
     the fill values (NaN, -1), so the data shown are the ``chunks_done`` counted.
-    Attributes: the definition, fingerprint, versions and labels as stored, and ``complete``
-    / ``chunks_done`` / ``chunks_total`` as of this call. ``check`` reads every done chunk
-    back and raises a ValueError naming the damaged ones (a rerun of the scan recomputes
-    them).
+    The dataset's attributes: the definition, fingerprint, versions and labels as stored,
+    and ``complete`` / ``chunks_done`` / ``chunks_total`` as of this call.
+
+    Parameters
+    ----------
+    path
+        the store's folder.
+    check
+        read every done chunk back and raise a ValueError naming the damaged ones (a
+        rerun of the scan recomputes them).
+
+    Returns
+    -------
+    xarray.Dataset
     """
     import xarray as xr
 
@@ -479,7 +496,18 @@ def _fill_unfinished(ds, layout: Layout, usable):
 
 
 def chunk_seconds(path) -> np.ndarray:
-    """The solve time of each finished chunk (NaN for the others)."""
+    """The solve time of each chunk of a scan.
+
+    Parameters
+    ----------
+    path
+        the store's folder.
+
+    Returns
+    -------
+    numpy.ndarray
+        seconds per chunk (NaN for the chunks not finished).
+    """
     import xarray as xr
 
     return np.asarray(
@@ -490,7 +518,18 @@ def chunk_seconds(path) -> np.ndarray:
 
 
 def fate_counts(ds) -> dict[str, int]:
-    """How many points of a scan ended in each fate (chunks not yet computed left out)."""
+    """How many points of a scan ended in each fate (chunks not yet computed left out).
+
+    Parameters
+    ----------
+    ds
+        a scan's dataset (``open_scan``).
+
+    Returns
+    -------
+    dict[str, int]
+        the count of each fate label.
+    """
     fate = np.asarray(ds["fate"].values).reshape(-1)
     codes, n = np.unique(fate[fate >= 0], return_counts=True)
     labels = list(ds.attrs["labels"])

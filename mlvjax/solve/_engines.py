@@ -41,8 +41,12 @@ def _rows_field(form: AbstractForm, rotor_axis):
 class AbstractEngine(eqx.Module):
     """How a chunk of trajectories is solved.
 
-    chunk_size: the trajectories solved in lockstep (an integer >= 1; None: the engine's
-    ``default_chunk``). Smaller chunks waste less on lockstep, larger ones less on dispatch.
+    Parameters
+    ----------
+    chunk_size
+        the trajectories solved in lockstep (an integer >= 1; None: the engine's
+        ``default_chunk``). Smaller chunks waste less on lockstep, larger ones less on
+        dispatch.
     """
 
     chunk_size: int | None = eqx.field(static=True, default=None)
@@ -158,7 +162,18 @@ class EnsembleEngine(AbstractEngine):
 
 
 def ode_term(form: AbstractForm) -> diffrax.ODETerm:
-    """The diffrax term of a form (args = (params, rotor))."""
+    """The diffrax term of a form (args = (params, rotor)).
+
+    Parameters
+    ----------
+    form
+        any ``AbstractForm``.
+
+    Returns
+    -------
+    diffrax.ODETerm
+        the term of ``form.vector_field``.
+    """
     return diffrax.ODETerm(lambda t, y, args: form.vector_field(t, y, *args))
 
 
@@ -300,8 +315,26 @@ _AUTOMATIC = (EnsembleEngine(), DiffraxEngine())
 
 
 def choose_engine(engine: AbstractEngine | None, settings, saveat, form) -> AbstractEngine:
-    """The engine of a solve: ``engine`` itself (a ValueError with its reason when it cannot
-    run the solve), or for None the first of the ensemble and the diffrax engine that can."""
+    """The engine of a solve.
+
+    Parameters
+    ----------
+    engine
+        an engine, or None: the first of the ensemble and the diffrax engine that can run
+        the solve.
+    settings
+        the solve's ``SolverSettings``.
+    saveat
+        the solve's ``diffrax.SaveAt``.
+    form
+        the solve's form.
+
+    Returns
+    -------
+    AbstractEngine
+        ``engine`` itself (a ValueError with its reason when it cannot run the solve), or
+        the engine chosen for None.
+    """
     if engine is not None:
         reason = engine.supports(settings, saveat, form)
         if reason is not None:
@@ -321,7 +354,15 @@ def choose_engine(engine: AbstractEngine | None, settings, saveat, form) -> Abst
 
 def check_settings(settings: Any, batch: Any = None) -> None:
     """A ValueError naming the argument when ``settings`` / ``batch`` are not settings
-    objects (a common slip: passing ``diffrax.Tsit5()`` as ``settings=``)."""
+    objects (a common slip: passing ``diffrax.Tsit5()`` as ``settings=``).
+
+    Parameters
+    ----------
+    settings
+        what was passed as a ``SolverSettings``.
+    batch
+        what was passed as a ``BatchSettings`` (None: not checked).
+    """
     if not isinstance(settings, SolverSettings):
         hint = (
             " (wrap it: SolverSettings(solver=...))"

@@ -234,36 +234,41 @@ class TangentForm(AbstractForm):
     V(t) = (d y(t) / d y(t0)) V(t0)) and, when k = n, D = the integral of div f = trace J
     along the trajectory (Liouville: log |det V(t)| - log |det V(t0)| = D(t) - D(t0)).
 
-    base: any form with a physical time (default ``PhiForm()``); n_tangents: k, 1..n (None:
-    n, every direction, which adds D). The state is y (n), then V column by column (n k),
-    then D: ``tangent_state(y0, V0)`` builds it, ``split_tangent_state`` takes it apart.
-    J comes from ``jax.jacfwd`` (k = n) or k Jacobian-vector products (``jax.linearize``);
-    on rows, div f is the base's ``divergence`` formula where it has one, so that the
-    phase-volume law checks the Jacobian-vector products against an independent
-    derivation.
+    The state is y (n), then V column by column (n k), then D: ``tangent_state(y0, V0)``
+    builds it, ``split_tangent_state`` takes it apart. J comes from ``jax.jacfwd`` (k = n)
+    or k Jacobian-vector products (``jax.linearize``); on rows, div f is the base's
+    ``divergence`` formula where it has one, so that the phase-volume law checks the
+    Jacobian-vector products against an independent derivation.
 
-    qr_interval: None, or the Benettin re-orthonormalisation inside the solve (the ensemble
-    engine only): at the end of a lane's first accepted step past each multiple of
-    qr_interval (on a loop iteration that is a multiple of 8: the engine renormalises the
-    due lanes of a chunk together), V is replaced by Q of V = Q R (Gram-Schmidt, R's
-    diagonal > 0) and log R_jj is added to k accumulators that end the state (their rate
-    is 0). The rate
-    carried to the next step (first same as last) is transformed alike, J Q = (J V) R^-1,
-    so the step is the one the engine would take from the new state. Then
-    V(t) = Q_t R_t and the accumulators give the exponents' sums (``tangent_state(...,
-    logs=True)`` starts them at 0).
-
-    frame: carry the orthonormal factor Q of V = Q R instead of V, and log R_jj in the k
-    accumulators (k = n only; the continuous QR method of Dieci, Russell and Van Vleck,
-    SIAM J. Numer. Anal. 34 (1997)): dQ/dt = Q S, S skew with S_ij = (Q^T J Q)_ij below
-    the diagonal, d log R_jj / dt = (Q^T J Q)_jj. Q turns with the linearisation instead of
-    shrinking and growing along it, so the steps stay the base's where V's fastest-shrinking
-    column would otherwise need its own (2.6x fewer steps in the standard batch); the
-    orthonormality, kept by the flow and lost only to the step errors, is restored by
-    ``qr_interval``'s Gram-Schmidt (R there ~ I, within those errors).
-
-    control: what the step-size control measures of V (a ``TangentControl``; default
-    NORMWISE, scale-invariant).
+    Parameters
+    ----------
+    base
+        any form with a physical time (default ``PhiForm()``).
+    n_tangents
+        k, 1..n (None: n, every direction, which adds D).
+    qr_interval
+        None, or the Benettin re-orthonormalisation inside the solve (the ensemble engine
+        only): at the end of a lane's first accepted step past each multiple of qr_interval
+        (on a loop iteration that is a multiple of 8: the engine renormalises the due lanes
+        of a chunk together), V is replaced by Q of V = Q R (Gram-Schmidt, R's diagonal > 0)
+        and log R_jj is added to k accumulators that end the state (their rate is 0). The
+        rate carried to the next step (first same as last) is transformed alike, J Q = (J V)
+        R^-1, so the step is the one the engine would take from the new state. Then V(t) =
+        Q_t R_t and the accumulators give the exponents' sums (``tangent_state(...,
+        logs=True)`` starts them at 0).
+    frame
+        carry the orthonormal factor Q of V = Q R instead of V, and log R_jj in the k
+        accumulators (k = n only; the continuous QR method of Dieci, Russell and Van Vleck,
+        SIAM J. Numer. Anal. 34 (1997)): dQ/dt = Q S, S skew with S_ij = (Q^T J Q)_ij below
+        the diagonal, d log R_jj / dt = (Q^T J Q)_jj. Q turns with the linearisation instead
+        of shrinking and growing along it, so the steps stay the base's where V's
+        fastest-shrinking column would otherwise need its own (2.6x fewer steps in the
+        standard batch); the orthonormality, kept by the flow and lost only to the step
+        errors, is restored by ``qr_interval``'s Gram-Schmidt (R there ~ I, within those
+        errors).
+    control
+        what the step-size control measures of V (a ``TangentControl``; default NORMWISE,
+        scale-invariant).
     """
 
     base: AbstractForm = PhiForm()
@@ -565,9 +570,23 @@ class WithPose(AbstractForm):
 
 
 def tangent_state(y0, V0=None, logs: bool = False) -> jax.Array:
-    """[y0, V0 by columns, 0] for ``TangentForm``: y0 (..., n); V0 (..., n, k), default the
-    identity (k = n). The divergence integral D is appended (from 0) when k = n, and k
-    zero log accumulators when ``logs`` (for ``TangentForm(qr_interval=...)``)."""
+    """The initial state [y0, V0 by columns, 0] of a ``TangentForm`` solve.
+
+    Parameters
+    ----------
+    y0
+        shape (..., n), the base's initial states.
+    V0
+        shape (..., n, k), the initial tangents (default the identity, k = n).
+    logs
+        append k zero log accumulators (for ``TangentForm(qr_interval=...)``).
+
+    Returns
+    -------
+    jax.Array
+        shape (..., n + n k [+ 1 when k = n] [+ k with logs]): the divergence integral D
+        is appended (from 0) when k = n.
+    """
     y0 = jnp.asarray(y0, dtype=float)
     n = y0.shape[-1]
     V0 = (
@@ -586,7 +605,20 @@ def tangent_state(y0, V0=None, logs: bool = False) -> jax.Array:
 
 
 def split_tangent_state(ys, n: int, k: int):
-    """(y (..., n), V (..., n, k), D (...) or None) of ``TangentForm`` states."""
+    """The parts of ``TangentForm`` states.
+
+    Parameters
+    ----------
+    ys
+        shape (..., n + n k [+ 1]), states of a ``TangentForm`` solve.
+    n, k
+        the base state's size and the number of tangents.
+
+    Returns
+    -------
+    tuple
+        (y (..., n), V (..., n, k), D (...) or None when k < n).
+    """
     y = ys[..., :n]
     V = jnp.swapaxes(ys[..., n : n + n * k].reshape(ys.shape[:-1] + (k, n)), -1, -2)
     return y, V, (ys[..., n + n * k] if k == n else None)

@@ -44,8 +44,19 @@ def _mark_unreached_jvp(primals, tangents):
 
 
 def result_code(item) -> jax.Array:
-    """The integer code of a diffrax result (``diffrax.RESULTS.max_steps_reached``, a
-    solution's ``result``), as an array (traced under jit)."""
+    """The integer code of a diffrax result.
+
+    Parameters
+    ----------
+    item
+        a diffrax result (``diffrax.RESULTS.max_steps_reached``, a solution's
+        ``result``).
+
+    Returns
+    -------
+    jax.Array
+        the code, as an integer array (traced under jit).
+    """
     return jax.tree_util.tree_leaves(item)[0]
 
 
@@ -57,7 +68,18 @@ RESULT_NAMES: dict[int, str] = {
 
 
 def count_failures(result) -> dict[str, int]:
-    """Failed trajectories by diffrax result name, from an array of result codes."""
+    """Failed trajectories by diffrax result name.
+
+    Parameters
+    ----------
+    result
+        an array of result codes (``Solution.result``).
+
+    Returns
+    -------
+    dict[str, int]
+        the number of trajectories with each failing result (success is not counted).
+    """
     codes, counts = np.unique(np.asarray(result), return_counts=True)
     return {
         RESULT_NAMES.get(int(c), f"code {int(c)}"): int(n) for c, n in zip(codes, counts) if c != 0

@@ -16,16 +16,42 @@ from ..solve import PRECISE, REFERENCE, EnergyForm, SolverSettings, simulate
 
 
 def fixed_point_label(vartheta: float, phi) -> str:
-    """'Sigma_+^(0,pi)' style label: + for vartheta = 0, - for vartheta = pi."""
+    """The label of a fixed point, 'Sigma_+^(0,pi)' style: + for vartheta = 0, - for
+    vartheta = pi.
+
+    Parameters
+    ----------
+    vartheta
+        0 or pi.
+    phi
+        shape (N,), each 0 or pi.
+
+    Returns
+    -------
+    str
+        the label.
+    """
     sign = "+" if np.cos(vartheta) > 0 else "-"
     angles = ",".join("0" if np.cos(p) > 0 else "pi" for p in phi)
     return f"Sigma_{sign}^({angles})"
 
 
 def paper_A_matrix(states, vehicle) -> np.ndarray:
-    """The paper's linearisation matrix A (Sec. 3) at fixed points ``states`` = [vartheta,
-    phi] (shape (..., N+1)): lower triangular, with sigma_0 = cos vartheta,
-    sigma_i = cos theta_i, and m the total mass."""
+    """The paper's linearisation matrix A (Sec. 3) at fixed points: lower triangular,
+    with sigma_0 = cos vartheta, sigma_i = cos theta_i, and m the total mass.
+
+    Parameters
+    ----------
+    states
+        shape (..., N+1), fixed points [vartheta, phi].
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, unbatched.
+
+    Returns
+    -------
+    numpy.ndarray
+        shape (..., N+1, N+1).
+    """
     red = vehicle.reduced()
     N = red.N
     b, J, m, c = float(red.b), float(red.J), float(red.mass), np.asarray(red.c)
@@ -47,9 +73,22 @@ def paper_A_matrix(states, vehicle) -> np.ndarray:
 class FixedPoints:
     """The 2^(N+1) fixed points of the energy-level system (eq_vartheta, eq_vartheta2).
 
-    states: (K, N+1) [vartheta, phi]; labels, kinds: K strings; jacobians: (K, N+1, N+1) by
-    ``jax.jacfwd`` of the reduced system in (vartheta, phi); A: the paper's matrices;
-    eigenvalues: (K, N+1) real parts, ascending; n_unstable: (K,) positive eigenvalues.
+    Attributes
+    ----------
+    states
+        shape (K, N+1), the points [vartheta, phi].
+    labels
+        K labels (``fixed_point_label``).
+    kinds
+        K kinds (Proposition 1).
+    jacobians
+        shape (K, N+1, N+1), by ``jax.jacfwd`` of the reduced system in (vartheta, phi).
+    A
+        shape (K, N+1, N+1), the paper's matrices.
+    eigenvalues
+        shape (K, N+1), the real parts, ascending.
+    n_unstable
+        shape (K,), the number of positive eigenvalues.
     """
 
     states: np.ndarray
@@ -136,7 +175,18 @@ def fixed_points(vehicle, tol: float = 1e-12) -> FixedPoints:
 
 
 def wrap_angle(x):
-    """x mod 2 pi in (-pi, pi]."""
+    """x mod 2 pi in (-pi, pi].
+
+    Parameters
+    ----------
+    x
+        angles, any shape.
+
+    Returns
+    -------
+    numpy.ndarray or jax.Array
+        the wrapped angles.
+    """
     return np.pi - np.mod(np.pi - np.asarray(x), 2 * np.pi)
 
 
@@ -144,9 +194,20 @@ def wrap_angle(x):
 class Separatrix:
     """One branch of a saddle's unstable manifold on M_+.
 
-    saddle: the label it leaves; direction: the unstable eigenvector (times +-1) it starts
-    along; tau, phi: the branch, saved; target: the label of the first fixed point it comes
-    within ``tol`` of (None if none); distance: how close it came to ``target``.
+    Attributes
+    ----------
+    saddle
+        the label of the saddle it leaves.
+    eigenvalue
+        the unstable eigenvalue it starts along.
+    direction
+        the unstable eigenvector (times +-1) it starts along.
+    tau, phi
+        the branch, saved.
+    target
+        the label of the first fixed point it comes within ``tol`` of (None if none).
+    distance
+        how close it came to ``target``.
     """
 
     saddle: str
@@ -159,7 +220,18 @@ class Separatrix:
 
 
 def manifold_fixed_points(vehicle) -> tuple[np.ndarray, list[str]]:
-    """The 2^N fixed points on M_+ (phi_i in {0, pi}) and their labels."""
+    """The 2^N fixed points on M_+ (phi_i in {0, pi}) and their labels.
+
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle`` (its N).
+
+    Returns
+    -------
+    tuple
+        (points, shape (2^N, N); labels).
+    """
     pts = np.array(list(itertools.product((0.0, np.pi), repeat=vehicle.N)))
     return pts, [fixed_point_label(0.0, p) for p in pts]
 
@@ -250,8 +322,20 @@ def separatrices(
 def heteroclinic_connections(
     seps: list[Separatrix], kinds: dict[str, str]
 ) -> list[tuple[str, str, float]]:
-    """(from, to, closest distance over its branches) for each saddle-to-saddle connection;
-    kinds maps labels to kinds (``dict(zip(fp.labels, fp.kinds))``)."""
+    """The saddle-to-saddle connections among separatrices.
+
+    Parameters
+    ----------
+    seps
+        the branches (``separatrices``).
+    kinds
+        the kind of each label (``dict(zip(fp.labels, fp.kinds))``).
+
+    Returns
+    -------
+    list of tuple
+        (from, to, the closest distance over its branches) for each connection.
+    """
     best: dict[tuple[str, str], float] = {}
     for s in seps:
         if s.target is not None and kinds.get(s.target, "").startswith("saddle"):
@@ -268,10 +352,31 @@ def attractor_search(
     tol: float = 1e-6,
     settings: SolverSettings = PRECISE,
 ) -> dict[str, float]:
-    """The paper's open question on M_+: from n_angles random phi in [0, 2 pi)^N for each
-    vehicle of a batch (leading axis), follow the flow eqInvariant to tau_max and measure the
-    distance (max over i of |phi_i mod 2 pi|) to the stable node phi = 0. Returns the fraction
-    within tol, the largest final distance, and the number of failed solves."""
+    """The paper's open question on M_+: from n_angles random phi in [0, 2 pi)^N for
+    each vehicle of a batch, follow the flow eqInvariant to tau_max and measure the
+    distance (max over i of |phi_i mod 2 pi|) to the stable node phi = 0.
+
+    Parameters
+    ----------
+    vehicles
+        a batch of vehicles (leading axis).
+    n_angles
+        random starts per vehicle.
+    tau_max
+        how far each start is followed, in the energy-level time tau.
+    seed
+        the random starts' seed.
+    tol
+        the distance that counts as having reached the node.
+    settings
+        the integrator (default ``PRECISE``).
+
+    Returns
+    -------
+    dict[str, float]
+        the fraction within tol, the largest final distance and the number of failed
+        solves.
+    """
     N = vehicles.N
     n_veh = vehicles.batch_shape[0]
     rng = np.random.default_rng(seed)

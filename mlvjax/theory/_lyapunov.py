@@ -56,9 +56,19 @@ from ..solve._simulate import _as_saveat, _check_inputs
 
 @dataclass(frozen=True)
 class Sensitivities:
-    """final: y(T) (..., n); jacobian: d y(T) / d y(0) (..., n, n); d_v1: its first row,
-    d v1(T) / d y(0) (..., n); result, num_steps: per trajectory, as ``Solution``'s (the
-    arrays of a failed one are inf)."""
+    """What ``sensitivities`` returns (the arrays of a failed trajectory are inf).
+
+    Attributes
+    ----------
+    final
+        shape (..., n), y(T).
+    jacobian
+        shape (..., n, n), d y(T) / d y(0).
+    d_v1
+        shape (..., n), its first row, d v1(T) / d y(0).
+    result, num_steps
+        per trajectory, as ``Solution``'s.
+    """
 
     final: np.ndarray
     jacobian: np.ndarray
@@ -130,10 +140,21 @@ def sensitivities(
 
 @dataclass(frozen=True)
 class ParameterSensitivities:
-    """v1: v1(T) (...); vehicle, rotor: d v1(T) / d each array field, as a vehicle and a
-    rotor whose fields have the batch's leading axes (e.g. ``.vehicle.c[..., 0]``,
-    ``.rotor.sin[..., 0]``); d_v1_d_y0: d v1(T) / d y(0) (..., n); result, num_steps: per
-    trajectory (the derivatives of a failed one are NaN)."""
+    """What ``parameter_sensitivities`` returns (the derivatives of a failed
+    trajectory are NaN).
+
+    Attributes
+    ----------
+    v1
+        shape (...), v1(T).
+    vehicle, rotor
+        d v1(T) / d each array field, as a vehicle and a rotor whose fields have the
+        batch's leading axes (e.g. ``.vehicle.c[..., 0]``, ``.rotor.sin[..., 0]``).
+    d_v1_d_y0
+        shape (..., n), d v1(T) / d y(0).
+    result, num_steps
+        per trajectory, as ``Solution``'s.
+    """
 
     v1: np.ndarray
     vehicle: Any
@@ -207,17 +228,36 @@ def solve_with_final_speed_gradients(
     settings: SolverSettings = SolverSettings(),
     batch: BatchSettings = BatchSettings(),
 ):
-    """``simulate``'s solution (saveat: as simulate's; the final state is saved last) and,
-    from the same solve by one reverse pass, d v1(t1) / d y(0) (..., n) per trajectory, or
-    with ``parameters`` the tuple (vehicle, rotor, d v1 / d y(0)) of those derivatives, the
-    vehicle and rotor with one copy per trajectory (see ``parameter_sensitivities``); NaN
-    where a trajectory failed. On the ensemble engine the saves come from the forward pass
-    that the discrete adjoint walks back (a scan's sensitivity d v1(T) / d y(0): the scan's
-    own solve with saves, then one backward pass: cheaper than the n forward tangents of
-    ``sensitivities``). The inputs are checked first, then the solve and the gradient run
-    as one compiled program, so that its collectives between the devices run in one order
-    (dispatched op by op, the sharded backward pass and the small programs around it can
-    wait on each other until XLA's CPU runtime aborts the process)."""
+    """``simulate``'s solution and, from the same solve by one reverse pass, the
+    gradients of each trajectory's final speed v1(t1).
+
+    On the ensemble engine the saves come from the forward pass that the discrete adjoint
+    walks back (a scan's sensitivity d v1(T) / d y(0): the scan's own solve with saves,
+    then one backward pass: cheaper than the n forward tangents of ``sensitivities``). The
+    inputs are checked first, then the solve and the gradient run as one compiled program,
+    so that its collectives between the devices run in one order (dispatched op by op, the
+    sharded backward pass and the small programs around it can wait on each other until
+    XLA's CPU runtime aborts the process).
+
+    Parameters
+    ----------
+    vehicle, rotor, y0, t1
+        as for ``simulate``.
+    saveat
+        as for ``simulate``; the final state is saved last.
+    parameters
+        also the derivatives with respect to the vehicle's and the rotor's array fields.
+    form, settings, batch
+        as for ``simulate``.
+
+    Returns
+    -------
+    tuple
+        (the ``Solution``, d v1(t1) / d y(0) of shape (..., n)), or with ``parameters``
+        (the ``Solution``, (vehicle, rotor, d v1 / d y(0))), the vehicle and rotor with one
+        copy per trajectory (see ``parameter_sensitivities``); NaN where a trajectory
+        failed.
+    """
     check_settings(settings, batch)
     _, y0, _, t1 = _check_inputs(form, vehicle, rotor, y0, 0.0, t1, False)
     shape = y0.shape[:-1]
@@ -251,12 +291,23 @@ def _final_speed_gradients(diff, fixed, t1, saveat, form, settings, batch):
 
 @dataclass(frozen=True)
 class LyapunovSpectrum:
-    """exponents: (..., k) finite-time Lyapunov exponents over [0, T], descending (inf where
-    the solve failed); divergence_mean: (...) the time average of div f over the same
-    trajectory (k = n only, else None), which their sum equals (phase-volume law);
-    history: (n_segments, ..., k) the running exponents at the end of each segment; times:
-    (n_segments,) those ends; result, num_steps: the first failure code and the total steps
-    per trajectory."""
+    """What ``lyapunov_spectrum`` returns.
+
+    Attributes
+    ----------
+    exponents
+        shape (..., k), the finite-time Lyapunov exponents over [0, T], descending (inf
+        where the solve failed).
+    divergence_mean
+        shape (...), the time average of div f over the same trajectory, which their sum
+        equals (phase-volume law; k = n only, else None).
+    history
+        shape (n_segments, ..., k), the running exponents at the end of each segment.
+    times
+        shape (n_segments,), those ends.
+    result, num_steps
+        the first failure code and the total steps, per trajectory.
+    """
 
     exponents: np.ndarray
     divergence_mean: np.ndarray | None

@@ -22,8 +22,21 @@ from ..solve import (
 
 
 def platform_speeds(y, vehicle) -> jax.Array:
-    """Speed of each wheel pair along its skate: v1 for the sleigh, v1 cos theta_i for
-    trailer i (shape (..., N+1)); a U-turn (cusp of its path) is where it changes sign."""
+    """Speed of each wheel pair along its skate: v1 for the sleigh, v1 cos theta_i
+    for trailer i; a U-turn (cusp of its path) is where it changes sign.
+
+    Parameters
+    ----------
+    y
+        shape (..., N+2 or more), states [v1, omega, phi_1..phi_N, ...].
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N+1), the sleigh's speed, then each trailer's.
+    """
     N = vehicle.c.shape[-1]
     v1 = y[..., 0]
     theta = theta_from_phi(y[..., 2 : 2 + N])
@@ -57,11 +70,24 @@ def _solve_to_event(settings: SolverSettings, params, rotor, y0, t0, t1, armed, 
 
 @dataclass(frozen=True)
 class UTurns:
-    """U-turns of each platform: times[i] and positions[i] ((k, 2) wheel-point positions)
-    for platform i (0 the sleigh); result is the diffrax code of the last solve; complete
-    is False when max_events stopped the search before t1. ts, ys: the trajectory of the
-    same solves ([v1, omega, phi, x, y, psi]), sampled, for plotting it with its U-turns
-    (near a saddle, another solve of the same initial state can part from it by rounding)."""
+    """What ``u_turns`` returns.
+
+    The trajectory is that of the same solves, for plotting it with its U-turns (near a
+    saddle, another solve of the same initial state can part from it by rounding).
+
+    Attributes
+    ----------
+    times
+        times[i], the U-turns of platform i (0 the sleigh).
+    positions
+        positions[i], shape (k, 2), the wheel-point positions at those times.
+    result
+        the diffrax code of the last solve.
+    complete
+        False when max_events stopped the search before t1.
+    ts, ys
+        the trajectory ([v1, omega, phi, x, y, psi]), sampled.
+    """
 
     times: list[np.ndarray]
     positions: list[np.ndarray]

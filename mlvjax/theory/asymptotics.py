@@ -27,32 +27,117 @@ from ..solve import PRECISE, SolverSettings, simulate
 
 
 def Delta(vehicle, rotor: AbstractRotor) -> jax.Array:
-    """Delta = 3 <kdot^2> / (b m) (eq.appr)."""
+    """Delta = 3 <kdot^2> / (b m) (eq.appr).
+
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, leaves optionally batched.
+    rotor
+        a periodic rotor.
+
+    Returns
+    -------
+    jax.Array
+        Delta, of the vehicle's and rotor's batch shape.
+    """
     return 3 * rotor.mean_kdot_sq() / (vehicle.b * vehicle.mass)
 
 
 def v1_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     """(Delta t)^(1/3), the leading term of v1(t) (eq.appr); with v1_0,
-    (v1_0^3 + Delta t)^(1/3), the exact solution of the averaged eq_p."""
+    (v1_0^3 + Delta t)^(1/3), the exact solution of the averaged eq_p.
+
+    Parameters
+    ----------
+    t
+        times, any shape broadcasting with the batch.
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, leaves optionally batched.
+    rotor
+        a periodic rotor.
+    v1_0
+        v1(0), or None for the leading term alone; with it the law is written in the
+        effective time of the averaged eq_p, (v1_0^3 + Delta t) / Delta.
+
+    Returns
+    -------
+    jax.Array
+        v1 by the law, at each t.
+    """
     t = jnp.asarray(t)
     D = Delta(vehicle, rotor)
     return jnp.cbrt(D * t if v1_0 is None else v1_0**3 + D * t)
 
 
 def omega_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
-    """-kdot(t) / (b Delta^(1/3)) t^(-1/3) (eq.appr), i.e. -kdot / (b v1)."""
+    """-kdot(t) / (b Delta^(1/3)) t^(-1/3) (eq.appr), i.e. -kdot / (b v1).
+
+    Parameters
+    ----------
+    t
+        times, any shape broadcasting with the batch.
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, leaves optionally batched.
+    rotor
+        a periodic rotor.
+    v1_0
+        v1(0), or None for the leading term alone; with it the law is written in the
+        effective time of the averaged eq_p, (v1_0^3 + Delta t) / Delta.
+
+    Returns
+    -------
+    jax.Array
+        omega by the law, at each t.
+    """
     return -rotor.kdot(t) / (vehicle.b * v1_law(t, vehicle, rotor, v1_0))
 
 
 def theta_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
-    """(-1)^(i+1) c_i kdot(t) / b Delta^(-2/3) t^(-2/3), shape (..., N) (eq.appr)."""
+    """(-1)^(i+1) c_i kdot(t) / b Delta^(-2/3) t^(-2/3) (eq.appr).
+
+    Parameters
+    ----------
+    t
+        times, any shape broadcasting with the batch.
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, leaves optionally batched.
+    rotor
+        a periodic rotor.
+    v1_0
+        v1(0), or None for the leading term alone; with it the law is written in the
+        effective time of the averaged eq_p, (v1_0^3 + Delta t) / Delta.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N), theta by the law, at each t.
+    """
     sign = alternating_sign(vehicle.c.shape[-1])
     scale = rotor.kdot(t) / (vehicle.b * v1_law(t, vehicle, rotor, v1_0) ** 2)
     return sign * vehicle.c * scale[..., None]
 
 
 def phi_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
-    """kdot(t) / b (c_i + 2 sum_{j<i} c_j) Delta^(-2/3) t^(-2/3), shape (..., N) (ap_phi)."""
+    """kdot(t) / b (c_i + 2 sum_{j<i} c_j) Delta^(-2/3) t^(-2/3) (ap_phi).
+
+    Parameters
+    ----------
+    t
+        times, any shape broadcasting with the batch.
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, leaves optionally batched.
+    rotor
+        a periodic rotor.
+    v1_0
+        v1(0), or None for the leading term alone; with it the law is written in the
+        effective time of the averaged eq_p, (v1_0^3 + Delta t) / Delta.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., N), phi by the law, at each t.
+    """
     scale = rotor.kdot(t) / (vehicle.b * v1_law(t, vehicle, rotor, v1_0) ** 2)
     return _lever_arms(vehicle) * scale[..., None]
 
@@ -64,8 +149,26 @@ def _lever_arms(vehicle) -> jax.Array:
 
 
 def envelopes(t, vehicle, rotor, v1_0=None) -> dict[str, jax.Array]:
-    """Amplitudes of the laws above, max|kdot| in place of kdot(t): keys "v1_scaled"
-    (t^(-1/3) v1_law), "v1_limit" (Delta^(1/3), its limit), "omega", "phi" (shape (..., N))."""
+    """Amplitudes of the laws above, max|kdot| in place of kdot(t).
+
+    Parameters
+    ----------
+    t
+        times, any shape broadcasting with the batch.
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, leaves optionally batched.
+    rotor
+        a periodic rotor.
+    v1_0
+        v1(0), or None for the leading term alone; with it the law is written in the
+        effective time of the averaged eq_p, (v1_0^3 + Delta t) / Delta.
+
+    Returns
+    -------
+    dict[str, jax.Array]
+        "v1_scaled" (t^(-1/3) v1_law), "v1_limit" (Delta^(1/3), its limit), "omega",
+        "phi" (shape (..., N)).
+    """
     t = jnp.asarray(t)
     v1 = v1_law(t, vehicle, rotor, v1_0)
     kmax = kdot_max(rotor)
@@ -79,8 +182,23 @@ def envelopes(t, vehicle, rotor, v1_0=None) -> dict[str, jax.Array]:
 
 def coefficients(Psi, vehicle, rotor) -> tuple[jax.Array, jax.Array]:
     """The centre-manifold coefficients (coeffs) at the rotor phase Psi = t mod P:
-    alpha_2 = -kdot(Psi) / b and beta_2^(i) = (-1)^i c_i alpha_2, shape (..., N)
-    (alpha_3 = beta_3 = 0): q = alpha_2 p^2, theta_i = beta_2^(i) p^2 + O(p^4)."""
+    alpha_2 = -kdot(Psi) / b and beta_2^(i) = (-1)^i c_i alpha_2 (alpha_3 = beta_3 = 0):
+    q = alpha_2 p^2, theta_i = beta_2^(i) p^2 + O(p^4).
+
+    Parameters
+    ----------
+    Psi
+        the rotor phase, any shape.
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, leaves optionally batched.
+    rotor
+        a periodic rotor.
+
+    Returns
+    -------
+    tuple of jax.Array
+        (alpha_2, beta_2 of shape (..., N)).
+    """
     alpha2 = -rotor.kdot(Psi) / vehicle.b
     sign = -alternating_sign(vehicle.c.shape[-1])  # (-1)^i
     return alpha2, sign * vehicle.c * jnp.asarray(alpha2)[..., None]
@@ -100,9 +218,24 @@ def _line_fit(x, y, w):
 
 
 def cube_growth_rate(ts, v1, t_from, t_to=None, with_error: bool = False):
-    """Least-squares slope of v1^3 against t over t_from <= ts <= t_to, along the last axis
-    (any leading batch axes): Delta for a trajectory in the regime of Proposition 2, where
-    v1^3 ~ v1(0)^3 + Delta t. With ``with_error``, also its standard error."""
+    """Least-squares slope of v1^3 against t over t_from <= ts <= t_to, along the
+    last axis: Delta for a trajectory in the regime of Proposition 2, where
+    v1^3 ~ v1(0)^3 + Delta t.
+
+    Parameters
+    ----------
+    ts, v1
+        shape (..., n_save), save times and speeds (any leading batch axes).
+    t_from, t_to
+        the window (t_to None: to the last save).
+    with_error
+        also return the slope's standard error.
+
+    Returns
+    -------
+    jax.Array or tuple
+        the slope, shape (...), or (slope, standard error).
+    """
     ts = jnp.asarray(ts)
     w = (ts >= t_from) & (ts <= (jnp.inf if t_to is None else t_to))
     slope, _, err = _line_fit(ts, jnp.asarray(v1) ** 3, w.astype(jnp.float64))
@@ -110,9 +243,22 @@ def cube_growth_rate(ts, v1, t_from, t_to=None, with_error: bool = False):
 
 
 def fit_power_law(ts, v1, t_from, t_to=None) -> dict[str, jax.Array]:
-    """Fit v1 = A t^gamma over t_from <= ts <= t_to by least squares in log-log: the
-    exponent gamma (1/3 in Proposition 2), the prefactor A (Delta^(1/3)) and their standard
-    errors (from the residuals; the rotor's ripple makes them small but not zero)."""
+    """Fit v1 = A t^gamma over t_from <= ts <= t_to by least squares in log-log.
+
+    Parameters
+    ----------
+    ts, v1
+        shape (..., n_save), save times and speeds.
+    t_from, t_to
+        the window (t_to None: to the last save).
+
+    Returns
+    -------
+    dict[str, jax.Array]
+        the exponent gamma (1/3 in Proposition 2), the prefactor A (Delta^(1/3)) and their
+        standard errors (from the residuals; the rotor's ripple makes them small but not
+        zero).
+    """
     ts = jnp.asarray(ts)
     w = ((ts >= t_from) & (ts <= (jnp.inf if t_to is None else t_to)) & (ts > 0)).astype(
         jnp.float64
@@ -129,8 +275,19 @@ def fit_power_law(ts, v1, t_from, t_to=None) -> dict[str, jax.Array]:
 
 
 def local_exponent(ts, v1) -> jax.Array:
-    """d ln v1 / d ln t between consecutive saves (shape (..., n_save - 1)), which tends to
-    1/3 as v1^3 = v1(0)^3 + Delta t comes to be dominated by Delta t."""
+    """d ln v1 / d ln t between consecutive saves, which tends to 1/3 as
+    v1^3 = v1(0)^3 + Delta t comes to be dominated by Delta t.
+
+    Parameters
+    ----------
+    ts, v1
+        shape (..., n_save), save times and speeds.
+
+    Returns
+    -------
+    jax.Array
+        shape (..., n_save - 1).
+    """
     ts = jnp.asarray(ts)
     return jnp.diff(jnp.log(jnp.abs(jnp.asarray(v1))), axis=-1) / jnp.diff(jnp.log(ts), axis=-1)
 
@@ -143,6 +300,22 @@ def finite_speed_factor(v1, vehicle, rotor, n: int = 1024) -> jax.Array:
     a first-order lag, and m v1' ~ b <omega^2>; the paper's Delta is the limit b v1 >> J
     Omega_n. Waveforms with strong high harmonics (a piecewise-linear k has kdot jumps, so
     w_n ~ 1/n^2) approach Delta more slowly. Trailer terms are of higher order (theta ~ 1/v1^2).
+
+    Parameters
+    ----------
+    v1
+        speeds, any shape broadcasting with the batch.
+    vehicle
+        a ``Vehicle`` or ``ReducedVehicle``, leaves optionally batched.
+    rotor
+        a periodic rotor.
+    n
+        the sample points of kdot's harmonics over one period.
+
+    Returns
+    -------
+    jax.Array
+        the factor (1 in the limit of high speed).
     """
     period = jnp.asarray(rotor.period_of())
     t = period_grid(period, n)
@@ -172,22 +345,39 @@ def check_proposition2(
     n_dense: int = 400,
     settings: SolverSettings = PRECISE,
 ) -> dict[str, np.ndarray]:
-    """Solve to t1 and measure Proposition 2 (eq.appr, ap_phi) along the way; the vehicle
-    may be a batch. Returns, per trajectory:
+    """Solve to t1 and measure Proposition 2 (eq.appr, ap_phi) along the way.
 
-    rate_last, rate_prev: slope of v1^3 against t over the last decade [t1/10, t1] and the
-    one before, each over Delta (1 in the limit, the error shrinking decade by decade);
-    rate_err: the standard error of rate_last (over Delta);
-    rate_finite_speed: rate_last over Delta times ``finite_speed_factor`` averaged over the
-    last decade's v1 (the finite-speed correction derived there; 1 when it holds);
-    exponent: d ln v1 / d ln t fitted over the last decade, and exponent_end, the local
-    exponent over the last saves;
-    omega_err, theta_err: max |omega - law| / max |law| over the last two rotor periods with
-    the laws written in the measured v1 (the v1-based time shift t_eff = v1^3 / Delta):
-    omega ~ -kdot / (b v1), theta_i ~ (-1)^(i+1) c_i kdot / (b v1^2) (theta_err is the max
-    over i); omega_rms_err, theta_rms_err: the same in the RMS norm (the fair measure when
-    kdot jumps: omega is continuous and cannot follow a jump of the law);
-    v1_final, steps, success.
+    Parameters
+    ----------
+    vehicle
+        a ``Vehicle``, optionally a batch.
+    rotor
+        a periodic rotor.
+    y0
+        the initial state(s) [v1, omega, phi_1..phi_N].
+    t1
+        the final time.
+    n_log, n_dense
+        saves log-spaced over [t1 / 1000, t1] for the fits, and dense over the last two
+        rotor periods for the laws.
+    settings
+        the integrator (default ``PRECISE``).
+
+    Returns
+    -------
+    dict[str, numpy.ndarray]
+        per trajectory: rate_last, rate_prev: slope of v1^3 against t over the last decade
+        [t1/10, t1] and the one before, each over Delta (1 in the limit, the error
+        shrinking decade by decade); rate_err: the standard error of rate_last (over
+        Delta); rate_finite_speed: rate_last over Delta times ``finite_speed_factor``
+        averaged over the last decade's v1 (1 when the finite-speed correction holds);
+        exponent: d ln v1 / d ln t fitted over the last decade, and exponent_end, the local
+        exponent over the last saves; omega_err, theta_err: max |omega - law| / max |law|
+        over the last two rotor periods with the laws written in the measured v1
+        (t_eff = v1^3 / Delta): omega ~ -kdot / (b v1), theta_i ~ (-1)^(i+1) c_i kdot /
+        (b v1^2) (theta_err is the max over i); omega_rms_err, theta_rms_err: the same in
+        the RMS norm (the fair measure when kdot jumps: omega is continuous and cannot
+        follow a jump of the law); v1_final, steps, success.
     """
     red = vehicle.reduced()
     period = float(np.max(np.asarray(rotor.period_of())))
