@@ -315,6 +315,17 @@ def test_bad_scan_input_is_a_clear_error(tmp_path):
         Random(names=("v1",), lo=(0,), hi=(1,), n=0)
     with pytest.raises(ValueError, match="shape needs 1 entries >= 1"):
         Grid(names=("v1",), lo=(0,), hi=(1,), shape=(0,))
+    with pytest.raises(ValueError, match="Grid: shape must be an integer, got 2.5"):
+        Grid(names=("v1",), lo=(0,), hi=(1,), shape=(2.5,))
+    with pytest.raises(ValueError, match="Random: n must be an integer, got 3.0"):
+        Random(names=("v1",), lo=(0,), hi=(1,), n=3.0)
+    with pytest.raises(ValueError, match="LowDiscrepancy: seed must be >= 0"):
+        LowDiscrepancy(names=("v1",), lo=(0,), hi=(1,), n=3, seed=-1)
+    # NumPy integers (an array's entries, np.prod of a shape) are integers
+    for kind in (Random, LowDiscrepancy):
+        numpy_ints = kind(names=("v1",), lo=(0,), hi=(1,), n=np.int64(5), seed=np.int32(2))
+        assert numpy_ints == kind(names=("v1",), lo=(0,), hi=(1,), n=5, seed=2)
+        assert type(numpy_ints.n) is int and type(numpy_ints.seed) is int
     bad_c = Grid(names=("vehicle.c[1]",), lo=(-0.5,), hi=(1.0,), shape=(4,))
     with pytest.raises(ValueError, match="c must be > 0"):
         scan(vehicle, rotor, Y0, 10.0, bad_c, tmp_path / "c", progress=False)

@@ -141,6 +141,14 @@ class AbstractSample(eqx.Module):
         }
 
 
+def _integer(where: str, name: str, value) -> int:
+    """``value`` as a Python int: an int or a NumPy integer (not a bool, not a float)."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        return int(value)
+    shown = value.item() if isinstance(value, np.generic) else value
+    raise ValueError(f"{where}: {name} must be an integer, got {shown!r}")
+
+
 def _box(names, lo, hi) -> tuple[tuple[str, ...], tuple[float, ...], tuple[float, ...]]:
     return (
         tuple(names),
@@ -172,7 +180,7 @@ class Grid(AbstractSample):
 
     def __init__(self, names, lo, hi, shape):
         self.names, self.lo, self.hi = _box(names, lo, hi)
-        self.shape = tuple(int(x) for x in np.atleast_1d(shape))
+        self.shape = tuple(_integer("Grid", "shape", x) for x in np.atleast_1d(shape))
 
     def __check_init__(self):
         if len(self.shape) != len(self.names) or min(self.shape, default=0) < 1:
@@ -211,15 +219,16 @@ class _Counted(AbstractSample):
     seed: int
 
     def __init__(self, names, lo, hi, n: int, seed: int = 0):
+        where = type(self).__name__
         self.names, self.lo, self.hi = _box(names, lo, hi)
-        self.n, self.seed = n, seed
+        self.n, self.seed = _integer(where, "n", n), _integer(where, "seed", seed)
 
     def __check_init__(self):
         where = type(self).__name__
-        if not (isinstance(self.n, int) and self.n >= 1):
+        if self.n < 1:
             raise ValueError(f"{where}: a {self.kind} sample needs n >= 1 points, got {self.n!r}")
-        if not isinstance(self.seed, int):
-            raise ValueError(f"{where}: seed must be an integer, got {self.seed!r}")
+        if self.seed < 0:
+            raise ValueError(f"{where}: seed must be >= 0, got {self.seed!r}")
 
     @classmethod
     def _from_fields(cls, d):
