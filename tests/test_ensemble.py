@@ -153,6 +153,48 @@ def test_sorting_and_chunking_do_not_change_results():
     np.testing.assert_array_equal(np.asarray(a.num_steps)[perm], np.asarray(b.num_steps))
 
 
+def _page_chunk_problem():
+    """512 states and a rotor batched alike: one chunk of 512 float64 lanes (rows of whole
+    4 KiB pages, which the engine pads by 8 lanes) against chunks of 500 (not padded)."""
+    from mlvjax.solve._engines import _alias_padding
+
+    assert _alias_padding(512, 8) == 8 and _alias_padding(500, 8) == 0
+    y0 = random_states(512, seed=11, v_max=10.0)
+    amp = jnp.linspace(0.5, 1.5, 512)[:, None]
+
+    def final(y0, amp, chunk):
+        rotor = mlvjax.FourierRotor(period=2 * np.pi, sin=amp)
+        batch = mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=chunk))
+        return mlvjax.simulate(fig7_vehicle(), rotor, y0, 3.0, batch=batch)
+
+    return y0, amp, final
+
+
+def test_a_chunk_padded_off_whole_pages_gives_each_lanes_own_result():
+    """The padding lanes (copies of the chunk's last, lane-batched arguments included) are
+    dropped: every trajectory's state, steps and result equal an unpadded chunk's."""
+    y0, amp, final = _page_chunk_problem()
+    padded, plain = final(y0, amp, 512), final(y0, amp, 500)
+    np.testing.assert_allclose(padded.ys, plain.ys, rtol=1e-13, atol=1e-14)
+    np.testing.assert_array_equal(padded.num_steps, plain.num_steps)
+    np.testing.assert_array_equal(padded.result, plain.result)
+
+
+@pytest.mark.slow
+def test_a_chunk_padded_off_whole_pages_gives_each_lanes_own_gradient():
+    """The padding lanes get no cotangent: the gradient of a loss over the batch, in y0 and
+    the batched rotor, equals an unpadded chunk's."""
+    y0, amp, final = _page_chunk_problem()
+
+    def loss(y0, amp, chunk):
+        return jnp.sum(final(y0, amp, chunk).v1[..., -1] ** 2)
+
+    g_padded = jax.grad(loss, argnums=(0, 1))(y0, amp, 512)
+    g_plain = jax.grad(loss, argnums=(0, 1))(y0, amp, 500)
+    for a, b in zip(g_padded, g_plain):
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-13)
+
+
 def test_a_shared_vehicle_solves_as_its_copies_in_every_lane():
     """One concrete vehicle for a batch is shared by the lanes (not copied to each); the
     batch ends where it ends with the vehicle copied to every trajectory (a batched vehicle,

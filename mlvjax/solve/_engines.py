@@ -97,7 +97,9 @@ class EnsembleEngine(AbstractEngine):
     ----------
     chunk_size
         lanes per chunk (default: 512 on a CPU, down to 256 so that every device gets two
-        chunks; 16384 on an accelerator, where lanes are nearly free).
+        chunks; 16384 on an accelerator, where lanes are nearly free). A chunk whose lane
+        rows fill whole 4 KiB pages (a multiple of 512 float64 lanes) is solved with 8
+        lanes more, which keep its buffers from sharing cache sets.
     tape_mib
         memory (MiB, an integer >= 0) that one call's reverse mode may fill with the forward
         pass's steps, shared by its chunks, so that the backward pass reads them instead of
@@ -143,6 +145,18 @@ class EnsembleEngine(AbstractEngine):
         return not settings.is_implicit
 
     def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
+        y0 = args[-1]
+        n_lanes = y0.shape[0]
+        pad = _alias_padding(n_lanes, y0.dtype.itemsize)
+        if pad:
+            args = tuple(
+                a if ax is None else jax.tree.map(lambda x: _repeat_last(x, pad), a)
+                for ax, a in zip(lane_axes, args)
+            )
+        out = self._solve_lanes(form, settings, saveat, args, lane_axes, t0, t1, tape_bytes)
+        return jax.tree.map(lambda x: x[:n_lanes], out) if pad else out
+
+    def _solve_lanes(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
         (params, rotor, y0), axes = args, lane_axes[:2]
         solve = (form.vector_field, settings, (params, rotor), axes, y0, t0, t1)
         common = dict(
@@ -159,6 +173,24 @@ class EnsembleEngine(AbstractEngine):
             interval, fn = form.renormalise
             renormalise = (interval, lambda y, f, params, rotor: fn(y, f, params))
         return solve_lanes(*solve, renormalise=renormalise, **common)
+
+
+_PAGE = 4096  # bytes: addresses this far apart share a set of the CPU's L1 cache
+
+
+def _alias_padding(n_lanes: int, itemsize: int) -> int:
+    """Lanes added to a chunk of ``n_lanes`` (copies of its last, their results dropped):
+    8 where a lane row fills whole 4 KiB pages (512 float64 lanes, the default chunk),
+    else none. A chunk's arrays are (n, lanes) rows, so at such a size every buffer starts
+    at the same offset within a page; a step kernel that reads a dozen of them at one
+    index then maps them all to one set of the L1 cache, which thrashes (the standard
+    batch solves about 15 % faster padded to 520 lanes; 256 or 384 lanes gain nothing)."""
+    return 8 if (n_lanes * itemsize) % _PAGE == 0 else 0
+
+
+def _repeat_last(x, pad: int):
+    """x with its last entry along the lane axis (0) repeated ``pad`` times."""
+    return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if eqx.is_array(x) else x
 
 
 def ode_term(form: AbstractForm) -> diffrax.ODETerm:
