@@ -315,11 +315,11 @@ def test_bad_scan_input_is_a_clear_error(tmp_path):
         Random(names=("v1",), lo=(0,), hi=(1,), n=0)
     with pytest.raises(ValueError, match="shape needs 1 entries >= 1"):
         Grid(names=("v1",), lo=(0,), hi=(1,), shape=(0,))
-    with pytest.raises(ValueError, match="Grid: shape must be an integer, got 2.5"):
+    with pytest.raises(ValueError, match="Grid: shape must be an integer >= 0, got .*2.5"):
         Grid(names=("v1",), lo=(0,), hi=(1,), shape=(2.5,))
-    with pytest.raises(ValueError, match="Random: n must be an integer, got 3.0"):
+    with pytest.raises(ValueError, match="Random: n must be an integer >= 0, got 3.0"):
         Random(names=("v1",), lo=(0,), hi=(1,), n=3.0)
-    with pytest.raises(ValueError, match="LowDiscrepancy: seed must be >= 0"):
+    with pytest.raises(ValueError, match="LowDiscrepancy: seed must be an integer >= 0, got -1"):
         LowDiscrepancy(names=("v1",), lo=(0,), hi=(1,), n=3, seed=-1)
     # NumPy integers (an array's entries, np.prod of a shape) are integers
     for kind in (Random, LowDiscrepancy):

@@ -18,6 +18,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import as_count
+
 _BLOCK = 4096  # random points are drawn in fixed blocks, so chunking cannot change them
 # a coordinate name: v1 | omega | phiI | (vehicle|rotor).FIELD[i]: groups (state, I, owner, FIELD, i)
 COORDINATE = re.compile(r"^(?:(v1|omega)|phi(\d+)|(vehicle|rotor)\.([A-Za-z_]\w*)(?:\[(\d+)\])?)$")
@@ -141,14 +143,6 @@ class AbstractSample(eqx.Module):
         }
 
 
-def _integer(where: str, name: str, value) -> int:
-    """``value`` as a Python int: an int or a NumPy integer (not a bool, not a float)."""
-    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
-        return int(value)
-    shown = value.item() if isinstance(value, np.generic) else value
-    raise ValueError(f"{where}: {name} must be an integer, got {shown!r}")
-
-
 def _box(names, lo, hi) -> tuple[tuple[str, ...], tuple[float, ...], tuple[float, ...]]:
     return (
         tuple(names),
@@ -180,7 +174,7 @@ class Grid(AbstractSample):
 
     def __init__(self, names, lo, hi, shape):
         self.names, self.lo, self.hi = _box(names, lo, hi)
-        self.shape = tuple(_integer("Grid", "shape", x) for x in np.atleast_1d(shape))
+        self.shape = tuple(as_count("Grid: shape", x, minimum=0) for x in np.atleast_1d(shape))
 
     def __check_init__(self):
         if len(self.shape) != len(self.names) or min(self.shape, default=0) < 1:
@@ -221,14 +215,13 @@ class _Counted(AbstractSample):
     def __init__(self, names, lo, hi, n: int, seed: int = 0):
         where = type(self).__name__
         self.names, self.lo, self.hi = _box(names, lo, hi)
-        self.n, self.seed = _integer(where, "n", n), _integer(where, "seed", seed)
+        self.n = as_count(f"{where}: n", n, minimum=0)
+        self.seed = as_count(f"{where}: seed", seed, minimum=0)
 
     def __check_init__(self):
         where = type(self).__name__
         if self.n < 1:
             raise ValueError(f"{where}: a {self.kind} sample needs n >= 1 points, got {self.n!r}")
-        if self.seed < 0:
-            raise ValueError(f"{where}: seed must be >= 0, got {self.seed!r}")
 
     @classmethod
     def _from_fields(cls, d):
