@@ -1,8 +1,17 @@
 """Shared test helpers: random vehicles and states (the fixtures are in conftest.py)."""
 
+from pathlib import Path
+
 import numpy as np
 
 import mlvjax
+
+
+def lowest_pins() -> dict[str, str]:
+    """{package: version} of .ci/lowest.txt, the lowest versions CI's first leg installs."""
+    path = Path(__file__).resolve().parents[1] / ".ci" / "lowest.txt"
+    lines = [x.strip() for x in path.read_text().splitlines()]
+    return dict(line.split("==") for line in lines if line and not line.startswith("#"))
 
 
 def random_vehicle(N: int, seed: int) -> mlvjax.Vehicle:

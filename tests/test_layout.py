@@ -4,6 +4,8 @@ it, the library never imports the app layer, and the top-level names users impor
 import ast
 from pathlib import Path
 
+from helpers import lowest_pins
+
 import mlvjax
 
 PACKAGE = Path(mlvjax.__file__).parent
@@ -144,6 +146,4 @@ def test_the_lowest_versions_ci_installs_are_the_stated_lower_bounds():
         req = Requirement(line)
         (low,) = [s.version for s in req.specifier if s.operator == ">="]
         bounds[req.name] = low
-    lines = [x.strip() for x in (root / ".ci" / "lowest.txt").read_text().splitlines()]
-    pins = dict(line.split("==") for line in lines if line and not line.startswith("#"))
-    assert pins == bounds
+    assert lowest_pins() == bounds

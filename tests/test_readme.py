@@ -6,6 +6,8 @@ import re
 import tomllib
 from pathlib import Path
 
+from helpers import lowest_pins
+
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 
@@ -28,8 +30,7 @@ def test_the_readme_figure_was_drawn_by_the_demo_as_it_runs_today():
 
 
 def test_the_readme_names_the_versions_ci_installs():
-    lines = (ROOT / ".ci" / "lowest.txt").read_text().splitlines()
-    pins = dict(x.split("==") for x in lines if x.strip() and not x.startswith("#"))
+    pins = lowest_pins()
     stated = re.search(r"lowest\s+supported versions \(([^)]*)", README)
     assert stated is not None
     for name, version in re.findall(r"(\w+) (\d[\d.]*\d)", stated.group(1)):
