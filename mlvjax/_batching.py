@@ -53,3 +53,11 @@ def reshape_batch(tree: Any, old_ndim: int, new_shape: tuple[int, ...]) -> Any:
         lambda x: x.reshape(tuple(new_shape) + x.shape[old_ndim:]), arrays
     )
     return eqx.combine(arrays, static)
+
+
+def map_batched(fn, args: tuple, in_axes: tuple) -> tuple:
+    """``fn`` applied to every array of the parts of ``args`` that ``in_axes`` batches."""
+    return tuple(
+        part if ax is None else jax.tree.map(lambda x: fn(x) if eqx.is_array(x) else x, part)
+        for ax, part in zip(in_axes, args)
+    )

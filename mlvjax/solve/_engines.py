@@ -16,6 +16,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._batching import map_batched
 from .._checks import as_count
 from ._ensemble import solve_final, solve_lanes
 from ._forms import AbstractForm
@@ -149,10 +150,7 @@ class EnsembleEngine(AbstractEngine):
         n_lanes = y0.shape[0]
         pad = _alias_padding(n_lanes, y0.dtype.itemsize)
         if pad:
-            args = tuple(
-                a if ax is None else jax.tree.map(lambda x: _repeat_last(x, pad), a)
-                for ax, a in zip(lane_axes, args)
-            )
+            args = map_batched(lambda x: _repeat_last(x, pad), args, lane_axes)
         out = self._solve_lanes(form, settings, saveat, args, lane_axes, t0, t1, tape_bytes)
         return jax.tree.map(lambda x: x[:n_lanes], out) if pad else out
 
@@ -190,7 +188,7 @@ def _alias_padding(n_lanes: int, itemsize: int) -> int:
 
 def _repeat_last(x, pad: int):
     """x with its last entry along the lane axis (0) repeated ``pad`` times."""
-    return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if eqx.is_array(x) else x
+    return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
 
 
 def ode_term(form: AbstractForm) -> diffrax.ODETerm:

@@ -25,7 +25,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 from tqdm.auto import tqdm
 
-from .._batching import batch_shape, broadcast_batch, reshape_batch
+from .._batching import batch_shape, broadcast_batch, map_batched, reshape_batch
 from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_concrete
 from ..model import AbstractRotor, ZeroRotor
 from ._engines import (
@@ -350,13 +350,13 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
     placed, where = _placement(n_total, n_calls * per_call, chunk, n_dev, n_chunks, order)
     # under reverse mode every chunk's tape lives until the backward pass: the budget is shared
     tape_bytes = engine.tape_budget() // (n_calls * n_dev * n_chunks)
-    args = _map_batched(lambda x: x[placed], args, in_axes)
+    args = map_batched(lambda x: x[placed], args, in_axes)
     outs = []
     calls = range(n_calls)
     if batch.progress:
         calls = tqdm(calls, desc="simulate", unit="call", total=n_calls)
     for i in calls:
-        part = _map_batched(lambda x: x[i * per_call : (i + 1) * per_call], args, in_axes)
+        part = map_batched(lambda x: x[i * per_call : (i + 1) * per_call], args, in_axes)
         outs.append(_solve_chunked(form, engine, mesh, n_chunks, in_axes, part, shared, tape_bytes))
     out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
     return reshape_batch(jax.tree.map(lambda x: x[where], out), 1, tuple(shape))
@@ -396,11 +396,3 @@ def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None):
 def _difficulty(form, in_axes, args):
     params, _, y0 = args
     return initial_difficulty(form, params, y0, in_axes[0])
-
-
-def _map_batched(fn, args: tuple, in_axes: tuple) -> tuple:
-    """``fn`` applied to every array of the parts of ``args`` that ``in_axes`` batches."""
-    return tuple(
-        part if ax is None else jax.tree.map(lambda x: fn(x) if eqx.is_array(x) else x, part)
-        for ax, part in zip(in_axes, args)
-    )
