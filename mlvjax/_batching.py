@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._checks import is_concrete
+
 
 def batch_shape(module: Any) -> tuple[int, ...]:
     """The broadcast of the leading (batch) axes of every field of ``module``."""
@@ -40,10 +42,24 @@ def broadcast_batch(module: Any, shape: tuple[int, ...]) -> Any:
     names = list(event_ndim)
     leaves = []
     for name in names:
-        x = jnp.asarray(getattr(module, name))
-        event = x.shape[x.ndim - event_ndim[name] :]
-        leaves.append(jnp.broadcast_to(x, tuple(shape) + event))
+        x = getattr(module, name)
+        event = jnp.shape(x)[jnp.ndim(x) - event_ndim[name] :]
+        if is_concrete(x):  # on the host: an eager broadcast compiles once per shape
+            leaves.append(jax.device_put(np.broadcast_to(np.asarray(x), tuple(shape) + event)))
+        else:
+            leaves.append(jnp.broadcast_to(x, tuple(shape) + event))
     return eqx.tree_at(lambda m: [getattr(m, n) for n in names], module, leaves)
+
+
+def take(x, index):
+    """``x[index]`` along the leading axis (index: integers or a slice); x itself for a
+    slice of all of it; on the host where x is concrete and the index is numpy's (an eager
+    gather on the device compiles once per shape, the host's compiles nothing)."""
+    if isinstance(index, slice) and index.indices(len(x)) == (0, len(x), 1):
+        return x
+    if isinstance(index, (np.ndarray, slice)) and is_concrete(x):
+        return jax.device_put(np.asarray(x)[index])
+    return x[index]
 
 
 def reshape_batch(tree: Any, old_ndim: int, new_shape: tuple[int, ...]) -> Any:

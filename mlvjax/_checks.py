@@ -36,6 +36,10 @@ def as_float_array(name: str, x: Any, ndim_min: int = 0) -> jax.Array:
             raise ValueError(
                 f"{name} must have at least {ndim_min} dimension(s), got shape {arr.shape}"
             )
+        if not (isinstance(x, jax.Array) and x.dtype == np.float64):
+            # converted on the host and put on the device: jnp.asarray would compile a
+            # conversion once per shape
+            x = jax.device_put(np.asarray(arr, dtype=np.float64))
     out = jnp.asarray(x, dtype=jnp.float64)
     if out.ndim < ndim_min:
         raise ValueError(

@@ -47,6 +47,26 @@ def test_derived_parameters():
     assert v.N == 2 and v.batch_shape == ()
 
 
+def test_derived_parameters_on_the_host_equal_jax_arithmetic():
+    """A concrete vehicle's J, mass, b and mu are computed on the host (numpy, compiling
+    nothing): bit for bit JAX's eager arithmetic, and a traced vehicle's to rounding (XLA
+    may fuse the operations), for single and batched vehicles."""
+    single = random_vehicle(5, seed=4)
+    batch = jax.tree.map(lambda *xs: jnp.stack(xs), *(random_vehicle(3, s) for s in range(6)))
+    for v in (single, batch):
+        eager = {
+            "J": v.I0 + v.m0 * v.a0**2,
+            "mass": v.m0 + jnp.sum(v.m, axis=-1),
+            "b": v.m0 * v.a0,
+            "mu": (v.I + v.m * v.a * (v.a - 2 * v.c)) / v.c**2,
+        }
+        traced = jax.jit(lambda v: {name: getattr(v, name) for name in eager})(v)
+        for name, value in eager.items():
+            assert isinstance(getattr(v, name), jax.Array)
+            np.testing.assert_array_equal(getattr(v, name), value)
+            np.testing.assert_allclose(getattr(v, name), traced[name], rtol=1e-14, atol=1e-15)
+
+
 @pytest.mark.parametrize("N", [0, 1, 3])
 def test_from_reduced_round_trip(N):
     rng = np.random.default_rng(N)

@@ -1,5 +1,7 @@
 """Solves: conservation laws, analytic limits, two formulations, batching, failures, gradients."""
 
+import logging
+import re
 import warnings
 
 import diffrax
@@ -110,6 +112,30 @@ def _batch_inputs():
         [rng.uniform(0.5, 5, 6), rng.uniform(-1, 1, 6), rng.uniform(-1, 1, (6, 2))]
     )
     return y0
+
+
+def test_a_first_solve_compiles_only_its_own_programs(fig7, caplog):
+    """The first solve of a new problem compiles its solve (and the sort's predictor), and
+    no eager operation of its own: a concrete vehicle's parameters, the batch's placement
+    and its unsort are host arithmetic (an eager JAX operation compiles once per shape,
+    ~30 ms each, dozens a solve)."""
+    _, rotor, _ = fig7
+    vehicle = random_vehicle(3, seed=11)
+    y0 = np.column_stack([np.linspace(0.5, 3.0, 11), np.zeros(11), np.zeros((11, 3))])
+    with jax.log_compiles(), caplog.at_level(logging.WARNING, logger="jax"):
+        sol = mlvjax.simulate(vehicle, rotor, y0, 0.5)
+    names = [
+        re.match(r"Finished XLA compilation of jit\((\w+)\)", r.getMessage())
+        for r in caplog.records
+    ]
+    compiled = {m.group(1) for m in names if m}
+    # _multi_slice: JAX's own, reading the shards of a result spread over devices
+    assert "_solve_chunked" in compiled and compiled <= {
+        "_solve_chunked",
+        "_difficulty",
+        "_multi_slice",
+    }
+    assert np.all(np.asarray(sol.success))
 
 
 def test_batch_of_initial_conditions_equals_loop(fig7):

@@ -12,6 +12,17 @@ from .._batching import batch_shape
 from .._checks import as_float_array, check_bound, check_finite, is_concrete
 
 
+def _derived(formula, *xs):
+    """``formula(xp, *xs)``: on the host with numpy (``xp = np``) where every x is concrete,
+    so that a new vehicle's derived parameters compile nothing (JAX would compile each
+    operation of an eager formula once per shape), else with ``jax.numpy``. The host's
+    values are JAX's eager ones bit for bit (the same IEEE operations in the same order)."""
+    if is_concrete(*xs):
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow: Vehicle names it
+            return jax.device_put(np.asarray(formula(np, *(np.asarray(x) for x in xs))))
+    return formula(jnp, *xs)
+
+
 class _VehicleParameters(eqx.Module):
     """What every vehicle-parameter Module shares: N from the trailer arrays (the field c)
     and the batch shape from the leading axes of its fields (``_event_ndim``)."""
@@ -164,22 +175,28 @@ class Vehicle(_VehicleParameters):
     @property
     def J(self) -> jax.Array:
         """I0 + m0 a0^2 (eq_J_m)."""
-        return self.I0 + self.m0 * self.a0**2
+        return _derived(lambda xp, I0, m0, a0: I0 + m0 * a0**2, self.I0, self.m0, self.a0)
 
     @property
     def mass(self) -> jax.Array:
         """Total mass m = sum_{i=0}^N m_i (eq_J_m)."""
-        return self.m0 + jnp.sum(self.m, axis=-1)
+        return _derived(lambda xp, m0, m: m0 + xp.sum(m, axis=-1), self.m0, self.m)
 
     @property
     def b(self) -> jax.Array:
         """m0 a0 (eq_J_m)."""
-        return self.m0 * self.a0
+        return _derived(lambda xp, m0, a0: m0 * a0, self.m0, self.a0)
 
     @property
     def mu(self) -> jax.Array:
         """mu_i = (I_i + m_i a_i (a_i - 2 c_i)) / c_i^2 (eq_J_m)."""
-        return (self.I + self.m * self.a * (self.a - 2 * self.c)) / self.c**2
+        return _derived(
+            lambda xp, I, m, a, c: (I + m * a * (a - 2 * c)) / c**2,  # noqa: E741
+            self.I,
+            self.m,
+            self.a,
+            self.c,
+        )
 
     def reduced(self) -> ReducedVehicle:
         """The reduced parameters (b, m, J, mu, c) that the equations of motion use."""

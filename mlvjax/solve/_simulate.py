@@ -25,7 +25,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 from tqdm.auto import tqdm
 
-from .._batching import batch_shape, broadcast_batch, map_batched, reshape_batch
+from .._batching import batch_shape, broadcast_batch, map_batched, reshape_batch, take
 from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_concrete
 from ..model import AbstractRotor, ZeroRotor
 from ._engines import (
@@ -329,7 +329,11 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
         # as a plain call's does, bit for bit
         arrays, static = eqx.partition(params, eqx.is_array)
         params = eqx.combine(jax.lax.optimization_barrier(arrays), static)
-    y0 = jnp.broadcast_to(y0, tuple(shape) + y0.shape[-1:]).reshape(n_total, -1)
+    y0 = (
+        np.broadcast_to(np.asarray(y0), tuple(shape) + y0.shape[-1:])
+        if is_concrete(y0)
+        else jnp.broadcast_to(y0, tuple(shape) + y0.shape[-1:])
+    ).reshape(n_total, -1)
     in_axes = (
         eqx.if_array(0) if params_batched else None,
         eqx.if_array(0) if rotor_batched else None,
@@ -350,27 +354,37 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
     placed, where = _placement(n_total, n_calls * per_call, chunk, n_dev, n_chunks, order)
     # under reverse mode every chunk's tape lives until the backward pass: the budget is shared
     tape_bytes = engine.tape_budget() // (n_calls * n_dev * n_chunks)
-    args = map_batched(lambda x: x[placed], args, in_axes)
+    args = map_batched(lambda x: take(x, placed), args, in_axes)
     outs = []
     calls = range(n_calls)
     if batch.progress:
         calls = tqdm(calls, desc="simulate", unit="call", total=n_calls)
     for i in calls:
-        part = map_batched(lambda x: x[i * per_call : (i + 1) * per_call], args, in_axes)
+        part = map_batched(
+            lambda x: take(x, slice(i * per_call, (i + 1) * per_call)), args, in_axes
+        )
         outs.append(_solve_chunked(form, engine, mesh, n_chunks, in_axes, part, shared, tape_bytes))
-    out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
-    return reshape_batch(jax.tree.map(lambda x: x[where], out), 1, tuple(shape))
+    out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: _concatenate(xs), *outs)
+    return reshape_batch(jax.tree.map(lambda x: take(x, where), out), 1, tuple(shape))
+
+
+def _concatenate(xs):
+    """The calls' results joined, on the host where concrete (see ``take``)."""
+    if is_concrete(xs):
+        return jax.device_put(np.concatenate([np.asarray(x) for x in xs]))
+    return jnp.concatenate(xs)
 
 
 def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None):
     """(placed, where): which trajectory goes to each slot of the padded batch (calls of
-    n_dev devices of n_chunks chunks), and the slot of each trajectory. Without ``order``:
+    n_dev devices of n_chunks chunks), and the slot of each trajectory (a slice where each
+    is in its own). Without ``order``:
     in turn, the last repeated as padding (a copy, so no spurious failure). With ``order``
     (easiest first; numpy, or a traced array under a transformation): the sorted chunks
     dealt to the devices forth and back, so every device gets a like share of easy and
     hard chunks."""
-    if order is None:
-        return np.minimum(np.arange(n_padded), n_total - 1), np.arange(n_total)
+    if order is None:  # the trajectories in place: their results are the first n_total
+        return np.minimum(np.arange(n_padded), n_total - 1), slice(0, n_total)
     xp = np if isinstance(order, np.ndarray) else jnp
     ranked = xp.concatenate([order, xp.repeat(order[-1:], n_padded - n_total)])
     j, lane = np.divmod(np.arange(n_padded), chunk)  # sorted chunk j, its lane
