@@ -2,6 +2,7 @@
 are loud everywhere (inf states, non-finite gradients), checkpoints and stores refuse other
 problems and damaged files, and every CLI user error is one line with its exit code."""
 
+import functools
 import json
 import os
 import re
@@ -390,27 +391,29 @@ def test_gradient_through_a_failed_solve_is_not_finite():
 # checkpoints
 
 
-def _objective(y0, T=4 * np.pi, n=4):
+@functools.cache
+def _objective(v1=50.0, T=4 * np.pi, n=4):
+    """(objective, raw parameters) of a small rotor problem; one function object per
+    problem, so that the tests optimising the same one share its compiled gradient."""
     waveform = FourierWaveform(2 * np.pi, MotorLimits(1.0), n)
-    fn = lambda raw: speed_objective(
-        fig7_vehicle(),
-        waveform.rotor(raw),
-        y0,
-        T,  # noqa: E731
-        measure=CubeRate((2 * np.pi, T)),
-    )
+    y0 = jnp.array([v1, 0.0, 0.0, 0.0])
+
+    def fn(raw):
+        rotor = waveform.rotor(raw)
+        return speed_objective(fig7_vehicle(), rotor, y0, T, measure=CubeRate((2 * np.pi, T)))
+
     return fn, waveform.sinusoid()
 
 
 def test_checkpoint_of_another_problem_is_refused_without_a_fingerprint(tmp_path):
     path = tmp_path / "ck.npz"
-    fn, raw = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]))
+    fn, raw = _objective()
     maximize(fn, raw, steps=2, checkpoint=path, progress=False)
     again = maximize(fn, raw, steps=2, checkpoint=path, progress=False)  # the same problem
     assert again.resumed_from == 2 and again.steps == 2
-    other_state, _ = _objective(jnp.array([60.0, 0.0, 0.0, 0.0]))  # another initial state
-    other_shape, raw5 = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]), n=5)  # another parameter shape
-    other_horizon, _ = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]), T=6 * np.pi)
+    other_state, _ = _objective(v1=60.0)  # another initial state
+    other_shape, raw5 = _objective(n=5)  # another parameter shape
+    other_horizon, _ = _objective(T=6 * np.pi)
     import optax
 
     for f, r, opt in (
@@ -425,7 +428,7 @@ def test_checkpoint_of_another_problem_is_refused_without_a_fingerprint(tmp_path
 
 def test_damaged_checkpoint_names_the_file(tmp_path):
     path = tmp_path / "ck.npz"
-    fn, raw = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]))
+    fn, raw = _objective()
     maximize(fn, raw, steps=2, checkpoint=path, progress=False)
     data = path.read_bytes()
     for damaged in (data[: len(data) // 2], b"", b"x" * 100):  # truncated, empty, not a .npz
@@ -438,7 +441,7 @@ def test_a_checkpoint_with_a_non_finite_best_or_gradient_norm_is_refused(tmp_pat
     """A checkpoint whose best value or a gradient norm was edited to NaN or inf (maximize
     never writes one) is refused as inconsistent, naming the file, not resumed from."""
     path = tmp_path / "ck.npz"
-    fn, raw = _objective(jnp.array([50.0, 0.0, 0.0, 0.0]))
+    fn, raw = _objective()
     maximize(fn, raw, steps=2, checkpoint=path, progress=False)
     with np.load(path) as z:
         saved = dict(z)
