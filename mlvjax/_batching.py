@@ -59,7 +59,7 @@ def take(x, index):
         return x
     if isinstance(index, (np.ndarray, slice)) and is_concrete(x):
         return jax.device_put(np.asarray(x)[index])
-    return x[index]
+    return jnp.asarray(x)[index]
 
 
 def reshape_batch(tree: Any, old_ndim: int, new_shape: tuple[int, ...]) -> Any:

@@ -217,6 +217,7 @@ def test_traced_batches_are_sorted_as_concrete_ones():
     is sorted by the same difficulty in the program: the placement equals numpy's, chunk
     for chunk and device for device (every lane in another slot would cost lockstep steps,
     not values), and the jitted solve gives the concrete one's numbers."""
+    from mlvjax._batching import take
     from mlvjax.solve._simulate import _placement
 
     order = np.random.default_rng(1).permutation(1000)
@@ -233,6 +234,10 @@ def test_traced_batches_are_sorted_as_concrete_ones():
     b = jax.jit(lambda y: mlvjax.simulate(vehicle, rotor, y, 20.0, batch=ENSEMBLE))(y0)
     np.testing.assert_array_equal(np.asarray(a.ys), np.asarray(b.ys))
     np.testing.assert_array_equal(np.asarray(a.num_steps), np.asarray(b.num_steps))
+    # concrete states gathered by a traced placement (jit in the rotor alone: newer JAX
+    # keeps the states concrete inside the trace)
+    index = np.random.default_rng(2).permutation(100)[:10]
+    np.testing.assert_array_equal(jax.jit(lambda i: take(y0, i))(jnp.asarray(index)), y0[index])
 
 
 def test_gradient_through_saves():
@@ -269,16 +274,17 @@ def test_gradient_through_saves():
             weights * _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves).ys ** 2
         )
 
-    h = 1e-6
+    # jitted: each eager call would trace and compile its while loops again
+    value = jax.jit(loss)
+    tangent = jax.jit(lambda ab, y0, e_ab, e_y0: jax.jvp(forward_loss, (ab, y0), (e_ab, e_y0))[1])
+    h, no_ab, no_y0 = 1e-6, jnp.zeros_like(ab), jnp.zeros_like(y0)
     for i, j in ((0, 0), (1, 1), (2, 0)):
-        e = jnp.zeros_like(ab).at[i, j].set(1.0)
-        fd = (loss(ab + h * e) - loss(ab - h * e)) / (2 * h)
+        e = no_ab.at[i, j].set(1.0)
+        fd = (value(ab + h * e) - value(ab - h * e)) / (2 * h)
         assert float(g_ab[i, j]) == pytest.approx(float(fd), rel=1e-6)
-        tangent = jax.jvp(lambda a: forward_loss(a, y0), (ab,), (e,))[1]
-        assert float(g_ab[i, j]) == pytest.approx(float(tangent), rel=1e-8)
-    e = jnp.zeros_like(y0).at[1, 0].set(1.0)
-    tangent = jax.jvp(lambda y: forward_loss(ab, y), (y0,), (e,))[1]
-    assert float(g_y0[1, 0]) == pytest.approx(float(tangent), rel=1e-8)
+        assert float(g_ab[i, j]) == pytest.approx(float(tangent(ab, y0, e, no_y0)), rel=1e-8)
+    e = no_y0.at[1, 0].set(1.0)
+    assert float(g_y0[1, 0]) == pytest.approx(float(tangent(ab, y0, no_ab, e)), rel=1e-8)
 
 
 def test_engine_choice():
