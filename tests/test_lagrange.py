@@ -190,7 +190,7 @@ def kane_rates(N, params, state, kdot_value):
     xv, yv, psiv, phiv, v1, om, phidot = state
     vals = {x: xv, y: yv, psi: psiv, kd: kdot_value}
     vals.update({p: val for p, val in zip(phis, phiv)})
-    vals.update({u[0]: v1 * np.cos(psiv), u[1]: v1 * np.sin(psiv), u[2]: om})
+    vals.update({u[0]: float(v1 * np.cos(psiv)), u[1]: float(v1 * np.sin(psiv)), u[2]: om})
     vals.update({ui: val for ui, val in zip(u[3:], phidot)})
     M = np.array(Mf.subs(vals).evalf(), dtype=float)
     f = np.array(ff.subs(vals).evalf(), dtype=float).ravel()
@@ -221,7 +221,8 @@ def test_sympy_kanes_method_agrees(N, d0, stretch):
     rotor = mlvjax.FourierRotor(period=2.0, sin=[1.0])
     y = jnp.asarray(np.array([1.3, -0.4] + [0.5, -0.7][:N]))
     f = np.asarray(lagrange.general_vector_field(0.2, y, g, rotor))
-    state = (0.1, -0.2, 0.3, np.asarray(y[2:]), float(y[0]), float(y[1]), f[2:])
+    # Python floats: sympy 1.12 (the lowest tested) reads a NumPy 2 scalar by its repr
+    state = (0.1, -0.2, 0.3, np.asarray(y[2:]).tolist(), float(y[0]), float(y[1]), f[2:].tolist())
     kane = kane_rates(N, params, state, float(rotor.kdot(0.2)))
     np.testing.assert_allclose(kane, f, rtol=1e-10, atol=1e-12)
     if d0 == 0.0 and stretch == 2.0:
