@@ -51,15 +51,30 @@ def broadcast_batch(module: Any, shape: tuple[int, ...]) -> Any:
     return eqx.tree_at(lambda m: [getattr(m, n) for n in names], module, leaves)
 
 
-def take(x, index):
-    """``x[index]`` along the leading axis (index: integers or a slice); x itself for a
-    slice of all of it; on the host where x is concrete and the index is numpy's (an eager
-    gather on the device compiles once per shape, the host's compiles nothing)."""
-    if isinstance(index, slice) and index.indices(len(x)) == (0, len(x), 1):
-        return x
-    if isinstance(index, (np.ndarray, slice)) and is_concrete(x):
-        return jax.device_put(np.asarray(x)[index])
-    return jnp.asarray(x)[index]
+def take(tree, index):
+    """``x[index]`` along the leading axis of every array leaf x of ``tree`` (index: integers
+    or a slice); the tree itself for a slice of all of it; on the host where the leaves are
+    concrete and the index is numpy's, else in one jitted gather (an eager indexing
+    operation compiles its own small programs, several for an integer index, once per
+    shape; the host's compiles nothing)."""
+    arrays, static = eqx.partition(tree, eqx.is_array)
+    leaves = jax.tree.leaves(arrays)
+    if not leaves or (
+        isinstance(index, slice) and index.indices(len(leaves[0])) == (0, len(leaves[0]), 1)
+    ):
+        return tree
+    if isinstance(index, (np.ndarray, slice)) and is_concrete(arrays):
+        return eqx.combine(
+            jax.tree.map(lambda x: jax.device_put(np.asarray(x)[index]), arrays), static
+        )
+    if isinstance(index, slice):
+        return eqx.combine(jax.tree.map(lambda x: x[index], arrays), static)
+    return eqx.combine(_gather(arrays, index), static)
+
+
+@jax.jit
+def _gather(arrays, index):
+    return jax.tree.map(lambda x: x[index], arrays)
 
 
 def reshape_batch(tree: Any, old_ndim: int, new_shape: tuple[int, ...]) -> Any:
@@ -77,3 +92,17 @@ def map_batched(fn, args: tuple, in_axes: tuple) -> tuple:
         part if ax is None else jax.tree.map(lambda x: fn(x) if eqx.is_array(x) else x, part)
         for ax, part in zip(in_axes, args)
     )
+
+
+def split_batched(args: tuple, in_axes: tuple) -> tuple[tuple, tuple]:
+    """(the parts of ``args`` that ``in_axes`` batches, the others), None in the places of
+    the other kind."""
+    return (
+        tuple(None if ax is None else part for ax, part in zip(in_axes, args)),
+        tuple(part if ax is None else None for ax, part in zip(in_axes, args)),
+    )
+
+
+def merge_batched(batched: tuple, shared: tuple, in_axes: tuple) -> tuple:
+    """The inverse of ``split_batched``."""
+    return tuple(s if ax is None else b for ax, b, s in zip(in_axes, batched, shared))

@@ -436,3 +436,37 @@ def test_adjoint_checkpoint_segments_do_not_change_the_gradient():
     e = jnp.zeros_like(ab).at[1, 0].set(h)
     fd = (loss(ab + e, y0, 1024) - loss(ab - e, y0, 1024)) / (2 * h)
     assert float(whole[0][1, 0]) == pytest.approx(float(fd), rel=1e-5)
+
+
+def test_chunks_under_one_adjoint_equal_one_chunk():
+    """A device's chunks solved one after the other under one custom VJP (``solve_final``'s
+    n_chunks): every lane's saves and final state, and the gradient of a loss over them in
+    the lane-batched argument (a, b), in the argument the lanes share (the forcing's
+    frequency w: its cotangents summed over the chunks) and in y0, equal those of the same
+    lanes as one chunk (the engine alone, on x'' = -a x - b x' + cos(w t))."""
+    from mlvjax.solve import _ensemble
+
+    def vf(t, y, ab, w):
+        return jnp.stack([y[1], -ab[0] * y[0] - ab[1] * y[1] + jnp.cos(w * t)])
+
+    ab = jnp.stack([jnp.linspace(1.0, 9.0, 6), jnp.linspace(0.05, 0.3, 6)], axis=1)
+    y0 = jnp.stack([jnp.linspace(0.0, 1.0, 6), jnp.linspace(2.0, -1.0, 6)], axis=1)
+    saves = diffrax.SaveAt(ts=jnp.linspace(1.0, 20.0, 5), t1=True)
+    weights = jnp.linspace(0.5, 1.5, 6)[None, :, None]
+    settings = mlvjax.SolverSettings(rtol=1e-10, atol=1e-12)
+
+    def solve(ab, w, y0, n_chunks):
+        return _ensemble.solve_final(
+            vf, settings, (ab, w), (0, None), y0, 0.0, 20.0, saveat=saves, n_chunks=n_chunks
+        )
+
+    def loss(ab, w, y0, n_chunks):
+        return jnp.sum(weights * jnp.sin(solve(ab, w, y0, n_chunks).ys))
+
+    w = jnp.asarray(1.3)
+    chunked, whole = solve(ab, w, y0, 3), solve(ab, w, y0, 1)
+    np.testing.assert_allclose(chunked.ys, whole.ys, rtol=1e-13, atol=1e-15)
+    np.testing.assert_array_equal(chunked.num_steps, whole.num_steps)
+    grad = jax.grad(loss, argnums=(0, 1, 2))
+    for g, want in zip(grad(ab, w, y0, 3), grad(ab, w, y0, 1)):
+        np.testing.assert_allclose(g, want, rtol=1e-12, atol=1e-14)

@@ -1,8 +1,9 @@
 """The engines that solve a chunk of trajectories: ``EnsembleEngine`` and ``DiffraxEngine``.
 
 An engine says whether it can run a solve (``supports(settings, saveat, form)``: None, or
-the reason it cannot) and solves one chunk of lanes in lockstep (``solve_chunk``); the knobs
-that belong to one engine (the chunk's lanes, the adjoint's tape) live on it. ``simulate``
+the reason it cannot) and solves one chunk of lanes in lockstep (``solve_chunk``), or a
+device's chunks one after the other (``solve_chunks``); the knobs that belong to one
+engine (the chunk's lanes, the adjoint's tape) live on it. ``simulate``
 asks once (``choose_engine``): the engine ``BatchSettings.engine`` names, or by default the
 ensemble engine wherever it applies, concrete or traced (under ``jit``, ``grad``, ``vmap``),
 and diffrax elsewhere, in the manner of dynamiqs' methods and diffrax's adjoints.
@@ -16,7 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._batching import map_batched
+from .._batching import map_batched, merge_batched, reshape_batch, split_batched
 from .._checks import as_count
 from ._ensemble import solve_final, solve_lanes
 from ._forms import AbstractForm
@@ -73,6 +74,24 @@ class AbstractEngine(eqx.Module):
     ) -> Outcome:
         """Solve the lanes of ``args`` = (params, rotor, y0), batched along a leading lane
         axis as ``lane_axes`` (one ``eqx.filter_vmap`` in_axes entry per arg) says."""
+
+    def solve_chunks(
+        self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes: int, n_chunks: int
+    ) -> Outcome:
+        """Solve the lanes of ``args`` as ``n_chunks`` chunks of equal size, one after the
+        other (``lax.map`` of ``solve_chunk``; one chunk by itself, without the map, whose
+        reverse-mode linearisation would partially evaluate the solve's loop again)."""
+        if n_chunks == 1:
+            return self.solve_chunk(form, settings, saveat, args, lane_axes, t0, t1, tape_bytes)
+        n_lanes = args[-1].shape[0]
+        batched, shared = split_batched(args, lane_axes)
+        chunks = reshape_batch(batched, 1, (n_chunks, n_lanes // n_chunks))
+
+        def one(chunk):
+            part = merge_batched(chunk, shared, lane_axes)
+            return self.solve_chunk(form, settings, saveat, part, lane_axes, t0, t1, tape_bytes)
+
+        return reshape_batch(jax.lax.map(one, chunks), 2, (n_lanes,))
 
     def tape_budget(self) -> int:
         """The bytes one call's reverse mode may keep the forward pass's steps in."""
@@ -146,15 +165,25 @@ class EnsembleEngine(AbstractEngine):
         return not settings.is_implicit
 
     def solve_chunk(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
-        y0 = args[-1]
-        n_lanes = y0.shape[0]
-        pad = _alias_padding(n_lanes, y0.dtype.itemsize)
-        if pad:
-            args = map_batched(lambda x: _repeat_last(x, pad), args, lane_axes)
-        out = self._solve_lanes(form, settings, saveat, args, lane_axes, t0, t1, tape_bytes)
-        return jax.tree.map(lambda x: x[:n_lanes], out) if pad else out
+        return self._solve_padded(form, settings, saveat, args, lane_axes, t0, t1, tape_bytes, 1)
 
-    def _solve_lanes(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes):
+    def solve_chunks(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes, n_chunks):
+        if not _discrete_adjoint(form, settings):
+            return super().solve_chunks(
+                form, settings, saveat, args, lane_axes, t0, t1, tape_bytes, n_chunks
+            )
+        # the chunks under one custom VJP (solve_final): JAX's linearisation of a lax.map
+        # around it would partially evaluate the forward pass's loop again, several times
+        return self._solve_padded(
+            form, settings, saveat, args, lane_axes, t0, t1, tape_bytes, n_chunks
+        )
+
+    def _solve_padded(self, form, settings, saveat, args, lane_axes, t0, t1, tape_bytes, n_chunks):
+        """Each chunk's lanes with ``_alias_padding``'s lanes more, solved, and dropped."""
+        n_lanes = args[-1].shape[0] // n_chunks
+        pad = _alias_padding(n_lanes, args[-1].dtype.itemsize)
+        if pad:
+            args = map_batched(lambda x: _repeat_last(x, n_chunks, pad), args, lane_axes)
         (params, rotor, y0), axes = args, lane_axes[:2]
         solve = (form.vector_field, settings, (params, rotor), axes, y0, t0, t1)
         common = dict(
@@ -163,14 +192,28 @@ class EnsembleEngine(AbstractEngine):
             held_stages=form.held_stages,
             saveat=saveat,
         )
-        if form.renormalise is None and not isinstance(settings.adjoint, diffrax.ForwardMode):
-            return solve_final(*solve, tape_bytes=tape_bytes, **common)
-        # an ordinary while loop: forward mode passes through it
-        renormalise = None
-        if form.renormalise is not None:
-            interval, fn = form.renormalise
-            renormalise = (interval, lambda y, f, params, rotor: fn(y, f, params))
-        return solve_lanes(*solve, renormalise=renormalise, **common)
+        if _discrete_adjoint(form, settings):
+            out = solve_final(*solve, tape_bytes=tape_bytes, n_chunks=n_chunks, **common)
+        else:  # an ordinary while loop: forward mode passes through it
+            renormalise = None
+            if form.renormalise is not None:
+                interval, fn = form.renormalise
+                renormalise = (interval, lambda y, f, params, rotor: fn(y, f, params))
+            out = solve_lanes(*solve, renormalise=renormalise, **common)
+        if not pad:
+            return out
+        return jax.tree.map(
+            lambda x: x.reshape((n_chunks, -1) + x.shape[1:])[:, :n_lanes].reshape(
+                (n_chunks * n_lanes,) + x.shape[1:]
+            ),
+            out,
+        )
+
+
+def _discrete_adjoint(form: AbstractForm, settings: SolverSettings) -> bool:
+    """Whether the ensemble engine solves by ``solve_final`` (reverse mode by its discrete
+    adjoint), else by ``solve_lanes`` (forward mode, or a form that renormalises)."""
+    return form.renormalise is None and not isinstance(settings.adjoint, diffrax.ForwardMode)
 
 
 _PAGE = 4096  # bytes: addresses this far apart share a set of the CPU's L1 cache
@@ -186,9 +229,12 @@ def _alias_padding(n_lanes: int, itemsize: int) -> int:
     return 8 if (n_lanes * itemsize) % _PAGE == 0 else 0
 
 
-def _repeat_last(x, pad: int):
-    """x with its last entry along the lane axis (0) repeated ``pad`` times."""
-    return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
+def _repeat_last(x, n_chunks: int, pad: int):
+    """x, whose lane axis (0) holds n_chunks chunks, with each chunk's last lane repeated
+    ``pad`` times after it."""
+    x = x.reshape((n_chunks, -1) + x.shape[1:])
+    x = jnp.concatenate([x, jnp.repeat(x[:, -1:], pad, axis=1)], axis=1)
+    return x.reshape((-1,) + x.shape[2:])
 
 
 def ode_term(form: AbstractForm) -> diffrax.ODETerm:

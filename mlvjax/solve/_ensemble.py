@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
+from .._batching import merge_batched, split_batched
 from .._hold import hold
 from ._settings import SolverSettings, usual_error_scale
 from ._solution import Outcome, mark_unreached, result_code
@@ -492,11 +493,12 @@ class _DiscreteAdjoint:
             jnp.zeros(shape + (K, C), bool),
         )
 
-    def forward(self, dyn, y0, cdyn, record):
+    def forward(self, dyn, static, y0, cdyn, record):
         """(y1 (C, n), t_end, result, n_steps, n_acc, n_rej, saved, index), and with
-        ``record`` the checkpoints, the tape and the iteration count."""
+        ``record`` the checkpoints, the tape and the iteration count; the chunk's args are
+        eqx.combine(dyn, static)."""
         K, n_ck, n_tape = self.K, self.n_ck, self.n_tape
-        eng, args = self.engine(cdyn), eqx.combine(dyn, self.static)
+        eng, args = self.engine(cdyn), eqx.combine(dyn, static)
         saves = self.saves(cdyn)
         s0 = eng.init(y0, args)
         ck = jax.tree.map(lambda x: jnp.zeros((n_ck,) + x.shape, x.dtype), s0) if record else None
@@ -525,16 +527,18 @@ class _DiscreteAdjoint:
         )
         return (s["y"].T, s["tprev"], *eng.outcome(s), *sv), (ck, tape, n_it)
 
-    def backward(self, dyn_all, y0, cdyn, ck, tape, n_it, y1, index, perturbed, g_y1, g_saved):
+    def backward(
+        self, dyn_all, static, y0, cdyn, ck, tape, n_it, y1, index, perturbed, g_y1, g_saved
+    ):
         """The cotangents of (dyn, y0, cdyn) from those of the final states g_y1 (C, n) and
         of the saves g_saved (C, n_ts, n; None: no cotangent on them)."""
         K, n_tape, n_lanes = self.K, self.n_tape, self.n_lanes
-        eng, args = self.engine(cdyn), eqx.combine(dyn_all, self.static)
+        eng, args = self.engine(cdyn), eqx.combine(dyn_all, static)
         saves = self.saves(cdyn)
         # cotangents for the differentiated leaves only (the others' cost nothing: a
         # Fourier rotor's period, say, or a vehicle not differentiated)
         dyn, fixed = eqx.partition(dyn_all, perturbed)
-        static = eqx.combine(fixed, self.static)
+        static = eqx.combine(fixed, static)
         lam_dyn = jax.tree.map(jnp.zeros_like, dyn)
         n_seg = (n_it + K - 1) // K
 
@@ -614,11 +618,14 @@ def solve_final(
     tape_bytes=0,
     saveat=None,
     held_stages=False,
+    n_chunks=1,
 ) -> Outcome:
-    """A chunk of lanes solved as ``solve_lanes`` (same steps, same numbers; saveat: default
-    ``SaveAt(t1=True)``), its final and saved states differentiable in reverse mode by a
-    discrete adjoint (``_DiscreteAdjoint``): a cotangent on a save at ``saveat``'s ts enters
+    """Lanes solved as ``solve_lanes`` (same steps, same numbers; saveat: default
+    ``SaveAt(t1=True)``), in ``n_chunks`` chunks of equal size one after the other, their
+    final and saved states differentiable in reverse mode by a discrete adjoint
+    (``_DiscreteAdjoint``, chunk by chunk): a cotangent on a save at ``saveat``'s ts enters
     the backward pass at the step that made it, through the VJP of its dense interpolation.
+    ``tape_bytes``: each chunk's.
 
     Step sizes and accept decisions are held fixed, as diffrax's controller does (its step
     factor is under ``stop_gradient``), so the gradient is that of the computed map, the
@@ -628,15 +635,19 @@ def solve_final(
     (-lambda(t0) . f(t0, y0), g . f(t1, y1)); none for the tolerances or the save times.
     Forward mode (``jax.jvp``) is JAX's error for a custom VJP (``simulate`` names the
     setting, ``SolverSettings(adjoint=diffrax.ForwardMode())``, under which the engine
-    solves by ``solve_lanes``).
+    solves by ``solve_lanes``). The chunks' loop (``lax.map``) is inside the custom VJP:
+    JAX's linearisation of a map around it would partially evaluate the forward pass's
+    while loop again, several times over (about as long as tracing the solve).
     """
     saveat = diffrax.SaveAt(t1=True) if saveat is None else saveat
+    n_total, n = y0.shape
+    n_lanes = n_total // n_chunks
     adj = _DiscreteAdjoint(
         vf,
         settings,
         args,
         lane_axes,
-        y0,
+        y0[:n_lanes],
         t0,
         t1,
         rows_vf,
@@ -646,30 +657,81 @@ def solve_final(
         held_stages,
     )
 
+    # the args' arrays that are not differentiated (integer ones): split into chunks too
+    static_arrays, static_rest = eqx.partition(adj.static, eqx.is_array)
+
+    def over_chunks(fn, dyn, lanes, stacked=None):
+        """fn(dyn, static, lanes, stacked) of each chunk, the outputs stacked (n_chunks,
+        ...): the lane-batched parts of the args and ``lanes`` (chunk-major, (n_chunks * C,
+        ...)) split into the chunks, ``stacked`` ((n_chunks, ...)) read as it is, the rest
+        shared (a single chunk without lax.map)."""
+        dyn_batched, dyn_shared = split_batched(dyn, lane_axes)
+        static_batched, static_shared = split_batched(static_arrays, lane_axes)
+        per_chunk = lambda x: x.reshape((n_chunks, n_lanes) + x.shape[1:])  # noqa: E731
+        xs = (jax.tree.map(per_chunk, (dyn_batched, static_batched, lanes)), stacked)
+
+        def one(xs):
+            (dyn_batched, static_batched, lanes), stacked = xs
+            static = merge_batched(static_batched, static_shared, lane_axes)
+            return fn(
+                merge_batched(dyn_batched, dyn_shared, lane_axes),
+                eqx.combine(static, static_rest),
+                lanes,
+                stacked,
+            )
+
+        if n_chunks == 1:
+            return jax.tree.map(lambda x: x[None], one(jax.tree.map(lambda x: x[0], xs)))
+        return jax.lax.map(one, xs)
+
+    def lanes_of(x):  # (n_chunks, C, ...) -> (n_chunks * C, ...)
+        return x.reshape((n_total,) + x.shape[2:])
+
+    def forward(dyn, y0, cdyn, record):
+        out, res = over_chunks(
+            lambda d, static, y, _: adj.forward(d, static, y, cdyn, record), dyn, y0
+        )
+        return jax.tree.map(lanes_of, out), res
+
     @jax.custom_vjp
     def run(dyn, y0, cdyn):
-        return adj.forward(dyn, y0, cdyn, record=False)[0]
+        return forward(dyn, y0, cdyn, record=False)[0]
 
     def run_fwd(dyn, y0, cdyn):
         # symbolic zeros: which leaves of the arguments are differentiated (perturbed)
         is_primal = lambda x: isinstance(x, CustomVJPPrimal)  # noqa: E731
         perturbed = jax.tree.map(lambda p: p.perturbed, dyn, is_leaf=is_primal)
         dyn, y0, cdyn = jax.tree.map(lambda p: p.value, (dyn, y0, cdyn), is_leaf=is_primal)
-        out, (ck, tape, n_it) = adj.forward(dyn, y0, cdyn, record=True)
-        return out, (dyn, y0, cdyn, ck, tape, n_it, out[0], out[7], perturbed)
+        out, res = forward(dyn, y0, cdyn, record=True)
+        return out, (dyn, y0, cdyn, res, out[0], out[7], perturbed)
 
     def run_bwd(res, g):
-        dyn, y0, cdyn, ck, tape, n_it, y1, index, perturbed = res
+        dyn, y0, cdyn, per_chunk, y1, index, perturbed = res
         g_y1, g_saved = g[0], g[6]
         if isinstance(g_y1, SymbolicZero):
             g_y1 = jnp.zeros(g_y1.shape, g_y1.aval.dtype)
         g_saved = None if isinstance(g_saved, SymbolicZero) or not adj.saves(cdyn).n_ts else g_saved
-        return adj.backward(dyn, y0, cdyn, ck, tape, n_it, y1, index, perturbed, g_y1, g_saved)
+
+        def chunk(dyn, static, lanes, per_chunk):
+            y0, y1, index, g_y1, g_saved = lanes
+            ck, tape, n_it = per_chunk
+            return adj.backward(
+                dyn, static, y0, cdyn, ck, tape, n_it, y1, index, perturbed, g_y1, g_saved
+            )
+
+        lam_dyn, lam_y0, g_consts = over_chunks(
+            chunk, dyn, (y0, y1, index, g_y1, g_saved), per_chunk
+        )
+        # the chunks' cotangents: of lane-batched leaves joined, of shared ones summed
+        lam_dyn = tuple(
+            jax.tree.map(lambda x: jnp.sum(x, axis=0) if ax is None else lanes_of(x), part)
+            for ax, part in zip(lane_axes, lam_dyn)
+        )
+        return lam_dyn, lanes_of(lam_y0), jax.tree.map(lambda x: jnp.sum(x, axis=0), g_consts)
 
     run.defvjp(run_fwd, run_bwd, symbolic_zeros=True)
     y1, t_end, result, n_steps, n_acc, n_rej, *sv = run(adj.dyn, y0, adj.cdyn)
-    n_lanes, n = y0.shape
-    ts, ys = _Saves(settings, saveat, jnp.asarray(t0, y0.dtype), n_lanes, n, y0.dtype).outputs(
+    ts, ys = _Saves(settings, saveat, jnp.asarray(t0, y0.dtype), n_total, n, y0.dtype).outputs(
         sv, y0, jax.lax.stop_gradient(t_end), y1, result == _SUCCESS
     )
     return Outcome(jax.lax.stop_gradient(ts), ys, result, n_steps, n_acc, n_rej)

@@ -2,11 +2,11 @@
 
 A batch (leading axes on y0, on the vehicle's leaves and/or on the rotor's leaves, broadcast
 together) is flattened, padded, cut into chunks of the engine's ``chunk_size`` trajectories,
-and spread over every JAX device with ``shard_map``; on each device ``lax.map`` walks over
-its chunks, and each chunk is solved in lockstep by the solve's engine (``_engines``: the
-ensemble engine wherever it applies, concrete or traced, its points sorted by a cheap
-difficulty predictor first so that a chunk's lanes take similar numbers of steps; else
-``vmap`` of ``diffrax.diffeqsolve``). Under ``jit`` the same program is traced, sharded
+and spread over every JAX device with ``shard_map``; on each device the solve's engine
+(``_engines``: the ensemble engine wherever it applies, concrete or traced, its points
+sorted by a cheap difficulty predictor first so that a chunk's lanes take similar numbers
+of steps; else ``vmap`` of ``diffrax.diffeqsolve``) solves the chunks one after the other,
+each in lockstep. Under ``jit`` the same program is traced, sharded
 alike. Very large batches are split further into calls of at most ``max_batch_per_call``
 trajectories, so device memory stays bounded. Every trajectory's diffrax result code and
 step counts are returned: a failed trajectory is flagged (and warned about), never raised
@@ -25,7 +25,15 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 from tqdm.auto import tqdm
 
-from .._batching import batch_shape, broadcast_batch, map_batched, reshape_batch, take
+from .._batching import (
+    batch_shape,
+    broadcast_batch,
+    map_batched,
+    merge_batched,
+    reshape_batch,
+    split_batched,
+    take,
+)
 from .._checks import as_float_array, broadcast_batch_shapes, check_finite, is_concrete
 from ..model import AbstractRotor, ZeroRotor
 from ._engines import (
@@ -51,27 +59,17 @@ def _solve_single(form, settings, params, rotor, y0, t0, t1, saveat):
 def _solve_chunked(form, engine: AbstractEngine, mesh, n_chunks, in_axes, args, shared, tape_bytes):
     """Solve ``args`` = (params, rotor, y0), batched along the leading axis
     (n_devices * n_chunks * chunk) where ``in_axes`` says so (the rotor may be shared): a
-    chunk in lockstep by ``engine``, ``lax.map`` over the chunks of a device, ``shard_map``
-    over the devices of ``mesh`` (``mesh=None``: all on the default device). ``shared`` =
-    (settings, t0, t1, saveat); ``tape_bytes``: the memory a chunk's discrete adjoint may
-    keep the forward pass's steps in."""
+    chunk in lockstep by ``engine``, the chunks of a device one after the other
+    (``engine.solve_chunks``), ``shard_map`` over the devices of ``mesh`` (``mesh=None``:
+    all on the default device). ``shared`` = (settings, t0, t1, saveat); ``tape_bytes``:
+    the memory a chunk's discrete adjoint may keep the forward pass's steps in."""
     arrays, static = eqx.partition((args, shared), eqx.is_array)
 
     def per_device(arrays):
         args, (settings, t0, t1, saveat) = eqx.combine(arrays, static)
-        local = args[-1].shape[0]
-        chunks = reshape_batch(
-            tuple(None if ax is None else a for ax, a in zip(in_axes, args)),
-            1,
-            (n_chunks, local // n_chunks),
+        return engine.solve_chunks(
+            form, settings, saveat, args, in_axes, t0, t1, tape_bytes, n_chunks
         )
-
-        def solve_chunk(chunk):  # the chunk's batched parts, the shared ones from args
-            part = tuple(a if ax is None else c for ax, a, c in zip(in_axes, args, chunk))
-            return engine.solve_chunk(form, settings, saveat, part, in_axes, t0, t1, tape_bytes)
-
-        out = jax.lax.map(solve_chunk, chunks)
-        return reshape_batch(out, 2, (local,))
 
     if mesh is None:
         return per_device(arrays)
@@ -82,16 +80,14 @@ def _solve_chunked(form, engine: AbstractEngine, mesh, n_chunks, in_axes, args, 
     # aborts when one device's backward pass waits for the other's over 40 s.
     n_dev = mesh.devices.size
     args_arrays, shared_arrays = arrays
-    per_dev = tuple(a if ax is None else None for ax, a in zip(in_axes, args_arrays))
-    batched = tuple(None if ax is None else a for ax, a in zip(in_axes, args_arrays))
+    batched, per_dev = split_batched(args_arrays, in_axes)
     copies = jax.tree.map(
         lambda x: jnp.broadcast_to(x, (n_dev,) + x.shape), (per_dev, shared_arrays)
     )
 
     def sharded(batched, copies):
         per_dev, shared_arrays = jax.tree.map(lambda x: x[0], copies)
-        merged = tuple(b if ax is None else a for ax, a, b in zip(in_axes, batched, per_dev))
-        return per_device((merged, shared_arrays))
+        return per_device((merge_batched(batched, per_dev, in_axes), shared_arrays))
 
     spec = PartitionSpec(mesh.axis_names[0])
     fn = jax.shard_map(sharded, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
@@ -365,7 +361,7 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
         )
         outs.append(_solve_chunked(form, engine, mesh, n_chunks, in_axes, part, shared, tape_bytes))
     out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: _concatenate(xs), *outs)
-    return reshape_batch(jax.tree.map(lambda x: take(x, where), out), 1, tuple(shape))
+    return reshape_batch(take(out, where), 1, tuple(shape))
 
 
 def _concatenate(xs):

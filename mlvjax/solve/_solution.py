@@ -150,15 +150,7 @@ class Solution(eqx.Module):
     def canonical(self) -> jax.Array:
         """The states as [v1, omega, phi_1..phi_N], shape (*batch, n_save, N+2); inf where the
         solve did not reach a save (as in ``ys``)."""
-        core = self.ys[..., : self.form.state_size(self.N)]
-        phi = self._per_trajectory(self.form.to_phi, core)
-        return mark_unreached(phi, jnp.any(jnp.isinf(core), axis=-1, keepdims=True))
-
-    def _per_trajectory(self, fn, ys):
-        """fn(ys of one trajectory, its params), mapped over the batch axes."""
-        for _ in range(ys.ndim - 2):
-            fn = jax.vmap(fn)
-        return fn(ys, self.params)
+        return _canonical(self.form, self.N, self.ys, self.params)
 
     @property
     def v1(self) -> jax.Array:
@@ -306,3 +298,19 @@ def _attrs(long_name: str, units: str) -> dict:
     """A variable's CF attributes; units in the paper's (any consistent length, mass and
     time), "1" for counts and codes."""
     return {"long_name": long_name, "units": units}
+
+
+def _per_trajectory(fn, ys, params):
+    """fn(ys of one trajectory, its params), mapped over the batch axes of ys."""
+    for _ in range(ys.ndim - 2):
+        fn = jax.vmap(fn)
+    return fn(ys, params)
+
+
+@eqx.filter_jit
+def _canonical(form, N, ys, params):
+    """``Solution.canonical``, in one program (eagerly, its half-dozen operations would each
+    compile their own, and again in a gradient's backward pass)."""
+    core = ys[..., : form.state_size(N)]
+    phi = _per_trajectory(form.to_phi, core, params)
+    return mark_unreached(phi, jnp.any(jnp.isinf(core), axis=-1, keepdims=True))
