@@ -470,3 +470,33 @@ def test_chunks_under_one_adjoint_equal_one_chunk():
     grad = jax.grad(loss, argnums=(0, 1, 2))
     for g, want in zip(grad(ab, w, y0, 3), grad(ab, w, y0, 1)):
         np.testing.assert_allclose(g, want, rtol=1e-12, atol=1e-14)
+
+
+class _CountingForm(mlvjax.PhiForm):
+    """PhiForm that counts the traces of its one-trajectory vector field."""
+
+    def vector_field(self, t, y, params, rotor):
+        _TRACES.append(None)
+        return super().vector_field(t, y, params, rotor)
+
+
+_TRACES: list = []
+
+
+@pytest.mark.parametrize("engine", [mlvjax.EnsembleEngine(), mlvjax.DiffraxEngine()])
+def test_a_gradient_traces_the_vector_field_once(engine):
+    """The reverse-mode program of a batch traces the form's vector field once, however
+    often the steps, the first step's choice, the backward pass and diffrax's solver call
+    it (the ensemble engine's rows are PhiForm's rates): a vector field built by autodiff
+    (GeneralForm's, over a thousand equations) costs seconds a trace."""
+    batch = mlvjax.BatchSettings(engine=engine)
+
+    def total(y0):
+        sol = mlvjax.simulate(
+            fig7_vehicle(), fig7_rotor(), y0, 1.0, form=_CountingForm(), batch=batch
+        )
+        return jnp.sum(sol.v1)
+
+    _TRACES.clear()
+    jax.make_jaxpr(jax.grad(total))(random_states(4, 2, v_max=3.0))
+    assert len(_TRACES) == 1

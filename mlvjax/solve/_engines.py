@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from .._batching import map_batched, merge_batched, reshape_batch, split_batched
 from .._checks import as_count
-from ._ensemble import solve_final, solve_lanes
+from ._ensemble import TracedOnce, solve_final, solve_lanes
 from ._forms import AbstractForm
 from ._settings import SolverSettings, replace_fields
 from ._solution import Outcome, mark_unreached, result_code
@@ -248,9 +248,11 @@ def ode_term(form: AbstractForm) -> diffrax.ODETerm:
     Returns
     -------
     diffrax.ODETerm
-        the term of ``form.vector_field``.
+        the term of ``form.vector_field``, traced once per solve however often the solver
+        calls it (``TracedOnce``).
     """
-    return diffrax.ODETerm(lambda t, y, args: form.vector_field(t, y, *args))
+    vf = TracedOnce(form.vector_field)
+    return diffrax.ODETerm(lambda t, y, args: vf(t, y, *args))
 
 
 def solve_one(form, settings: SolverSettings, params, rotor, y0, t0, t1, saveat) -> Outcome:

@@ -46,12 +46,14 @@ _RENORMALISE_EVERY = 8  # loop iterations between renormalisations (see _Lockste
 _TAPE_ITERATIONS = 6000
 
 
-class _TracedOnce:
-    """``rows(t, y, *args)`` traced once per structure of its arguments and inlined
-    (``jax.jit(inline=True)`` over their arrays, the other leaves closed over): the vector
-    field is evaluated in the forward steps, the backward pass's replays and every step's
-    VJP, and tracing it each time was a third of the gradient's compile time; inlined, the
-    program XLA compiles is the same."""
+class TracedOnce:
+    """``rows(t, y, *args)`` traced once per structure of its arguments, as one ``jax.jit``
+    call over their arrays (the other leaves closed over). A solve evaluates its vector field
+    in every stage of the forward steps, the backward pass's replays and every step's VJP:
+    called, not inlined, it is one equation in the solve's jaxpr, which JAX differentiates
+    and batches as one call (its JVP and batched jaxprs cached) instead of each inlined
+    copy's equations (a vector field built by autodiff, such as GeneralForm's, has over a
+    thousand); XLA inlines the calls, so the program it runs is the same."""
 
     def __init__(self, rows):
         self.rows, self.cache = rows, {}
@@ -66,9 +68,7 @@ class _TracedOnce:
             return self.rows(t, y, *args)
         if fn is None:
             rows = self.rows
-            fn = self.cache[key] = jax.jit(
-                lambda t, y, dyn: rows(t, y, *eqx.combine(dyn, static)), inline=True
-            )
+            fn = self.cache[key] = jax.jit(lambda t, y, dyn: rows(t, y, *eqx.combine(dyn, static)))
         return fn(t, y, dyn)
 
 
@@ -129,11 +129,14 @@ class _Lockstep:
         held_stages=False,
     ):
         solver = typing.cast(diffrax.AbstractERK, settings.solver)  # supports() checked it
+        # one lane's vector field, for the first step (diffrax's controller calls it four
+        # times)
+        vf = vf if isinstance(vf, TracedOnce) else TracedOnce(vf)
         self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
         self.error_order = solver.error_order(diffrax.ODETerm(lambda t, y, args: y))
         rows = rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + self.lane_axes, out_axes=1)
-        self.rows = rows if isinstance(rows, _TracedOnce) else _TracedOnce(rows)
+        self.rows = rows if isinstance(rows, TracedOnce) else TracedOnce(rows)
         self.t0 = jnp.asarray(t0, dtype)
         self.t1 = jnp.asarray(t1, dtype)
         self.clip_floor = _t1_clip_floor(self.t1)
@@ -446,9 +449,11 @@ class _DiscreteAdjoint:
         saveat,
         held_stages,
     ):
-        self.vf, self.settings, self.lane_axes = vf, settings, lane_axes
-        # one rows function for the forward and backward passes' engines (traced once)
-        self.rows_vf = _TracedOnce(
+        self.settings, self.lane_axes = settings, lane_axes
+        # one lane and one rows function for the forward and backward passes' engines (each
+        # traced once)
+        self.vf = TracedOnce(vf)
+        self.rows_vf = TracedOnce(
             rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + tuple(lane_axes), out_axes=1)
         )
         self.error_scale, self.held_stages, self.saveat = error_scale, held_stages, saveat
