@@ -44,11 +44,17 @@ def broadcast_batch(module: Any, shape: tuple[int, ...]) -> Any:
     for name in names:
         x = getattr(module, name)
         event = jnp.shape(x)[jnp.ndim(x) - event_ndim[name] :]
-        if is_concrete(x):  # on the host: an eager broadcast compiles once per shape
-            leaves.append(jax.device_put(np.broadcast_to(np.asarray(x), tuple(shape) + event)))
-        else:
-            leaves.append(jnp.broadcast_to(x, tuple(shape) + event))
+        b = broadcast_to(x, tuple(shape) + event)
+        leaves.append(jax.device_put(b) if isinstance(b, np.ndarray) else b)
     return eqx.tree_at(lambda m: [getattr(m, n) for n in names], module, leaves)
+
+
+def broadcast_to(x, shape: tuple[int, ...]):
+    """``x`` broadcast to ``shape``: a numpy array where x is concrete (an eager broadcast
+    compiles a program once per shape; the host's compiles nothing), else ``jnp``'s."""
+    if is_concrete(x):
+        return np.broadcast_to(np.asarray(x), shape)
+    return jnp.broadcast_to(x, shape)
 
 
 def take(tree, index):
@@ -106,3 +112,25 @@ def split_batched(args: tuple, in_axes: tuple) -> tuple[tuple, tuple]:
 def merge_batched(batched: tuple, shared: tuple, in_axes: tuple) -> tuple:
     """The inverse of ``split_batched``."""
     return tuple(s if ax is None else b for ax, b, s in zip(in_axes, batched, shared))
+
+
+def map_chunks(fn, args: tuple, in_axes: tuple, n_chunks: int, stacked: Any = None) -> Any:
+    """``fn(chunk_args, chunk_stacked)`` over ``n_chunks`` equal chunks of ``args``, one
+    after the other (``lax.map``), the outputs stacked along a new leading axis: the parts
+    of args that ``in_axes`` batches split along their leading axis, the others shared by
+    every chunk; ``stacked``: arrays whose leading axis is the chunks', sliced alike. One
+    chunk goes without the map (JAX's reverse-mode linearisation of a map partially
+    evaluates its body again, a solve's while loop included)."""
+    batched, shared = split_batched(args, in_axes)
+    n_total = jax.tree.leaves(eqx.filter(batched, eqx.is_array))[0].shape[0]
+    xs, static = eqx.partition(
+        (reshape_batch(batched, 1, (n_chunks, n_total // n_chunks)), stacked), eqx.is_array
+    )
+
+    def one(xs):
+        chunk, part = eqx.combine(xs, static)
+        return fn(merge_batched(chunk, shared, in_axes), part)
+
+    if n_chunks == 1:
+        return jax.tree.map(lambda x: x[None], one(jax.tree.map(lambda x: x[0], xs)))
+    return jax.lax.map(one, xs)

@@ -17,7 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._batching import map_batched, merge_batched, reshape_batch, split_batched
+from .._batching import map_batched, map_chunks, reshape_batch
 from .._checks import as_count
 from ._ensemble import TracedOnce, solve_final, solve_lanes
 from ._forms import AbstractForm
@@ -81,17 +81,15 @@ class AbstractEngine(eqx.Module):
         """Solve the lanes of ``args`` as ``n_chunks`` chunks of equal size, one after the
         other (``lax.map`` of ``solve_chunk``; one chunk by itself, without the map, whose
         reverse-mode linearisation would partially evaluate the solve's loop again)."""
-        if n_chunks == 1:
-            return self.solve_chunk(form, settings, saveat, args, lane_axes, t0, t1, tape_bytes)
-        n_lanes = args[-1].shape[0]
-        batched, shared = split_batched(args, lane_axes)
-        chunks = reshape_batch(batched, 1, (n_chunks, n_lanes // n_chunks))
-
-        def one(chunk):
-            part = merge_batched(chunk, shared, lane_axes)
-            return self.solve_chunk(form, settings, saveat, part, lane_axes, t0, t1, tape_bytes)
-
-        return reshape_batch(jax.lax.map(one, chunks), 2, (n_lanes,))
+        out = map_chunks(
+            lambda part, _: self.solve_chunk(
+                form, settings, saveat, part, lane_axes, t0, t1, tape_bytes
+            ),
+            args,
+            lane_axes,
+            n_chunks,
+        )
+        return reshape_batch(out, 2, (args[-1].shape[0],))
 
     def tape_budget(self) -> int:
         """The bytes one call's reverse mode may keep the forward pass's steps in."""

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
-from .._batching import merge_batched, split_batched
+from .._batching import map_chunks
 from .._hold import hold
 from ._settings import SolverSettings, usual_error_scale
 from ._solution import Outcome, mark_unreached, result_code
@@ -668,26 +668,16 @@ def solve_final(
     def over_chunks(fn, dyn, lanes, stacked=None):
         """fn(dyn, static, lanes, stacked) of each chunk, the outputs stacked (n_chunks,
         ...): the lane-batched parts of the args and ``lanes`` (chunk-major, (n_chunks * C,
-        ...)) split into the chunks, ``stacked`` ((n_chunks, ...)) read as it is, the rest
-        shared (a single chunk without lax.map)."""
-        dyn_batched, dyn_shared = split_batched(dyn, lane_axes)
-        static_batched, static_shared = split_batched(static_arrays, lane_axes)
-        per_chunk = lambda x: x.reshape((n_chunks, n_lanes) + x.shape[1:])  # noqa: E731
-        xs = (jax.tree.map(per_chunk, (dyn_batched, static_batched, lanes)), stacked)
+        ...)) split into the chunks, ``stacked`` ((n_chunks, ...)) sliced alike, the rest
+        shared."""
+        k = len(lane_axes)
 
-        def one(xs):
-            (dyn_batched, static_batched, lanes), stacked = xs
-            static = merge_batched(static_batched, static_shared, lane_axes)
-            return fn(
-                merge_batched(dyn_batched, dyn_shared, lane_axes),
-                eqx.combine(static, static_rest),
-                lanes,
-                stacked,
-            )
+        def one(parts, stacked):
+            static = eqx.combine(parts[k : 2 * k], static_rest)
+            return fn(parts[:k], static, parts[2 * k], stacked)
 
-        if n_chunks == 1:
-            return jax.tree.map(lambda x: x[None], one(jax.tree.map(lambda x: x[0], xs)))
-        return jax.lax.map(one, xs)
+        parts, axes = (*dyn, *static_arrays, lanes), (*lane_axes, *lane_axes, 0)
+        return map_chunks(one, parts, axes, n_chunks, stacked)
 
     def lanes_of(x):  # (n_chunks, C, ...) -> (n_chunks * C, ...)
         return x.reshape((n_total,) + x.shape[2:])

@@ -28,6 +28,7 @@ from tqdm.auto import tqdm
 from .._batching import (
     batch_shape,
     broadcast_batch,
+    broadcast_to,
     map_batched,
     merge_batched,
     reshape_batch,
@@ -325,11 +326,7 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
         # as a plain call's does, bit for bit
         arrays, static = eqx.partition(params, eqx.is_array)
         params = eqx.combine(jax.lax.optimization_barrier(arrays), static)
-    y0 = (
-        np.broadcast_to(np.asarray(y0), tuple(shape) + y0.shape[-1:])
-        if is_concrete(y0)
-        else jnp.broadcast_to(y0, tuple(shape) + y0.shape[-1:])
-    ).reshape(n_total, -1)
+    y0 = broadcast_to(y0, tuple(shape) + y0.shape[-1:]).reshape(n_total, -1)
     in_axes = (
         eqx.if_array(0) if params_batched else None,
         eqx.if_array(0) if rotor_batched else None,
