@@ -196,6 +196,21 @@ def test_interrupted_run_resumes_to_the_same_result(tmp_path):
         maximize(fn, raw0, steps=6, checkpoint=path, progress=False, fingerprint="other")
 
 
+def test_maximize_compiles_its_gradient_once_from_a_weakly_typed_start():
+    """A start of Python floats or jnp.full(n, 0.0) (weakly typed) is traced, and so
+    compiled, once, not again for the updated parameters of the second step."""
+    traces = []
+
+    def fn(p):
+        traces.append(None)
+        return -jnp.sum((p["a"] - 1.0) ** 2) - (p["b"] - 2.0) ** 2, {}
+
+    start = {"a": jnp.full(3, 0.0), "b": 0.5}
+    result = maximize(fn, start, steps=3, progress=False, optimizer=optax.adam(0.1))
+    assert result.steps == 3 and result.history[-1] > result.history[0]
+    assert len(traces) == 1
+
+
 @pytest.mark.slow
 def test_maximize_improves_stops_early_and_reports_failures():
     fn, raw0 = _small_problem()
