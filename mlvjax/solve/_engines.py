@@ -246,8 +246,8 @@ def ode_term(form: AbstractForm) -> diffrax.ODETerm:
     Returns
     -------
     diffrax.ODETerm
-        the term of ``form.vector_field``, traced once per solve however often the solver
-        calls it (``TracedOnce``).
+        the term of ``form.vector_field``, traced once however often the solver calls it
+        (one ``jax.jit`` call, which XLA inlines).
     """
     vf = TracedOnce(form.vector_field)
     return diffrax.ODETerm(lambda t, y, args: vf(t, y, *args))
