@@ -488,7 +488,7 @@ def test_a_gradient_traces_the_vector_field_once(engine):
     """The reverse-mode program of a batch traces the form's vector field once, however
     often the steps, the first step's choice, the backward pass and diffrax's solver call
     it (the ensemble engine's rows are PhiForm's rates): a vector field built by autodiff
-    (GeneralForm's, over a thousand equations) costs seconds a trace."""
+    (GeneralForm's, over a thousand equations) costs most of a second a trace."""
     batch = mlvjax.BatchSettings(engine=engine)
 
     def total(y0):
