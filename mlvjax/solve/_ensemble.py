@@ -450,11 +450,11 @@ class _DiscreteAdjoint:
         held_stages,
     ):
         self.settings, self.lane_axes = settings, lane_axes
-        # one lane and one rows function for the forward and backward passes' engines (each
-        # traced once)
+        # one lane function, and the rows function mapped from it, for the forward and
+        # backward passes' engines: the vector field traced once
         self.vf = TracedOnce(vf)
         self.rows_vf = TracedOnce(
-            rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + tuple(lane_axes), out_axes=1)
+            rows_vf or eqx.filter_vmap(self.vf, in_axes=(0, 1) + tuple(lane_axes), out_axes=1)
         )
         self.error_scale, self.held_stages, self.saveat = error_scale, held_stages, saveat
         self.dyn, self.static = eqx.partition(args, eqx.is_inexact_array)
