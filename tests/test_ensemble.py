@@ -48,7 +48,10 @@ def _assert_agree(a, b, v1_rtol=1e-7, atol=1e-7):
     assert np.all(np.abs(steps_a - steps_b) <= 0.01 * steps_b + 3)
 
 
-@pytest.mark.parametrize("form", [mlvjax.PhiForm(), mlvjax.ThetaForm()])
+# the theta form on the ensemble engine: test_simulate's phi-theta agreement in the default run
+@pytest.mark.parametrize(
+    "form", [mlvjax.PhiForm(), pytest.param(mlvjax.ThetaForm(), marks=pytest.mark.slow)]
+)
 def test_reduced_forms_agree(form):
     vehicle = fig7_vehicle()
     y0 = random_states(64)
@@ -170,6 +173,7 @@ def _page_chunk_problem():
     return y0, amp, final
 
 
+@pytest.mark.slow  # ~13 s: a batch of 512 lanes solved in two layouts
 def test_a_chunk_padded_off_whole_pages_gives_each_lanes_own_result():
     """The padding lanes (copies of the chunk's last, lane-batched arguments included) are
     dropped: every trajectory's state, steps and result equal an unpadded chunk's."""
@@ -195,6 +199,7 @@ def test_a_chunk_padded_off_whole_pages_gives_each_lanes_own_gradient():
         np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-13)
 
 
+@pytest.mark.slow  # ~13 s: batched vehicles against single ones are in test_simulate's default run
 def test_a_shared_vehicle_solves_as_its_copies_in_every_lane():
     """One concrete vehicle for a batch is shared by the lanes (not copied to each); the
     batch ends where it ends with the vehicle copied to every trajectory (a batched vehicle,
@@ -212,6 +217,7 @@ def test_a_shared_vehicle_solves_as_its_copies_in_every_lane():
     np.testing.assert_array_equal(np.asarray(a.ys), np.asarray(c))
 
 
+@pytest.mark.slow  # ~10 s: a jitted batch equal to the plain one is test_transformations' first
 def test_traced_batches_are_sorted_as_concrete_ones():
     """Under jit in the initial states (a traced batch, as in a gradient in y(0)) the batch
     is sorted by the same difficulty in the program: the placement equals numpy's, chunk
@@ -393,6 +399,7 @@ def test_discrete_adjoint_matches_diffrax_and_central_differences():
     assert float(g_t1) == pytest.approx(float(fd_t1), rel=1e-5)
 
 
+@pytest.mark.slow  # three tape budgets compiled (~18 s); the default run's gradients use one
 def test_adjoint_checkpoint_segments_do_not_change_the_gradient():
     """The discrete adjoint keeps the lane state every K ~ sqrt(max_steps) loop iterations
     and the steps of as many of the last segments as its tape holds; it replays the others
@@ -438,6 +445,7 @@ def test_adjoint_checkpoint_segments_do_not_change_the_gradient():
     assert float(whole[0][1, 0]) == pytest.approx(float(fd), rel=1e-5)
 
 
+@pytest.mark.slow  # ~22 s: several chunk counts' adjoints compiled
 def test_chunks_under_one_adjoint_equal_one_chunk():
     """A device's chunks solved one after the other under one custom VJP (``solve_final``'s
     n_chunks): every lane's saves and final state, and the gradient of a loss over them in

@@ -203,14 +203,17 @@ def test_fourier_rotor_harmonics_and_derivatives_match_direct_sums(M):
     loss = lambda fn: lambda p, c, s: jnp.sum(jnp.sin(fn(p, c, s, ts_short)))  # noqa: E731
     ours = loss(lambda p, c, s, t: mlvjax.FourierRotor(p, cos=c, sin=s).kdot(t))
     args = (jnp.asarray(P), jnp.asarray(a), jnp.asarray(b))
+    # jitted: each a program of its own, not one eager program per operation
     for got, want in zip(
-        jax.grad(ours, argnums=(0, 1, 2))(*args),
-        jax.grad(loss(direct_kdot), argnums=(0, 1, 2))(*args),
+        jax.jit(jax.grad(ours, argnums=(0, 1, 2)))(*args),
+        jax.jit(jax.grad(loss(direct_kdot), argnums=(0, 1, 2)))(*args),
     ):
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.abs(want).max())
     tangent = (jnp.asarray(0.3), jnp.asarray(rng.normal(size=M)), jnp.asarray(rng.normal(size=M)))
     np.testing.assert_allclose(
-        jax.jvp(ours, args, tangent)[1], jax.jvp(loss(direct_kdot), args, tangent)[1], rtol=1e-11
+        jax.jit(lambda *x: jax.jvp(ours, x, tangent)[1])(*args),
+        jax.jit(lambda *x: jax.jvp(loss(direct_kdot), x, tangent)[1])(*args),
+        rtol=1e-11,
     )
     batch = mlvjax.FourierRotor([P, 1.7], cos=np.stack([a, b]), sin=np.stack([b, -a]))
     one_by_one = [

@@ -368,22 +368,20 @@ def test_unreached_saves_are_inf_whatever_the_saveat(engine):
 
 
 def test_gradient_through_a_failed_solve_is_not_finite():
+    """The same program (max_steps = 200) differentiated over a horizon it reaches and one it
+    does not: a finite gradient, then a non-finite one."""
     vehicle = fig7_vehicle()
 
-    def final_speed(s, max_steps):
+    def final_speed(s, t1):
         rotor = mlvjax.FourierRotor(2 * np.pi, sin=jnp.stack([s]))
         return mlvjax.simulate(
-            vehicle,
-            rotor,
-            fig7_initial(),
-            50.0,
-            settings=mlvjax.SolverSettings(max_steps=max_steps),
+            vehicle, rotor, fig7_initial(), t1, settings=mlvjax.SolverSettings(max_steps=200)
         ).v1[-1]
 
-    assert np.isfinite(float(jax.grad(final_speed)(1.0, 100_000)))
+    assert np.isfinite(float(jax.grad(final_speed)(1.0, 1.0)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        g = jax.grad(final_speed)(1.0, 50)
+        g = jax.grad(final_speed)(1.0, 50.0)
     assert not np.isfinite(float(g))
 
 
@@ -720,6 +718,9 @@ def test_failed_solve_writes_what_it_reached(tmp_path, capsys, monkeypatch):
     assert np.all(reached[: reached.sum()])  # reached saves first, then the unreached ones
 
 
+# ~15 s (a gradient of its own): the default run checks a failed solve's exit code with
+# test_failed_solve_writes_what_it_reached and maximize's stop at a non-finite gradient
+@pytest.mark.slow
 def test_optimize_failing_at_the_first_step(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("MLVJAX_CACHE_DIR", "")
     cfg = tmp_path / "rotor.toml"

@@ -44,7 +44,7 @@ def test_chaplygin_sleigh_closed_form():
     )
 
 
-@pytest.mark.parametrize("N", [2, 4])
+@pytest.mark.parametrize("N", [2, pytest.param(4, marks=pytest.mark.slow)])  # N = 4: ~10 s
 def test_phi_and_theta_forms_agree_along_trajectories(N):
     v = random_vehicle(N, seed=N)
     rotor = mlvjax.FourierRotor(period=2 * np.pi, cos=[0.3], sin=[1.0])
@@ -233,6 +233,9 @@ def eqx_replace(v, **fields):
     return eqx.tree_at(lambda m: [getattr(m, k) for k in fields], v, list(fields.values()))
 
 
+# ~25 s (a batch's gradient and a single trajectory's compiled): the default run checks a
+# batch against its trajectories one by one forward (test_batch_of_initial_conditions_equals_loop)
+@pytest.mark.slow
 def test_gradient_through_a_batch_is_the_sum_of_single_gradients(fig7):
     vehicle, _, _ = fig7
     y0 = _batch_inputs()[:3]
@@ -341,6 +344,7 @@ def test_kinematics_extends_the_state(fig7):
         plain.x
 
 
+@pytest.mark.slow  # ~15 s: Kvaerno5 batched and one by one (the engine choice: test_ensemble)
 def test_batch_with_an_implicit_solver_equals_loop(fig7):
     """Implicit solvers run batched too (on one device: see _solve_batch)."""
     vehicle, rotor, _ = fig7

@@ -51,6 +51,9 @@ MEASURES = {
 }
 
 
+# ~25-35 s a goal (its gradient compiled): the default run checks the discrete adjoint
+# through saved states against central differences in test_ensemble::test_gradient_through_saves
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(MEASURES))
 def test_pose_gradients_match_central_differences(name):
     """Each goal's gradient (the ensemble engine's discrete adjoint, through the saved
@@ -155,6 +158,7 @@ def reach_two():
     return vehicle, waveform, y0, horizon, targets, found
 
 
+@pytest.mark.slow  # 200 optimiser steps and a Dopri8 solve (~45 s with its fixture)
 def test_reachable_target_is_reached_and_confirmed_by_another_solver(reach_two):
     vehicle, waveform, y0, horizon, targets, found = reach_two
     report = found.report
@@ -170,6 +174,7 @@ def test_reachable_target_is_reached_and_confirmed_by_another_solver(reach_two):
     )
 
 
+@pytest.mark.slow  # reach_two's optimisation
 def test_unreachable_target_is_reported_with_its_miss(reach_two):
     """40 lengths away with a path of ~10: never a claim of success, and the miss is at
     least the distance the path cannot cover."""
@@ -205,6 +210,9 @@ def _run_shipped(tmp_path, capsys, extra):
     return out, json.loads((out / "waveform.json").read_text()), capsys.readouterr().out
 
 
+# ~30 s (its gradient and two solves compiled): the default run checks the optimiser's CLI
+# in test_reliability (Ctrl-C and its exit code)
+@pytest.mark.slow
 def test_shipped_steering_config_runs_and_reports_its_miss(tmp_path, monkeypatch, capsys):
     """Two optimiser steps of the shipped example: the miss, the tolerance and the
     distance travelled in the JSON, consistent with the path in the dataset."""

@@ -66,19 +66,11 @@ def _problem(name):
     return fig7_vehicle(), mlvjax.ZeroRotor(), el0, 4.0, mlvjax.EnergyForm(), False, ts
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "phi",
-        # the pose: a long compile; test_steering checks pose gradients in the default run
-        pytest.param("pose", marks=pytest.mark.slow),
-        pytest.param("theta", marks=pytest.mark.slow),
-        pytest.param("tangent", marks=pytest.mark.slow),
-        pytest.param("general", marks=pytest.mark.slow),
-        pytest.param("full", marks=pytest.mark.slow),
-        pytest.param("energy", marks=pytest.mark.slow),
-    ],
-)
+# ~40 s a form (four gradient programs each): the default run checks the default gradient
+# against central differences in both modes (test_design) and through saves against central
+# differences and forward mode (test_ensemble::test_gradient_through_saves)
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["phi", "pose", "theta", "tangent", "general", "full", "energy"])
 def test_default_gradient_through_saves_on_every_form(name):
     """jax.grad of a loss over every saved state (and so the final one) in y0 and, where the
     rotor turns, its coefficients: the default path (the ensemble engine's discrete adjoint)
@@ -119,12 +111,8 @@ def test_default_gradient_through_saves_on_every_form(name):
     assert float(g_y0[1, 0]) == pytest.approx(float(tangent), rel=1e-9, abs=1e-12)
 
 
-def test_jvp_through_reverse_mode_names_the_setting():
-    """jax.jvp through a solve differentiated in reverse mode (the default adjoint) is a
-    ValueError naming ``SolverSettings(adjoint=diffrax.ForwardMode())``, on either engine
-    (inside an outer ``jax.jit`` the jvp transforms the traced program after simulate has
-    returned, and JAX's own TypeError for a custom VJP is what remains, as for diffrax); with
-    that setting the ensemble engine's jvp equals its reverse mode."""
+def _final_speeds():
+    """(the sum of v1(3) over 4 states, y0, a tangent on one entry of y0)."""
     vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), random_states(4, 3, v_max=3.0)
 
     def final(y, settings=mlvjax.SolverSettings(), batch=mlvjax.BatchSettings()):
@@ -132,11 +120,29 @@ def test_jvp_through_reverse_mode_names_the_setting():
 
     e = np.zeros_like(y0)
     e[2, 1] = 1.0
+    return final, y0, e
+
+
+def test_jvp_through_reverse_mode_names_the_setting():
+    """jax.jvp through a solve differentiated in reverse mode (the default adjoint) is a
+    ValueError naming ``SolverSettings(adjoint=diffrax.ForwardMode())``, on either engine
+    (inside an outer ``jax.jit`` the jvp transforms the traced program after simulate has
+    returned, and JAX's own TypeError for a custom VJP is what remains, as for diffrax)."""
+    final, y0, e = _final_speeds()
     for fn in (final, lambda y: final(y, batch=DIFFRAX)):
         with pytest.raises(ValueError, match=r"adjoint=diffrax\.ForwardMode\(\)"):
             jax.jvp(fn, (y0,), (e,))
     with pytest.raises(TypeError, match="custom_vjp"):
         jax.jvp(jax.jit(final), (y0,), (e,))
+
+
+# ~15 s (forward and reverse mode compiled): the default run compares both modes with
+# central differences in test_design::test_gradient_matches_central_differences
+@pytest.mark.slow
+def test_forward_mode_equals_reverse_mode():
+    """With ``SolverSettings(adjoint=diffrax.ForwardMode())`` the ensemble engine's jvp
+    equals its reverse mode."""
+    final, y0, e = _final_speeds()
     forward = mlvjax.SolverSettings(adjoint=diffrax.ForwardMode())
     tangent = jax.jvp(lambda y: final(y, settings=forward), (y0,), (e,))[1]
     assert float(tangent) == pytest.approx(float(jax.grad(final)(y0)[2, 1]), rel=1e-10)
