@@ -51,7 +51,7 @@ MEASURES = {
 }
 
 
-# ~25-35 s a goal (its gradient compiled): the default run checks the discrete adjoint
+# ~50 s for the four goals (two gradient programs): the default run checks the discrete adjoint
 # through saved states against central differences in test_ensemble::test_gradient_through_saves
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(MEASURES))

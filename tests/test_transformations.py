@@ -112,7 +112,8 @@ def test_default_gradient_through_saves_on_every_form(name):
 
 
 def _final_speeds():
-    """(the sum of v1(3) over 4 states, y0, a tangent on one entry of y0)."""
+    """(final: y -> the sum of v1(3) over 4 states from y, those states, a tangent on one of
+    their entries)."""
     vehicle, rotor, y0 = fig7_vehicle(), fig7_rotor(), random_states(4, 3, v_max=3.0)
 
     def final(y, settings=mlvjax.SolverSettings(), batch=mlvjax.BatchSettings()):
