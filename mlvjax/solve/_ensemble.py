@@ -72,6 +72,18 @@ class TracedOnce:
         return fn(t, y, dyn)
 
 
+def _lane_and_rows(vf, rows_vf, lane_axes):
+    """(vf, rows): one lane's vector field and all lanes' at once (``rows_vf``, or vf mapped
+    over the lanes), each traced once (``TracedOnce``; a function already so is kept, so
+    that the engines of one solve share its traces)."""
+
+    def once(fn):
+        return fn if isinstance(fn, TracedOnce) else TracedOnce(fn)
+
+    vf = once(vf)
+    return vf, once(rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + tuple(lane_axes), out_axes=1))
+
+
 def _stages(tableau):
     """The tableau as Python floats: a (list of rows), b_sol, b_error, c (without c1 = 0)."""
     a = [np.asarray(row, dtype=np.float64).tolist() for row in tableau.a_lower]
@@ -130,13 +142,11 @@ class _Lockstep:
     ):
         solver = typing.cast(diffrax.AbstractERK, settings.solver)  # supports() checked it
         # one lane's vector field, for the first step (diffrax's controller calls it four
-        # times)
-        vf = vf if isinstance(vf, TracedOnce) else TracedOnce(vf)
-        self.vf, self.settings, self.lane_axes = vf, settings, tuple(lane_axes)
+        # times), and the rows
+        self.vf, self.rows = _lane_and_rows(vf, rows_vf, lane_axes)
+        self.settings, self.lane_axes = settings, tuple(lane_axes)
         self.a, self.b_sol, self.b_err, self.c = _stages(solver.tableau)
         self.error_order = solver.error_order(diffrax.ODETerm(lambda t, y, args: y))
-        rows = rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + self.lane_axes, out_axes=1)
-        self.rows = rows if isinstance(rows, TracedOnce) else TracedOnce(rows)
         self.t0 = jnp.asarray(t0, dtype)
         self.t1 = jnp.asarray(t1, dtype)
         self.clip_floor = _t1_clip_floor(self.t1)
@@ -452,10 +462,7 @@ class _DiscreteAdjoint:
         self.settings, self.lane_axes = settings, lane_axes
         # one lane function, and the rows function mapped from it, for the forward and
         # backward passes' engines: the vector field traced once
-        self.vf = TracedOnce(vf)
-        self.rows_vf = TracedOnce(
-            rows_vf or eqx.filter_vmap(self.vf, in_axes=(0, 1) + tuple(lane_axes), out_axes=1)
-        )
+        self.vf, self.rows_vf = _lane_and_rows(vf, rows_vf, lane_axes)
         self.error_scale, self.held_stages, self.saveat = error_scale, held_stages, saveat
         self.dyn, self.static = eqx.partition(args, eqx.is_inexact_array)
         consts = (settings, jnp.asarray(t0, y0.dtype), jnp.asarray(t1, y0.dtype), saveat)
