@@ -269,18 +269,23 @@ def test_gradient_through_saves():
         ys = _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys
         return jnp.sum(weights * ys**2)
 
-    g_ab, g_y0 = jax.grad(loss, argnums=(0, 1))(ab, y0)
-    forward = _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves)
-    np.testing.assert_array_equal(
-        _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys, forward.ys
-    )
+    def lanes(ab, y0):
+        return _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves).ys
 
     def forward_loss(ab, y0):
-        return jnp.sum(
-            weights * _ensemble.solve_lanes(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saves).ys ** 2
-        )
+        return jnp.sum(weights * lanes(ab, y0) ** 2)
 
-    # jitted: each eager call would trace and compile its while loops again
+    # jitted: eagerly, each call would compile its while loops again, and every operation
+    # around them as a program of its own
+    g_ab, g_y0 = jax.jit(jax.grad(loss, argnums=(0, 1)))(ab, y0)
+    np.testing.assert_array_equal(
+        jax.jit(
+            lambda ab, y0: (
+                _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys
+            )
+        )(ab, y0),
+        jax.jit(lanes)(ab, y0),
+    )
     value = jax.jit(loss)
     tangent = jax.jit(lambda ab, y0, e_ab, e_y0: jax.jvp(forward_loss, (ab, y0), (e_ab, e_y0))[1])
     h, no_ab, no_y0 = 1e-6, jnp.zeros_like(ab), jnp.zeros_like(y0)

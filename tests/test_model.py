@@ -1,5 +1,7 @@
 """Parameters, rotors and vector fields, against independent references."""
 
+from fractions import Fraction
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -187,8 +189,10 @@ def test_fourier_rotor_harmonics_and_derivatives_match_direct_sums(M):
     rotor = mlvjax.FourierRotor(P, cos=a, sin=b)
     ts = np.concatenate([np.linspace(-40.0, 40.0, 401), rng.uniform(1e5, 1e7, 200)])
     n = np.arange(1, M + 1)
-    # the rotor's own reduction of t (its rounding, ulp(t), is the precision of t itself)
-    x = 2 * np.pi * n * (ts - P * np.floor(ts / P))[:, None] / P
+    # the rotor's own reduction of t, t - P floor(t / P) rounded once (a fused multiply-add,
+    # as XLA compiles it); its rounding, ulp(t), is the precision of t itself
+    reduced = [float(Fraction(t) - Fraction(P) * int(m)) for t, m in zip(ts, np.floor(ts / P))]
+    x = 2 * np.pi * n * np.asarray(reduced)[:, None] / P
     k = (a * np.cos(x) + b * np.sin(x)).sum(-1)
     kdot = (2 * np.pi * n / P * (b * np.cos(x) - a * np.sin(x))).sum(-1)
     np.testing.assert_allclose(rotor.k(ts), k, rtol=0, atol=1e-13 * np.abs(k).max())

@@ -25,6 +25,7 @@ import numpy as np
 import optax
 
 from .._checks import as_float_array, check_bound
+from .._compiled import compiled
 from ..model import (
     AbstractRotor,
     FourierRotor,
@@ -93,6 +94,7 @@ class AbstractPeriodicWaveform(AbstractWaveform):
 
     period: eqx.AbstractVar[jax.Array]
 
+    @compiled
     def rotor(self, raw: jax.Array) -> AbstractRotor:
         """The admissible rotor for raw parameters ``raw`` (any nonzero array of n_params)."""
         raw = jnp.asarray(raw, dtype=jnp.float64)
@@ -284,6 +286,7 @@ class LinearSplineWaveform(AbstractWaveform):
     def n_params(self) -> int:
         return self.nodes - 1
 
+    @compiled
     def rotor(self, raw: jax.Array) -> LinearSplineRotor:
         raw = jnp.asarray(raw, dtype=jnp.float64)
         if raw.shape != (self.nodes - 1,):

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._compiled import compiled
 from ._trig import sincos
 
 
@@ -97,6 +98,7 @@ def theta_rows(phi: list) -> list:
     return theta
 
 
+@compiled
 def theta_from_phi(phi: jax.Array) -> jax.Array:
     """theta = B phi (eq_theta_i).
 
@@ -115,6 +117,7 @@ def theta_from_phi(phi: jax.Array) -> jax.Array:
     return jnp.stack(theta_rows(_rows(phi)), axis=-1)
 
 
+@compiled
 def phi_from_theta(theta: jax.Array) -> jax.Array:
     """The exact inverse of ``theta_from_phi``: phi = B^(-1) theta = B theta.
 
@@ -184,6 +187,7 @@ def _Phi_rows(sin_cos: list, vehicle):
     return Phi0, Phi1, Phi2, r
 
 
+@compiled
 def Phi_functions(theta: jax.Array, vehicle) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(Phi0, Phi1, Phi2) of eq_TC and eq_dvdw as functions of theta.
 
@@ -335,6 +339,7 @@ def theta_divergence(y: list, vehicle) -> jax.Array:
     return _divergence(y[0], y[1], [sincos(th) for th in y[2:]], vehicle)
 
 
+@compiled
 def reduced_vector_field(t, y, vehicle, rotor) -> jax.Array:
     """dy/dt of the reduced equations (eq_dvdw, eq_dphi), in diffrax's ``f(t, y, args)``
     order with the arguments spread.
@@ -358,6 +363,7 @@ def reduced_vector_field(t, y, vehicle, rotor) -> jax.Array:
     return jnp.stack(reduced_rates(list(y), vehicle, rotor.kdot(t)))
 
 
+@compiled
 def theta_vector_field(t, y, vehicle, rotor) -> jax.Array:
     """dy/dt of the theta form (eq_dvdwk), in diffrax's ``f(t, y, args)`` order
     with the arguments spread.
@@ -399,6 +405,7 @@ def kinematics_row_rates(v1, omega, psi) -> list:
     return [v1 * c, v1 * s, omega]
 
 
+@compiled
 def kinematics_rates(v1, omega, psi) -> jax.Array:
     """(x', y', psi') of point C in the fixed frame (eq_kin).
 
@@ -439,6 +446,7 @@ def with_kinematics(vector_field):
     return extended
 
 
+@compiled
 def energy(y, vehicle) -> jax.Array:
     """The energy E = Phi0(phi) v1^2 / 2 + J omega^2 / 2 (eqE), conserved when k = 0.
 

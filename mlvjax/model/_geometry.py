@@ -10,6 +10,8 @@ inf points, never NaN.
 import jax
 import jax.numpy as jnp
 
+from .._compiled import compiled
+
 
 def _stack_xy(u, w):
     return jnp.stack([u, w], axis=-1)
@@ -21,6 +23,7 @@ def _unreached_as_inf(points, x, y, psi, phi):
     return jnp.where(finite[..., None, None], points, jnp.inf)
 
 
+@jax.jit
 def headings(psi, phi) -> jax.Array:
     """Absolute headings (psi, psi + phi_1, ..., psi + phi_N).
 
@@ -40,6 +43,7 @@ def headings(psi, phi) -> jax.Array:
     return jnp.concatenate([psi[..., None], psi[..., None] + phi], axis=-1)
 
 
+@jax.jit
 def tangents(psi, phi) -> jax.Array:
     """Unit vectors tau_0, tau_i along each platform's skate (eq_f notation).
 
@@ -59,6 +63,7 @@ def tangents(psi, phi) -> jax.Array:
     return _stack_xy(jnp.cos(ang), jnp.sin(ang))
 
 
+@jax.jit
 def normals(psi, phi) -> jax.Array:
     """Unit normals n_0, n_i to each platform's skate: the skate constraint is
     r' . n = 0.
@@ -79,6 +84,7 @@ def normals(psi, phi) -> jax.Array:
     return _stack_xy(-jnp.sin(ang), jnp.cos(ang))
 
 
+@jax.jit
 def hinges(x, y, psi, phi, c) -> jax.Array:
     """Hinge points: index i-1 is trailer i's front hinge r_C - 2 sum_{j<i} c_j tau_j
     (hinge 1 is point C, assumption B1); index N is the rear end of trailer N.
@@ -105,6 +111,7 @@ def hinges(x, y, psi, phi, c) -> jax.Array:
     return _unreached_as_inf(rC - offsets, x, y, psi, phi)
 
 
+@jax.jit
 def wheel_points(x, y, psi, phi, c) -> jax.Array:
     """Attachment points of the wheel pairs: r_C and r_Ci = r_C - 2 sum_{j<i} c_j tau_j
     - c_i tau_i (eq_f).
@@ -130,6 +137,7 @@ def wheel_points(x, y, psi, phi, c) -> jax.Array:
     return _unreached_as_inf(jnp.concatenate([h[..., :1, :], trailers], axis=-2), x, y, psi, phi)
 
 
+@compiled
 def centres_of_mass(x, y, psi, phi, vehicle) -> jax.Array:
     """Centres of mass: the sleigh's r_C + a0 tau_0 and trailer i's front hinge - a_i tau_i
     (the positions whose velocities enter T_0 and T_i of eq.T_0).

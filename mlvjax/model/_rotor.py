@@ -17,6 +17,7 @@ import numpy as np
 
 from .._batching import batch_shape
 from .._checks import as_float_array, check_bound, check_finite
+from .._compiled import compiled
 from .._hold import hold
 from ._trig import sincos
 
@@ -40,6 +41,7 @@ class AbstractRotor(eqx.Module):
         t = jnp.asarray(t, dtype=jnp.float64)
         return jax.jvp(self.k, (t,), (jnp.ones_like(t),))[1]
 
+    @compiled
     def mean_kdot_sq(self) -> jax.Array:
         """Period mean <kdot^2> (eq.appr)."""
         return _periodic_mean(lambda t: self.kdot(t) ** 2, self.period_of())
@@ -66,6 +68,7 @@ class AbstractRotor(eqx.Module):
         return batch_shape(self)
 
 
+@compiled
 def period_grid(period, n: int) -> jax.Array:
     """n evenly spaced times j P / n, j = 0..n-1, over one period P: the nodes of
     the periodic trapezoidal rule.
@@ -102,6 +105,7 @@ class ZeroRotor(AbstractRotor):
     def kdot(self, t):
         return jnp.zeros_like(jnp.asarray(t, dtype=jnp.float64))
 
+    @compiled
     def mean_kdot_sq(self):
         return jnp.zeros(())
 
@@ -158,6 +162,7 @@ def _harmonic_sum(L, H, a, b):
 
 
 @jax.custom_jvp
+@jax.jit
 def _fourier_series(x, a, b):
     """sum_{n=1}^M a[n-1] cos(n x) + b[n-1] sin(n x) for x of any shape, a and b of shape (M,).
 
@@ -172,6 +177,7 @@ def _fourier_series(x, a, b):
 
 
 @_fourier_series.defjvp
+@jax.jit
 def _fourier_series_jvp(primals, tangents):
     (x, a, b), (dx, da, db) = primals, tangents
     n = jnp.arange(1, a.shape[-1] + 1, dtype=x.dtype)
@@ -229,15 +235,18 @@ class FourierRotor(AbstractRotor):
             (2 * jnp.pi / self.period) * (t - self.period * jnp.floor(t / self.period)), a, b
         )
 
+    @compiled
     def k(self, t):
         return self._series(t, self.cos, self.sin)
 
+    @compiled
     def kdot(
         self, t
     ):  # d/dt cos(n x) = -(2 pi n / P) sin(n x), d/dt sin(n x) = (2 pi n / P) cos(n x)
         w = self._frequencies()
         return self._series(t, w * self.sin, -w * self.cos)
 
+    @compiled
     def mean_kdot_sq(self):
         w = self._frequencies()
         return 0.5 * jnp.sum(w**2 * (self.cos**2 + self.sin**2), axis=-1)
@@ -290,15 +299,18 @@ class PiecewiseLinearRotor(AbstractRotor):
             self.period[..., None] / self.values.shape[-1]
         )
 
+    @compiled
     def k(self, t):
         j, frac = self._segment(t)
         v = self.values
         return v[j] + frac * (jnp.roll(v, -1)[j] - v[j])
 
+    @compiled
     def kdot(self, t):
         j, _ = self._segment(t)
         return self.slopes()[j]
 
+    @compiled
     def mean_kdot_sq(self):
         return jnp.mean(self.slopes() ** 2, axis=-1)
 
@@ -341,15 +353,18 @@ class LinearSplineRotor(AbstractRotor):
         v = self.values
         return jnp.diff(v, axis=-1) / (self.duration[..., None] / (v.shape[-1] - 1))
 
+    @compiled
     def k(self, t):
         j, frac, _ = self._segment(t)
         v = self.values
         return v[j] + frac * (v[j + 1] - v[j])
 
+    @compiled
     def kdot(self, t):
         j, _, inside = self._segment(t)
         return jnp.where(inside, self.slopes()[j], 0.0)
 
+    @compiled
     def mean_kdot_sq(self):
         return jnp.mean(self.slopes() ** 2, axis=-1)
 
@@ -405,6 +420,7 @@ class FunctionRotor(AbstractRotor):
             )
 
 
+@compiled
 def kdot_max(rotor: AbstractRotor, n: int = 4096) -> jax.Array:
     """max |kdot| over one period (or a ``LinearSplineRotor``'s horizon), sampled on n
     points (exact at the nodes for the piecewise-linear rotors, whose kdot is constant on

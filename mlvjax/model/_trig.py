@@ -54,6 +54,7 @@ def _kernels(r):
 
 
 @jax.custom_jvp
+@jax.jit
 def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(sin x, cos x), elementwise, for float64 x (see the module doc for the accuracy)."""
     x = jnp.asarray(x, dtype=jnp.float64)
@@ -69,6 +70,7 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 
 @sincos.defjvp
+@jax.jit
 def _sincos_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
     s, c = sincos(x)

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .._compiled import compiled
 from ..model import theta_from_phi, wheel_points
 from ..solve import (
     PRECISE,
@@ -21,6 +22,7 @@ from ..solve import (
 )
 
 
+@compiled
 def platform_speeds(y, vehicle) -> jax.Array:
     """Speed of each wheel pair along its skate: v1 for the sleigh, v1 cos theta_i
     for trailer i; a U-turn (cusp of its path) is where it changes sign.

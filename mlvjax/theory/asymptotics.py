@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._compiled import compiled
 from ..model import (
     AbstractRotor,
     alternating_sign,
@@ -26,6 +27,7 @@ from ..model import (
 from ..solve import PRECISE, SolverSettings, simulate
 
 
+@compiled
 def Delta(vehicle, rotor: AbstractRotor) -> jax.Array:
     """Delta = 3 <kdot^2> / (b m) (eq.appr).
 
@@ -44,6 +46,7 @@ def Delta(vehicle, rotor: AbstractRotor) -> jax.Array:
     return 3 * rotor.mean_kdot_sq() / (vehicle.b * vehicle.mass)
 
 
+@compiled
 def v1_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     """(Delta t)^(1/3), the leading term of v1(t) (eq.appr); with v1_0,
     (v1_0^3 + Delta t)^(1/3), the exact solution of the averaged eq_p.
@@ -70,6 +73,7 @@ def v1_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     return jnp.cbrt(D * t if v1_0 is None else v1_0**3 + D * t)
 
 
+@compiled
 def omega_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     """-kdot(t) / (b Delta^(1/3)) t^(-1/3) (eq.appr), i.e. -kdot / (b v1).
 
@@ -93,6 +97,7 @@ def omega_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     return -rotor.kdot(t) / (vehicle.b * v1_law(t, vehicle, rotor, v1_0))
 
 
+@compiled
 def theta_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     """(-1)^(i+1) c_i kdot(t) / b Delta^(-2/3) t^(-2/3) (eq.appr).
 
@@ -118,6 +123,7 @@ def theta_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     return sign * vehicle.c * scale[..., None]
 
 
+@compiled
 def phi_law(t, vehicle, rotor, v1_0=None) -> jax.Array:
     """kdot(t) / b (c_i + 2 sum_{j<i} c_j) Delta^(-2/3) t^(-2/3) (ap_phi).
 
@@ -148,6 +154,7 @@ def _lever_arms(vehicle) -> jax.Array:
     return vehicle.c + 2 * exclusive_cumsum(vehicle.c)
 
 
+@compiled
 def envelopes(t, vehicle, rotor, v1_0=None) -> dict[str, jax.Array]:
     """Amplitudes of the laws above, max|kdot| in place of kdot(t).
 
@@ -180,6 +187,7 @@ def envelopes(t, vehicle, rotor, v1_0=None) -> dict[str, jax.Array]:
     }
 
 
+@compiled
 def coefficients(Psi, vehicle, rotor) -> tuple[jax.Array, jax.Array]:
     """The centre-manifold coefficients (coeffs) at the rotor phase Psi = t mod P:
     alpha_2 = -kdot(Psi) / b and beta_2^(i) = (-1)^i c_i alpha_2 (alpha_3 = beta_3 = 0):
@@ -217,6 +225,7 @@ def _line_fit(x, y, w):
     return slope, intercept, stderr
 
 
+@compiled
 def cube_growth_rate(ts, v1, t_from, t_to=None, with_error: bool = False):
     """Least-squares slope of v1^3 against t over t_from <= ts <= t_to, along the
     last axis: Delta for a trajectory in the regime of Proposition 2, where
@@ -242,6 +251,7 @@ def cube_growth_rate(ts, v1, t_from, t_to=None, with_error: bool = False):
     return (slope, err) if with_error else slope
 
 
+@compiled
 def fit_power_law(ts, v1, t_from, t_to=None) -> dict[str, jax.Array]:
     """Fit v1 = A t^gamma over t_from <= ts <= t_to by least squares in log-log.
 
@@ -274,6 +284,7 @@ def fit_power_law(ts, v1, t_from, t_to=None) -> dict[str, jax.Array]:
     return {"exponent": gamma, "exponent_err": err, "prefactor": A, "prefactor_err": A * err_log_a}
 
 
+@compiled
 def local_exponent(ts, v1) -> jax.Array:
     """d ln v1 / d ln t between consecutive saves, which tends to 1/3 as
     v1^3 = v1(0)^3 + Delta t comes to be dominated by Delta t.
@@ -292,6 +303,7 @@ def local_exponent(ts, v1) -> jax.Array:
     return jnp.diff(jnp.log(jnp.abs(jnp.asarray(v1))), axis=-1) / jnp.diff(jnp.log(ts), axis=-1)
 
 
+@compiled
 def finite_speed_factor(v1, vehicle, rotor, n: int = 1024) -> jax.Array:
     """The rate of v1^3 at finite speed, over Delta: sum_n w_n (b v1)^2 / ((b v1)^2 +
     (J Omega_n)^2), with w_n the share of <kdot^2> in harmonic n (Omega_n = 2 pi n / P).
