@@ -2,8 +2,9 @@
 
 Called outside ``jit``, a function of a few dozen ``jnp`` operations runs each as a program
 of its own, and XLA compiles each for every new shape (tens of milliseconds apiece: a
-Fourier rotor's kdot on a new array of times costs about a second the first time). As one
-``equinox.filter_jit`` call it compiles once per shape and structure. Python floats are
+16-harmonic Fourier rotor's kdot took 0.5-0.9 s on a new array of times, and 9 ms on the
+next call, for the dispatch of a hundred operations). As one ``equinox.filter_jit`` call
+it compiles once per shape and structure (0.2 s; 0.5 ms the next call). Python floats are
 made arrays first: ``filter_jit`` would otherwise take each as a static value and compile
 again for every time ``t`` a caller passes (integers stay static: they set sizes, such as
 the number of points of a grid). Inside ``jit``, ``grad`` or ``vmap`` the call is inlined
