@@ -65,5 +65,5 @@ def test_fourier_rotor_at_large_times():
     got = np.asarray(jax.vmap(rotor.kdot)(jnp.asarray(t)))
     np.testing.assert_allclose(got, want, atol=8 * 2 * np.spacing(t).max() + 1e-15)
     np.testing.assert_array_less(
-        np.abs(got - want)[:2], 1e-14 * np.abs(want[:2]) + 4 * np.spacing(t[:2])
+        np.abs(got - want)[:2], 1e-14 * np.abs(want[:2]) + np.spacing(t[:2])
     )
