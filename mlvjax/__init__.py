@@ -83,11 +83,23 @@ _EXPORTS = {
 }
 
 
+def _import(subpackage: str):
+    """A sub-package, imported with JAX evaluating eagerly: a name first used inside a
+    traced function (``jax.jit(f)`` where f calls ``mlvjax.simulate``) imports its
+    sub-package there, and the module-level arrays it makes (the default settings'
+    tolerances, the presets) would otherwise be tracers of that trace, which every later
+    trace closes over."""
+    import jax
+
+    with jax.ensure_compile_time_eval():
+        return importlib.import_module(f".{subpackage}", __name__)
+
+
 def __getattr__(name: str):
     if name in _SUBPACKAGES:
-        return importlib.import_module(f".{name}", __name__)
+        return _import(name)
     if name in _EXPORTS:
-        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        value = getattr(_import(_EXPORTS[name]), name)
         globals()[name] = value  # looked up once
         return value
     raise AttributeError(f"module 'mlvjax' has no attribute {name!r}")

@@ -112,6 +112,31 @@ def test_top_level_names():
     assert callable(mlvjax.scan.scan) and callable(mlvjax.solve.simulate)
 
 
+def test_names_first_used_inside_a_trace_leave_no_tracer_in_the_modules():
+    """A name first used inside a traced function imports its sub-package during that
+    trace; the module-level arrays of the import (the default settings' tolerances, the
+    presets) must be concrete, not tracers of that trace: later traces would close over
+    them, and their programs then expect arguments a cached call does not pass (a jitted
+    gradient after a jitted forward solve failed on its second call)."""
+    import subprocess
+    import sys
+
+    code = """
+import sys, jax, mlvjax
+jax.jit(lambda x: [getattr(mlvjax, name) for name in mlvjax.__all__] and x)(1.0)
+found = []
+for name, module in list(sys.modules.items()):
+    if name.split(".")[0] == "mlvjax":
+        for key, value in vars(module).items():
+            held = [value, getattr(value, "__defaults__", 0), getattr(value, "__kwdefaults__", 0)]
+            if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(held)):
+                found.append(f"{name}.{key}")
+print(found)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
 def test_the_command_line_parses_without_jax_and_float64_holds_for_jax_imported_after():
     """``mlvjax --help`` builds its parser without importing JAX or matplotlib (both are
     imported when a command runs), and JAX imported after mlvjax is float64 with one CPU
