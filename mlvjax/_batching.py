@@ -84,12 +84,28 @@ def _gather(arrays, index):
 
 
 def reshape_batch(tree: Any, old_ndim: int, new_shape: tuple[int, ...]) -> Any:
-    """Replace the first ``old_ndim`` (batch) axes of every array leaf by ``new_shape``."""
+    """Replace the first ``old_ndim`` (batch) axes of every array leaf by ``new_shape``
+    (on the host where the leaves are concrete, ``on_host``)."""
     arrays, static = eqx.partition(tree, eqx.is_array)
-    arrays = jax.tree_util.tree_map(
-        lambda x: x.reshape(tuple(new_shape) + x.shape[old_ndim:]), arrays
+    arrays = on_host(
+        lambda xp, xs: jax.tree.map(lambda x: x.reshape(tuple(new_shape) + x.shape[old_ndim:]), xs),
+        arrays,
     )
     return eqx.combine(arrays, static)
+
+
+def on_host(fn, *args):
+    """``fn(xp, *args)``: on the host with numpy (``xp = np``) where every arg is concrete,
+    its arrays then put on the default device, else with ``jax.numpy``. Each eager JAX
+    operation compiles a program once per shape; the host's compile nothing, and give
+    JAX's eager values bit for bit (the same IEEE operations in the same order)."""
+    if not is_concrete(args):
+        return fn(jnp, *args)
+    out = fn(np, *jax.tree.map(np.asarray, args))
+    return jax.tree.map(
+        lambda x: jax.device_put(np.asarray(x)) if isinstance(x, (np.ndarray, np.generic)) else x,
+        out,
+    )
 
 
 def map_batched(fn, args: tuple, in_axes: tuple) -> tuple:

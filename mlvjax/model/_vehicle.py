@@ -5,22 +5,17 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from .._batching import batch_shape
+from .._batching import batch_shape, on_host
 from .._checks import as_float_array, check_bound, check_finite, is_concrete
 
 
 def _derived(formula, *xs):
-    """``formula(xp, *xs)``: on the host with numpy (``xp = np``) where every x is concrete,
-    so that a new vehicle's derived parameters compile nothing (JAX would compile each
-    operation of an eager formula once per shape), else with ``jax.numpy``. The host's
-    values are JAX's eager ones bit for bit (the same IEEE operations in the same order)."""
-    if is_concrete(*xs):
-        with np.errstate(over="ignore", invalid="ignore"):  # overflow: Vehicle names it
-            return jax.device_put(np.asarray(formula(np, *(np.asarray(x) for x in xs))))
-    return formula(jnp, *xs)
+    """``formula(xp, *xs)`` by ``on_host``: a new concrete vehicle's derived parameters
+    compile nothing."""
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow: Vehicle names it
+        return on_host(formula, *xs)
 
 
 class _VehicleParameters(eqx.Module):
@@ -219,29 +214,26 @@ class Vehicle(_VehicleParameters):
         (b^2 / J >= m - sum max(0, -mu_i), which forces m0 a0^2 >= J).
         """
         c = as_float_array("c", c, ndim_min=1)
-        mu = jnp.zeros_like(c) if mu is None else mu
+        mu = np.zeros(c.shape) if mu is None else mu
         red = ReducedVehicle(b=b, mass=m, J=J, mu=mu, c=c)  # checks every bound
-        b, m, J, mu = red.b, red.mass, red.J, red.mu
-        deficit = jnp.sum(jnp.maximum(0.0, -mu), axis=-1)
-        N = c.shape[-1]
-        free = m - deficit  # mass not needed to keep every I_i > 0
-        bound = b**2 / J  # m0 must exceed this so that I0 = J - m0 a0^2 > 0
+        N = red.N
+
+        def realise(xp, b, m, J, mu, c):
+            deficit = xp.sum(xp.maximum(0.0, -mu), axis=-1)
+            free = m - deficit  # mass not needed to keep every I_i > 0
+            bound = b**2 / J  # m0 must exceed this so that I0 = J - m0 a0^2 > 0
+            m0 = free if N == 0 else 0.5 * (free + bound)
+            share = (free - m0) / max(N, 1)
+            m_i = xp.maximum(0.0, -mu) + share[..., None]
+            a0 = b / m0
+            fields = dict(m0=m0, I0=J - b * a0, a0=a0, m=m_i, I=c**2 * (mu + m_i), a=c, c=c)
+            return free, bound, fields
+
+        free, bound, fields = _derived(realise, red.b, red.mass, red.J, red.mu, red.c)
         if is_concrete(free, bound) and not np.all(np.asarray(bound) < np.asarray(free)):
             raise ValueError(
                 "Vehicle.from_reduced: no physical vehicle has these parameters: b**2/J must "
                 f"be < m - sum(max(0, -mu_i)), got b**2/J = {np.max(np.asarray(bound))} and "
                 f"m - sum(max(0, -mu_i)) = {np.min(np.asarray(free))}"
             )
-        m0 = free if N == 0 else 0.5 * (free + bound)
-        share = (free - m0) / max(N, 1)
-        m_i = jnp.maximum(0.0, -mu) + share[..., None]
-        a0 = b / m0
-        return cls(
-            m0=m0,
-            I0=J - b * a0,
-            a0=a0,
-            m=m_i,
-            I=c**2 * (mu + m_i),
-            a=c,
-            c=c,
-        )
+        return cls(**fields)

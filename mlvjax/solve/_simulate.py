@@ -22,7 +22,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 from .._batching import (
@@ -354,11 +354,22 @@ def _solve_batch(form, engine, batch, params, rotor, y0, shape, shared) -> Outco
         calls = tqdm(calls, desc="simulate", unit="call", total=n_calls)
     for i in calls:
         part = map_batched(
-            lambda x: take(x, slice(i * per_call, (i + 1) * per_call)), args, in_axes
+            lambda x: _on_mesh(take(x, slice(i * per_call, (i + 1) * per_call)), mesh),
+            args,
+            in_axes,
         )
         outs.append(_solve_chunked(form, engine, mesh, n_chunks, in_axes, part, shared, tape_bytes))
     out = outs[0] if n_calls == 1 else jax.tree.map(lambda *xs: _concatenate(xs), *outs)
     return reshape_batch(take(out, where), 1, tuple(shape))
+
+
+def _on_mesh(x, mesh):
+    """x split along its leading axis over the devices of ``mesh`` (None: x), from the
+    host where concrete: the sharded program then takes it as it is, where JAX would split
+    it in a compiled program of its own, once per shape."""
+    if mesh is None or not is_concrete(x):
+        return x
+    return jax.device_put(np.asarray(x), NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])))
 
 
 def _concatenate(xs):

@@ -8,6 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._batching import on_host
+from .._checks import is_concrete
 from ..model import theta_from_phi
 from ._forms import AbstractForm, WithPose
 
@@ -155,23 +157,22 @@ class Solution(eqx.Module):
     @property
     def v1(self) -> jax.Array:
         """Speed of the sleigh's wheel pair along its axis, shape (*batch, n_save)."""
-        return self.canonical[..., 0]
+        return on_host(lambda xp, c: c[..., 0], self.canonical)
 
     @property
     def omega(self) -> jax.Array:
         """Angular velocity of the sleigh, shape (*batch, n_save)."""
-        return self.canonical[..., 1]
+        return on_host(lambda xp, c: c[..., 1], self.canonical)
 
     @property
     def phi(self) -> jax.Array:
         """Trailer angles relative to the sleigh, shape (*batch, n_save, N)."""
-        return self.canonical[..., 2:]
+        return on_host(lambda xp, c: c[..., 2:], self.canonical)
 
     @property
     def theta(self) -> jax.Array:
         """theta_i of eq_theta_i, shape (*batch, n_save, N) (inf where unreached)."""
-        phi = self.phi
-        return mark_unreached(theta_from_phi(phi), jnp.isinf(phi))
+        return _theta(self.phi)
 
     def _pose(self, i: int) -> jax.Array:
         if not self.form.holds_pose:
@@ -202,7 +203,7 @@ class Solution(eqx.Module):
     @property
     def success(self) -> jax.Array:
         """Boolean array: which trajectories reached t1."""
-        return self.result == 0
+        return on_host(lambda xp, r: r == 0, self.result)
 
     def failures(self) -> dict[str, int]:
         """Number of failed trajectories by diffrax result name (empty when all succeeded)."""
@@ -211,8 +212,11 @@ class Solution(eqx.Module):
     def select_saves(self, index) -> "Solution":
         """The same solution with only the saves ``index`` (an index along the save axis)."""
         k = self.ts.ndim - 1  # batch axes come first
+        if isinstance(index, jax.Array) and is_concrete(index):
+            index = np.asarray(index)
         pick = (slice(None),) * k + (index,)
-        return eqx.tree_at(lambda s: (s.ts, s.ys), self, (self.ts[pick], self.ys[pick]))
+        saves = on_host(lambda xp, ts, ys: (ts[pick], ys[pick]), self.ts, self.ys)
+        return eqx.tree_at(lambda s: (s.ts, s.ys), self, saves)
 
     def to_xarray(self):
         """The solution as a labelled ``xarray.Dataset``.
@@ -305,6 +309,12 @@ def _per_trajectory(fn, ys, params):
     for _ in range(ys.ndim - 2):
         fn = jax.vmap(fn)
     return fn(ys, params)
+
+
+@jax.jit
+def _theta(phi):
+    """``Solution.theta`` in one program."""
+    return mark_unreached(theta_from_phi(phi), jnp.isinf(phi))
 
 
 @eqx.filter_jit
