@@ -140,7 +140,8 @@ def test_dopri5_runs_on_the_engine():
 
 def test_sorting_and_chunking_do_not_change_results():
     """The engine sorts a batch by initial speed before chunking: a permuted batch gives the
-    permuted answers, and another chunk size the same answers (lanes are independent)."""
+    permuted answers, and another chunk size in two calls the same answers (lanes are
+    independent; the last call padded)."""
     vehicle, rotor = fig7_vehicle(), fig7_rotor()
     y0 = random_states(200, seed=7, v_max=10.0)
     perm = np.random.default_rng(0).permutation(200)
@@ -150,7 +151,9 @@ def test_sorting_and_chunking_do_not_change_results():
         rotor,
         y0[perm],
         40.0,
-        batch=mlvjax.BatchSettings(engine=mlvjax.EnsembleEngine(chunk_size=48)),
+        batch=mlvjax.BatchSettings(
+            engine=mlvjax.EnsembleEngine(chunk_size=48), max_batch_per_call=100
+        ),
     )
     np.testing.assert_allclose(np.asarray(a.ys)[perm], np.asarray(b.ys), rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(np.asarray(a.num_steps)[perm], np.asarray(b.num_steps))
@@ -278,15 +281,16 @@ def test_gradient_through_saves():
     # jitted: eagerly, each call would compile its while loops again, and every operation
     # around them as a program of its own
     g_ab, g_y0 = jax.jit(jax.grad(loss, argnums=(0, 1)))(ab, y0)
-    np.testing.assert_array_equal(
-        jax.jit(
-            lambda ab, y0: (
-                _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys
-            )
-        )(ab, y0),
-        jax.jit(lanes)(ab, y0),
+    saved = jax.jit(
+        lambda ab, y0: (
+            _ensemble.solve_final(vf, settings, (ab,), (0,), y0, 0.0, 30.0, saveat=saves).ys
+        )
     )
-    value = jax.jit(loss)
+    np.testing.assert_array_equal(saved(ab, y0), jax.jit(lanes)(ab, y0))
+
+    def value(ab):  # the loss, from the saves' program
+        return np.sum(np.asarray(weights) * np.asarray(saved(ab, y0)) ** 2)
+
     tangent = jax.jit(lambda ab, y0, e_ab, e_y0: jax.jvp(forward_loss, (ab, y0), (e_ab, e_y0))[1])
     h, no_ab, no_y0 = 1e-6, jnp.zeros_like(ab), jnp.zeros_like(y0)
     for i, j in ((0, 0), (1, 1), (2, 0)):

@@ -65,9 +65,12 @@ SCRIPT = textwrap.dedent(
 )
 
 
-# the gradients' two compiles are most of the time: compared in the slow run (the default
-# run keeps the forward solves and the check that the gradient has no collective)
-@pytest.mark.parametrize("gradients", [False, pytest.param(True, marks=pytest.mark.slow)])
+# a subprocess of four devices compiling four solves (about 25 s): the slow run; the default
+# run checks a sharded solve against one device (test_reliability's scan resumed on one
+# device), under jit (test_transformations), in chunks and calls (test_ensemble's sorting
+# and chunking) and that a sharded gradient has no collective (test_transformations)
+@pytest.mark.slow
+@pytest.mark.parametrize("gradients", [False, True])
 def test_sharded_and_chunked_equal_unsharded(gradients):
     env = dict(os.environ, MLVJAX_CPU_DEVICES="4")
     proc = subprocess.run(

@@ -33,6 +33,23 @@ def test_jit_and_vmap_take_the_engine_of_a_plain_call():
     np.testing.assert_allclose(np.asarray(mapped), np.asarray(plain.ys), rtol=1e-12, atol=1e-12)
 
 
+def test_a_sharded_gradient_has_no_collective():
+    """jax.grad of a batch over the devices traces the sharded program (shard_map), and the
+    shared vehicle's and rotor's cotangents are summed outside it: no psum, a rendezvous of
+    all devices that XLA's CPU runtime aborts after 40 s when one device's backward pass
+    runs that much longer (tests/test_sharding.py checks the gradient's values on 4
+    devices, in the slow run)."""
+    if len(jax.devices()) < 2:
+        pytest.skip("one JAX device")
+    y0 = random_states(4, 5, v_max=3.0)
+
+    def total(vehicle, rotor):
+        return jnp.sum(mlvjax.simulate(vehicle, rotor, y0, 2.0).v1[..., -1])
+
+    jaxpr = str(jax.make_jaxpr(jax.grad(total, argnums=(0, 1)))(fig7_vehicle(), fig7_rotor()))
+    assert "shard_map" in jaxpr and "psum" not in jaxpr
+
+
 def _problem(name):
     """(vehicle, rotor, y0, t1, form, kinematics, saveat) of a small solve of each form."""
     ts = np.linspace(0.0, 4.0, 5)
