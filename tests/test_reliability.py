@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import mlvjax
 from mlvjax.app import cli, config
-from mlvjax.design import CubeRate, FourierWaveform, MotorLimits, maximize, speed_objective
+from mlvjax.design import FourierWaveform, MotorLimits, maximize, speed_objective
 from mlvjax.model.presets import fig7_initial, fig7_rotor, fig7_vehicle
 from mlvjax.scan import Grid, open_scan, scan
 
@@ -391,14 +391,14 @@ def test_gradient_through_a_failed_solve_is_not_finite():
 
 @functools.cache
 def _objective(v1=50.0, T=4 * np.pi, n=4):
-    """(objective, raw parameters) of a small rotor problem; one function object per
-    problem, so that the tests optimising the same one share its compiled gradient."""
+    """(objective, raw parameters) of a small rotor problem (the final speed: one solve to
+    differentiate); one function object per problem, so that the tests optimising the same
+    one share its compiled gradient."""
     waveform = FourierWaveform(2 * np.pi, MotorLimits(1.0), n)
     y0 = jnp.array([v1, 0.0, 0.0, 0.0])
 
     def fn(raw):
-        rotor = waveform.rotor(raw)
-        return speed_objective(fig7_vehicle(), rotor, y0, T, measure=CubeRate((2 * np.pi, T)))
+        return speed_objective(fig7_vehicle(), waveform.rotor(raw), y0, T)
 
     return fn, waveform.sinusoid()
 
@@ -463,7 +463,7 @@ def test_ctrl_c_during_optimize_exits_130_and_keeps_the_steps(tmp_path, monkeypa
     cfg.write_text(
         "[initial]\nv1 = [100.0]\n[motor]\ntau_max = 2.0\nk_max = 1.5\n"
         "[waveform]\nfamily = 'piecewise_linear'\nnodes = 4\n"
-        "[objective]\nT = 12.566370614359172\nwindow = [6.283185307179586, 12.566370614359172]\n"
+        "[objective]\nkind = 'final_speed'\nT = 12.566370614359172\n"
         "[optimizer]\nsteps = 5\n"
     )
     args = ["optimize", "--config", str(cfg), "--out", str(tmp_path), "--quiet"]
