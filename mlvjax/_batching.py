@@ -95,10 +95,11 @@ def reshape_batch(tree: Any, old_ndim: int, new_shape: tuple[int, ...]) -> Any:
 
 
 def on_host(fn, *args):
-    """``fn(xp, *args)``: on the host with numpy (``xp = np``) where every arg is concrete,
-    its arrays then put on the default device, else with ``jax.numpy``. Each eager JAX
-    operation compiles a program once per shape; the host's compile nothing, and give
-    JAX's eager values bit for bit (the same IEEE operations in the same order)."""
+    """``fn(xp, *args)``: on the host with numpy (``xp = np``) where every arg is concrete
+    (fn closes over no traced value), its arrays then put on the default device, else with
+    ``jax.numpy``. Each eager JAX operation compiles a program once per shape; the host's
+    compile nothing, and give JAX's eager values bit for bit (the same IEEE operations in
+    the same order)."""
     if not is_concrete(args):
         return fn(jnp, *args)
     out = fn(np, *jax.tree.map(np.asarray, args))

@@ -363,3 +363,8 @@ def test_select_saves(fig7):
     part = sol.select_saves(slice(4, None))
     assert part.ys.shape == (2, 7, 4) and float(part.ts[0, 0]) == ts[4]
     np.testing.assert_array_equal(part.v1, sol.v1[:, 4:])
+    # an index array, concrete (on the host) or traced (in the jitted program), alike
+    index = jnp.asarray([1, 3])
+    np.testing.assert_array_equal(sol.select_saves(index).ys, sol.ys[:, [1, 3]])
+    traced = jax.jit(lambda i: sol.select_saves(i).ys)(index)
+    np.testing.assert_array_equal(traced, sol.ys[:, [1, 3]])

@@ -215,7 +215,10 @@ class Solution(eqx.Module):
         if isinstance(index, jax.Array) and is_concrete(index):
             index = np.asarray(index)
         pick = (slice(None),) * k + (index,)
-        saves = on_host(lambda xp, ts, ys: (ts[pick], ys[pick]), self.ts, self.ys)
+        if is_concrete(index):
+            saves = on_host(lambda xp, ts, ys: (ts[pick], ys[pick]), self.ts, self.ys)
+        else:  # a traced index (under jit): the saves picked in the traced program
+            saves = (self.ts[pick], self.ys[pick])
         return eqx.tree_at(lambda s: (s.ts, s.ys), self, saves)
 
     def to_xarray(self):
