@@ -31,6 +31,7 @@ from .._batching import (
     broadcast_to,
     map_batched,
     merge_batched,
+    on_host,
     reshape_batch,
     split_batched,
     take,
@@ -373,10 +374,8 @@ def _on_mesh(x, mesh):
 
 
 def _concatenate(xs):
-    """The calls' results joined, on the host where concrete (see ``take``)."""
-    if is_concrete(xs):
-        return jax.device_put(np.concatenate([np.asarray(x) for x in xs]))
-    return jnp.concatenate(xs)
+    """The calls' results joined, on the host where concrete (``on_host``)."""
+    return on_host(lambda xp, xs: xp.concatenate(xs), xs)
 
 
 def _placement(n_total, n_padded, chunk, n_dev, n_chunks, order=None):
