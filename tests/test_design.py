@@ -254,6 +254,23 @@ def test_maximize_takes_any_optax_transformation_lbfgs_included():
     np.testing.assert_allclose(np.asarray(chained.params), np.asarray(target), atol=1e-6)
 
 
+def test_an_lbfgs_step_compiles_once():
+    """optax's L-BFGS starts from a state with weakly typed scalars and returns strongly
+    typed ones: maximize's step is traced for the first step only, not again at the second."""
+    traces = []
+
+    def fn(x):
+        traces.append(None)  # runs while JAX traces the objective
+        return -jnp.sum((x - 2.0) ** 2), {}
+
+    counts = []
+    for steps in (1, 5):
+        traces.clear()
+        maximize(fn, jnp.zeros(2), optimizer=optax.lbfgs(), steps=steps, tol=0.0, progress=False)
+        counts.append(len(traces))
+    assert counts[0] > 0 and counts[1] == counts[0]
+
+
 def test_vehicle_design_stays_in_bounds_and_keeps_the_mass():
     base = fig7_vehicle()
     design = VehicleDesign(

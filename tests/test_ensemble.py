@@ -373,6 +373,37 @@ def test_hold_changes_no_value_and_no_derivative():
     )
 
 
+def test_the_clip_floor_is_diffrax_s_chain_of_prevbefore():
+    """The engine clips a step's end to t1 above the floor diffrax computes by 100 calls of
+    equinox's prevbefore; its closed form gives the same floor bit for bit: over the whole
+    exponent range, both signs, and where the chain is irregular (zero, subnormals, which
+    prevbefore flushes, the smallest normals and the largest finite floats)."""
+    from mlvjax.solve._ensemble import _prevbefore_chain, _t1_clip_floor
+
+    fi = np.finfo(np.float64)
+    near = [fi.tiny, fi.max, 5e-324, 1e-310]
+    bits = [
+        np.float64(x).view(np.int64) + k
+        for x in near
+        for k in (-150, -100, -99, -1, 0, 1, 99, 100, 101)
+    ]
+    edges = [
+        np.int64(b).view(np.float64) for b in bits if 0 <= b < np.float64(np.inf).view(np.int64)
+    ]
+    rng = np.random.default_rng(0)
+    drawn = rng.uniform(0.5, 1.0, 400) * 2.0 ** rng.integers(-1074, 1024, 400)
+    t1 = np.concatenate([[0.0, 1.0, 200.0, np.inf], edges, drawn])
+    t1 = jnp.asarray(np.concatenate([t1, -t1]))
+    floor = np.asarray(jax.jit(jax.vmap(_t1_clip_floor))(t1))
+    chain = np.asarray(jax.jit(jax.vmap(_prevbefore_chain))(t1))
+    np.testing.assert_array_equal(floor.view(np.int64), chain.view(np.int64))
+    one, one_chain = jax.jit(_t1_clip_floor), jax.jit(_prevbefore_chain)  # lax.cond, unbatched
+    for x in (200.0, -3.5, 0.0, fi.tiny, 1e-310, fi.max):
+        assert np.asarray(one(x)).view(np.int64) == np.asarray(one_chain(x)).view(np.int64)
+    assert float(one(200.0)) == 200.0 - 100 * np.spacing(200.0)
+    assert float(one(200.0)) == 200.0 - 100 * np.spacing(200.0)
+
+
 @pytest.mark.slow
 def test_discrete_adjoint_matches_diffrax_and_central_differences():
     """jax.grad of a function of simulate's final states by default runs the

@@ -1,6 +1,8 @@
 """Inertial motion: energy-level form, Proposition 1, invariant manifolds, separatrices,
 U-turns."""
 
+import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -161,13 +163,17 @@ def test_heteroclinic_connections_for_N_2():
     assert {s.target for s in seps} - {"Sigma_+^(pi,0)", "Sigma_+^(0,pi)"} == {"Sigma_+^(0,0)"}
 
 
-def test_u_turn_of_the_chaplygin_sleigh_at_its_known_time():
-    """N = 0: v1 = V tanh(bVt/J + c0) vanishes at t = -c0 J / (b V)."""
+def test_u_turn_of_the_chaplygin_sleigh_at_its_known_time(caplog):
+    """N = 0: v1 = V tanh(bVt/J + c0) vanishes at t = -c0 J / (b V). The search to the
+    event and the step past it are one program."""
     v = mlvjax.Vehicle(m0=1.3, I0=0.8, a0=0.6)
     b, m, J = float(v.b), float(v.mass), float(v.J)
     y0 = np.array([-0.7, 1.1])
     V = np.sqrt((m * y0[0] ** 2 + J * y0[1] ** 2) / m)
-    turns = analysis.u_turns(v, ZERO, y0, 20.0)
+    with jax.log_compiles(), caplog.at_level(logging.WARNING, logger="jax"):
+        turns = analysis.u_turns(v, ZERO, y0, 20.0)
+    compiled = [r.getMessage() for r in caplog.records]
+    assert sum("XLA compilation of jit(_solve_to_event)" in m for m in compiled) == 1
     assert turns.complete and turns.result == 0
     assert len(turns.times[0]) == 1
     assert turns.times[0][0] == pytest.approx(-np.arctanh(y0[0] / V) * J / (b * V), abs=1e-9)

@@ -337,13 +337,15 @@ def maximize(
     optimizer = adam_cosine(steps=steps) if optimizer is None else optimizer
     if not isinstance(optimizer, optax.GradientTransformation):
         raise ValueError(f"optimizer must be an optax GradientTransformation, got {optimizer!r}")
-    # numpy arrays, as every later step's parameters are (see below): a weakly typed start
-    # (Python numbers, jnp.full(n, 0.0)) would compile the gradient once for itself and
-    # again for the updated, strongly typed parameters
-    params0 = jax.tree_util.tree_map(
-        lambda x: np.asarray(x) if eqx.is_array_like(x) else x, params0
-    )
-    opt_state0 = optimizer.init(params0)
+
+    # numpy arrays, as every later step's parameters and state are (see below): a weakly
+    # typed start (Python numbers, jnp.full(n, 0.0); optax's L-BFGS state) would compile
+    # the step once for itself and again for the updated, strongly typed values
+    def as_numpy(tree):
+        return jax.tree_util.tree_map(lambda x: np.asarray(x) if eqx.is_array_like(x) else x, tree)
+
+    params0 = as_numpy(params0)
+    opt_state0 = as_numpy(optimizer.init(params0))
     step_fn = _step_function(objective, optimizer, opt_state0, gradient)
     store = _Checkpoint(
         checkpoint,

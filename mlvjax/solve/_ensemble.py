@@ -104,12 +104,33 @@ def _weighted(fs, weights):
     return out
 
 
+_CLIP_ULPS = 100  # diffrax rounds a step's end to t1 above t1 less this many ulp
+_TINY_BITS = int(np.float64(np.finfo(np.float64).tiny).view(np.int64))
+_INF_BITS = int(np.float64(np.inf).view(np.int64))
+
+
+def _prevbefore_chain(t1):
+    """equinox's ``prevbefore`` applied _CLIP_ULPS times, as diffrax computes the floor."""
+    return jax.lax.fori_loop(0, _CLIP_ULPS, lambda _, x: eqxi.prevbefore(x), t1)
+
+
 def _t1_clip_floor(t1):
-    """t1 less 100 ulp, where diffrax rounds a step's end to t1."""
-    floor = t1
-    for _ in range(100):
-        floor = eqxi.prevbefore(floor)
-    return floor
+    """t1 less 100 ulp, where diffrax rounds a step's end to t1: diffrax's chain of 100
+    ``prevbefore`` calls, in closed form. Where every float on the way is normal and finite
+    (|t1| at least 100 floats above the smallest normal and below infinity) each call steps
+    the bits of t1 by one, so the floor is 100 steps toward -inf at once; elsewhere (zero, denormals, which prevbefore flushes,
+    and the ends of the range) the chain itself. Unrolled, the chain would be some 1,500
+    operations of every solve program, a third of a small one's compile time."""
+    t1 = jax.lax.stop_gradient(t1)  # the floor is only compared against
+    bits = jax.lax.bitcast_convert_type(t1, jnp.int64)
+    mag = bits & np.int64(2**63 - 1)
+    normal = (mag >= _TINY_BITS + _CLIP_ULPS) & (mag <= _INF_BITS - _CLIP_ULPS)
+
+    def stepped(t1):  # toward -inf: a positive t1's bits down, a negative one's up
+        step = jnp.where(bits < 0, _CLIP_ULPS, -_CLIP_ULPS).astype(jnp.int64)
+        return jax.lax.bitcast_convert_type(bits + step, t1.dtype)
+
+    return jax.lax.cond(normal, stepped, _prevbefore_chain, t1)
 
 
 class _Lockstep:

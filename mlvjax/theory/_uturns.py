@@ -70,6 +70,12 @@ def _solve_to_event(settings: SolverSettings, params, rotor, y0, t0, t1, armed, 
     return t_end[-1], y_end[-1], result_code(sol.result), path_t, path_y
 
 
+def _time(t: float) -> jax.Array:
+    """t as the float64 array an event's time is (not weakly typed): one program for every
+    segment's solve."""
+    return jnp.asarray(t, dtype=jnp.float64)
+
+
 @dataclass(frozen=True)
 class UTurns:
     """What ``u_turns`` returns.
@@ -161,7 +167,7 @@ def u_turns(
     path_t, path_y = [], []
     for _ in range(max_events):
         t_e, y_e, result, seg_t, seg_y = _solve_to_event(
-            settings, params, rotor, y, jnp.asarray(t), jnp.asarray(t_end_all), armed, n_save
+            settings, params, rotor, y, _time(t), _time(t_end_all), armed, n_save
         )
         keep = np.isfinite(np.asarray(seg_t)) & (np.asarray(seg_t) <= float(t_e))
         path_t.append(np.asarray(seg_t)[keep])
@@ -176,8 +182,9 @@ def u_turns(
             rotor,
             y_e,
             t_e,
-            jnp.asarray(min(float(t_e) + dead, t_end_all)),
+            _time(min(float(t_e) + dead, t_end_all)),
             disarmed,
+            n_save,  # unused saves: the same program as the search's
         )
         t = float(t_d)
         new_signs = np.sign(np.asarray(platform_speeds(y, params)))
