@@ -6,9 +6,9 @@ value inside each of them, unless the value ends in an operation it counts as ex
 division is one; dividing by a 1 that XLA cannot fold away (it comes out of an
 ``optimization_barrier``) changes no bit of a normal value (subnormals XLA's CPU runtime
 flushes to zero in all its arithmetic) and makes XLA materialise it once. Measured uses:
-the Fourier rotor's harmonic bases (``model._rotor``), the stages of a Runge-Kutta step in
-the ensemble engine's discrete adjoint and the tape entries it reads for that step
-(``solve._ensemble``).
+the Fourier rotor's harmonic bases (``model._rotor``), sin and cos in the derivative rule of
+``sincos`` (``model._trig``), the stages of a Runge-Kutta step in the ensemble engine's
+discrete adjoint and the tape entries it reads for that step (``solve._ensemble``).
 """
 
 import jax

@@ -15,6 +15,8 @@ time by its period first, and the model's angles stay within a few turns.
 import jax
 import jax.numpy as jnp
 
+from .._hold import hold
+
 # fdlibm's e_rem_pio2.c: pi/2 = PIO2_1 + PIO2_2 + PIO2_3 + ..., each of 33 bits
 _TWO_OVER_PI = 6.36619772367581382433e-01
 _PIO2_1 = 1.57079632673412561417e00
@@ -73,7 +75,11 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
 @jax.jit
 def _sincos_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
-    s, c = sincos(x)
+    # held: the variational equations' Jacobian-vector products (TangentForm) each read s
+    # and c, which XLA's CPU runtime would otherwise recompute inside every kernel that
+    # consumes them (4.6x the sincos of a 4-tangent solve; held, it runs about a fifth
+    # faster and its program is a third smaller)
+    s, c = hold(*sincos(x))
     return (s, c), (c * dx, -s * dx)
 
 
