@@ -401,7 +401,6 @@ def test_the_clip_floor_is_diffrax_s_chain_of_prevbefore():
     for x in (200.0, -3.5, 0.0, fi.tiny, 1e-310, fi.max):
         assert np.asarray(one(x)).view(np.int64) == np.asarray(one_chain(x)).view(np.int64)
     assert float(one(200.0)) == 200.0 - 100 * np.spacing(200.0)
-    assert float(one(200.0)) == 200.0 - 100 * np.spacing(200.0)
 
 
 @pytest.mark.slow

@@ -118,9 +118,10 @@ def _t1_clip_floor(t1):
     """t1 less 100 ulp, where diffrax rounds a step's end to t1: diffrax's chain of 100
     ``prevbefore`` calls, in closed form. Where every float on the way is normal and finite
     (|t1| at least 100 floats above the smallest normal and below infinity) each call steps
-    the bits of t1 by one, so the floor is 100 steps toward -inf at once; elsewhere (zero, denormals, which prevbefore flushes,
-    and the ends of the range) the chain itself. Unrolled, the chain would be some 1,500
-    operations of every solve program, a third of a small one's compile time."""
+    the bits of t1 by one, so the floor is 100 steps toward -inf at once; elsewhere (zero,
+    subnormals, which prevbefore flushes, and the ends of the range) the chain itself.
+    Unrolled, the chain would be some 1,500 operations of every solve program, a third of
+    a small one's compile time."""
     t1 = jax.lax.stop_gradient(t1)  # the floor is only compared against
     bits = jax.lax.bitcast_convert_type(t1, jnp.int64)
     mag = bits & np.int64(2**63 - 1)
