@@ -43,6 +43,20 @@ def best_of(fn, repeat):
     return min(times), out
 
 
+def interleaved(fns: dict, rounds: int) -> dict:
+    """{name: (best time, last output)} of callables timed in turn, round after round: a
+    slow spell of a noisy machine then falls on all of them alike instead of on one, and
+    the ratios between them, which the benchmarks report, hold."""
+    times: dict = {name: [] for name in fns}
+    outs: dict = {}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            outs[name] = fn()
+            times[name].append(time.perf_counter() - t)
+    return {name: (min(times[name]), outs[name]) for name in fns}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=4096, help="number of trajectories")

@@ -10,11 +10,14 @@
 (c) the gradient of the final speed with respect to 32 Fourier coefficients, batch 256,
     T = 200, by plain ``jax.grad`` (default settings), inside ``jax.jit(jax.value_and_grad)``
     in an optax loop, through 50 saves, by a named engine, diffrax and forward mode, over
-    the forward solve; the default gradient's cold compile;
+    the forward solve; the default gradient's cold compile (the median of three fresh
+    processes);
 (d) N = 1, 2, 4, 8, 16, 32 at batch 1024: cost per step against N;
 (e) batch sizes 256 to 65536: time per trajectory and peak memory;
 (f) compile time cold and from JAX's persistent compilation cache (fresh processes).
-Every ratio is against a baseline run in the same process (these machines are noisy).
+Every ratio is against a baseline run in the same process (these machines are noisy); in
+(a) and (c) the callables compared are timed in turn, round after round, each at its best
+(``core_batch.interleaved``), so that a slow spell falls on all of them alike.
 --quick: smaller sizes (t1 1e4 for (b), batches to 16384 for (e)), for a check of the script.
 """
 
@@ -39,7 +42,7 @@ from mlvjax.model.presets import fig7_initial, fig7_rotor, fig7_vehicle, random_
 
 sys.path.insert(0, os.path.dirname(__file__))
 import numba_baseline  # noqa: E402
-from core_batch import best_of, initial_conditions  # noqa: E402
+from core_batch import best_of, initial_conditions, interleaved  # noqa: E402
 
 P = 2 * math.pi
 ROWS: list[dict] = []
@@ -74,7 +77,6 @@ def standard_batch(n, repeat):
         return float(np.max(np.abs(y[:32] - ref) / (1e-10 + np.abs(ref))))
 
     numba_baseline.solve(vehicle, rotor, y0[:4], 1.0)
-    t_nb, (y_nb, _, _) = best_of(lambda: numba_baseline.solve(vehicle, rotor, y0, 200.0), repeat)
 
     def run():
         return jax.block_until_ready(mlvjax.simulate(vehicle, rotor, y0, 200.0))
@@ -82,7 +84,17 @@ def standard_batch(n, repeat):
     start = time.perf_counter()
     run()
     first = time.perf_counter() - start
-    t_mx, sol = best_of(run, repeat)
+    jitted = jax.jit(lambda y: mlvjax.simulate(vehicle, rotor, y, 200.0).ys)
+    jax.block_until_ready(jitted(y0))
+    timed = interleaved(
+        {
+            "numba": lambda: numba_baseline.solve(vehicle, rotor, y0, 200.0),
+            "plain": run,
+            "jit": lambda: jax.block_until_ready(jitted(y0)),
+        },
+        repeat,
+    )
+    (t_nb, (y_nb, _, _)), (t_mx, sol), (t_jit, _) = timed.values()
     ratio = t_nb / t_mx
     row("(a) numba DP5(4) prange, 4096 trajectories", f"{n / t_nb:.0f} traj/s, err {err(y_nb):.1e}")
     row(
@@ -92,9 +104,6 @@ def standard_batch(n, repeat):
         ratio >= 4.0,
         f"{ratio:.2f}x numba",
     )
-    jitted = jax.jit(lambda y: mlvjax.simulate(vehicle, rotor, y, 200.0).ys)
-    jax.block_until_ready(jitted(y0))
-    t_jit, _ = best_of(lambda: jax.block_until_ready(jitted(y0)), repeat)
     row(
         "(a) the same under jax.jit, default settings",
         f"{n / t_jit:.0f} traj/s = {t_jit / t_mx:.2f}x plain",
@@ -169,7 +178,7 @@ def long_horizon(t1_long, batch):
     return out
 
 
-def gradient(batch, steps=20):
+def gradient(batch, steps=20, rounds=5):
     """The gradient targets, on the path JAX users write: plain ``jax.grad`` and ``jax.jit``
     with default settings (the ensemble engine's discrete adjoint), against the forward
     solve, an explicitly named engine and diffrax's reverse mode."""
@@ -206,38 +215,10 @@ def gradient(batch, steps=20):
         jax.block_until_ready(fn())
         return best_of(lambda: jax.block_until_ready(fn()), repeat)
 
-    t_fwd, _ = timed(lambda: total(coef))
     fwd_jit = jax.jit(total)
-    t_fwd_jit, _ = timed(lambda: fwd_jit(coef))
-    row(f"(c) forward solve, batch {batch}, T = 200: plain", f"{t_fwd:.2f} s")
-    row(
-        "(c) the same under jax.jit",
-        f"{t_fwd_jit:.2f} s = {t_fwd_jit / t_fwd:.2f}x plain",
-        "<= 1.1x plain",
-        t_fwd_jit / t_fwd <= 1.1,
-    )
     grad = jax.grad(total)
-    t_rev, g_rev = timed(lambda: grad(coef))
-    row(
-        "(c) jax.grad, 32 coefficients, default settings",
-        f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
-        "<= 3x forward",
-        t_rev / t_fwd <= 3,
-        "the ensemble engine's discrete adjoint, sharded",
-    )
     named = jax.grad(lambda c: total(c, engine=mlvjax.EnsembleEngine()))
-    t_named, _ = timed(lambda: named(coef))
-    row(
-        "(c) the same, EnsembleEngine() named",
-        f"{t_named:.2f} s",
-        note=f"default / named {t_rev / t_named:.2f}x (target <= 1.1x)",
-    )
-    row(
-        "(c) default gradient within 1.1x of the named engine's",
-        f"{t_rev / t_named:.2f}x",
-        "<= 1.1x",
-        t_rev / t_named <= 1.1,
-    )
+    fit_grad = jax.grad(fit)
 
     # a learning rate small enough that the waveform, and so the solve's steps, stay those
     # the gradient alone was timed at: the loop's own cost, not a harder problem's
@@ -249,27 +230,66 @@ def gradient(batch, steps=20):
         updates, state = optimiser.update(-g, state)  # ascent on the final speed
         return optax.apply_updates(c, updates), state, value
 
-    # two warm-up steps: the first compiles for coef as given, the second again for the
-    # parameters as the first returns them, replicated over the devices (docs/sharp-bits.md)
-    c, state = coef, optimiser.init(coef)
-    for _ in range(2):
-        c, state, value = step(c, state)
-    jax.block_until_ready(value)
-    start = time.perf_counter()
-    for _ in range(steps):
-        c, state, value = step(c, state)
-    jax.block_until_ready(value)
-    per_step = (time.perf_counter() - start) / steps
+    loop = {"c": coef, "state": optimiser.init(coef)}
+    per_round = max(1, steps // rounds)
+
+    def optax_steps(n=per_round):
+        for _ in range(n):
+            loop["c"], loop["state"], value = step(loop["c"], loop["state"])
+        return jax.block_until_ready(value)
+
+    calls = {
+        "fwd": lambda: total(coef),
+        "fwd_jit": lambda: fwd_jit(coef),
+        "rev": lambda: grad(coef),
+        "named": lambda: named(coef),
+        "optax": optax_steps,
+        "fit_fwd": lambda: fit(coef),
+        "fit": lambda: fit_grad(coef),
+    }
+    # compiled first; the optax loop twice: for coef as given, then again for the
+    # parameters as its first step returns them, replicated over the devices
+    # (docs/sharp-bits.md)
+    for name, fn in calls.items():
+        jax.block_until_ready(fn(2) if name == "optax" else fn())
+    best = interleaved(
+        {k: lambda fn=fn: jax.block_until_ready(fn()) for k, fn in calls.items()}, rounds
+    )
+    t_fwd, t_fwd_jit, t_named = (best[k][0] for k in ("fwd", "fwd_jit", "named"))
+    t_rev, g_rev = best["rev"]
+    per_step = best["optax"][0] / per_round
+    t_fit_fwd, t_fit = best["fit_fwd"][0], best["fit"][0]
+    row(f"(c) forward solve, batch {batch}, T = 200: plain", f"{t_fwd:.2f} s")
     row(
-        f"(c) jit(value_and_grad) in an optax loop, {steps} steps",
+        "(c) the same under jax.jit",
+        f"{t_fwd_jit:.2f} s = {t_fwd_jit / t_fwd:.2f}x plain",
+        "<= 1.1x plain",
+        t_fwd_jit / t_fwd <= 1.1,
+    )
+    row(
+        "(c) jax.grad, 32 coefficients, default settings",
+        f"{t_rev:.2f} s = {t_rev / t_fwd:.1f}x fwd",
+        "<= 3x forward",
+        t_rev / t_fwd <= 3,
+        "the ensemble engine's discrete adjoint, sharded",
+    )
+    row(
+        "(c) the same, EnsembleEngine() named",
+        f"{t_named:.2f} s",
+        note=f"default / named {t_rev / t_named:.2f}x (target <= 1.1x)",
+    )
+    row(
+        "(c) default gradient within 1.1x of the named engine's",
+        f"{t_rev / t_named:.2f}x",
+        "<= 1.1x",
+        t_rev / t_named <= 1.1,
+    )
+    row(
+        f"(c) jit(value_and_grad) in an optax loop, {per_round * rounds} steps",
         f"{per_step:.2f} s/step = {per_step / t_rev:.2f}x grad",
         "<= 1.2x grad",
         per_step / t_rev <= 1.2,
     )
-
-    t_fit_fwd, _ = timed(lambda: fit(coef))
-    fit_grad = jax.grad(fit)
-    t_fit, _ = timed(lambda: fit_grad(coef))
     row(
         "(c) jax.grad through 50 saves in [20, 200] (t^(-1/3) v1 fit)",
         f"{t_fit:.2f} s = {t_fit / t_fit_fwd:.1f}x fwd",
@@ -294,12 +314,22 @@ def gradient(batch, steps=20):
         f"{t_fm:.2f} s = {t_fm / t_fwd:.1f}x fwd",
         note=f"modes agree to {agree:.1e}",
     )
-    cold = float(
-        subprocess.run(
-            [sys.executable, "-c", COMPILE_GRADIENT], capture_output=True, text=True, check=True
-        ).stdout.split()[-1]
+    colds = sorted(
+        float(
+            subprocess.run(
+                [sys.executable, "-c", COMPILE_GRADIENT], capture_output=True, text=True, check=True
+            ).stdout.split()[-1]
+        )
+        for _ in range(3)
     )
-    row("(c) compile of the default gradient, cold", f"{cold:.2f} s", "<= 10 s", cold <= 10)
+    cold = colds[1]
+    row(
+        "(c) compile of the default gradient, cold: median of 3",
+        f"{cold:.2f} s ({colds[0]:.1f}-{colds[-1]:.1f} s)",
+        "<= 10 s",
+        cold <= 10,
+        "each in a fresh process",
+    )
     return {
         "forward_s": t_fwd,
         "forward_jit_s": t_fwd_jit,
