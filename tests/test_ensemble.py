@@ -302,6 +302,57 @@ def test_gradient_through_saves():
     assert float(g_y0[1, 0]) == pytest.approx(float(tangent(ab, y0, no_ab, e)), rel=1e-8)
 
 
+def test_a_driven_field_takes_its_drive_once_a_step():
+    """A vector field whose last argument enters through a function of time alone (a rotor
+    through k'(t): ``Driven``) is solved with the drive evaluated at a step's stage times in
+    one operation: the same solution as the field evaluated stage by stage, from a program
+    with the drive's code once in its loop instead of once a stage (a forced oscillator
+    driven by a 12-harmonic Fourier series, lanes with their own a, b)."""
+    from mlvjax.solve import _ensemble
+
+    def drive(t, rotor):
+        return rotor.kdot(t)
+
+    def rates(d, y, ab):
+        return jnp.stack([y[1], -ab[:, 0] * y[0] - ab[:, 1] * y[1] + d])
+
+    driven = _ensemble.Driven(drive, rates)
+    rotor = mlvjax.FourierRotor(2.0, cos=jnp.linspace(0.1, 1.2, 12), sin=jnp.linspace(1.0, 0.1, 12))
+    ab = jnp.asarray([[4.0, 0.1], [9.0, 0.3], [1.0, 0.05]])
+    y0 = jnp.asarray([[1.0, 0.0], [0.0, 2.0], [0.5, 0.5]])
+    settings = mlvjax.SolverSettings(rtol=1e-10, atol=1e-12)
+    saves = diffrax.SaveAt(ts=jnp.linspace(0.0, 10.0, 6))
+
+    def lane(t, y, ab, rotor):  # one lane's field, for the first step
+        return jnp.stack([y[1], -ab[0] * y[0] - ab[1] * y[1] + rotor.kdot(t)])
+
+    def solve(rows):
+        def run(ab, y0):
+            out = _ensemble.solve_lanes(
+                lane, settings, (ab, rotor), (0, None), y0, 0.0, 10.0, saves, rows_vf=rows
+            )
+            return out.ys, out.num_steps
+
+        return run
+
+    stagewise = lambda t, y, ab, rotor: driven(t, y, ab, rotor)  # noqa: E731
+    (ys_d, n_d), (ys_s, n_s) = (jax.jit(solve(rows))(ab, y0) for rows in (driven, stagewise))
+    np.testing.assert_array_equal(np.asarray(n_d), np.asarray(n_s))
+    # the drive in one operation rounds apart from the drive in each stage
+    np.testing.assert_allclose(np.asarray(ys_d), np.asarray(ys_s), rtol=1e-9, atol=1e-9)
+
+    def size(rows):  # the equations of the solve's jaxpr, nested ones included
+        def count(jaxpr):
+            return sum(
+                1 + sum(count(j) for j in jax.extend.core.jaxprs_in_params(e.params))
+                for e in jaxpr.eqns
+            )
+
+        return count(jax.make_jaxpr(solve(rows))(ab, y0).jaxpr)
+
+    assert size(driven) < 0.8 * size(stagewise)
+
+
 def test_engine_choice():
     """One choice point: by default the ensemble engine wherever it supports the solve
     (concrete or traced), diffrax where it does not; an engine named that cannot run a

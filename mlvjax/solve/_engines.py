@@ -19,25 +19,31 @@ import jax.numpy as jnp
 
 from .._batching import map_batched, map_chunks, reshape_batch
 from .._checks import as_count
-from ._ensemble import TracedOnce, solve_final, solve_lanes
+from ._ensemble import Driven, TracedOnce, solve_final, solve_lanes
 from ._forms import AbstractForm
 from ._settings import SolverSettings, replace_fields
 from ._solution import Outcome, mark_unreached, result_code
 
 
-def _rows_field(form: AbstractForm, rotor_axis):
+def _rows_field(form: AbstractForm, rotor_axis) -> Driven | None:
     """The vector field of a chunk on rows, f(t (C,), y (n, C), params, rotor) -> (n, C), for
-    a form with ``rates`` (None otherwise): params batched along a leading lane axis, the
-    rotor as ``rotor_axis`` says (k'(t) by ``vmap`` over the lanes)."""
+    a form with ``rates`` (None otherwise), as a ``Driven`` field: the rotor enters through
+    k'(t) alone. params batched along a leading lane axis, the rotor as ``rotor_axis`` says
+    (k'(t) by ``vmap`` over the lanes, which lie along t's last axis)."""
     rates = form.rates
     if rates is None:
         return None
 
-    def field(t, y, params, rotor):
-        kdot = eqx.filter_vmap(lambda r, s: r.kdot(s), in_axes=(rotor_axis, 0))(rotor, t)
+    def drive(t, rotor):
+        if rotor_axis is None:
+            return rotor.kdot(t)
+        in_axes = (rotor_axis, -1)
+        return eqx.filter_vmap(lambda r, s: r.kdot(s), in_axes=in_axes, out_axes=-1)(rotor, t)
+
+    def field(kdot, y, params):
         return jnp.stack(rates(list(y), params, kdot))
 
-    return field
+    return Driven(drive, field)
 
 
 class AbstractEngine(eqx.Module):

@@ -72,15 +72,34 @@ class TracedOnce:
         return fn(t, y, dyn)
 
 
+class Driven(typing.NamedTuple):
+    """A vector field on rows whose last argument enters through a function of time alone,
+    ``rows(t, y, *args) = rates(drive(t, args[-1]), y, *args[:-1])`` (a rotor through its
+    k'(t)). ``drive(t, last)`` takes t of any shape with the lanes along its last axis and
+    returns that shape; ``rates(d, y (n, C), *rest)`` -> (n, C). The lockstep loop then
+    evaluates the drive at a step's stage times in one operation (``_Lockstep.drives``)
+    instead of inside each stage's kernel: the same values, and a forward step's program
+    two fifths smaller with a 16-harmonic Fourier rotor."""
+
+    drive: typing.Callable
+    rates: typing.Callable
+
+    def __call__(self, t, y, *args):
+        return self.rates(self.drive(t, args[-1]), y, *args[:-1])
+
+
 def _lane_and_rows(vf, rows_vf, lane_axes):
-    """(vf, rows): one lane's vector field and all lanes' at once (``rows_vf``, or vf mapped
-    over the lanes), each traced once (``TracedOnce``; a function already so is kept, so
-    that the engines of one solve share its traces)."""
+    """(vf, rows): one lane's vector field and all lanes' at once (``rows_vf``, a function or
+    a ``Driven`` field, or vf mapped over the lanes), each traced once (``TracedOnce``, a
+    ``Driven`` field's rates; a function already so is kept, so that the engines of one
+    solve share its traces)."""
 
     def once(fn):
         return fn if isinstance(fn, TracedOnce) else TracedOnce(fn)
 
     vf = once(vf)
+    if isinstance(rows_vf, Driven):
+        return vf, Driven(rows_vf.drive, once(rows_vf.rates))
     return vf, once(rows_vf or eqx.filter_vmap(vf, in_axes=(0, 1) + tuple(lane_axes), out_axes=1))
 
 
@@ -206,21 +225,39 @@ class _Lockstep:
             n_steps=zeros,
             n_acc=zeros,
         )
+        if isinstance(self.rows, Driven):
+            s["drives"] = self.drives(s["tprev"], s["tnext"], args)
         if self.renormalise:
             s["t_renorm"] = tprev + self.renormalise[0]
             s["iteration"] = jnp.asarray(0, jnp.int32)
         return s
 
+    def drives(self, tp, tn, args):
+        """A ``Driven`` field's drive at the stage times after the first of a step from tp to
+        tn, (stages - 1, C). The lane state carries those of its next step: the loop's
+        boundary keeps them one operation, which XLA would otherwise split into each
+        stage's kernel (the same work, and every stage's copy of the drive's code)."""
+        dt = tn - tp
+        return self.rows.drive(jnp.stack([tp + ci * dt for ci in self.c]), args[-1])
+
     def active(self, s):
         return (s["tprev"] < self.t1) & (s["n_steps"] < self.settings.max_steps)
 
-    def stages(self, tp, dt, y, f1, args, held=False):
+    def stages(self, tp, dt, y, f1, args, held=False, drives=None):
         """The RK stages of a step from (tp, y) of size dt, f1 = f(tp, y) given; ``held``:
-        each stage's state and rate materialised once (``hold``)."""
+        each stage's state and rate materialised once (``hold``); ``drives``: a ``Driven``
+        field's drive at the times of the stages after the first (``drives``), where the
+        caller has them. The step's VJP evaluates the drive in each stage instead: there
+        its transpose, a small matrix product a stage for a Fourier rotor, is faster than
+        one larger product for the whole step."""
         keep = hold if held else (lambda x: x)
+        if drives is None:
+            rate = lambda i, y: self.f(tp + self.c[i] * dt, y, args)  # noqa: E731
+        else:
+            rate = lambda i, y: self.rows.rates(drives[i], y, *args[:-1])  # noqa: E731
         fs = [keep(f1)]
-        for row, ci in zip(self.a, self.c):
-            fs.append(keep(self.f(tp + ci * dt, keep(y + dt * _weighted(fs, row)), args)))
+        for i, row in enumerate(self.a):
+            fs.append(keep(rate(i, keep(y + dt * _weighted(fs, row)))))
         return fs
 
     def step_state(self, tp, dt, y, args):
@@ -244,7 +281,7 @@ class _Lockstep:
         active = self.active(s)
         tp, tn, y, f1 = s["tprev"], s["tnext"], s["y"], s["f"]
         dt = tn - tp
-        fs = self.stages(tp, dt, y, f1, args, held=self.held_stages)
+        fs = self.stages(tp, dt, y, f1, args, held=self.held_stages, drives=s.get("drives"))
         y_new = y + dt * _weighted(fs, self.b_sol)  # the last stage is f(tn, y_new): FSAL
         y_err = dt * _weighted(fs, self.b_err)
         # diffrax's PIDController (icoeff 1, pcoeff = dcoeff = 0) and _integrate's clip
@@ -298,6 +335,8 @@ class _Lockstep:
             n_steps=s["n_steps"] + active,
             n_acc=s["n_acc"] + accept,
         )
+        if "drives" in s:  # those of the next step
+            out["drives"] = self.drives(out["tprev"], out["tnext"], args)
         return out, accept, (tp, tn, y, y_new, fs)
 
     def outcome(self, s):
