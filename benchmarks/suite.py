@@ -325,7 +325,7 @@ def gradient(batch, steps=20, rounds=5):
     cold = colds[1]
     row(
         "(c) compile of the default gradient, cold: median of 3",
-        f"{cold:.2f} s ({colds[0]:.1f}-{colds[-1]:.1f} s)",
+        f"{cold:.2f} s ({colds[0]:.2f}-{colds[-1]:.2f} s)",
         "<= 10 s",
         cold <= 10,
         "each in a fresh process",
