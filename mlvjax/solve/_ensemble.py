@@ -157,13 +157,15 @@ class _Lockstep:
     """The pieces of a lockstep solve of C lanes: the vector field on rows, the first
     step, and one loop iteration (an RK step per lane, accepted or rejected by diffrax's
     controller rule). The lane state is a dict: tprev, tnext (C,), y, f (n, C: the state
-    and its rate, first same as last), n_steps, n_acc (C,). ``rows_vf(t (C,), y (n, C),
-    *args)``, when given, is the vector field of all lanes at once (the form's ``rates``);
-    otherwise ``vf`` is mapped over the lanes. ``renormalise`` = (interval, fn), when
-    given: ``fn(y rows, f rows, *args)`` -> (y rows, f rows) replaces a lane's state and
-    rate at the end of its first accepted step past each multiple of interval after t0
-    (next due time in the lane state's t_renorm) that falls on a loop iteration which is a
-    multiple of _RENORMALISE_EVERY (the chunk's count in the lane state's iteration).
+    and its rate, first same as last), n_steps, n_acc (C,), and for a ``Driven`` field
+    drives (stages - 1, C: its drive at the next step's stage times). ``rows_vf(t (C,), y
+    (n, C), *args)``, when given, is the vector field of all lanes at once (the form's
+    ``rates``, a function or ``Driven``); otherwise ``vf`` is mapped over the lanes.
+    ``renormalise`` = (interval, fn), when given: ``fn(y rows, f rows, *args)`` -> (y
+    rows, f rows) replaces a lane's state and rate at the end of its first accepted step
+    past each multiple of interval after t0 (next due time in the lane state's t_renorm)
+    that falls on a loop iteration which is a multiple of _RENORMALISE_EVERY (the chunk's
+    count in the lane state's iteration).
     ``error_scale(y0, y1, rtol, atol)``: each entry's error scale (None: atol + rtol
     max(|y0|, |y1|)), as ``SolverSettings.controller``. ``held_stages``: the forward
     steps' stages held (the form's ``held_stages``)."""
